@@ -1,0 +1,9 @@
+"""Pure-JAX labelled environments (gridworlds, MJX Panda, continuous navigation).
+
+Nothing in this package knows about LSTS: an environment only exposes its atomic propositions and a
+labelling function ``labels(state, params) -> bool[P]``.
+"""
+
+from envs_jax.registry import make, list_envs
+
+__all__ = ["make", "list_envs"]

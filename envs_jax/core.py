@@ -1,0 +1,60 @@
+"""The LabelledEnv protocol: what a curriculum needs from an environment, and nothing more.
+
+An environment is labelled when it names its atomic propositions and can say which of them hold in a
+state. Everything logic-related (edge tasks, automaton tracking, curricula) is built on top of these two
+members by ``lsts_jax``; an environment never knows about specifications.
+
+Two families implement it:
+
+* gymnax environments (gridworlds, navigation): ``reset_env(key, params) -> (obs, state)`` and
+  ``step_env(key, state, action, params) -> (obs, state, reward, terminated, info)`` (no auto-reset; the
+  public ``step`` of gymnax 1.0 returns 6 values and auto-resets),
+* brax-API environments (MJX Panda): ``reset(rng) -> State``, ``step(state, action) -> State``.
+
+Both expose ``propositions`` and ``labels``. Environments that support the reference run's start mode
+(``start=reset``: begin an edge episode in a hand-built state of the edge's source node) also implement
+``reset_to_props``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import jax
+
+
+@runtime_checkable
+class LabelledEnv(Protocol):
+    """An environment whose states are labelled with atomic propositions."""
+
+    #: Names of the atomic propositions, in the order of ``labels``' output.
+    propositions: tuple[str, ...]
+
+    def labels(self, state: Any, params: Any) -> jax.Array:
+        """bool[P]: which propositions hold in ``state`` (a pure function of the current state)."""
+        ...
+
+
+@runtime_checkable
+class NodeStartEnv(LabelledEnv, Protocol):
+    """A labelled environment that can start an episode in a hand-built state of a DAG node."""
+
+    def reset_to_props(self, key: jax.Array, params: Any, seen: jax.Array) -> tuple[Any, Any]:
+        """Return ``(obs, state)`` of a typical state reached after the propositions in ``seen``.
+
+        ``seen`` is bool[P]: the union of the propositions along the path q0 -> node (for Door-Key node q3
+        reached via Key2: {Key2, Door}). Used for the reference run's start mode (agent placed at the
+        source object, item already carried); must be jittable and vmappable.
+        """
+        ...
+
+
+def proposition_index(env: LabelledEnv, name: str) -> int:
+    """Index of proposition ``name`` in ``env.propositions``; clear error naming the allowed values."""
+    try:
+        return env.propositions.index(name)
+    except ValueError:
+        raise ValueError(
+            f"proposition {name!r} is not labelled by {type(env).__name__}; "
+            f"allowed: {', '.join(env.propositions)}"
+        ) from None
