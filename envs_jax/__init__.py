@@ -4,6 +4,6 @@ Nothing in this package knows about LSTS: an environment only exposes its atomic
 labelling function ``labels(state, params) -> bool[P]``.
 """
 
-from envs_jax.registry import make, list_envs
+from envs_jax.registry import list_envs, make
 
 __all__ = ["make", "list_envs"]

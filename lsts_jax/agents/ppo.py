@@ -1,0 +1,211 @@
+"""PPO over a stack of edge policies: one update trains every edge that has data, and only those.
+
+PureJaxRL-style (GAE, minibatch epochs, clipped objective, global-norm clipping, optax), with two twists:
+
+* every sample is tagged with the edge whose policy acted and a ``learn`` flag (roll-in steps run a learned
+  policy but are not training data), and the loss is a sum of per-edge means, so the gradient w.r.t. edge
+  e's parameters depends only on edge e's samples;
+* the optimizer is vmapped over the edge axis and its result is kept only for edges that had samples in the
+  minibatch: an edge without data gets a zero update and its Adam moments/count stay bit-identical.
+
+Advantages are normalised per edge (edges learn at very different reward scales).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from lsts_jax.agents.networks import NetworkConfig, apply_stack, init_stack, make_network
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters; defaults follow the paper's table (appendix E) where it gives one."""
+
+    num_envs: int = 32
+    num_steps: int = 32
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    lr: float = 1e-3
+    clip_eps: float = 0.2
+    ent_coef: float = 0.001
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    update_epochs: int = 4
+    num_minibatches: int = 4
+    norm_adv: bool = True
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+
+    def __post_init__(self) -> None:
+        positive_int = ("num_envs", "num_steps", "update_epochs", "num_minibatches")
+        for name in positive_int:
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"ppo.{name} must be an integer >= 1, got {getattr(self, name)!r}")
+        for name in ("gamma", "gae_lambda"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"ppo.{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("lr", "clip_eps", "max_grad_norm"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"ppo.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("ent_coef", "vf_coef"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"ppo.{name} must be >= 0, got {getattr(self, name)}")
+        if (self.num_envs * self.num_steps) % self.num_minibatches:
+            raise ValueError(
+                f"ppo.num_minibatches ({self.num_minibatches}) must divide num_envs * num_steps "
+                f"({self.num_envs * self.num_steps})"
+            )
+
+
+@struct.dataclass
+class Transition:
+    """One env step of the batch, tagged with the acting edge. Leading axes [T, B] in a rollout."""
+
+    obs: jax.Array
+    edge: jax.Array  # int32: whose policy acted
+    learn: jax.Array  # bool: training data for `edge` (False for roll-in steps)
+    action: jax.Array
+    logp: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    done: jax.Array  # the edge's segment ended at this step (success, failure or time-out)
+
+
+@struct.dataclass
+class PPOState:
+    params: Any  # leading edge axis E
+    opt_state: Any  # leading edge axis E
+    updates: jax.Array  # int32: number of minibatch steps taken (any edge)
+
+
+def gae(
+    reward: jax.Array, value: jax.Array, done: jax.Array, last_value: jax.Array, gamma: float, lam: float
+) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimation over the time axis of [T, B] arrays; returns (adv, returns).
+
+    ``done[t]`` means the segment ended at step t: no bootstrapping from t+1 (which belongs to another
+    segment, possibly another edge's policy).
+    """
+
+    def back(carry, xs):
+        next_adv, next_value = carry
+        r, v, d = xs
+        nonterminal = 1.0 - d.astype(jnp.float32)
+        delta = r + gamma * next_value * nonterminal - v
+        adv = delta + gamma * lam * nonterminal * next_adv
+        return (adv, v), adv
+
+    _, adv = jax.lax.scan(back, (jnp.zeros_like(last_value), last_value), (reward, value, done), reverse=True)
+    return adv, adv + value
+
+
+def _edge_mean(x: jax.Array, edge: jax.Array, weight: jax.Array, num_edges: int) -> tuple[jax.Array, jax.Array]:
+    """Per-edge weighted means of x (0 where an edge has no weight) and per-edge weights."""
+    w = weight.astype(jnp.float32)
+    total = jax.ops.segment_sum(x * w, edge, num_segments=num_edges)
+    count = jax.ops.segment_sum(w, edge, num_segments=num_edges)
+    return total / jnp.maximum(count, 1.0), count
+
+
+class PPO:
+    """The learner: ``init``, ``act`` and ``update`` over a stack of E edge policies."""
+
+    def __init__(self, config: PPOConfig, num_actions: int, num_edges: int):
+        self.config = config
+        self.num_actions = num_actions
+        self.num_edges = num_edges
+        self.network: nn.Module = make_network(config.network, num_actions)
+        self.tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.lr, eps=1e-5))
+
+    def init(self, key: jax.Array, obs_example: jax.Array) -> PPOState:
+        params = init_stack(self.network, key, self.num_edges, obs_example)
+        opt_state = jax.vmap(self.tx.init)(params)
+        return PPOState(params=params, opt_state=opt_state, updates=jnp.zeros((), jnp.int32))
+
+    def apply(self, params: Any, obs: jax.Array, edge: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(logits [B, A], value [B]) for a batch whose samples use their own edge's policy."""
+        return apply_stack(self.network, params, obs, edge, self.config.network.edge_apply)
+
+    def act(
+        self, params: Any, obs: jax.Array, edge: jax.Array, key: jax.Array, greedy: bool = False
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Sample (action, log-prob, value) for each env of the batch."""
+        logits, value = self.apply(params, obs, edge)
+        action = jnp.argmax(logits, -1) if greedy else jax.random.categorical(key, logits)
+        logp = jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], -1)[:, 0]
+        return action.astype(jnp.int32), logp, value
+
+    def loss(self, params: Any, mb: Transition, adv: jax.Array, ret: jax.Array) -> tuple[jax.Array, Any]:
+        """Sum over edges of each edge's mean clipped-PPO loss on its own samples."""
+        cfg, E = self.config, self.num_edges
+        logits, value = self.apply(params, mb.obs, mb.edge)
+        logp_all = jax.nn.log_softmax(logits)
+        logp = jnp.take_along_axis(logp_all, mb.action[:, None], -1)[:, 0]
+        w = mb.learn
+        if cfg.norm_adv:
+            mean, count = _edge_mean(adv, mb.edge, w, E)
+            var, _ = _edge_mean(jnp.square(adv - mean[mb.edge]), mb.edge, w, E)
+            adv = (adv - mean[mb.edge]) / (jnp.sqrt(var[mb.edge]) + 1e-8)
+        ratio = jnp.exp(logp - mb.logp)
+        pg = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv)
+        v_clip = mb.value + jnp.clip(value - mb.value, -cfg.clip_eps, cfg.clip_eps)
+        vf = 0.5 * jnp.maximum(jnp.square(value - ret), jnp.square(v_clip - ret))
+        entropy = -jnp.sum(jnp.exp(logp_all) * logp_all, -1)
+        per_sample = pg + cfg.vf_coef * vf - cfg.ent_coef * entropy
+        per_edge, count = _edge_mean(per_sample, mb.edge, w, E)
+        metrics = {
+            "pg_loss": _edge_mean(pg, mb.edge, w, E)[0],
+            "vf_loss": _edge_mean(vf, mb.edge, w, E)[0],
+            "entropy": _edge_mean(entropy, mb.edge, w, E)[0],
+            "samples": count,
+        }
+        return jnp.sum(per_edge), metrics
+
+    def _minibatch_step(self, state: PPOState, mb: tuple[Transition, jax.Array, jax.Array]):
+        traj, adv, ret = mb
+        (loss, metrics), grads = jax.value_and_grad(self.loss, has_aux=True)(state.params, traj, adv, ret)
+        updates, new_opt = jax.vmap(self.tx.update)(grads, state.opt_state, state.params)
+        new_params = optax.apply_updates(state.params, updates)
+        has_data = metrics["samples"] > 0  # [E]
+
+        def keep(new, old):
+            mask = has_data.reshape((-1,) + (1,) * (new.ndim - 1))
+            return jnp.where(mask, new, old)
+
+        state = PPOState(
+            params=jax.tree.map(keep, new_params, state.params),
+            opt_state=jax.tree.map(keep, new_opt, state.opt_state),
+            updates=state.updates + 1,
+        )
+        return state, (loss, metrics)
+
+    def update(
+        self, state: PPOState, traj: Transition, last_value: jax.Array, key: jax.Array
+    ) -> tuple[PPOState, dict[str, jax.Array]]:
+        """Epochs of shuffled minibatch steps on a [T, B] rollout; returns the new state and metrics."""
+        cfg = self.config
+        adv, ret = gae(traj.reward, traj.value, traj.done, last_value, cfg.gamma, cfg.gae_lambda)
+        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (traj, adv, ret))
+        n = adv.size
+        any_learn = jnp.any(traj.learn)
+
+        def epoch(state, k):
+            perm = jax.random.permutation(k, n)
+            mbs = jax.tree.map(
+                lambda x: x[perm].reshape((cfg.num_minibatches, n // cfg.num_minibatches) + x.shape[1:]), flat
+            )
+            return jax.lax.scan(self._minibatch_step, state, mbs)
+
+        new_state, (loss, metrics) = jax.lax.scan(epoch, state, jax.random.split(key, cfg.update_epochs))
+        # A rollout with no training data at all (pure roll-ins) leaves the learner untouched.
+        new_state = jax.tree.map(lambda a, b: jnp.where(any_learn, a, b), new_state, state)
+        out = {k: v[-1, -1] for k, v in metrics.items()}
+        out["loss"] = loss[-1, -1]
+        return new_state, out

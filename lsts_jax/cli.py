@@ -1,0 +1,152 @@
+"""The ``lsts`` command line: ``lsts train | table | bench | render``.
+
+Arguments are validated on the host; a bad argument, an unparsable spec or a spec that names propositions
+the env cannot label ends with a one-line error (exit status 2), never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+
+from envs_jax.registry import _ENTRIES
+
+ENV_NAMES = tuple(e.cli_name for e in _ENTRIES)
+TRAIN_ENVS = ("doorkey", "search_rescue", "nav")
+
+
+class CLIError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+def _parse_seeds(text: str) -> list[int]:
+    """``4`` -> [0, 1, 2, 3]; ``3,7,9`` -> [3, 7, 9]; ``10:20`` -> [10, ..., 19]."""
+    try:
+        if "," in text:
+            return [int(s) for s in text.split(",") if s.strip()]
+        if ":" in text:
+            a, b = text.split(":", 1)
+            return list(range(int(a), int(b)))
+        n = int(text)
+    except ValueError:
+        raise CLIError(f"--seeds expects a count (4), a list (3,7,9) or a range (10:20), got {text!r}") from None
+    if n < 1:
+        raise CLIError(f"--seeds must be >= 1, got {n}")
+    return list(range(n))
+
+
+def _budget(text: str) -> int:
+    try:
+        v = int(float(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of interactions (e.g. 3e6), got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lsts", description="LSTS curriculum RL in pure JAX")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train LSTS / LSTS^ct on an environment")
+    t.add_argument("--env", default="doorkey", choices=TRAIN_ENVS)
+    t.add_argument("--algo", default="lsts", choices=("lsts", "lsts_ct"))
+    t.add_argument("--seeds", default="2", help="count (4), list (3,7,9) or range (10:20); vmapped in one run")
+    t.add_argument("--budget", type=_budget, default=None, help="interactions per seed (default: preset's)")
+    t.add_argument("--spec", default=None, help="override the env's default specification")
+    t.add_argument("--preset", default="quick", choices=("quick", "paper"))
+    t.add_argument("--start", default=None, choices=("rollin", "reset"), help="edge-episode start mode")
+    t.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, e.g. ppo.lr=3e-4")
+    t.add_argument("--eval-episodes", type=int, default=100)
+    t.add_argument("--out", default="runs/latest")
+    t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    t.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from envs_jax.registry import make
+    from lsts_jax.config import apply_overrides, parse_set_args, preset
+    from lsts_jax.spec import SpecError, parse_spec
+    from lsts_jax.train import TrainingError, train
+
+    seeds = _parse_seeds(args.seeds)
+    if args.eval_episodes < 1:
+        raise CLIError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
+    env, env_params = make(args.env)
+    text = args.spec if args.spec is not None else env.default_spec
+    try:
+        spec = parse_spec(text)
+        spec.validate(env.propositions)
+    except SpecError as e:
+        raise CLIError(f"--spec {text!r}: {e}") from None
+    try:
+        config = preset(args.preset, args.env)
+        overrides = parse_set_args(args.set)
+        if args.budget is not None:
+            overrides["budget"] = args.budget
+        if args.start is not None:
+            overrides["task.start"] = args.start
+        config = apply_overrides(config, overrides)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    if args.resume and not os.path.isdir(os.path.join(args.out, "checkpoints")):
+        raise CLIError(f"--resume: no checkpoint under {args.out}/checkpoints")
+    try:
+        summary = train(
+            env, env_params, args.env, spec, config, algo=args.algo, seeds=seeds, out=args.out,
+            resume=args.resume, eval_episodes=args.eval_episodes, progress=not args.no_progress,
+        )
+    except (TrainingError, ValueError) as e:
+        raise CLIError(str(e)) from None
+    _print_final_table(summary)
+    print(f"wrote {os.path.join(args.out, 'summary.json')}, curves.csv, curves.png")
+    return 0
+
+
+def _print_final_table(summary: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"{summary['algo']} on {summary['env']}  ({summary['spec']})")
+    for col in ("seed", "converged", "interactions", "roll-in", "success", "greedy", "path", "learned",
+                "discarded"):
+        t.add_column(col, justify="right")
+    for s in summary["seeds"]:
+        t.add_row(
+            str(s["seed"]), "yes" if s["converged"] else "no", f"{s['interactions']:,}",
+            f"{s['rollin_interactions']:,}", f"{s['success_rate']:.2f}", f"{s['success_rate_greedy']:.2f}",
+            " -> ".join(s["path"]) or "-",
+            str(s["learned_edges"]), str(s["discarded_edges"]),
+        )
+    Console().print(t)
+    a = summary["aggregate"]
+    print(
+        f"converged {a['converged_fraction'] * 100:.0f}%  interactions {a['interactions_mean']:,.0f} "
+        f"+- {a['interactions_std']:,.0f}  success {a['success_mean']:.3f} +- {a['success_std']:.3f} "
+        f"(greedy {a['success_greedy_mean']:.3f})  "
+        f"compile {summary['compile_seconds']:.1f}s  wall {summary['wall_seconds']:.1f}s  ({summary['device']})"
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "train":
+            return cmd_train(args)
+    except CLIError as e:
+        print(f"lsts {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    parser.error(f"unknown command {args.command!r}")
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

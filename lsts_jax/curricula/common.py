@@ -1,0 +1,88 @@
+"""Machinery every edge-based curriculum shares: batched edge-env rollouts and per-edge bookkeeping.
+
+LSTS, DiRL and the evaluation all do "run the batch of edge episodes for T steps with the stacked policies,
+return PPO training data and what the teacher needs"; this module is the one home of that loop.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from lsts_jax.agents.ppo import PPO, Transition
+from lsts_jax.tasks import EdgeEnvState, EdgeTaskEnv, StepInfo, TaskContext
+
+
+@struct.dataclass
+class EnvBatch:
+    obs: jax.Array  # [B, ...]
+    state: EdgeEnvState  # [B]
+
+
+def reset_batch(task_env: EdgeTaskEnv, key: jax.Array, ctx: TaskContext, num_envs: int) -> EnvBatch:
+    obs, state = jax.vmap(task_env.reset, in_axes=(0, None))(jax.random.split(key, num_envs), ctx)
+    return EnvBatch(obs=obs, state=state)
+
+
+def rollout(
+    learner: PPO,
+    task_env: EdgeTaskEnv,
+    params: Any,
+    batch: EnvBatch,
+    ctx: TaskContext,
+    key: jax.Array,
+    num_steps: int,
+    greedy: bool = False,
+    trainable: jax.Array | None = None,
+) -> tuple[EnvBatch, Transition, StepInfo, jax.Array]:
+    """``num_steps`` steps of every env; returns (batch, transitions [T, B], infos [T, B], last_value [B]).
+
+    ``trainable`` (bool[E]) marks the edges whose samples are training data and whose segment outcomes are
+    recorded; a learned edge is frozen (its policy joined the output chain), so episodes of it that were
+    still running when it converged neither train nor count.
+    """
+    num_envs = batch.obs.shape[0]
+    step_env = jax.vmap(task_env.step, in_axes=(0, 0, 0, None))
+
+    def one(carry, k):
+        b = carry
+        k_act, k_env = jax.random.split(k)
+        edge = b.state.exec_edge
+        action, logp, value = learner.act(params, b.obs, edge, k_act, greedy=greedy)
+        obs, state, info = step_env(jax.random.split(k_env, num_envs), b.state, action, ctx)
+        if trainable is not None:
+            ok = trainable[edge]
+            info = info.replace(learn=info.learn & ok, record=info.record & ok)
+        tr = Transition(
+            obs=b.obs,
+            edge=edge,
+            learn=info.learn,
+            action=action,
+            logp=logp,
+            value=value,
+            reward=info.reward,
+            done=info.done,
+        )
+        return EnvBatch(obs=obs, state=state), (tr, info)
+
+    batch, (traj, infos) = jax.lax.scan(one, batch, jax.random.split(key, num_steps))
+    _, last_value = learner.apply(params, batch.obs, batch.state.exec_edge)
+    return batch, traj, infos, last_value
+
+
+def per_edge_outcomes(infos: StepInfo, num_edges: int) -> tuple[jax.Array, jax.Array]:
+    """(episodes [E], successes [E]) of learning segments that ended in a [T, B] block of infos."""
+    w = infos.record.astype(jnp.float32).reshape(-1)
+    edge = infos.edge.reshape(-1)
+    episodes = jax.ops.segment_sum(w, edge, num_segments=num_edges)
+    successes = jax.ops.segment_sum(w * infos.success.reshape(-1), edge, num_segments=num_edges)
+    return episodes, successes
+
+
+def per_edge_steps(infos: StepInfo, num_edges: int) -> jax.Array:
+    """int32[E]: learning steps spent on each edge in a block of infos (roll-in steps excluded)."""
+    w = infos.learn.astype(jnp.int32).reshape(-1)
+    return jax.ops.segment_sum(w, infos.edge.reshape(-1), num_segments=num_edges)

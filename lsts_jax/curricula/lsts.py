@@ -1,0 +1,240 @@
+"""LSTS and LSTS^ct (Algorithm 1 of the appendix) as one jitted program of a PRNG key.
+
+``make_run(config, env, env_params, spec)`` returns an ``LSTSRun`` whose ``run(key) -> RunState`` is a
+single ``lax.while_loop`` over PPO iterations. Each iteration rolls out the env batch (every env runs its
+own edge episode; new episodes take the teacher's current edge), records the finished learning segments in
+the teacher, and takes a PPO update for every edge that has data. A *teacher step* ends when the sampled
+edge has had ``episodes_per_step`` episodes, or earlier when it converges (the reference run tests
+convergence after every episode; here after every rollout): then the teacher is updated with the step's
+success rate, a converged edge is learned (discards, next tasks), and a new edge is sampled. The loop stops
+at an accepting node, at the interaction budget, or on a NaN. ``chunk`` runs at most ``K`` iterations so the
+host can checkpoint and report progress in between; ``jax.vmap`` over keys runs many seeds at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState
+from lsts_jax.curricula.common import EnvBatch, per_edge_outcomes, per_edge_steps, reset_batch, rollout
+from lsts_jax.spec import SpecGraph
+from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
+
+
+@dataclass(frozen=True)
+class LSTSConfig:
+    """Everything that defines an LSTS run (validated on construction)."""
+
+    teacher: teacher_lib.TeacherConfig = field(default_factory=teacher_lib.TeacherConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    budget: int = 10_000_000  # env interactions per seed, roll-ins included
+    log_capacity: int = 1024  # teacher steps kept for learning curves
+    chunk_iterations: int = 64  # PPO iterations per host round-trip (checkpoint/progress granularity)
+
+    def __post_init__(self) -> None:
+        for name in ("budget", "log_capacity", "chunk_iterations"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.ppo.num_envs * self.ppo.num_steps
+
+    def with_ct(self, on: bool = True) -> LSTSConfig:
+        """The LSTS^ct variant of this configuration."""
+        return replace(self, task=replace(self.task, continue_tasks=on))
+
+
+@struct.dataclass
+class CurveLog:
+    """One row per teacher step, preallocated (static shapes); rows past ``capacity`` are dropped."""
+
+    interactions: jax.Array  # i32[L]
+    edge: jax.Array  # i32[L] the teacher step's edge
+    score: jax.Array  # f32[L] its success rate in that step
+    success: jax.Array  # f32[L, E] every edge's windowed success rate
+    status: jax.Array  # i32[L, E]
+    length: jax.Array  # i32
+
+
+@struct.dataclass
+class RunState:
+    key: jax.Array
+    teacher: teacher_lib.TeacherState
+    learner: PPOState
+    envs: EnvBatch
+    cur_edge: jax.Array  # i32: the teacher's sampled edge
+    step_episodes: jax.Array  # f32[E]: learning episodes recorded in this teacher step
+    step_successes: jax.Array  # f32[E]
+    interactions: jax.Array  # i32: every env step (roll-ins, discarded edges, everything)
+    rollin_interactions: jax.Array  # i32: steps executed by learned policies on the way to an edge
+    edge_interactions: jax.Array  # i32[E]: learning steps per edge
+    edge_episodes: jax.Array  # i32[E]
+    iteration: jax.Array  # i32: PPO iterations
+    teacher_steps: jax.Array  # i32
+    converged_at: jax.Array  # i32: interactions when the accepting node was learned (-1 if not)
+    nan: jax.Array  # bool: a loss became NaN; the run stopped
+    log: CurveLog
+
+    @property
+    def finished(self) -> jax.Array:
+        return self.teacher.done | self.nan
+
+
+class LSTSRun:
+    """The compiled pieces of one LSTS configuration on one env and spec (see module docstring)."""
+
+    def __init__(self, config: LSTSConfig, env: Any, env_params: Any, spec: SpecGraph):
+        spec.validate(env.propositions)
+        self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
+        self.arrays = spec.arrays_for(env.propositions)
+        self.num_edges = spec.num_edges
+        self.task_env = EdgeTaskEnv(env, env_params, self.arrays, config.task, config.teacher)
+        self.learner = PPO(config.ppo, self.task_env.num_actions, self.num_edges)
+        self.run = jax.jit(self._run)
+        self.chunk = jax.jit(self._chunk)
+        self.init = jax.jit(self._init)
+
+    # -- construction ----------------------------------------------------------------------------
+    def _init(self, key: jax.Array) -> RunState:
+        cfg, E = self.config, self.num_edges
+        k_learner, k_sample, k_env, key = jax.random.split(key, 4)
+        teacher = teacher_lib.init(self.arrays, cfg.teacher)
+        cur = teacher_lib.sample(teacher, k_sample, cfg.teacher)
+        envs = reset_batch(self.task_env, k_env, make_context(teacher, self.arrays, cur), cfg.ppo.num_envs)
+        learner = self.learner.init(k_learner, envs.obs[0])
+        L = cfg.log_capacity
+        log = CurveLog(
+            interactions=jnp.zeros(L, jnp.int32),
+            edge=jnp.full(L, -1, jnp.int32),
+            score=jnp.zeros(L, jnp.float32),
+            success=jnp.zeros((L, E), jnp.float32),
+            status=jnp.zeros((L, E), jnp.int32),
+            length=jnp.zeros((), jnp.int32),
+        )
+        zero_e = jnp.zeros(E, jnp.float32)
+        return RunState(
+            key=key,
+            teacher=teacher,
+            learner=learner,
+            envs=envs,
+            cur_edge=cur,
+            step_episodes=zero_e,
+            step_successes=zero_e,
+            interactions=jnp.zeros((), jnp.int32),
+            rollin_interactions=jnp.zeros((), jnp.int32),
+            edge_interactions=jnp.zeros(E, jnp.int32),
+            edge_episodes=jnp.zeros(E, jnp.int32),
+            iteration=jnp.zeros((), jnp.int32),
+            teacher_steps=jnp.zeros((), jnp.int32),
+            converged_at=jnp.full((), -1, jnp.int32),
+            nan=jnp.zeros((), bool),
+            log=log,
+        )
+
+    # -- the loop --------------------------------------------------------------------------------
+    def _running(self, s: RunState) -> jax.Array:
+        return ~s.finished & (s.interactions < self.config.budget)
+
+    def _iteration(self, s: RunState) -> RunState:
+        cfg, tcfg, E = self.config, self.config.teacher, self.num_edges
+        key, k_roll, k_upd, k_sample = jax.random.split(s.key, 4)
+        ctx = make_context(s.teacher, self.arrays, s.cur_edge)
+        trainable = s.teacher.status == teacher_lib.ACTIVE
+        envs, traj, infos, last_value = rollout(
+            self.learner, self.task_env, s.learner.params, s.envs, ctx, k_roll, cfg.ppo.num_steps,
+            trainable=trainable,
+        )
+        # Teacher bookkeeping: finished learning segments, in time order.
+        teacher = teacher_lib.record(
+            s.teacher, infos.edge.reshape(-1), infos.success.reshape(-1), infos.record.reshape(-1)
+        )
+        episodes, successes = per_edge_outcomes(infos, E)
+        learner, metrics = self.learner.update(s.learner, traj, last_value, k_upd)
+        nan = jnp.isnan(metrics["loss"]) | s.nan
+        learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), learner, s.learner)
+
+        n_steps = cfg.steps_per_iteration
+        s = s.replace(
+            key=key,
+            teacher=teacher,
+            learner=learner,
+            envs=envs,
+            step_episodes=s.step_episodes + episodes,
+            step_successes=s.step_successes + successes,
+            interactions=s.interactions + n_steps,
+            rollin_interactions=s.rollin_interactions + jnp.sum(infos.rollin).astype(jnp.int32),
+            edge_interactions=s.edge_interactions + per_edge_steps(infos, E),
+            edge_episodes=s.edge_episodes + episodes.astype(jnp.int32),
+            iteration=s.iteration + 1,
+            nan=nan,
+        )
+        e = s.cur_edge
+        conv = teacher_lib.converged(s.teacher, e, tcfg)
+        step_end = conv | (s.step_episodes[e] >= tcfg.episodes_per_step)
+        return jax.lax.cond(step_end, lambda st: self._end_teacher_step(st, conv, k_sample), lambda st: st, s)
+
+    def _end_teacher_step(self, s: RunState, conv: jax.Array, key: jax.Array) -> RunState:
+        """Update_Teacher, Convergence -> Learned/Discarded/Next_Tasks, log a curve row, sample anew."""
+        tcfg, e = self.config.teacher, s.cur_edge
+        has = s.step_episodes > 0
+        score = s.step_successes / jnp.maximum(s.step_episodes, 1.0)
+        teacher = teacher_lib.update(s.teacher, e, score[e], tcfg, apply=~conv)
+        if self.config.task.continue_tasks:
+            # LSTS^ct: continuation tasks played in this step update the teacher too (not the sampled e).
+            def upd(i, t):
+                return teacher_lib.update(t, i, score[i], tcfg, apply=has[i] & (i != e))
+
+            teacher = jax.lax.fori_loop(0, self.num_edges, upd, teacher)
+        teacher = jax.lax.cond(
+            conv, lambda t: teacher_lib.on_learned(t, e, self.arrays, tcfg), lambda t: t, teacher
+        )
+        done_now = teacher.done & ~s.teacher.done
+        row = jnp.minimum(s.log.length, self.config.log_capacity - 1)
+        write = s.log.length < self.config.log_capacity
+        log = s.log
+        log = CurveLog(
+            interactions=log.interactions.at[row].set(jnp.where(write, s.interactions, log.interactions[row])),
+            edge=log.edge.at[row].set(jnp.where(write, e, log.edge[row])),
+            score=log.score.at[row].set(jnp.where(write, score[e], log.score[row])),
+            success=log.success.at[row].set(
+                jnp.where(write, teacher_lib.success_rate(teacher, tcfg), log.success[row])
+            ),
+            status=log.status.at[row].set(jnp.where(write, teacher.status, log.status[row])),
+            length=log.length + write.astype(jnp.int32),
+        )
+        nxt = teacher_lib.sample(teacher, key, tcfg)
+        return s.replace(
+            teacher=teacher,
+            cur_edge=jnp.where(teacher.done, e, nxt),
+            step_episodes=jnp.zeros_like(s.step_episodes),
+            step_successes=jnp.zeros_like(s.step_successes),
+            teacher_steps=s.teacher_steps + 1,
+            converged_at=jnp.where(done_now, s.interactions, s.converged_at),
+            log=log,
+        )
+
+    def _run(self, key: jax.Array) -> RunState:
+        return jax.lax.while_loop(self._running, self._iteration, self._init(key))
+
+    def _chunk(self, s: RunState) -> RunState:
+        """At most ``chunk_iterations`` more iterations (the host checkpoints between chunks)."""
+        stop = s.iteration + self.config.chunk_iterations
+
+        def cond(st):
+            return self._running(st) & (st.iteration < stop)
+
+        return jax.lax.while_loop(cond, self._iteration, s)
+
+
+def make_run(config: LSTSConfig, env: Any, env_params: Any, spec: SpecGraph) -> LSTSRun:
+    """Build (and jit) the LSTS program for this configuration, env and specification."""
+    return LSTSRun(config, env, env_params, spec)

@@ -1,0 +1,274 @@
+"""Edge-task semantics on top of any labelled env: every env of a batch runs its own edge of the DAG.
+
+An *edge episode* for target edge e = (q, p) starts either in S0 and first follows the learned policies
+along the learned path q0 -> q (start mode ``rollin``, the paper's; these steps are real and counted), or
+in the env's hand-built start state of q (``reset``, the reference run's). It then executes e: success when
+the target step's literals hold; failure on an avoided proposition, on the env terminating otherwise (lava),
+or (flag ``avoid_other_edges``, the paper's reach-avoid) on triggering another out-edge of q; time-out after
+``edge_budget`` steps. With ``continue_tasks`` (LSTS^ct) a success does not end the episode: the env goes on
+with a next task out of p chosen by the teacher's rule, until a failure or an accepting node.
+
+Each step reports which edge acted, whether the step is training data for it, the segment's reward and
+done flag, and at segment ends an outcome to record for the teacher. The same machinery evaluates the
+composed policy chain (``evaluate.py``) and serves the full-task baselines (``FullTaskEnv``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.spec import SpecArrays
+
+START_MODES = ("rollin", "reset")
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Edge-episode semantics. Defaults: the paper's (roll-in starts, reach-avoid, T = 100)."""
+
+    edge_budget: int = 100
+    start: str = "rollin"
+    avoid_other_edges: bool = True
+    continue_tasks: bool = False
+
+    def __post_init__(self) -> None:
+        if self.start not in START_MODES:
+            raise ValueError(f"task.start must be one of {START_MODES}, got {self.start!r}")
+        if not isinstance(self.edge_budget, int) or self.edge_budget < 1:
+            raise ValueError(f"task.edge_budget must be an integer >= 1, got {self.edge_budget!r}")
+
+
+@struct.dataclass
+class TaskContext:
+    """What the edge env needs from the teacher this iteration (traced values, shared by the batch)."""
+
+    new_target: jax.Array  # i32: edge assigned to episodes that start now
+    route: jax.Array  # i32[N, N]: learned edge out of n towards q (teacher.rollin_route)
+    node_seen: jax.Array  # bool[N, P]: propositions seen along the learned path to each node
+    teacher: Any  # TeacherState: LSTS^ct picks continuation tasks with the teacher's own rule
+
+
+@struct.dataclass
+class EdgeEnvState:
+    env: Any
+    node: jax.Array  # i32: DAG node reached in this episode
+    target: jax.Array  # i32: the edge this episode was started for
+    exec_edge: jax.Array  # i32: the edge whose policy acts now
+    learning: jax.Array  # bool: exec_edge is being trained (False during roll-in)
+    seg_t: jax.Array  # i32: steps in the current segment
+    ep_t: jax.Array  # i32: steps in the episode
+
+
+@struct.dataclass
+class StepInfo:
+    """Per-env report of one step (all arrays of the batch shape)."""
+
+    edge: jax.Array  # the edge that acted
+    learn: jax.Array  # training sample for `edge`
+    reward: jax.Array  # segment reward for `edge`: 1 - 0.9 t/T on success
+    done: jax.Array  # segment of `edge` ended
+    success: jax.Array  # segment of `edge` ended in success
+    record: jax.Array  # an outcome of `edge` to hand to the teacher (learning segment ended)
+    episode_done: jax.Array
+    accepted: jax.Array  # the episode ended by reaching an accepting node (the whole spec holds)
+    rollin: jax.Array  # this step was a roll-in step
+
+
+def node_seen_table(state: teacher_lib.TeacherState, arrays: SpecArrays) -> jax.Array:
+    """bool[N, P]: union of the edge propositions along the learned path from q0 to each node."""
+    num_nodes = arrays.accepting.shape[0]
+
+    def body(_, seen):
+        inc = state.incoming
+        parent = jnp.where(inc >= 0, arrays.edge_src[jnp.maximum(inc, 0)], 0)
+        own = jnp.where((inc >= 0)[:, None], arrays.edge_props[jnp.maximum(inc, 0)], False)
+        return jnp.where((inc >= 0)[:, None], own | seen[parent], seen)
+
+    init = jnp.zeros((num_nodes, arrays.edge_props.shape[1]), bool)
+    return jax.lax.fori_loop(0, num_nodes, body, init)
+
+
+def make_context(
+    state: teacher_lib.TeacherState, arrays: SpecArrays, new_target: jax.Array
+) -> TaskContext:
+    return TaskContext(
+        new_target=jnp.asarray(new_target, jnp.int32),
+        route=teacher_lib.rollin_route(state, arrays),
+        node_seen=node_seen_table(state, arrays),
+        teacher=state,
+    )
+
+
+def edge_satisfied(arrays: SpecArrays, labels: jax.Array) -> jax.Array:
+    """bool[E]: which edges' step literals hold under ``labels`` (bool[P])."""
+    pos = jnp.all(~arrays.edge_props | labels[None, :], axis=-1)
+    neg = jnp.all(~(arrays.edge_neg & labels[None, :]), axis=-1)
+    return pos & neg
+
+
+class EdgeTaskEnv:
+    """Wraps a gymnax-style labelled env into edge episodes (single env; vmap for a batch)."""
+
+    def __init__(
+        self,
+        env: Any,
+        env_params: Any,
+        arrays: SpecArrays,
+        config: TaskConfig,
+        teacher_config: teacher_lib.TeacherConfig | None = None,
+    ):
+        if config.continue_tasks and teacher_config is None:
+            raise ValueError("task.continue_tasks (LSTS^ct) needs the teacher_config to pick next tasks")
+        if config.start == "reset" and not hasattr(env, "reset_to_props"):
+            raise ValueError(
+                f"task.start='reset' needs {type(env).__name__}.reset_to_props (hand-built node starts); "
+                "use start='rollin'"
+            )
+        self.env, self.params, self.arrays, self.config = env, env_params, arrays, config
+        self.teacher_config = teacher_config
+        self.num_actions = int(env.num_actions)
+
+    # -- episode start ---------------------------------------------------------------------------
+    def _first_edge(self, node: jax.Array, target: jax.Array, route: jax.Array) -> jax.Array:
+        src = self.arrays.edge_src[target]
+        return jnp.where(node == src, target, route[node, src])
+
+    def reset(self, key: jax.Array, ctx: TaskContext) -> tuple[jax.Array, EdgeEnvState]:
+        """Start an episode for ``ctx.new_target`` (roll-in from S0 or the hand-built node start)."""
+        target = ctx.new_target
+        src = self.arrays.edge_src[target]
+        if self.config.start == "reset":
+            obs, env_state = self.env.reset_to_props(key, self.params, ctx.node_seen[src])
+            node = src
+        else:
+            obs, env_state = self.env.reset_env(key, self.params)
+            node = jnp.zeros((), jnp.int32)
+        exec_edge = self._first_edge(node, target, ctx.route)
+        state = EdgeEnvState(
+            env=env_state,
+            node=node,
+            target=target,
+            exec_edge=exec_edge,
+            learning=exec_edge == target,
+            seg_t=jnp.zeros((), jnp.int32),
+            ep_t=jnp.zeros((), jnp.int32),
+        )
+        return obs, state
+
+    # -- one step --------------------------------------------------------------------------------
+    def step(
+        self, key: jax.Array, state: EdgeEnvState, action: jax.Array, ctx: TaskContext
+    ) -> tuple[jax.Array, EdgeEnvState, StepInfo]:
+        """Step the env, judge the executing edge, continue/auto-reset; returns (obs, state, info)."""
+        cfg, arr = self.config, self.arrays
+        k_env, k_next, k_reset = jax.random.split(key, 3)
+        obs, env_state, _, terminated, _ = self.env.step_env(k_env, state.env, action, self.params)
+        labels = self.env.labels(env_state, self.params)
+
+        e = state.exec_edge
+        sat = edge_satisfied(arr, labels)
+        success = sat[e]
+        other = jnp.any(sat & arr.out_edges[arr.edge_src[e]] & (jnp.arange(sat.shape[0]) != e))
+        violated = jnp.any(arr.avoid & labels)
+        fail = ~success & (violated | terminated | (cfg.avoid_other_edges & other))
+        seg_t = state.seg_t + 1
+        timeout = ~success & ~fail & (seg_t >= cfg.edge_budget)
+        seg_done = success | fail | timeout
+        reward = jnp.where(success, 1.0 - 0.9 * seg_t / cfg.edge_budget, 0.0)
+
+        # Where does the episode go after a success?
+        node = jnp.where(success, arr.edge_dst[e], state.node)
+        at_accept = arr.accepting[node]
+        reached_target_src = node == arr.edge_src[state.target]
+        # roll-in success: go on towards the target's source node
+        rollin_next = self._first_edge(node, state.target, ctx.route)
+        # learning success under LSTS^ct: a next task out of the new node, by the teacher's rule
+        if cfg.continue_tasks:
+            cands = arr.out_edges[node] & (ctx.teacher.status != teacher_lib.DISCARDED)
+            ct_next = teacher_lib.sample(ctx.teacher, k_next, self.teacher_config, candidates=cands)
+            can_continue = success & state.learning & ~at_accept & (ct_next >= 0)
+        else:
+            ct_next = jnp.int32(-1)
+            can_continue = jnp.zeros((), bool)
+        rollin_continues = success & ~state.learning & ~at_accept
+        next_edge = jnp.where(can_continue, ct_next, rollin_next)
+        next_learning = can_continue | (rollin_continues & reached_target_src)
+        episode_done = (seg_done & ~can_continue & ~rollin_continues) | (success & at_accept)
+
+        info = StepInfo(
+            edge=e,
+            learn=state.learning,
+            reward=reward,
+            done=seg_done,
+            success=success & seg_done,
+            record=seg_done & state.learning,
+            episode_done=episode_done,
+            accepted=success & at_accept,
+            rollin=~state.learning,
+        )
+
+        cont = EdgeEnvState(
+            env=env_state,
+            node=node,
+            target=state.target,
+            exec_edge=jnp.where(seg_done, next_edge, e),
+            learning=jnp.where(seg_done, next_learning, state.learning),
+            seg_t=jnp.where(seg_done, 0, seg_t),
+            ep_t=state.ep_t + 1,
+        )
+        obs_reset, fresh = self.reset(k_reset, ctx)
+        new_state = jax.tree.map(lambda a, b: jnp.where(episode_done, a, b), fresh, cont)
+        obs = jnp.where(episode_done, obs_reset, obs)
+        return obs, new_state, info
+
+
+@struct.dataclass
+class FullTaskState:
+    env: Any
+    node: jax.Array  # automaton node (position automaton of the spec) reached so far
+    t: jax.Array
+
+
+class FullTaskEnv:
+    """The whole specification as one episodic task: the automaton is tracked on the side.
+
+    Reward 1 - 0.9 t/T when an accepting node is reached (sparse; the baselines' full task), 0 otherwise;
+    failure on an avoided proposition or env termination. ``step`` also returns the automaton node before
+    and after the step, which QRM (counterfactual updates) and GSRS (potential shaping) use.
+    """
+
+    def __init__(self, env: Any, env_params: Any, arrays: SpecArrays, budget: int = 500):
+        self.env, self.params, self.arrays, self.budget = env, env_params, arrays, budget
+        self.num_actions = int(env.num_actions)
+
+    def reset(self, key: jax.Array) -> tuple[jax.Array, FullTaskState]:
+        obs, env_state = self.env.reset_env(key, self.params)
+        return obs, FullTaskState(env=env_state, node=jnp.zeros((), jnp.int32), t=jnp.zeros((), jnp.int32))
+
+    def advance(self, node: jax.Array, labels: jax.Array) -> jax.Array:
+        """The automaton's next node: the first out-edge of ``node`` whose literals hold (else stay)."""
+        sat = edge_satisfied(self.arrays, labels) & self.arrays.out_edges[node]
+        return jnp.where(jnp.any(sat), self.arrays.edge_dst[jnp.argmax(sat)], node)
+
+    def step(self, key: jax.Array, state: FullTaskState, action: jax.Array):
+        """(obs, state, reward, done, info) with info = {node, next_node, success} (auto-resets)."""
+        k_env, k_reset = jax.random.split(key)
+        obs, env_state, _, terminated, _ = self.env.step_env(k_env, state.env, action, self.params)
+        labels = self.env.labels(env_state, self.params)
+        next_node = self.advance(state.node, labels)
+        t = state.t + 1
+        success = self.arrays.accepting[next_node]
+        fail = ~success & (jnp.any(self.arrays.avoid & labels) | terminated)
+        done = success | fail | (t >= self.budget)
+        reward = jnp.where(success, 1.0 - 0.9 * t / self.budget, 0.0)
+        info = {"node": state.node, "next_node": next_node, "success": success, "labels": labels}
+        obs_r, fresh = self.reset(k_reset)
+        cont = FullTaskState(env=env_state, node=next_node, t=t)
+        new = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, cont)
+        return jnp.where(done, obs_r, obs), new, reward, done, info

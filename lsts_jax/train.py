@@ -1,0 +1,212 @@
+"""The host driver of a training run: seeds vmapped, chunked, checkpointed, reported.
+
+``train(...)`` compiles the curriculum's chunk function once for all seeds (ahead of time, so compile time
+is measured separately), runs chunks until every seed has finished or spent its budget, saves a
+checkpoint after each chunk, evaluates the composed policy chain, and writes summary.json, curves.csv and
+curves.png. ``resume=True`` restores the latest checkpoint in ``out/checkpoints`` and continues; the result
+is identical to an uninterrupted run with the same seeds on the same device.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lsts_jax import results
+from lsts_jax.checkpoint import RunCheckpointer
+from lsts_jax.config import to_dict
+from lsts_jax.curricula.lsts import LSTSConfig, make_run
+from lsts_jax.evaluate import make_evaluator
+from lsts_jax.spec import SpecGraph
+
+ALGOS = ("lsts", "lsts_ct")
+
+
+class TrainingError(RuntimeError):
+    """A run that cannot go on (NaN losses, a checkpoint that does not match the configuration)."""
+
+
+@dataclass
+class Progress:
+    """Minimal progress reporting: a rich live table when attached to a terminal, lines otherwise."""
+
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        self._live = None
+        self._t0 = time.time()
+        if self.enabled and sys.stderr.isatty():
+            from rich.console import Console
+            from rich.live import Live
+
+            self._live = Live(console=Console(stderr=True), refresh_per_second=4, transient=False)
+            self._live.start()
+
+    def update(self, seeds: list[int], state: Any, budget: int) -> None:
+        if not self.enabled:
+            return
+        inter = np.asarray(state.interactions)
+        steps = np.asarray(state.teacher_steps)
+        status = np.asarray(state.teacher.status)
+        done = np.asarray(state.teacher.done)
+        rows = []
+        for i, s in enumerate(seeds):
+            rows.append(
+                (s, int(steps[i]), int(inter[i]), int((status[i] == 2).sum()), int((status[i] == 3).sum()),
+                 "converged" if done[i] else ("budget" if inter[i] >= budget else "running"))
+            )
+        elapsed = time.time() - self._t0
+        if self._live is not None:
+            from rich.table import Table
+
+            t = Table(title=f"LSTS training  {elapsed:6.1f}s", expand=False)
+            for col in ("seed", "teacher steps", "interactions", "learned", "discarded", "state"):
+                t.add_column(col, justify="right")
+            for r in rows:
+                t.add_row(str(r[0]), str(r[1]), f"{r[2]:,}", str(r[3]), str(r[4]), r[5])
+            self._live.update(t)
+        else:
+            frac = np.minimum(inter / budget, 1.0).mean()
+            n_done = int(done.sum())
+            print(
+                f"[{elapsed:7.1f}s] {n_done}/{len(seeds)} seeds converged, mean interactions "
+                f"{inter.mean():,.0f} ({100 * frac:.1f}% of budget), teacher steps {steps.min()}-{steps.max()}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    def close(self) -> None:
+        if self._live is not None:
+            self._live.stop()
+
+
+def device_description() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', '')} x{jax.device_count()}"
+
+
+def train(
+    env: Any,
+    env_params: Any,
+    env_name: str,
+    spec: SpecGraph,
+    config: LSTSConfig,
+    algo: str = "lsts",
+    seeds: list[int] | None = None,
+    out: str | None = None,
+    resume: bool = False,
+    eval_episodes: int = 100,
+    progress: bool = True,
+    max_chunks: int | None = None,
+) -> dict[str, Any]:
+    """Run ``algo`` for every seed in one vmapped program; returns the summary dict (see DESIGN.md).
+
+    ``max_chunks`` stops early after that many chunks (used by tests to simulate an interrupted run).
+    """
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    seeds = list(range(2)) if seeds is None else list(seeds)
+    if not seeds:
+        raise ValueError("need at least one seed")
+    if algo == "lsts_ct":
+        config = config.with_ct(True)
+    t_start = time.time()
+    run = make_run(config, env, env_params, spec)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    init_fn = jax.jit(jax.vmap(run._init))
+    chunk_fn = jax.jit(jax.vmap(run._chunk))
+
+    t0 = time.time()
+    state = init_fn(keys)
+    compiled_chunk = chunk_fn.lower(state).compile()
+    compile_seconds = time.time() - t0
+
+    ckpt = RunCheckpointer(os.path.join(out, "checkpoints")) if out else None
+    meta_expected = {"env": env_name, "algo": algo, "spec": spec.text, "seeds": seeds,
+                     "config": to_dict(config)}
+    chunks = 0
+    if resume and ckpt is not None and ckpt.latest_step() is not None:
+        restored = ckpt.restore(state)
+        assert restored is not None
+        state, meta = restored
+        for k in ("env", "algo", "spec", "seeds", "config"):
+            if meta.get(k) != meta_expected[k]:
+                raise TrainingError(
+                    f"--resume: the checkpoint in {ckpt.directory} was made with a different {k} "
+                    f"({meta.get(k)!r} vs {meta_expected[k]!r}); use a new --out or drop --resume"
+                )
+        chunks = int(meta["chunks"])
+        print(f"resumed from checkpoint step {chunks} in {ckpt.directory}", file=sys.stderr)
+
+    def running(st: Any) -> bool:
+        active = ~np.asarray(st.teacher.done) & ~np.asarray(st.nan)
+        return bool(np.any(active & (np.asarray(st.interactions) < config.budget)))
+
+    bar = Progress(enabled=progress)
+    t_run = time.time()
+    try:
+        while running(state):
+            if max_chunks is not None and chunks >= max_chunks:
+                break
+            new_state = compiled_chunk(state)
+            jax.block_until_ready(new_state)
+            if bool(np.any(np.asarray(new_state.nan))):
+                bad = [s for s, n in zip(seeds, np.asarray(new_state.nan), strict=True) if n]
+                where = f"; last good checkpoint: {ckpt.directory} (step {chunks})" if ckpt else ""
+                raise TrainingError(f"NaN in the PPO losses for seed(s) {bad}: run stopped{where}")
+            state = new_state
+            chunks += 1
+            if ckpt is not None:
+                ckpt.save(chunks, state, meta_expected | {"chunks": chunks})
+            bar.update(seeds, state, config.budget)
+    finally:
+        bar.close()
+    run_seconds = time.time() - t_run
+
+    eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + s) for s in seeds])
+    evs = []
+    for greedy in (False, True):
+        evaluate = make_evaluator(
+            env, env_params, run.arrays, config.task, run.learner, episodes=eval_episodes, greedy=greedy
+        )
+        evs.append(jax.device_get(jax.jit(jax.vmap(evaluate))(state.learner.params, state.teacher, eval_keys)))
+    host = jax.device_get(state)
+
+    per_seed = []
+    for i, s in enumerate(seeds):
+        entry = results.seed_summary(spec, s, host, evs[0], i)
+        entry["success_rate_greedy"] = float(evs[1].success_rate[i])
+        per_seed.append(entry)
+    summary = {
+        "env": env_name,
+        "algo": algo,
+        "spec": spec.text,
+        "edges": [results.edge_label(spec, e) for e in range(spec.num_edges)],
+        "config": to_dict(config),
+        "device": device_description(),
+        "jax_version": jax.__version__,
+        "compile_seconds": compile_seconds,
+        "run_seconds": run_seconds,
+        "wall_seconds": time.time() - t_start,
+        "chunks": chunks,
+        "finished": not running(state),
+        "seeds": per_seed,
+        "aggregate": results.aggregate(per_seed),
+    }
+    if out:
+        os.makedirs(out, exist_ok=True)
+        results.write_summary(os.path.join(out, "summary.json"), summary)
+        results.write_curves_csv(os.path.join(out, "curves.csv"), spec, seeds, host.log)
+        results.plot_curves(
+            os.path.join(out, "curves.png"), spec, seeds, host.log, title=f"{algo} on {env_name}: {spec.text}"
+        )
+    if ckpt is not None:
+        ckpt.close()
+    return summary
