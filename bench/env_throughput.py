@@ -140,7 +140,10 @@ def main(argv: list[str] | None = None) -> dict:
     if args.quick:
         args.total_steps, args.minigrid_steps = 200_000, 3_000
 
-    mg = bench_minigrid(args.minigrid_steps, args.runs)
+    try:
+        mg = bench_minigrid(args.minigrid_steps, args.runs)
+    except ImportError:  # e.g. the GPU machine (no network, minigrid not carried): ours alone
+        mg = {"env": "MiniGrid-DoorKey-8x8-v0", "version": "not installed", "steps_per_s": float("nan")}
     rows = []
     for b in args.batch_sizes:
         lo, hi = (50, 10_000) if args.quick else (200, 50_000)

@@ -64,7 +64,53 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default="runs/latest")
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     t.add_argument("--no-progress", action="store_true")
+
+    tb = sub.add_parser("table", help="algorithms x seeds: the paper's comparison table, t-test, curves")
+    tb.add_argument("--env", default="doorkey", choices=TRAIN_ENVS)
+    tb.add_argument("--algos", default="lsts,lsts_ct,dirl,dirl_c,tscl,qrm,gsrs,scratch",
+                    help="comma-separated subset of lsts,lsts_ct,dirl,dirl_c,tscl,qrm,gsrs,scratch")
+    tb.add_argument("--seeds", default=None, help="count, list or range (default: 2 quick, 10 otherwise)")
+    tb.add_argument("--budget", type=_budget, default=None,
+                    help="shared interaction budget per seed (default: 3e5 quick, 5e7 otherwise)")
+    tb.add_argument("--dirl-k", type=_budget, default=None, help="DiRL's per-edge budget K (interactions)")
+    tb.add_argument("--quick", action="store_true", help="CPU-sized: small MLP, small budgets")
+    tb.add_argument("--eval-episodes", type=int, default=100)
+    tb.add_argument("--out", default="runs/table")
+    tb.add_argument("--no-progress", action="store_true")
     return p
+
+
+def cmd_table(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from envs_jax.registry import make
+    from lsts_jax.experiment import ALGOS, PAPER_ROWS, Settings, format_ttest, run_table
+    from lsts_jax.spec import parse_spec
+
+    algos = [a.strip() for a in args.algos.split(",") if a.strip()]
+    bad = [a for a in algos if a not in ALGOS]
+    if bad or not algos:
+        raise CLIError(f"--algos: unknown {', '.join(bad) or '(empty)'}; allowed: {', '.join(ALGOS)}")
+    if args.eval_episodes < 1:
+        raise CLIError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
+    seeds = _parse_seeds(args.seeds or ("2" if args.quick else "10"))
+    settings = Settings.quick(args.budget) if args.quick else Settings.paper(args.budget)
+    if args.dirl_k is not None:
+        settings = replace(settings, dirl_edge_interactions=args.dirl_k)
+    env, env_params = make(args.env)
+    spec = parse_spec(env.default_spec)
+    try:
+        summary = run_table(env, env_params, args.env, spec, algos, seeds, settings, out=args.out,
+                            eval_episodes=args.eval_episodes, progress=not args.no_progress)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    print(f"{args.env}: {spec.text}  seeds {seeds}  budget {settings.budget:.3g}  ({summary['device']}, "
+          f"wall {summary['wall_seconds']:.0f}s)")
+    print(summary["table_markdown"])
+    print(format_ttest(summary["ttest"]))
+    print(f"paper rows: lsts_facts.md section 4 ({len(PAPER_ROWS)} approaches, 10 seeds, 5e7 budget)")
+    print(f"wrote {os.path.join(args.out, 'results.json')}, table.md, curves.png")
+    return 0
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -138,6 +184,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "train":
             return cmd_train(args)
+        if args.command == "table":
+            return cmd_table(args)
     except CLIError as e:
         print(f"lsts {args.command}: error: {e}", file=sys.stderr)
         return 2

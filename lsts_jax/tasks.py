@@ -257,7 +257,7 @@ class FullTaskEnv:
         return jnp.where(jnp.any(sat), self.arrays.edge_dst[jnp.argmax(sat)], node)
 
     def step(self, key: jax.Array, state: FullTaskState, action: jax.Array):
-        """(obs, state, reward, done, info) with info = {node, next_node, success} (auto-resets)."""
+        """(obs, state, reward, done, info) with info = {node, next_node, success, labels, obs, terminated}."""
         k_env, k_reset = jax.random.split(key)
         obs, env_state, _, terminated, _ = self.env.step_env(k_env, state.env, action, self.params)
         labels = self.env.labels(env_state, self.params)
@@ -267,7 +267,10 @@ class FullTaskEnv:
         fail = ~success & (jnp.any(self.arrays.avoid & labels) | terminated)
         done = success | fail | (t >= self.budget)
         reward = jnp.where(success, 1.0 - 0.9 * t / self.budget, 0.0)
-        info = {"node": state.node, "next_node": next_node, "success": success, "labels": labels}
+        # "obs" / "terminated": the true next observation before the auto-reset and the env's own
+        # termination (QRM stores counterfactual transitions, which continue where the real episode ended).
+        info = {"node": state.node, "next_node": next_node, "success": success, "labels": labels,
+                "obs": obs, "terminated": terminated}
         obs_r, fresh = self.reset(k_reset)
         cont = FullTaskState(env=env_state, node=next_node, t=t)
         new = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, cont)

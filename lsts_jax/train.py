@@ -9,6 +9,7 @@ is identical to an uninterrupted run with the same seeds on the same device.
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -20,7 +21,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from lsts_jax import results
-from lsts_jax.checkpoint import RunCheckpointer
 from lsts_jax.config import to_dict
 from lsts_jax.curricula.lsts import LSTSConfig, make_run
 from lsts_jax.evaluate import make_evaluator
@@ -128,9 +128,14 @@ def train(
     compiled_chunk = chunk_fn.lower(state).compile()
     compile_seconds = time.time() - t0
 
-    ckpt = RunCheckpointer(os.path.join(out, "checkpoints")) if out else None
-    meta_expected = {"env": env_name, "algo": algo, "spec": spec.text, "seeds": seeds,
-                     "config": to_dict(config)}
+    ckpt = None
+    if out:
+        from lsts_jax.checkpoint import RunCheckpointer  # orbax only when checkpoints are written
+
+        ckpt = RunCheckpointer(os.path.join(out, "checkpoints"))
+    meta_expected = json.loads(json.dumps(  # JSON round trip: tuples become lists, as after a restore
+        {"env": env_name, "algo": algo, "spec": spec.text, "seeds": seeds, "config": to_dict(config)}
+    ))
     chunks = 0
     if resume and ckpt is not None and ckpt.latest_step() is not None:
         restored = ckpt.restore(state)

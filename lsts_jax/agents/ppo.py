@@ -41,6 +41,7 @@ class PPOConfig:
     update_epochs: int = 4
     num_minibatches: int = 4
     norm_adv: bool = True
+    adv_std_floor: float = 0.01
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def __post_init__(self) -> None:
@@ -152,7 +153,10 @@ class PPO:
         if cfg.norm_adv:
             mean, count = _edge_mean(adv, mb.edge, w, E)
             var, _ = _edge_mean(jnp.square(adv - mean[mb.edge]), mb.edge, w, E)
-            adv = (adv - mean[mb.edge]) / (jnp.sqrt(var[mb.edge]) + 1e-8)
+            # The std floor matters: an edge that has not succeeded yet has advantages that are pure
+            # value-function noise; scaling that noise to unit variance drives the policy into a random
+            # deterministic corner (entropy collapse) before the first success is ever seen.
+            adv = (adv - mean[mb.edge]) / jnp.maximum(jnp.sqrt(var[mb.edge]), cfg.adv_std_floor)
         ratio = jnp.exp(logp - mb.logp)
         pg = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv)
         v_clip = mb.value + jnp.clip(value - mb.value, -cfg.clip_eps, cfg.clip_eps)

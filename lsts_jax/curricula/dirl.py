@@ -1,0 +1,262 @@
+"""DiRL and DiRL^c (lsts_facts.md section 7) as one jitted, seed-vmappable program, like ``lsts.py``.
+
+DiRL runs Dijkstra over the spec DAG with edge cost -log(success rate). Expanding a node trains ALL of its
+out-edges, each for ``edge_interactions`` learning steps (paper: 20000 episodes x 100 steps); DiRL^c
+(``stop_on_converge``) stops an edge as soon as it meets the LSTS convergence test (``teacher.converged``).
+Episodes of an edge out of q start in S0 and roll in along the best known path q0 -> q (the Dijkstra
+predecessor tree), so the start states of an edge are end states of successful roll-outs; those roll-in
+steps are real and counted. The run ends when Dijkstra pops an accepting node: that path is the output.
+
+The teacher machinery is reused for the bookkeeping: ``TeacherState.status`` ACTIVE = being trained now,
+LEARNED = trained (frozen), ``incoming``/``reached`` = the predecessor tree (so ``rollin_route`` and the
+composed-chain evaluator work unchanged), ``hist`` = each edge's recent outcomes. Within one expansion the
+env batch is shared by the edges being trained: an episode that starts now is given the trained edge with
+the fewest learning steps so far, which balances the per-edge budgets exactly up to one rollout.
+
+Dijkstra lives inside the jitted program as relaxation in a topological edge order computed on the host
+(node ids of the Glushkov DAG are not necessarily topological).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import networkx as nx
+import numpy as np
+from flax import struct
+
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState
+from lsts_jax.curricula.common import EnvBatch, per_edge_outcomes, per_edge_steps, reset_batch, rollout
+from lsts_jax.curricula.scratch import SuccessCurve, curve_append, curve_init
+from lsts_jax.evaluate import make_evaluator
+from lsts_jax.spec import SpecArrays, SpecGraph
+from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
+
+
+@dataclass(frozen=True)
+class DiRLConfig:
+    """A DiRL run; the teacher config only supplies the outcome window and (DiRL^c) the convergence test."""
+
+    teacher: teacher_lib.TeacherConfig = field(default_factory=teacher_lib.TeacherConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    edge_interactions: int = 2_000_000  # K: learning steps per edge (paper: 20000 episodes x 100 steps)
+    stop_on_converge: bool = False  # DiRL^c
+    min_success: float = 1e-3  # success floor inside -log (an untrained-to-0 edge keeps a finite cost)
+    budget: int = 10_000_000
+    log_capacity: int = 1024
+    chunk_iterations: int = 64
+
+    def __post_init__(self) -> None:
+        for name in ("edge_interactions", "budget", "log_capacity", "chunk_iterations"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"dirl.{name} must be an integer >= 1, got {v!r}")
+        if not 0.0 < self.min_success < 1.0:
+            raise ValueError(f"dirl.min_success must be in (0, 1), got {self.min_success}")
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.ppo.num_envs * self.ppo.num_steps
+
+
+def topological_edge_order(spec: SpecGraph) -> np.ndarray:
+    """int32[E]: edge ids sorted by the topological position of their source node (host, networkx)."""
+    g = spec.to_networkx()
+    pos = {n: i for i, n in enumerate(nx.topological_sort(g))}
+    return np.array(sorted(range(spec.num_edges), key=lambda e: (pos[spec.edges[e][0]], e)), np.int32)
+
+
+def shortest_paths(
+    cost: jax.Array, usable: jax.Array, arrays: SpecArrays, edge_order: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Dijkstra on a DAG = relaxation in topological order: (dist f32[N] from q0, pred i32[N] edge ids).
+
+    Only ``usable`` edges (bool[E]) are relaxed; unreachable nodes have dist inf and pred -1. Ties keep the
+    edge relaxed first (lowest topological position, then lowest id).
+    """
+    n_nodes = arrays.accepting.shape[0]
+    dist = jnp.full(n_nodes, jnp.inf, jnp.float32).at[0].set(0.0)
+    pred = jnp.full(n_nodes, -1, jnp.int32)
+
+    def relax(i, carry):
+        dist, pred = carry
+        e = edge_order[i]
+        u, v = arrays.edge_src[e], arrays.edge_dst[e]
+        new = dist[u] + cost[e]
+        better = usable[e] & jnp.isfinite(dist[u]) & (new < dist[v])
+        return dist.at[v].set(jnp.where(better, new, dist[v])), pred.at[v].set(jnp.where(better, e, pred[v]))
+
+    return jax.lax.fori_loop(0, edge_order.shape[0], relax, (dist, pred))
+
+
+def chain_success(
+    success: jax.Array, arrays: SpecArrays, edge_order: jax.Array, usable: jax.Array | None = None
+) -> jax.Array:
+    """f32: the highest product of edge success rates over q0 -> F paths (an estimate of the chain's)."""
+    usable = jnp.ones(success.shape, bool) if usable is None else usable
+    cost = -jnp.log(jnp.clip(success, 1e-12, 1.0))
+    dist, _ = shortest_paths(cost, usable, arrays, edge_order)
+    return jnp.exp(-jnp.min(jnp.where(arrays.accepting, dist, jnp.inf)))
+
+
+@struct.dataclass
+class DiRLState:
+    key: jax.Array
+    teacher: teacher_lib.TeacherState  # bookkeeping only (see module docstring)
+    learner: PPOState
+    envs: EnvBatch
+    expanded: jax.Array  # bool[N]: nodes Dijkstra has popped
+    dist: jax.Array  # f32[N]: -log success of the best known path from q0
+    interactions: jax.Array  # i32: every env step
+    rollin_interactions: jax.Array  # i32
+    edge_interactions: jax.Array  # i32[E]: learning steps per edge
+    edge_episodes: jax.Array  # i32[E]
+    iteration: jax.Array
+    converged_at: jax.Array  # i32: interactions when an accepting node was popped (-1 if not)
+    stuck: jax.Array  # bool: no reachable node left to expand (cannot happen on a well-formed DAG)
+    nan: jax.Array
+    curve: SuccessCurve  # one row per chunk: best path's product of windowed edge success rates
+
+    @property
+    def finished(self) -> jax.Array:
+        return self.teacher.done | self.stuck | self.nan
+
+
+class DiRLRun:
+    """The compiled pieces of a DiRL / DiRL^c configuration on one env and spec."""
+
+    def __init__(self, config: DiRLConfig, env: Any, env_params: Any, spec: SpecGraph):
+        spec.validate(env.propositions)
+        self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
+        self.arrays = spec.arrays_for(env.propositions)
+        self.num_edges = spec.num_edges
+        self.edge_order = jnp.asarray(topological_edge_order(spec))
+        self.task_env = EdgeTaskEnv(env, env_params, self.arrays, config.task, config.teacher)
+        self.learner = PPO(config.ppo, self.task_env.num_actions, self.num_edges)
+        self.init = jax.jit(self._init)
+        self.chunk = jax.jit(self._chunk)
+
+    def _target(self, s_teacher: teacher_lib.TeacherState, edge_interactions: jax.Array) -> jax.Array:
+        """The trained edge with the fewest learning steps (episodes that start now get it)."""
+        active = s_teacher.status == teacher_lib.ACTIVE
+        return jnp.argmin(jnp.where(active, edge_interactions, jnp.iinfo(jnp.int32).max)).astype(jnp.int32)
+
+    def _init(self, key: jax.Array) -> DiRLState:
+        cfg, E, N = self.config, self.num_edges, self.arrays.num_nodes
+        k_learner, k_env, key = jax.random.split(key, 3)
+        teacher = teacher_lib.init(self.arrays, cfg.teacher)  # q0's out-edges ACTIVE = q0 expanded
+        zero_e = jnp.zeros(E, jnp.int32)
+        ctx = make_context(teacher, self.arrays, self._target(teacher, zero_e))
+        envs = reset_batch(self.task_env, k_env, ctx, cfg.ppo.num_envs)
+        return DiRLState(
+            key=key,
+            teacher=teacher,
+            learner=self.learner.init(k_learner, envs.obs[0]),
+            envs=envs,
+            expanded=jnp.zeros(N, bool).at[0].set(True),
+            dist=jnp.full(N, jnp.inf, jnp.float32).at[0].set(0.0),
+            interactions=jnp.zeros((), jnp.int32),
+            rollin_interactions=jnp.zeros((), jnp.int32),
+            edge_interactions=zero_e,
+            edge_episodes=zero_e,
+            iteration=jnp.zeros((), jnp.int32),
+            converged_at=jnp.full((), -1, jnp.int32),
+            stuck=jnp.zeros((), bool),
+            nan=jnp.zeros((), bool),
+            curve=curve_init(cfg.log_capacity),
+        )
+
+    def _running(self, s: DiRLState) -> jax.Array:
+        return ~s.finished & (s.interactions < self.config.budget)
+
+    def _iteration(self, s: DiRLState) -> DiRLState:
+        cfg, E = self.config, self.num_edges
+        key, k_roll, k_upd = jax.random.split(s.key, 3)
+        ctx = make_context(s.teacher, self.arrays, self._target(s.teacher, s.edge_interactions))
+        trainable = s.teacher.status == teacher_lib.ACTIVE
+        envs, traj, infos, last_value = rollout(
+            self.learner, self.task_env, s.learner.params, s.envs, ctx, k_roll, cfg.ppo.num_steps,
+            trainable=trainable,
+        )
+        teacher = teacher_lib.record(
+            s.teacher, infos.edge.reshape(-1), infos.success.reshape(-1), infos.record.reshape(-1)
+        )
+        episodes, _ = per_edge_outcomes(infos, E)
+        learner, metrics = self.learner.update(s.learner, traj, last_value, k_upd)
+        nan = jnp.isnan(metrics["loss"]) | s.nan
+        learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), learner, s.learner)
+        edge_inter = s.edge_interactions + per_edge_steps(infos, E)
+        # An edge is done training after K learning steps (DiRL^c: or once it passes the LSTS test).
+        done_e = trainable & (edge_inter >= cfg.edge_interactions)
+        if cfg.stop_on_converge:
+            conv = jax.vmap(lambda e: teacher_lib.converged(teacher, e, cfg.teacher))(jnp.arange(E))
+            done_e = done_e | (trainable & conv)
+        teacher = teacher.replace(status=jnp.where(done_e, teacher_lib.LEARNED, teacher.status))
+        s = s.replace(
+            key=key,
+            teacher=teacher,
+            learner=learner,
+            envs=envs,
+            interactions=s.interactions + cfg.steps_per_iteration,
+            rollin_interactions=s.rollin_interactions + jnp.sum(infos.rollin).astype(jnp.int32),
+            edge_interactions=edge_inter,
+            edge_episodes=s.edge_episodes + episodes.astype(jnp.int32),
+            iteration=s.iteration + 1,
+            nan=nan,
+        )
+        expansion_over = ~jnp.any(teacher.status == teacher_lib.ACTIVE)
+        return jax.lax.cond(expansion_over, self._pop, lambda st: st, s)
+
+    def _pop(self, s: DiRLState) -> DiRLState:
+        """Dijkstra's next node: relax the trained edges, pop the closest unexpanded node, expand it."""
+        cfg, arr = self.config, self.arrays
+        trained = s.teacher.status == teacher_lib.LEARNED
+        sr = teacher_lib.success_rate(s.teacher, cfg.teacher)
+        cost = -jnp.log(jnp.clip(sr, cfg.min_success, 1.0))
+        dist, pred = shortest_paths(cost, trained, arr, self.edge_order)
+        cand = jnp.isfinite(dist) & ~s.expanded
+        node = jnp.argmin(jnp.where(cand, dist, jnp.inf)).astype(jnp.int32)
+        ok = jnp.any(cand)
+        accept = ok & arr.accepting[node]
+        reached = jnp.isfinite(dist)
+        status = jnp.where(ok & ~accept & arr.out_edges[node], teacher_lib.ACTIVE, s.teacher.status)
+        teacher = s.teacher.replace(
+            status=status.astype(jnp.int32),
+            incoming=jnp.where(reached, pred, -1).astype(jnp.int32),
+            reached=reached,
+            done=s.teacher.done | accept,
+            final_node=jnp.where(accept, node, s.teacher.final_node).astype(jnp.int32),
+        )
+        return s.replace(
+            teacher=teacher,
+            expanded=s.expanded.at[node].set(s.expanded[node] | ok),
+            dist=dist,
+            converged_at=jnp.where(accept & (s.converged_at < 0), s.interactions, s.converged_at),
+            stuck=~ok,
+        )
+
+    def _chunk(self, s: DiRLState) -> DiRLState:
+        """At most ``chunk_iterations`` more iterations, then one learning-curve row."""
+        stop = s.iteration + self.config.chunk_iterations
+        s = jax.lax.while_loop(lambda st: self._running(st) & (st.iteration < stop), self._iteration, s)
+        sr = teacher_lib.success_rate(s.teacher, self.config.teacher)
+        est = chain_success(sr, self.arrays, self.edge_order, usable=s.teacher.hist_count > 0)
+        return s.replace(curve=curve_append(s.curve, s.interactions, est))
+
+    # -- what the experiment driver needs ----------------------------------------------------------
+    def converged(self, s: DiRLState) -> jax.Array:
+        return s.teacher.done
+
+    def make_evaluate(self, episodes: int = 100):
+        """``evaluate(state, key) -> success rate`` of the chosen path's policy chain from S0."""
+        ev = make_evaluator(self.env, self.env_params, self.arrays, self.config.task, self.learner, episodes)
+        return lambda s, key: ev(s.learner.params, s.teacher, key).success_rate
+
+
+def make_run(config: DiRLConfig, env: Any, env_params: Any, spec: SpecGraph) -> DiRLRun:
+    return DiRLRun(config, env, env_params, spec)

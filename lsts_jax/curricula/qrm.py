@@ -1,0 +1,290 @@
+"""QRM (Q-learning for reward machines): one Q head per automaton node, counterfactual updates.
+
+A DQN-style learner on the full task (``tasks.FullTaskEnv``, 500-step episodes). The network maps an
+observation to Q[N, A] (one head per automaton node); the behaviour policy is epsilon-greedy on the head of
+the current node. Every real transition (s, a, s') is stored once with the labels of s' and whether the
+env itself failed (lava/avoid/termination); a training batch expands it into one experience per automaton
+node q: q' = advance(q, L(s')), reward 1 only on entering an accepting node, terminal when q' is accepting
+or the env failed, target r + gamma (1 - terminal) max_a Q_target(s', q', a). Accepting nodes have no head to
+learn (their experiences are masked out). The replay buffer is a device ring buffer of transitions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.curricula.scratch import Outcomes, SuccessCurve, curve_append, curve_init, outcomes_init
+from lsts_jax.spec import SpecArrays, SpecGraph
+from lsts_jax.tasks import FullTaskEnv, FullTaskState
+
+
+@dataclass(frozen=True)
+class QRMConfig:
+    num_envs: int = 32
+    num_steps: int = 8  # env steps per iteration (per env)
+    updates_per_iteration: int = 2
+    batch_size: int = 128
+    buffer_capacity: int = 50_000
+    learning_starts: int = 5_000  # transitions in the buffer before learning
+    target_every: int = 250  # iterations between target-network copies
+    lr: float = 5e-4
+    gamma: float = 0.99
+    max_grad_norm: float = 10.0
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    eps_decay: int = 500_000  # interactions of linear decay
+    eval_eps: float = 0.05
+    hidden: int = 128
+    episode_budget: int = 500
+    window: int = 100
+    threshold: float = 0.93
+    budget: int = 50_000_000
+    log_capacity: int = 1024
+    chunk_iterations: int = 64
+
+    def __post_init__(self) -> None:
+        ints = ("num_envs", "num_steps", "updates_per_iteration", "batch_size", "buffer_capacity", "target_every",
+                "eps_decay", "hidden", "episode_budget", "window", "budget", "log_capacity", "chunk_iterations")
+        for name in ints:
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"qrm.{name} must be an integer >= 1, got {v!r}")
+        for name in ("gamma", "eps_start", "eps_end", "eval_eps", "threshold"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"qrm.{name} must be in [0, 1], got {getattr(self, name)}")
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def outcome_config(self) -> teacher_lib.TeacherConfig:
+        return teacher_lib.TeacherConfig(window=self.window, threshold=self.threshold)
+
+    @staticmethod
+    def from_preset(name: str, **kw: Any) -> QRMConfig:
+        if name == "quick":
+            return QRMConfig(num_envs=32, num_steps=8, buffer_capacity=20_000, learning_starts=2_000,
+                             eps_decay=150_000, chunk_iterations=kw.pop("chunk_iterations", 32) * 4, **kw)
+        return QRMConfig(num_envs=256, num_steps=8, updates_per_iteration=4, batch_size=256,
+                         buffer_capacity=500_000, learning_starts=20_000, eps_decay=5_000_000, hidden=256,
+                         chunk_iterations=kw.pop("chunk_iterations", 64) * 4, **kw)
+
+
+class QNetwork(nn.Module):
+    """obs -> Q[N, A]: a shared MLP torso and one linear head per automaton node."""
+
+    num_nodes: int
+    num_actions: int
+    hidden: int = 128
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        x = obs.astype(jnp.float32).reshape(obs.shape[0], -1)
+        x = nn.relu(nn.Dense(self.hidden)(x))
+        x = nn.relu(nn.Dense(self.hidden)(x))
+        return nn.Dense(self.num_nodes * self.num_actions)(x).reshape(-1, self.num_nodes, self.num_actions)
+
+
+@struct.dataclass
+class Replay:
+    obs: jax.Array  # [C, ...]
+    action: jax.Array  # i32[C]
+    next_obs: jax.Array  # [C, ...] the true next observation (before any auto-reset)
+    labels: jax.Array  # bool[C, P] labels of the next state
+    fail: jax.Array  # bool[C] the env failed (avoid/termination), whatever the automaton node
+    ptr: jax.Array
+    size: jax.Array
+
+
+def replay_init(capacity: int, obs_example: jax.Array, num_props: int) -> Replay:
+    z = jnp.zeros((capacity,) + obs_example.shape, obs_example.dtype)
+    return Replay(obs=z, action=jnp.zeros(capacity, jnp.int32), next_obs=z,
+                  labels=jnp.zeros((capacity, num_props), bool), fail=jnp.zeros(capacity, bool),
+                  ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+
+
+def replay_add(buf: Replay, obs, action, next_obs, labels, fail) -> Replay:
+    """Append a batch of M transitions (M <= capacity) at the ring pointer."""
+    cap, m = buf.action.shape[0], action.shape[0]
+    idx = (buf.ptr + jnp.arange(m)) % cap
+    return Replay(obs=buf.obs.at[idx].set(obs), action=buf.action.at[idx].set(action),
+                  next_obs=buf.next_obs.at[idx].set(next_obs), labels=buf.labels.at[idx].set(labels),
+                  fail=buf.fail.at[idx].set(fail), ptr=(buf.ptr + m) % cap, size=jnp.minimum(buf.size + m, cap))
+
+
+def counterfactual_targets(
+    q_next: jax.Array, labels: jax.Array, fail: jax.Array, arrays: SpecArrays, advance, gamma: float
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """For a batch of real transitions and EVERY automaton node q: (target [B, N], reward [B, N], valid [B, N]).
+
+    ``q_next``: target-network Q(s', ., .) [B, N, A]; ``advance(node, labels) -> next node``.
+    """
+    n_nodes = arrays.accepting.shape[0]
+    nodes = jnp.arange(n_nodes)
+    nxt = jax.vmap(lambda lab: jax.vmap(lambda q: advance(q, lab))(nodes))(labels)  # [B, N]
+    acc = arrays.accepting
+    reward = (acc[nxt] & ~acc[nodes][None, :]).astype(jnp.float32)
+    terminal = acc[nxt] | fail[:, None]
+    v_next = jnp.max(jnp.take_along_axis(q_next, nxt[:, :, None], axis=1), axis=-1)  # [B, N]
+    target = reward + gamma * (1.0 - terminal.astype(jnp.float32)) * v_next
+    valid = jnp.broadcast_to(~acc[nodes][None, :], nxt.shape)
+    return target, reward, valid
+
+
+@struct.dataclass
+class QRMState:
+    key: jax.Array
+    params: Any
+    target_params: Any
+    opt_state: Any
+    buffer: Replay
+    obs: jax.Array
+    env: FullTaskState
+    outcomes: Outcomes
+    interactions: jax.Array
+    iteration: jax.Array
+    done: jax.Array
+    converged_at: jax.Array
+    nan: jax.Array
+    curve: SuccessCurve
+
+
+class QRMRun:
+    def __init__(self, config: QRMConfig, env: Any, env_params: Any, spec: SpecGraph):
+        spec.validate(env.propositions)
+        self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
+        self.arrays = spec.arrays_for(env.propositions)
+        self.task_env = FullTaskEnv(env, env_params, self.arrays, budget=config.episode_budget)
+        self.net = QNetwork(self.arrays.num_nodes, self.task_env.num_actions, config.hidden)
+        self.tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.lr))
+        self.init = jax.jit(self._init)
+        self.chunk = jax.jit(self._chunk)
+
+    def _reset(self, key, n):
+        return jax.vmap(self.task_env.reset)(jax.random.split(key, n))
+
+    def _init(self, key: jax.Array) -> QRMState:
+        cfg = self.config
+        k_net, k_env, key = jax.random.split(key, 3)
+        obs, es = self._reset(k_env, cfg.num_envs)
+        params = self.net.init(k_net, obs[:1])
+        z = jnp.zeros((), jnp.int32)
+        return QRMState(
+            key=key, params=params, target_params=params, opt_state=self.tx.init(params),
+            buffer=replay_init(cfg.buffer_capacity, obs[0], self.arrays.num_props), obs=obs, env=es,
+            outcomes=outcomes_init(1, cfg.outcome_config), interactions=z, iteration=z,
+            done=jnp.zeros((), bool), converged_at=jnp.full((), -1, jnp.int32), nan=jnp.zeros((), bool),
+            curve=curve_init(cfg.log_capacity),
+        )
+
+    def _act(self, params, obs, node, key, eps):
+        q = self.net.apply(params, obs)  # [B, N, A]
+        q_node = jnp.take_along_axis(q, node[:, None, None], axis=1)[:, 0]
+        k_e, k_a = jax.random.split(key)
+        rand = jax.random.randint(k_a, node.shape, 0, q.shape[-1])
+        explore = jax.random.uniform(k_e, node.shape) < eps
+        return jnp.where(explore, rand, jnp.argmax(q_node, -1)).astype(jnp.int32)
+
+    def rollout(self, params, obs, es, key, num_steps, eps):
+        n = obs.shape[0]
+        step = jax.vmap(self.task_env.step)
+        avoid = self.arrays.avoid
+
+        def one(carry, k):
+            obs, es = carry
+            k_act, k_env = jax.random.split(k)
+            action = self._act(params, obs, es.node, k_act, eps)
+            obs2, es2, _, done, info = step(jax.random.split(k_env, n), es, action)
+            fail = info["terminated"] | jnp.any(avoid[None, :] & info["labels"], axis=-1)
+            out = (obs, action, info["obs"], info["labels"], fail, done, info["success"])
+            return (obs2, es2), out
+
+        return jax.lax.scan(one, (obs, es), jax.random.split(key, num_steps))
+
+    def loss(self, params, target_params, batch):
+        obs, action, next_obs, labels, fail = batch
+        q_next = self.net.apply(target_params, next_obs)
+        target, _, valid = counterfactual_targets(q_next, labels, fail, self.arrays, self.task_env.advance,
+                                                  self.config.gamma)
+        q = self.net.apply(params, obs)  # [B, N, A]
+        q_sa = jnp.take_along_axis(q, action[:, None, None], axis=-1)[..., 0]  # [B, N]
+        err = optax.huber_loss(q_sa, jax.lax.stop_gradient(target))
+        w = valid.astype(jnp.float32)
+        return jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
+
+    def _running(self, s: QRMState) -> jax.Array:
+        return ~s.done & ~s.nan & (s.interactions < self.config.budget)
+
+    def _iteration(self, s: QRMState) -> QRMState:
+        cfg = self.config
+        key, k_roll, k_upd = jax.random.split(s.key, 3)
+        frac = jnp.minimum(s.interactions / cfg.eps_decay, 1.0)
+        eps = cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
+        (obs, es), (o, a, o2, lab, fail, done, succ) = self.rollout(s.params, s.obs, s.env, k_roll,
+                                                                     cfg.num_steps, eps)
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])
+        buf = replay_add(s.buffer, flat(o), flat(a), flat(o2), flat(lab), flat(fail))
+
+        def upd(carry, k):
+            params, opt_state = carry
+            idx = jax.random.randint(k, (cfg.batch_size,), 0, jnp.maximum(buf.size, 1))
+            batch = (buf.obs[idx], buf.action[idx], buf.next_obs[idx], buf.labels[idx], buf.fail[idx])
+            loss, g = jax.value_and_grad(self.loss)(params, s.target_params, batch)
+            updates, opt_state = self.tx.update(g, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state), loss
+
+        (params, opt_state), losses = jax.lax.scan(upd, (s.params, s.opt_state),
+                                                   jax.random.split(k_upd, cfg.updates_per_iteration))
+        learn = buf.size >= cfg.learning_starts
+        nan = s.nan | (learn & jnp.any(jnp.isnan(losses)))
+        keep = learn & ~nan
+        params = jax.tree.map(lambda n, o: jnp.where(keep, n, o), params, s.params)
+        opt_state = jax.tree.map(lambda n, o: jnp.where(keep, n, o), opt_state, s.opt_state)
+        it = s.iteration + 1
+        target_params = jax.tree.map(lambda p, t: jnp.where(it % cfg.target_every == 0, p, t),
+                                     params, s.target_params)
+        d = done.reshape(-1)
+        outcomes = teacher_lib.record(s.outcomes, jnp.zeros(d.shape, jnp.int32), succ.reshape(-1), d)
+        interactions = s.interactions + cfg.steps_per_iteration
+        conv = teacher_lib.converged(outcomes, 0, cfg.outcome_config)
+        return s.replace(
+            key=key, params=params, target_params=target_params, opt_state=opt_state, buffer=buf, obs=obs,
+            env=es, outcomes=outcomes, interactions=interactions, iteration=it, done=s.done | conv,
+            converged_at=jnp.where(conv & ~s.done, interactions, s.converged_at), nan=nan,
+        )
+
+    def _chunk(self, s: QRMState) -> QRMState:
+        stop = s.iteration + self.config.chunk_iterations
+        s = jax.lax.while_loop(lambda st: self._running(st) & (st.iteration < stop), self._iteration, s)
+        sr = teacher_lib.success_rate(s.outcomes, self.config.outcome_config)[0]
+        return s.replace(curve=curve_append(s.curve, s.interactions, sr))
+
+    def converged(self, s: QRMState) -> jax.Array:
+        return s.done
+
+    def make_evaluate(self, episodes: int = 100):
+        """Success of the first episode of ``episodes`` fresh envs, epsilon-greedy with ``eval_eps``."""
+        horizon, eps = self.config.episode_budget, self.config.eval_eps
+
+        def evaluate(s: QRMState, key: jax.Array) -> jax.Array:
+            k_reset, k_roll = jax.random.split(key)
+            obs, es = self._reset(k_reset, episodes)
+            _, out = self.rollout(s.params, obs, es, k_roll, horizon, eps)
+            done, succ = out[5], out[6]
+            first = done & (jnp.cumsum(done, axis=0) == 1)
+            return jnp.mean(jnp.any(first & succ, axis=0).astype(jnp.float32))
+
+        return evaluate
+
+
+def make_run(config: QRMConfig, env: Any, env_params: Any, spec: SpecGraph) -> QRMRun:
+    return QRMRun(config, env, env_params, spec)

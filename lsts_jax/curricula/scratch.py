@@ -1,0 +1,246 @@
+"""PPO from scratch on the full task (sparse reward), plus the small pieces every baseline shares.
+
+The whole specification is one episodic task (``tasks.FullTaskEnv``: the automaton node is tracked on the
+side, reward 1 - 0.9 t/T on reaching an accepting node, 500-step episodes). One PPO policy (the edge-stacked
+learner with E = 1). ``FullTaskRun`` is also GSRS's base: a subclass only overrides ``shaping`` (the extra
+reward of a transition between automaton nodes); the reported success is always the unshaped task's.
+
+Shared with the other baselines: ``SuccessCurve`` (one learning-curve row per chunk) and ``Outcomes`` (a
+ring buffer of episode outcomes per task that ``teacher.record`` / ``success_rate`` / ``converged`` operate
+on, duck-typed: they only touch ``hist`` and ``hist_count``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState, Transition
+from lsts_jax.spec import SpecGraph
+from lsts_jax.tasks import FullTaskEnv, FullTaskState
+
+
+# ------------------------------------------------------------------------------------ shared pieces
+@struct.dataclass
+class SuccessCurve:
+    """Learning curve, one row per chunk (static capacity; rows past it are dropped)."""
+
+    interactions: jax.Array  # i32[L]
+    success: jax.Array  # f32[L]: the algorithm's reported success measure at that point
+    length: jax.Array  # i32
+
+
+def curve_init(capacity: int) -> SuccessCurve:
+    return SuccessCurve(
+        interactions=jnp.zeros(capacity, jnp.int32),
+        success=jnp.zeros(capacity, jnp.float32),
+        length=jnp.zeros((), jnp.int32),
+    )
+
+
+def curve_append(curve: SuccessCurve, interactions: jax.Array, success: jax.Array) -> SuccessCurve:
+    cap = curve.interactions.shape[0]
+    row = jnp.minimum(curve.length, cap - 1)
+    write = curve.length < cap
+    return SuccessCurve(
+        interactions=curve.interactions.at[row].set(jnp.where(write, interactions, curve.interactions[row])),
+        success=curve.success.at[row].set(jnp.where(write, success, curve.success[row])),
+        length=curve.length + write.astype(jnp.int32),
+    )
+
+
+@struct.dataclass
+class Outcomes:
+    """Per-task ring buffer of episode outcomes, in the teacher's layout (hist [K, H], hist_count [K])."""
+
+    hist: jax.Array
+    hist_count: jax.Array
+
+
+def outcomes_init(num_tasks: int, config: teacher_lib.TeacherConfig) -> Outcomes:
+    return Outcomes(
+        hist=jnp.zeros((num_tasks, config.history), jnp.float32), hist_count=jnp.zeros(num_tasks, jnp.int32)
+    )
+
+
+# ------------------------------------------------------------------------------------ full-task PPO
+@dataclass(frozen=True)
+class FullTaskConfig:
+    """PPO on the whole spec. Convergence = the LSTS test on the full task's episodes (window/threshold)."""
+
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    episode_budget: int = 500  # T of a full-task episode (paper)
+    window: int = 100
+    threshold: float = 0.93
+    shaping_scale: float = 1.0  # GSRS only: Phi(q) = -scale * hops_to_accept(q) / max finite hops
+    budget: int = 50_000_000
+    log_capacity: int = 1024
+    chunk_iterations: int = 64
+
+    def __post_init__(self) -> None:
+        for name in ("episode_budget", "window", "budget", "log_capacity", "chunk_iterations"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if not 0.0 <= self.threshold <= 1.0:
+            raise ValueError(f"threshold must be in [0, 1], got {self.threshold}")
+        if self.shaping_scale < 0:
+            raise ValueError(f"shaping_scale must be >= 0, got {self.shaping_scale}")
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.ppo.num_envs * self.ppo.num_steps
+
+    @property
+    def outcome_config(self) -> teacher_lib.TeacherConfig:
+        return teacher_lib.TeacherConfig(window=self.window, threshold=self.threshold)
+
+
+@struct.dataclass
+class FullTaskRunState:
+    key: jax.Array
+    learner: PPOState
+    obs: jax.Array  # [B, ...]
+    env: FullTaskState  # [B]
+    outcomes: Outcomes  # one task: the full spec, unshaped success
+    interactions: jax.Array
+    episodes: jax.Array
+    successes: jax.Array
+    iteration: jax.Array
+    done: jax.Array  # the full-task convergence test passed
+    converged_at: jax.Array
+    nan: jax.Array
+    curve: SuccessCurve
+
+    @property
+    def finished(self) -> jax.Array:
+        return self.done | self.nan
+
+
+class FullTaskRun:
+    """PPO (E = 1) on ``FullTaskEnv``; ``shaping`` adds a reward term per automaton transition (0 here)."""
+
+    def __init__(self, config: FullTaskConfig, env: Any, env_params: Any, spec: SpecGraph):
+        spec.validate(env.propositions)
+        self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
+        self.arrays = spec.arrays_for(env.propositions)
+        self.task_env = FullTaskEnv(env, env_params, self.arrays, budget=config.episode_budget)
+        self.learner = PPO(config.ppo, self.task_env.num_actions, 1)
+        self.init = jax.jit(self._init)
+        self.chunk = jax.jit(self._chunk)
+
+    def shaping(self, node: jax.Array, next_node: jax.Array) -> jax.Array:
+        """Extra reward of the automaton transition node -> next_node (from scratch: none)."""
+        return jnp.zeros(node.shape, jnp.float32)
+
+    def _reset(self, key: jax.Array, n: int) -> tuple[jax.Array, FullTaskState]:
+        return jax.vmap(self.task_env.reset)(jax.random.split(key, n))
+
+    def _init(self, key: jax.Array) -> FullTaskRunState:
+        cfg = self.config
+        k_learner, k_env, key = jax.random.split(key, 3)
+        obs, env_state = self._reset(k_env, cfg.ppo.num_envs)
+        z = jnp.zeros((), jnp.int32)
+        return FullTaskRunState(
+            key=key,
+            learner=self.learner.init(k_learner, obs[0]),
+            obs=obs,
+            env=env_state,
+            outcomes=outcomes_init(1, cfg.outcome_config),
+            interactions=z,
+            episodes=z,
+            successes=z,
+            iteration=z,
+            done=jnp.zeros((), bool),
+            converged_at=jnp.full((), -1, jnp.int32),
+            nan=jnp.zeros((), bool),
+            curve=curve_init(cfg.log_capacity),
+        )
+
+    def rollout(self, params: Any, obs: jax.Array, env_state: FullTaskState, key: jax.Array, num_steps: int,
+                greedy: bool = False):
+        """``num_steps`` steps of every env: ((obs, env_state), transitions [T, B], success [T, B])."""
+        num_envs = obs.shape[0]
+        step = jax.vmap(self.task_env.step)
+        edge = jnp.zeros(num_envs, jnp.int32)
+
+        def one(carry, k):
+            obs, es = carry
+            k_act, k_env = jax.random.split(k)
+            action, logp, value = self.learner.act(params, obs, edge, k_act, greedy=greedy)
+            obs2, es2, reward, done, info = step(jax.random.split(k_env, num_envs), es, action)
+            tr = Transition(
+                obs=obs, edge=edge, learn=jnp.ones(num_envs, bool), action=action, logp=logp, value=value,
+                reward=reward + self.shaping(info["node"], info["next_node"]), done=done,
+            )
+            return (obs2, es2), (tr, info["success"])
+
+        return jax.lax.scan(one, (obs, env_state), jax.random.split(key, num_steps))
+
+    def _running(self, s: FullTaskRunState) -> jax.Array:
+        return ~s.finished & (s.interactions < self.config.budget)
+
+    def _iteration(self, s: FullTaskRunState) -> FullTaskRunState:
+        cfg = self.config
+        key, k_roll, k_upd = jax.random.split(s.key, 3)
+        (obs, env_state), (traj, success) = self.rollout(s.learner.params, s.obs, s.env, k_roll, cfg.ppo.num_steps)
+        _, last_value = self.learner.apply(s.learner.params, obs, jnp.zeros(obs.shape[0], jnp.int32))
+        learner, metrics = self.learner.update(s.learner, traj, last_value, k_upd)
+        nan = jnp.isnan(metrics["loss"]) | s.nan
+        learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), learner, s.learner)
+        done = traj.done.reshape(-1)
+        outcomes = teacher_lib.record(
+            s.outcomes, jnp.zeros(done.shape, jnp.int32), success.reshape(-1), done
+        )
+        interactions = s.interactions + cfg.steps_per_iteration
+        conv = teacher_lib.converged(outcomes, 0, cfg.outcome_config)
+        return s.replace(
+            key=key,
+            learner=learner,
+            obs=obs,
+            env=env_state,
+            outcomes=outcomes,
+            interactions=interactions,
+            episodes=s.episodes + jnp.sum(done).astype(jnp.int32),
+            successes=s.successes + jnp.sum(success).astype(jnp.int32),
+            iteration=s.iteration + 1,
+            done=s.done | conv,
+            converged_at=jnp.where(conv & ~s.done, interactions, s.converged_at),
+            nan=nan,
+        )
+
+    def _chunk(self, s: FullTaskRunState) -> FullTaskRunState:
+        stop = s.iteration + self.config.chunk_iterations
+        s = jax.lax.while_loop(lambda st: self._running(st) & (st.iteration < stop), self._iteration, s)
+        sr = teacher_lib.success_rate(s.outcomes, self.config.outcome_config)[0]
+        return s.replace(curve=curve_append(s.curve, s.interactions, sr))
+
+    # -- what the experiment driver needs ----------------------------------------------------------
+    def converged(self, s: FullTaskRunState) -> jax.Array:
+        return s.done
+
+    def make_evaluate(self, episodes: int = 100):
+        """``evaluate(state, key) -> success rate``: first episode of ``episodes`` fresh envs (stochastic)."""
+        horizon = self.config.episode_budget
+
+        def evaluate(s: FullTaskRunState, key: jax.Array) -> jax.Array:
+            k_reset, k_roll = jax.random.split(key)
+            obs, es = self._reset(k_reset, episodes)
+            _, (traj, success) = self.rollout(s.learner.params, obs, es, k_roll, horizon)
+            first = traj.done & (jnp.cumsum(traj.done, axis=0) == 1)
+            return jnp.mean(jnp.any(first & success, axis=0).astype(jnp.float32))
+
+        return evaluate
+
+
+class ScratchRun(FullTaskRun):
+    """PPO from scratch on the full task with the sparse reward."""
+
+
+def make_run(config: FullTaskConfig, env: Any, env_params: Any, spec: SpecGraph) -> ScratchRun:
+    return ScratchRun(config, env, env_params, spec)

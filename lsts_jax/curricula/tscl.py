@@ -1,0 +1,122 @@
+"""Teacher-Student Curriculum Learning (online slope bandit) on the LSTS machinery.
+
+The source tasks (Key1, Key2, Door) and the target task (Goal) are single-proposition reach tasks from the
+initial state, 500-step episodes, modelled as the edges out of q0 of the spec ``Key1 | Key2 | Door | Goal``
+(plus the main spec's avoid list) with ``avoid_other_edges=False`` (picking up a key does not fail the Goal
+task). The teacher is the LSTS teacher without its learning rules: epsilon-greedy over all tasks, and
+Q <- Q + alpha (r - r_prev - Q) (``signal="progress"``), i.e. the online slope of each task's score; its
+convergence threshold is set above 1 so no task is ever "learned" or discarded. So the loop is exactly
+``LSTSRun``'s; only the learner and the stopping rule differ:
+
+* one policy shared by every task (TSCL trains one student on a task mix; the task id is not observed, as
+  in the original's single-network student), i.e. the edge-stacked PPO with E = 1;
+* the reported success is the Goal task's; the run stops when it passes the LSTS convergence test.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents.ppo import PPO, PPOConfig
+from lsts_jax.curricula.lsts import LSTSConfig, LSTSRun, RunState
+from lsts_jax.evaluate import make_evaluator
+from lsts_jax.spec import SpecGraph, parse_spec
+from lsts_jax.tasks import TaskConfig
+
+
+class SharedPPO(PPO):
+    """One policy for every task: the edge-stacked learner with E = 1, whatever edge a sample is tagged with."""
+
+    def __init__(self, config: PPOConfig, num_actions: int):
+        super().__init__(config, num_actions, 1)
+
+    def apply(self, params: Any, obs: jax.Array, edge: jax.Array):
+        return super().apply(params, obs, jnp.zeros_like(edge))
+
+    def loss(self, params: Any, mb: Any, adv: jax.Array, ret: jax.Array):
+        return super().loss(params, mb.replace(edge=jnp.zeros_like(mb.edge)), adv, ret)
+
+
+@dataclass(frozen=True)
+class TSCLConfig:
+    tasks: tuple[str, ...] = ("Key1", "Key2", "Door", "Goal")  # the last one is the target task
+    eps: float = 0.1
+    alpha: float = 0.1
+    episodes_per_step: int = 10  # episodes of the sampled task per teacher step (online: small)
+    episode_budget: int = 500
+    window: int = 100
+    threshold: float = 0.93  # the Goal task's convergence test (reporting/stopping only)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    budget: int = 50_000_000
+    log_capacity: int = 1024
+    chunk_iterations: int = 64
+
+    def __post_init__(self) -> None:
+        if len(self.tasks) < 1 or len(set(self.tasks)) != len(self.tasks):
+            raise ValueError(f"tscl.tasks must be distinct proposition names, got {self.tasks!r}")
+
+    def lsts_config(self) -> LSTSConfig:
+        """The LSTS loop that runs it: a teacher that can never mark a task learned (threshold > 1)."""
+        teacher = teacher_lib.TeacherConfig(
+            eps=self.eps, alpha=self.alpha, signal="progress", episodes_per_step=self.episodes_per_step,
+            window=self.window, threshold=1.0,
+        )
+        task = TaskConfig(edge_budget=self.episode_budget, start="rollin", avoid_other_edges=False)
+        return LSTSConfig(teacher=teacher, task=task, ppo=self.ppo, budget=self.budget,
+                          log_capacity=self.log_capacity, chunk_iterations=self.chunk_iterations)
+
+    @property
+    def target_config(self) -> teacher_lib.TeacherConfig:
+        return teacher_lib.TeacherConfig(window=self.window, threshold=self.threshold)
+
+
+def task_spec(config: TSCLConfig, spec: SpecGraph) -> SpecGraph:
+    """``t1 | t2 | ... | target`` (edge i = task i out of q0), keeping ``spec``'s avoid list."""
+    text = " | ".join(config.tasks)
+    if spec.avoid:
+        text += " ensuring " + " & ".join(f"!{a}" for a in sorted(spec.avoid))
+    return parse_spec(text)
+
+
+class TSCLRun(LSTSRun):
+    def __init__(self, config: TSCLConfig, env: Any, env_params: Any, spec: SpecGraph):
+        self.tscl = config
+        super().__init__(config.lsts_config(), env, env_params, task_spec(config, spec))
+        self.target = len(config.tasks) - 1
+        self.learner = SharedPPO(self.config.ppo, self.task_env.num_actions)
+
+    def _running(self, s: RunState) -> jax.Array:
+        return ~s.nan & (s.converged_at < 0) & (s.interactions < self.config.budget)
+
+    def _iteration(self, s: RunState) -> RunState:
+        s = super()._iteration(s)
+        conv = teacher_lib.converged(s.teacher, self.target, self.tscl.target_config)
+        return s.replace(converged_at=jnp.where(conv & (s.converged_at < 0), s.interactions, s.converged_at))
+
+    # -- what the experiment driver needs ----------------------------------------------------------
+    def converged(self, s: RunState) -> jax.Array:
+        return s.converged_at >= 0
+
+    def make_evaluate(self, episodes: int = 100):
+        """``evaluate(state, key)``: the target task from S0 (the learned 'path' = the target edge)."""
+        ev = make_evaluator(self.env, self.env_params, self.arrays, replace(self.config.task), self.learner,
+                            episodes)
+        e = self.target
+        dst = self.arrays.edge_dst[e]
+
+        def evaluate(s: RunState, key: jax.Array) -> jax.Array:
+            t = s.teacher
+            t = t.replace(incoming=t.incoming.at[dst].set(e), reached=t.reached.at[dst].set(True),
+                          done=jnp.array(True), final_node=dst.astype(jnp.int32))
+            return ev(s.learner.params, t, key).success_rate
+
+        return evaluate
+
+
+def make_run(config: TSCLConfig, env: Any, env_params: Any, spec: SpecGraph) -> TSCLRun:
+    return TSCLRun(config, env, env_params, spec)

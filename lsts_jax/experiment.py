@@ -1,0 +1,332 @@
+"""Algorithms x seeds -> results.json, the paper-format table, the t-test and a learning-curve figure.
+
+Every algorithm is a run object with ``_init(key)``, ``_chunk(state)`` (pure, vmapped over seeds here),
+``converged(state)``, ``make_evaluate(episodes) -> evaluate(state, key) -> success`` and a state with
+``interactions`` (every env step) and ``nan``. ``run_algorithm`` drives any of them the same way: one
+compile for all seeds, chunks until every seed converged or spent the shared budget, then 100 evaluation
+episodes per seed. Converging algorithms stop at convergence, so "success at the budget" is their final
+policy's success; the t-test compares LSTS with the best baseline on those per-seed success rates.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lsts_jax.config import preset, to_dict
+from lsts_jax.curricula import dirl, gsrs, scratch, tscl
+from lsts_jax.curricula.lsts import LSTSConfig, LSTSRun
+from lsts_jax.evaluate import make_evaluator
+from lsts_jax.spec import SpecGraph
+
+ALGOS = ("lsts", "lsts_ct", "dirl", "dirl_c", "tscl", "qrm", "gsrs", "scratch")
+LSTS_FAMILY = ("lsts", "lsts_ct")
+
+#: lsts_facts.md section 4 (preprint Table 1, gridworld, 10 seeds): (interactions, success)
+PAPER_ROWS = {
+    "lsts_ct": ("LSTS^ct", "(5.75 +- 0.38) e6", "0.96 +- 0.02"),
+    "lsts": ("LSTS", "(6.12 +- 0.25) e6", "0.95 +- 0.01"),
+    "dirl_c": ("DiRL^c", "(7.97 +- 0.46) e6", "0.95 +- 0.03"),
+    "dirl": ("DiRL", "(9.62 +- 0.42) e6", "0.94 +- 0.01"),
+    "qrm": ("QRM", "5e7 budget", "0.05 +- 0.04"),
+    "gsrs": ("GSRS", "5e7", "0"),
+    "tscl": ("Teacher-Student", "5e7", "0"),
+    "scratch": ("PPO from scratch", "5e7", "0"),
+}
+
+
+class _LSTSAdapter:
+    """LSTS / LSTS^ct seen through the experiment interface (the run itself is unchanged)."""
+
+    def __init__(self, run: LSTSRun):
+        self.run, self._init, self._chunk = run, run._init, run._chunk
+
+    def converged(self, s: Any) -> jax.Array:
+        return s.teacher.done
+
+    def make_evaluate(self, episodes: int = 100):
+        r = self.run
+        ev = make_evaluator(r.env, r.env_params, r.arrays, r.config.task, r.learner, episodes)
+        return lambda s, key: ev(s.learner.params, s.teacher, key).success_rate
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Sizes shared by all algorithms of one table (``quick``: CPU-sized, ``paper``: GPU, paper budgets)."""
+
+    preset: str = "quick"
+    budget: int = 300_000  # shared interaction budget per seed
+    dirl_edge_interactions: int = 40_000  # DiRL's K (paper: 2e6 = 20000 episodes x 100 steps)
+    full_episode_budget: int = 500  # full-task baselines and TSCL (paper)
+
+    @staticmethod
+    def quick(budget: int | None = None) -> Settings:
+        return Settings("quick", budget or 300_000, 40_000)
+
+    @staticmethod
+    def paper(budget: int | None = None) -> Settings:
+        return Settings("paper", budget or 50_000_000, 2_000_000)
+
+
+def build(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGraph,
+          env_name: str = "doorkey") -> tuple[Any, Any]:
+    """(run object, its config) for ``algo`` with the preset's PPO/teacher/task and the shared budget."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
+    base: LSTSConfig = replace(preset(settings.preset, env_name), budget=settings.budget)
+    chunk = base.chunk_iterations
+    if algo in LSTS_FAMILY:
+        cfg = base.with_ct(algo == "lsts_ct")
+        return _LSTSAdapter(LSTSRun(cfg, env, env_params, spec)), cfg
+    if algo in ("dirl", "dirl_c"):
+        cfg = dirl.DiRLConfig(
+            teacher=base.teacher, task=base.task, ppo=base.ppo, edge_interactions=settings.dirl_edge_interactions,
+            stop_on_converge=algo == "dirl_c", budget=settings.budget, chunk_iterations=chunk,
+        )
+        return dirl.make_run(cfg, env, env_params, spec), cfg
+    if algo in ("scratch", "gsrs"):
+        cfg = scratch.FullTaskConfig(
+            ppo=base.ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
+            threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk,
+        )
+        mod = scratch if algo == "scratch" else gsrs
+        return mod.make_run(cfg, env, env_params, spec), cfg
+    if algo == "tscl":
+        cfg = tscl.TSCLConfig(
+            ppo=base.ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
+            threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk,
+        )
+        return tscl.make_run(cfg, env, env_params, spec), cfg
+    from lsts_jax.curricula import qrm  # noqa: PLC0415  (optional: the last baseline written)
+
+    cfg = qrm.QRMConfig.from_preset(settings.preset, budget=settings.budget,
+                                    episode_budget=settings.full_episode_budget, chunk_iterations=chunk)
+    return qrm.make_run(cfg, env, env_params, spec), cfg
+
+
+def curve_of(algo: str, run: Any, host: Any, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """(interactions, success) of seed ``i``: the algorithm's training-time success measure.
+
+    Baselines log one row per chunk (``state.curve``). LSTS logs per teacher step per-edge windowed success;
+    its curve is the best path's product of those (the same estimate DiRL logs). TSCL: the Goal task's.
+    """
+    if hasattr(host, "curve"):
+        n = int(host.curve.length[i])
+        return np.asarray(host.curve.interactions[i, :n]), np.asarray(host.curve.success[i, :n])
+    n = int(host.log.length[i])
+    x = np.asarray(host.log.interactions[i, :n])
+    succ = np.asarray(host.log.success[i, :n])
+    if isinstance(run, tscl.TSCLRun):
+        return x, succ[:, run.target]
+    r = run.run
+    order = jnp.asarray(dirl.topological_edge_order(r.spec))
+    est = jax.vmap(lambda sr: dirl.chain_success(sr, r.arrays, order))(jnp.asarray(succ)) if n else np.zeros(0)
+    return x, np.asarray(est)
+
+
+def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGraph, seeds: list[int],
+                  env_name: str = "doorkey", eval_episodes: int = 100, progress: bool = True) -> dict[str, Any]:
+    """Run one algorithm for every seed (vmapped); returns its results entry."""
+    t_start = time.time()
+    run, cfg = build(algo, settings, env, env_params, spec, env_name)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    state = jax.jit(jax.vmap(run._init))(keys)
+    chunk = jax.jit(jax.vmap(run._chunk)).lower(state).compile()
+    conv_fn = jax.jit(jax.vmap(run.converged))
+    compile_seconds = time.time() - t_start
+    budget = settings.budget
+
+    def running(st: Any) -> bool:
+        stuck = np.asarray(getattr(st, "stuck", np.zeros(len(seeds), bool)))
+        act = ~np.asarray(conv_fn(st)) & ~np.asarray(st.nan) & ~stuck
+        return bool(np.any(act & (np.asarray(st.interactions) < budget)))
+
+    t_run = time.time()
+    while running(state):
+        state = chunk(state)
+        jax.block_until_ready(state)
+        if progress:
+            inter = np.asarray(state.interactions)
+            print(f"  [{algo} {time.time() - t_start:6.0f}s] interactions {inter.mean():,.0f} "
+                  f"({100 * min(inter.mean() / budget, 1):.0f}% of budget), converged "
+                  f"{int(np.asarray(conv_fn(state)).sum())}/{len(seeds)}", file=sys.stderr, flush=True)
+    run_seconds = time.time() - t_run
+    eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + s) for s in seeds])
+    success = np.asarray(jax.jit(jax.vmap(run.make_evaluate(eval_episodes)))(state, eval_keys))
+    converged = np.asarray(conv_fn(state))
+    host = jax.device_get(state)
+    per_seed = []
+    for i, s in enumerate(seeds):
+        x, y = curve_of(algo, run, host, i)
+        conv_at = int(host.converged_at[i]) if converged[i] else None
+        per_seed.append({
+            "seed": int(s),
+            "converged": bool(converged[i]),
+            "converged_at": conv_at,
+            "interactions": int(host.interactions[i]),
+            "success_rate": float(success[i]),
+            "eval_episodes": eval_episodes,
+            "nan": bool(host.nan[i]),
+            "curve": {"interactions": [int(v) for v in x], "success": [round(float(v), 4) for v in y]},
+        })
+    inter = np.array([e["interactions"] for e in per_seed], float)
+    succ = np.array([e["success_rate"] for e in per_seed], float)
+    return {
+        "algo": algo,
+        "config": to_dict(cfg),
+        "compile_seconds": compile_seconds,
+        "run_seconds": run_seconds,
+        "wall_seconds": time.time() - t_start,
+        "seeds": per_seed,
+        "aggregate": {
+            "interactions_mean": float(inter.mean()),
+            "interactions_std": float(inter.std()),
+            "success_mean": float(succ.mean()),
+            "success_std": float(succ.std()),
+            "converged_fraction": float(np.mean([e["converged"] for e in per_seed])),
+        },
+    }
+
+
+def ttest(results: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """Unpaired t-test (scipy.stats.ttest_ind) of LSTS vs the baseline with the highest mean success."""
+    from scipy import stats
+
+    if "lsts" not in results:
+        return None
+    base = [a for a in results if a not in LSTS_FAMILY]
+    if not base:
+        return None
+    best = max(base, key=lambda a: results[a]["aggregate"]["success_mean"])
+    a = np.array([s["success_rate"] for s in results["lsts"]["seeds"]])
+    b = np.array([s["success_rate"] for s in results[best]["seeds"]])
+    res = stats.ttest_ind(a, b)
+    p = float(res.pvalue)
+    return {
+        "lsts_mean": float(a.mean()), "baseline": best, "baseline_mean": float(b.mean()),
+        "t": float(res.statistic), "p": p, "significant_95": bool(np.isfinite(p) and p < 0.05),
+        "n": [len(a), len(b)],
+    }
+
+
+def _fmt_e6(mean: float, std: float) -> str:
+    return f"({mean / 1e6:.3f} +- {std / 1e6:.3f}) e6"
+
+
+def markdown_table(results: dict[str, dict[str, Any]], budget: int, with_paper: bool = True) -> str:
+    """The paper's Table 1 format, our rows beside the paper's."""
+    head = "| approach | interactions to converge | success of final policy | converged |"
+    sep = "|---|---|---|---|"
+    if with_paper:
+        head += " paper: interactions | paper: success |"
+        sep += "---|---|"
+    lines = [head, sep]
+    for algo, r in results.items():
+        a = r["aggregate"]
+        conv = [s["converged_at"] for s in r["seeds"] if s["converged"]]
+        if conv:
+            inter = _fmt_e6(float(np.mean(conv)), float(np.std(conv)))
+            if a["converged_fraction"] < 1:
+                inter += f" ({len(conv)} conv.)"
+        else:
+            inter = f"{budget:.2g} budget"
+        name = PAPER_ROWS.get(algo, (algo,))[0]
+        row = f"| {name} | {inter} | {a['success_mean']:.2f} +- {a['success_std']:.2f} | " \
+              f"{a['converged_fraction'] * 100:.0f}% |"
+        if with_paper:
+            p = PAPER_ROWS.get(algo, (algo, "-", "-"))
+            row += f" {p[1]} | {p[2]} |"
+        lines.append(row)
+    return "\n".join(lines)
+
+
+def plot_curves(path: str, results: dict[str, dict[str, Any]], budget: int, title: str = "") -> None:
+    """Success vs interactions: mean over seeds and a min-max band, one line per algorithm.
+
+    Each seed's curve is held at its last value after it stopped (converged runs stop early).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    grid = np.linspace(0, budget, 200)
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for algo, r in results.items():
+        ys = []
+        for s in r["seeds"]:
+            x = np.asarray(s["curve"]["interactions"], float)
+            y = np.asarray(s["curve"]["success"], float)
+            if x.size == 0:
+                x, y = np.array([0.0]), np.array([0.0])
+            ys.append(np.interp(grid, np.concatenate([[0.0], x]), np.concatenate([[0.0], y])))
+        ys = np.array(ys)
+        line = ax.plot(grid, ys.mean(0), label=PAPER_ROWS.get(algo, (algo,))[0], lw=1.6)[0]
+        ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.15)
+    ax.set_xlabel("environment interactions (roll-ins included)")
+    ax.set_ylabel("success (training estimate)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: list[str], seeds: list[int],
+              settings: Settings, out: str | None = None, eval_episodes: int = 100,
+              progress: bool = True) -> dict[str, Any]:
+    """Every algorithm x seeds; writes results.json, table.md and curves.png under ``out``."""
+    for a in algos:
+        if a not in ALGOS:
+            raise ValueError(f"--algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
+    t0 = time.time()
+    load_before = os.getloadavg()
+    results: dict[str, dict[str, Any]] = {}
+    for a in algos:
+        if progress:
+            print(f"== {a}", file=sys.stderr, flush=True)
+        results[a] = run_algorithm(a, settings, env, env_params, spec, seeds, env_name, eval_episodes, progress)
+    d = jax.devices()[0]
+    summary = {
+        "env": env_name,
+        "spec": spec.text,
+        "settings": to_dict(settings),
+        "seeds": seeds,
+        "device": f"{d.platform}:{getattr(d, 'device_kind', '')}",
+        "jax_version": jax.__version__,
+        "wall_seconds": time.time() - t0,
+        "load_average_before": list(load_before),
+        "load_average_after": list(os.getloadavg()),
+        "results": results,
+        "ttest": ttest(results),
+        "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()},
+    }
+    summary["table_markdown"] = markdown_table(results, settings.budget)
+    if out:
+        os.makedirs(out, exist_ok=True)
+        with open(os.path.join(out, "results.json"), "w") as f:
+            json.dump(summary, f, indent=1)
+        with open(os.path.join(out, "table.md"), "w") as f:
+            f.write(summary["table_markdown"] + "\n\n" + format_ttest(summary["ttest"]) + "\n")
+        plot_curves(os.path.join(out, "curves.png"), results, settings.budget,
+                    title=f"{env_name}: {spec.text} ({len(seeds)} seeds, {settings.preset})")
+    return summary
+
+
+def format_ttest(t: dict[str, Any] | None) -> str:
+    if t is None:
+        return "t-test: needs lsts and at least one baseline"
+    verdict = "significant" if t["significant_95"] else "not significant"
+    return (f"t-test (unpaired, success over eval episodes at the budget): LSTS {t['lsts_mean']:.3f} vs "
+            f"{t['baseline']} {t['baseline_mean']:.3f}: t = {t['t']:.3f}, p = {t['p']:.3g} ({verdict} at 95 %)")

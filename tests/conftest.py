@@ -1,0 +1,15 @@
+"""Test-session settings: CPU only, and a persistent compilation cache so identical programs compile once."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+
+_cache = os.environ.get("LSTS_TEST_JAX_CACHE", os.path.join(tempfile.gettempdir(), "lsts-jax-test-cache"))
+jax.config.update("jax_compilation_cache_dir", _cache)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

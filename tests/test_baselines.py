@@ -1,0 +1,199 @@
+"""Baselines: DiRL's Dijkstra, QRM's counterfactual targets, GSRS potentials, exact interaction counts."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs_jax.registry import make
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents.networks import NetworkConfig
+from lsts_jax.agents.ppo import PPOConfig
+from lsts_jax.curricula import dirl, gsrs, qrm, scratch, tscl
+from lsts_jax.experiment import markdown_table, ttest
+from lsts_jax.spec import parse_spec
+from lsts_jax.tasks import FullTaskEnv
+
+TINY_PPO = PPOConfig(num_envs=4, num_steps=8, update_epochs=1, num_minibatches=1,
+                     network=NetworkConfig(hidden=16))
+
+
+@pytest.fixture(scope="module")
+def doorkey():
+    env, params = make("doorkey")
+    return env, params, parse_spec(env.default_spec)
+
+
+def _edge(spec, src, props):
+    return next(i for i, (s, _, p) in enumerate(spec.edges) if s == src and p == frozenset(props))
+
+
+# ------------------------------------------------------------------------------------------ DiRL
+def test_dijkstra_picks_highest_product_path():
+    spec = parse_spec("(a | b) ; c")  # q0 -a-> q1 -c-> q3, q0 -b-> q2 -c-> q3
+    arr = spec.arrays
+    order = jnp.asarray(dirl.topological_edge_order(spec))
+    e_a, e_b = _edge(spec, 0, {"a"}), _edge(spec, 0, {"b"})
+    e_ac = next(i for i, (s, _, _) in enumerate(spec.edges) if s == spec.edges[e_a][1])
+    e_bc = next(i for i, (s, _, _) in enumerate(spec.edges) if s == spec.edges[e_b][1])
+    sr = np.zeros(spec.num_edges, np.float32)
+    sr[[e_a, e_ac, e_b, e_bc]] = [0.9, 0.5, 0.5, 0.99]  # 0.45 vs 0.495: the b route wins
+    cost = -jnp.log(jnp.asarray(sr))
+    dist, pred = dirl.shortest_paths(cost, jnp.ones(spec.num_edges, bool), arr, order)
+    goal = int(np.flatnonzero(np.asarray(arr.accepting))[0])
+    assert int(pred[goal]) == e_bc and int(pred[spec.edges[e_b][1]]) == e_b
+    assert float(jnp.exp(-dist[goal])) == pytest.approx(0.495, rel=1e-5)
+    assert float(dirl.chain_success(jnp.asarray(sr), arr, order)) == pytest.approx(0.495, rel=1e-5)
+    # swap the second hop: now the a route wins; an unusable edge is never relaxed
+    sr[[e_ac, e_bc]] = [0.99, 0.5]
+    _, pred = dirl.shortest_paths(-jnp.log(jnp.asarray(sr)), jnp.ones(spec.num_edges, bool), arr, order)
+    assert int(pred[goal]) == e_ac
+    usable = jnp.ones(spec.num_edges, bool).at[e_ac].set(False)
+    dist, pred = dirl.shortest_paths(-jnp.log(jnp.asarray(sr)), usable, arr, order)
+    assert int(pred[goal]) == e_bc
+    dist, pred = dirl.shortest_paths(cost, jnp.zeros(spec.num_edges, bool), arr, order)
+    assert np.isinf(np.asarray(dist)[1:]).all() and (np.asarray(pred) == -1).all()
+
+
+def test_topological_edge_order_sources_in_order(doorkey):
+    spec = doorkey[2]
+    order = dirl.topological_edge_order(spec)
+    assert sorted(order.tolist()) == list(range(spec.num_edges))
+    seen_dst = set()
+    for e in order:  # every edge's source was entered by an earlier edge (or is q0)
+        s, d, _ = spec.edges[e]
+        assert s == 0 or s in seen_dst
+        seen_dst.add(d)
+
+
+# ------------------------------------------------------------------------------------------ GSRS
+def test_gsrs_potentials_and_shaping(doorkey):
+    env, _, spec = doorkey
+    arr = spec.arrays_for(env.propositions)
+    phi = np.asarray(gsrs.potential(arr, scale=1.0))
+    hops = np.asarray(arr.hops_to_accept)
+    np.testing.assert_allclose(phi, -hops / hops.max(), rtol=1e-6)
+    assert phi[0] == pytest.approx(-1.0) and phi[np.asarray(arr.accepting)].max() == 0.0
+    q3 = spec.edges[_edge(spec, 0, {"Key2"})][1]
+    q3 = spec.edges[next(i for i, (s, _, _) in enumerate(spec.edges) if s == q3)][1]  # the Door node
+    goal = int(np.flatnonzero(np.asarray(arr.accepting))[0])
+    r = gsrs.shaping_reward(jnp.asarray(phi), jnp.array([q3, 0, goal]), jnp.array([goal, 0, goal]), 0.9)
+    np.testing.assert_allclose(np.asarray(r), [1.0 / 3.0, 0.1, 0.0], rtol=1e-5)
+
+
+# ------------------------------------------------------------------------------------------ QRM
+def test_qrm_counterfactual_targets(doorkey):
+    env, params, spec = doorkey
+    arr = spec.arrays_for(env.propositions)
+    fenv = FullTaskEnv(env, params, arr)
+    P, N, A = len(env.propositions), arr.num_nodes, 6
+    lab = lambda *names: jnp.array([p in names for p in env.propositions])
+    q1, q2 = spec.edges[_edge(spec, 0, {"Key1"})][1], spec.edges[_edge(spec, 0, {"Key2"})][1]
+    q3 = spec.edges[next(i for i, (s, _, _) in enumerate(spec.edges) if s == q2)][1]
+    q4 = int(np.flatnonzero(np.asarray(arr.accepting))[0])
+    q_next = jnp.arange(N * A, dtype=jnp.float32).reshape(1, N, A).repeat(3, 0) / 100.0
+    vmax = np.asarray(q_next[0].max(-1))  # max_a Q(s', q')
+    labels = jnp.stack([lab("Key2", "Door"), lab("Goal"), lab("Goal")])
+    fail = jnp.array([False, False, True])
+    target, reward, valid = qrm.counterfactual_targets(q_next, labels, fail, arr, fenv.advance, 0.9)
+    t, r, v = np.asarray(target), np.asarray(reward), np.asarray(valid)
+    assert labels.shape == (3, P)
+    # transition 0: carrying Key2 with the door open: q0 -> q2, q1 -> q3, q2 -> q3, q3 stays; no reward
+    np.testing.assert_allclose(t[0, [0, q1, q2, q3]], 0.9 * vmax[[q2, q3, q3, q3]], rtol=1e-6)
+    assert r[0].sum() == 0
+    # transition 1: standing on the goal: only q3 enters the accepting node (reward 1, terminal)
+    assert r[1, q3] == 1.0 and t[1, q3] == 1.0 and r[1].sum() == 1.0
+    assert t[1, 0] == pytest.approx(0.9 * vmax[0]) and t[1, q1] == pytest.approx(0.9 * vmax[q1])
+    # transition 2: the env failed (lava): every node is terminal
+    np.testing.assert_allclose(t[2], r[2])
+    # the accepting node has no head to learn
+    assert not v[:, q4].any() and v[:, [0, q1, q2, q3]].all()
+
+
+def test_qrm_replay_ring():
+    buf = qrm.replay_init(5, jnp.zeros(2), 3)
+    for k in range(3):
+        m = 2
+        buf = qrm.replay_add(buf, jnp.full((m, 2), k), jnp.full(m, k), jnp.full((m, 2), k),
+                             jnp.zeros((m, 3), bool), jnp.zeros(m, bool))
+    assert int(buf.size) == 5 and int(buf.ptr) == 1
+    np.testing.assert_array_equal(np.asarray(buf.action), [2, 0, 1, 1, 2])  # the last batch wrapped around
+
+
+# ------------------------------------------------------------------------------ runs on Door-Key
+def _run_chunks(run, chunks, seeds=(0, 1)):
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    state = jax.jit(jax.vmap(run._init))(keys)
+    chunk = jax.jit(jax.vmap(run._chunk))
+    for _ in range(chunks):
+        state = chunk(state)
+    return jax.device_get(state)
+
+
+@pytest.mark.parametrize("mod", [scratch, gsrs])
+def test_full_task_runs_count_interactions(doorkey, mod):
+    env, params, spec = doorkey
+    cfg = scratch.FullTaskConfig(ppo=TINY_PPO, episode_budget=20, budget=10**6, chunk_iterations=3)
+    s = _run_chunks(mod.make_run(cfg, env, params, spec), 2)
+    np.testing.assert_array_equal(s.iteration, [6, 6])
+    np.testing.assert_array_equal(s.interactions, s.iteration * TINY_PPO.num_envs * TINY_PPO.num_steps)
+    np.testing.assert_array_equal(s.curve.length, [2, 2])
+    # every 20-step episode ended (time-outs at least): 4 envs x 48 steps / 20 >= 8 outcomes recorded
+    assert (s.outcomes.hist_count[:, 0] >= 8).all()
+
+
+def test_dirl_expands_and_counts(doorkey):
+    env, params, spec = doorkey
+    K = 64
+    cfg = dirl.DiRLConfig(ppo=TINY_PPO, edge_interactions=K, budget=10**6, chunk_iterations=4)
+    run = dirl.make_run(cfg, env, params, spec)
+    s = _run_chunks(run, 3)
+    np.testing.assert_array_equal(s.interactions, s.iteration * TINY_PPO.num_envs * TINY_PPO.num_steps)
+    assert (s.iteration == 12).all()
+    k1, k2 = _edge(spec, 0, {"Key1"}), _edge(spec, 0, {"Key2"})
+    for i in range(2):
+        st = s.teacher.status[i]
+        # q0's two out-edges got their K learning steps (balanced: neither far beyond the other) and are
+        # trained; Dijkstra then popped one of their end nodes and started training its out-edge
+        assert st[k1] == teacher_lib.LEARNED and st[k2] == teacher_lib.LEARNED
+        assert (s.edge_interactions[i, [k1, k2]] >= K).all()
+        assert s.expanded[i].sum() >= 2 and (st == teacher_lib.ACTIVE).sum() + (st == teacher_lib.LEARNED).sum() >= 3
+        assert s.edge_interactions[i].sum() + s.rollin_interactions[i] <= s.interactions[i]
+    # the evaluation of an unfinished DiRL run is 0 (no accepting node popped)
+    ev = jax.jit(jax.vmap(run.make_evaluate(4)))(s, jnp.stack([jax.random.PRNGKey(0)] * 2))
+    np.testing.assert_array_equal(np.asarray(ev), [0.0, 0.0])
+
+
+def test_tscl_and_qrm_run(doorkey):
+    env, params, spec = doorkey
+    tcfg = tscl.TSCLConfig(ppo=TINY_PPO, episode_budget=20, episodes_per_step=4, budget=10**6, chunk_iterations=3)
+    run = tscl.make_run(tcfg, env, params, spec)
+    s = _run_chunks(run, 1, seeds=(0,))
+    assert int(s.interactions[0]) == 3 * TINY_PPO.num_envs * TINY_PPO.num_steps
+    assert (s.teacher.status[0] == teacher_lib.ACTIVE).all()  # tasks are never learned or discarded
+    assert spec.text != run.spec.text and run.spec.num_edges == 4
+    qcfg = qrm.QRMConfig(num_envs=4, num_steps=4, batch_size=8, buffer_capacity=64, learning_starts=16,
+                         hidden=16, episode_budget=20, chunk_iterations=5, target_every=2)
+    s = _run_chunks(qrm.make_run(qcfg, env, params, spec), 2, seeds=(0,))
+    assert int(s.interactions[0]) == 10 * 16 and int(s.buffer.size[0]) == 64 and not bool(s.nan[0])
+
+
+# ------------------------------------------------------------------------------ table / t-test
+def _fake(succ, conv_at=None):
+    seeds = [{"seed": i, "converged": conv_at is not None, "converged_at": conv_at, "interactions": conv_at or 100,
+              "success_rate": s, "curve": {"interactions": [], "success": []}} for i, s in enumerate(succ)]
+    a = np.array(succ)
+    return {"seeds": seeds, "aggregate": {"success_mean": a.mean(), "success_std": a.std(),
+                                          "converged_fraction": float(conv_at is not None)}}
+
+
+def test_table_and_ttest():
+    res = {"lsts": _fake([0.95, 0.97, 0.96], conv_at=6_000_000), "scratch": _fake([0.0, 0.01, 0.0]),
+           "qrm": _fake([0.05, 0.1, 0.02])}
+    t = ttest(res)
+    assert t["baseline"] == "qrm" and t["significant_95"] and t["p"] < 0.05
+    md = markdown_table(res, 50_000_000)
+    assert "| LSTS | (6.000 +- 0.000) e6 | 0.96 +- 0.01 | 100% | (6.12 +- 0.25) e6 |" in md
+    assert "| QRM | 5e+07 budget |" in md

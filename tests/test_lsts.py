@@ -1,0 +1,224 @@
+"""LSTS end to end: masked per-edge PPO, GAE, roll-in edge tasks, vmap over seeds, resume, CLI errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs_jax import make
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents.networks import NetworkConfig
+from lsts_jax.agents.ppo import PPO, PPOConfig, Transition, gae
+from lsts_jax.config import apply_overrides, preset
+from lsts_jax.curricula.lsts import LSTSConfig, make_run
+from lsts_jax.spec import parse_spec
+from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
+from lsts_jax.train import train
+
+TINY = LSTSConfig(
+    ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
+    teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8),
+    budget=8 * 8 * 12,
+    chunk_iterations=3,
+)
+
+
+@pytest.fixture(scope="module")
+def doorkey():
+    env, params = make("doorkey")
+    return env, params, parse_spec(env.default_spec)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(doorkey):
+    env, params, spec = doorkey
+    return make_run(TINY, env, params, spec)
+
+
+# ---------------------------------------------------------------------------------------------- PPO
+def test_gae_matches_hand_computation():
+    gamma, lam = 0.9, 0.8
+    r = jnp.array([[1.0], [0.0], [2.0]])
+    v = jnp.array([[0.5], [0.4], [0.3]])
+    d = jnp.array([[False], [True], [False]])
+    last = jnp.array([1.0])
+    adv, ret = gae(r, v, d, last, gamma, lam)
+    # t=2: delta = 2 + 0.9*1.0 - 0.3 = 2.6 ; t=1 (done): delta = 0 - 0.4 = -0.4, adv=-0.4
+    # t=0: delta = 1 + 0.9*0.4 - 0.5 = 0.86, adv = 0.86 + 0.9*0.8*(-0.4) = 0.572
+    np.testing.assert_allclose(np.asarray(adv[:, 0]), [0.572, -0.4, 2.6], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(ret), np.asarray(adv + v), rtol=1e-6)
+
+
+def test_masked_update_leaves_other_edges_bit_identical():
+    cfg = PPOConfig(num_envs=4, num_steps=4, update_epochs=2, num_minibatches=2, network=NetworkConfig(hidden=8))
+    learner = PPO(cfg, num_actions=3, num_edges=3)
+    obs = jnp.zeros((5,), jnp.float32)
+    state = learner.init(jax.random.PRNGKey(0), obs)
+    # Take one update with data on every edge so Adam moments are non-zero everywhere.
+    key = jax.random.PRNGKey(1)
+    T, B = 4, 4
+
+    def batch(edges, k):
+        ko, kr = jax.random.split(k)
+        return Transition(
+            obs=jax.random.normal(ko, (T, B, 5)),
+            edge=jnp.broadcast_to(jnp.asarray(edges), (T, B)),
+            learn=jnp.ones((T, B), bool),
+            action=jnp.zeros((T, B), jnp.int32),
+            logp=jnp.full((T, B), -1.1),
+            value=jnp.zeros((T, B)),
+            reward=jax.random.uniform(kr, (T, B)),
+            done=jnp.zeros((T, B), bool),
+        )
+
+    update = jax.jit(learner.update)
+    state, _ = update(state, batch([0, 1, 2, 0], key), jnp.zeros(B), key)
+    # Now data only for edge 1 (edge 2 appears but is masked out by learn=False).
+    tr = batch([1, 1, 2, 2], jax.random.PRNGKey(2))
+    tr = tr.replace(learn=tr.edge == 1)
+    new, metrics = update(state, tr, jnp.zeros(B), jax.random.PRNGKey(3))
+    for e, should_change in ((0, False), (1, True), (2, False)):
+        old_p = jax.tree.leaves(jax.tree.map(lambda x: x[e], state.params))
+        new_p = jax.tree.leaves(jax.tree.map(lambda x: x[e], new.params))
+        old_o = jax.tree.leaves(jax.tree.map(lambda x: x[e], state.opt_state))
+        new_o = jax.tree.leaves(jax.tree.map(lambda x: x[e], new.opt_state))
+        same_p = all(np.array_equal(a, b) for a, b in zip(old_p, new_p, strict=True))
+        same_o = all(np.array_equal(a, b) for a, b in zip(old_o, new_o, strict=True))
+        assert same_p != should_change, f"edge {e} params changed={not same_p}"
+        assert same_o != should_change, f"edge {e} optimizer state changed={not same_o}"
+    assert float(metrics["samples"][1]) > 0 and float(metrics["samples"][2]) == 0
+
+
+# ------------------------------------------------------------------------------------- edge tasks
+def test_rollin_follows_learned_path_then_trains_target(doorkey):
+    """With Key2 learned, an episode for Key2->Door first runs Key2's policy (roll-in), then trains e3."""
+    env, params, spec = doorkey
+    arrays = spec.arrays_for(env.propositions)
+    tcfg = teacher_lib.TeacherConfig()
+    t = teacher_lib.init(arrays, tcfg)
+    t = teacher_lib.on_learned(t, jnp.int32(1), arrays, tcfg)  # Key2 learned -> e3 (q2 -Door-> q3) active
+    assert int(t.status[3]) == teacher_lib.ACTIVE
+    task_env = EdgeTaskEnv(env, params, arrays, TaskConfig(edge_budget=100))
+    ctx = make_context(t, arrays, jnp.int32(3))
+    obs, s = jax.jit(task_env.reset)(jax.random.PRNGKey(0), ctx)
+    assert int(s.exec_edge) == 1 and not bool(s.learning) and int(s.node) == 0
+    # Scripted Key2: face north, forward x4 (to (1,3)... (1,2)), pick up at (1,1).
+    step = jax.jit(task_env.step)
+    turn = {0: [0], 1: [0, 0], 2: [1], 3: []}[int(s.env.agent_dir)]  # to face north (3)
+    infos = []
+    for a in turn + [2, 2, 2, 2, 2, 3]:
+        obs, s, info = step(jax.random.PRNGKey(1), s, jnp.int32(a), ctx)
+        infos.append(info)
+    last = infos[-1]
+    assert bool(last.success) and int(last.edge) == 1 and bool(last.rollin) and not bool(last.record)
+    assert int(s.node) == 2 and int(s.exec_edge) == 3 and bool(s.learning)
+    assert not any(bool(i.episode_done) for i in infos)
+
+
+def test_other_out_edge_fails_reach_avoid(doorkey):
+    """Learning Key2 from q0, picking up Key1 triggers the other out-edge of q0: failure."""
+    env, params, spec = doorkey
+    arrays = spec.arrays_for(env.propositions)
+    t = teacher_lib.init(arrays, teacher_lib.TeacherConfig())
+    task_env = EdgeTaskEnv(env, params, arrays, TaskConfig())
+    ctx = make_context(t, arrays, jnp.int32(1))
+    _, s = task_env.reset(jax.random.PRNGKey(0), ctx)
+    turn = {0: [], 1: [0], 2: [0, 0], 3: [1]}[int(s.env.agent_dir)]  # face east
+    step = jax.jit(task_env.step)
+    for a in turn + [2, 2, 2, 2, 2, 3]:  # walk to (6,7), pick up Key1 at (7,7)
+        _, s, info = step(jax.random.PRNGKey(1), s, jnp.int32(a), ctx)
+    assert bool(info.done) and not bool(info.success) and bool(info.episode_done) and bool(info.record)
+
+
+# ------------------------------------------------------------------------------------------ the run
+def test_run_counts_interactions_exactly(tiny_run):
+    s = tiny_run.chunk(tiny_run.init(jax.random.PRNGKey(0)))
+    assert int(s.iteration) == 3
+    assert int(s.interactions) == 3 * 8 * 8
+    assert int(s.edge_interactions.sum()) + int(s.rollin_interactions) <= int(s.interactions)
+    assert int(s.edge_interactions.sum()) > 0
+
+
+def test_vmap_over_seeds_equals_single_runs(tiny_run):
+    keys = jnp.stack([jax.random.PRNGKey(i) for i in range(4)])
+    batched = jax.jit(jax.vmap(lambda k: tiny_run._run(k)))(keys)
+    for i in range(4):
+        single = tiny_run.run(keys[i])
+        assert int(single.interactions) == int(batched.interactions[i])
+        np.testing.assert_array_equal(np.asarray(single.teacher.status), np.asarray(batched.teacher.status[i]))
+        np.testing.assert_array_equal(np.asarray(single.edge_episodes), np.asarray(batched.edge_episodes[i]))
+        np.testing.assert_allclose(
+            np.asarray(single.teacher.q), np.asarray(batched.teacher.q[i]), rtol=1e-5, atol=1e-6
+        )
+        for a, b in zip(jax.tree.leaves(single.learner.params), jax.tree.leaves(batched.learner.params), strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b[i]), rtol=1e-4, atol=1e-5)
+
+
+def _strip_timing(summary):
+    drop = {"compile_seconds", "wall_seconds", "run_seconds", "chunks", "finished"}
+    return {k: v for k, v in summary.items() if k not in drop}
+
+
+def test_resume_reproduces_uninterrupted_run(doorkey, tmp_path):
+    env, params, spec = doorkey
+    kw = dict(seeds=[0, 1], eval_episodes=8, progress=False)
+    full = train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "full"), **kw)
+    part = train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "cut"), max_chunks=2, **kw)
+    assert part["chunks"] == 2 and not part["finished"]
+    resumed = train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "cut"), resume=True, **kw)
+    assert resumed["chunks"] == full["chunks"]
+    assert _strip_timing(resumed) == _strip_timing(full)
+    on_disk = json.loads((tmp_path / "cut" / "summary.json").read_text())
+    for key in ("env", "algo", "spec", "config", "device", "jax_version", "compile_seconds", "wall_seconds",
+                "seeds", "aggregate"):
+        assert key in on_disk
+    for s in on_disk["seeds"]:
+        for key in ("seed", "converged", "interactions", "success_rate", "eval_episodes", "path",
+                    "learned_edges", "discarded_edges", "edge_interactions"):
+            assert key in s
+        assert s["interactions"] == TINY.budget
+    assert (tmp_path / "cut" / "curves.csv").stat().st_size > 0
+    assert (tmp_path / "cut" / "curves.png").stat().st_size > 0
+
+
+# ------------------------------------------------------------------------------------------ config
+def test_overrides_and_validation():
+    cfg = apply_overrides(preset("quick"), {"ppo.lr": "3e-4", "teacher.eps": "0.3", "task.start": "reset"})
+    assert cfg.ppo.lr == 3e-4 and cfg.teacher.eps == 0.3 and cfg.task.start == "reset"
+    with pytest.raises(ValueError, match="unknown config field 'ppo.lrr'"):
+        apply_overrides(cfg, {"ppo.lrr": "1"})
+    with pytest.raises(ValueError, match="task.start must be one of"):
+        apply_overrides(cfg, {"task.start": "teleport"})
+    with pytest.raises(ValueError, match="num_minibatches"):
+        PPOConfig(num_envs=3, num_steps=3, num_minibatches=2)
+
+
+def _cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "lsts_jax.cli", *args], capture_output=True, text=True, timeout=120,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["train", "--spec", "(Key1 | Key2 ; Door"], "position"),
+        (["train", "--spec", "Key3 ; Door"], "cannot label 'Key3'"),
+        (["train", "--seeds", "zero"], "--seeds expects"),
+        (["train", "--set", "ppo.nope=1"], "unknown config field"),
+    ],
+)
+def test_cli_bad_input_is_one_line(args, needle):
+    r = _cli(*args)
+    assert r.returncode == 2
+    assert needle in r.stderr
+    assert "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
