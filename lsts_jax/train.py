@@ -87,6 +87,33 @@ class Progress:
             self._live.stop()
 
 
+def seed_sharding(num_seeds: int, devices: int | str | None):
+    """A NamedSharding that splits the leading seed axis over a 1-D device mesh (None for one device).
+
+    Every leaf of the run state carries the seed axis first, so one sharding serves the whole pytree and
+    GSPMD keeps each seed's program on its own device: results equal the single-device run.
+    """
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    if devices in (None, 1, "1"):
+        return None
+    avail = jax.devices()
+    if devices == "all":
+        n = len(avail)
+    else:
+        try:
+            n = int(devices)
+        except (TypeError, ValueError):
+            raise ValueError(f"devices must be 'all' or a positive integer, got {devices!r}") from None
+        if not 1 <= n <= len(avail):
+            raise ValueError(f"devices={n} but {len(avail)} device(s) are visible ({avail[0].platform})")
+    if n == 1:
+        return None
+    if num_seeds % n:
+        raise ValueError(f"{num_seeds} seeds cannot be split evenly over {n} devices; use a multiple of {n}")
+    return NamedSharding(Mesh(np.array(avail[:n]), ("seeds",)), PartitionSpec("seeds"))
+
+
 def device_description() -> str:
     d = jax.devices()[0]
     return f"{d.platform}:{getattr(d, 'device_kind', '')} x{jax.device_count()}"
@@ -105,6 +132,7 @@ def train(
     eval_episodes: int = 100,
     progress: bool = True,
     max_chunks: int | None = None,
+    devices: int | str | None = None,
 ) -> dict[str, Any]:
     """Run ``algo`` for every seed in one vmapped program; returns the summary dict (see DESIGN.md).
 
@@ -120,8 +148,14 @@ def train(
     t_start = time.time()
     run = make_run(config, env, env_params, spec)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    init_fn = jax.jit(jax.vmap(run._init))
-    chunk_fn = jax.jit(jax.vmap(run._chunk))
+    sharding = seed_sharding(len(seeds), devices)
+    if sharding is None:
+        init_fn = jax.jit(jax.vmap(run._init))
+        chunk_fn = jax.jit(jax.vmap(run._chunk))
+    else:
+        keys = jax.device_put(keys, sharding)
+        init_fn = jax.jit(jax.vmap(run._init), in_shardings=sharding, out_shardings=sharding)
+        chunk_fn = jax.jit(jax.vmap(run._chunk), in_shardings=sharding, out_shardings=sharding)
 
     t0 = time.time()
     state = init_fn(keys)
@@ -141,6 +175,8 @@ def train(
         restored = ckpt.restore(state)
         assert restored is not None
         state, meta = restored
+        if sharding is not None:
+            state = jax.device_put(state, sharding)
         for k in ("env", "algo", "spec", "seeds", "config"):
             if meta.get(k) != meta_expected[k]:
                 raise TrainingError(
@@ -176,6 +212,8 @@ def train(
     run_seconds = time.time() - t_run
 
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + s) for s in seeds])
+    if sharding is not None:
+        eval_keys = jax.device_put(eval_keys, sharding)
     evs = []
     for greedy in (False, True):
         evaluate = make_evaluator(
@@ -196,6 +234,7 @@ def train(
         "edges": [results.edge_label(spec, e) for e in range(spec.num_edges)],
         "config": to_dict(config),
         "device": device_description(),
+        "devices_used": 1 if sharding is None else int(sharding.mesh.size),
         "jax_version": jax.__version__,
         "compile_seconds": compile_seconds,
         "run_seconds": run_seconds,

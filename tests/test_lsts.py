@@ -85,10 +85,11 @@ def test_masked_update_leaves_other_edges_bit_identical():
     tr = tr.replace(learn=tr.edge == 1)
     new, metrics = update(state, tr, jnp.zeros(B), jax.random.PRNGKey(3))
     for e, should_change in ((0, False), (1, True), (2, False)):
-        old_p = jax.tree.leaves(jax.tree.map(lambda x: x[e], state.params))
-        new_p = jax.tree.leaves(jax.tree.map(lambda x: x[e], new.params))
-        old_o = jax.tree.leaves(jax.tree.map(lambda x: x[e], state.opt_state))
-        new_o = jax.tree.leaves(jax.tree.map(lambda x: x[e], new.opt_state))
+        def take(tree, e=e):
+            return jax.tree.leaves(jax.tree.map(lambda x: x[e], tree))
+
+        old_p, new_p = take(state.params), take(new.params)
+        old_o, new_o = take(state.opt_state), take(new.opt_state)
         same_p = all(np.array_equal(a, b) for a, b in zip(old_p, new_p, strict=True))
         same_o = all(np.array_equal(a, b) for a, b in zip(old_o, new_o, strict=True))
         assert same_p != should_change, f"edge {e} params changed={not same_p}"
