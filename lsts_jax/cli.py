@@ -72,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="comma-separated subset of lsts,lsts_ct,dirl,dirl_c,tscl,qrm,gsrs,scratch")
     tb.add_argument("--seeds", default=None, help="count, list or range (default: 2 quick, 10 otherwise)")
     tb.add_argument("--budget", type=_budget, default=None,
-                    help="shared interaction budget per seed (default: 3e5 quick, 5e7 otherwise)")
+                    help="shared interaction budget per seed (default: 4e5 quick, 5e7 otherwise)")
     tb.add_argument("--dirl-k", type=_budget, default=None, help="DiRL's per-edge budget K (interactions)")
     tb.add_argument("--quick", action="store_true", help="CPU-sized: small MLP, small budgets")
     tb.add_argument("--eval-episodes", type=int, default=100)

@@ -63,13 +63,13 @@ class Settings:
     """Sizes shared by all algorithms of one table (``quick``: CPU-sized, ``paper``: GPU, paper budgets)."""
 
     preset: str = "quick"
-    budget: int = 300_000  # shared interaction budget per seed
+    budget: int = 400_000  # shared interaction budget per seed
     dirl_edge_interactions: int = 40_000  # DiRL's K (paper: 2e6 = 20000 episodes x 100 steps)
     full_episode_budget: int = 500  # full-task baselines and TSCL (paper)
 
     @staticmethod
     def quick(budget: int | None = None) -> Settings:
-        return Settings("quick", budget or 300_000, 40_000)
+        return Settings("quick", budget or 400_000, 40_000)
 
     @staticmethod
     def paper(budget: int | None = None) -> Settings:

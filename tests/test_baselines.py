@@ -197,3 +197,10 @@ def test_table_and_ttest():
     md = markdown_table(res, 50_000_000)
     assert "| LSTS | (6.000 +- 0.000) e6 | 0.96 +- 0.01 | 100% | (6.12 +- 0.25) e6 |" in md
     assert "| QRM | 5e+07 budget |" in md
+
+
+def test_table_cli_rejects_unknown_algo(capsys):
+    from lsts_jax.cli import main
+
+    assert main(["table", "--quick", "--algos", "lsts,foo"]) == 2
+    assert "unknown foo" in capsys.readouterr().err
