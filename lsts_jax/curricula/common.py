@@ -12,7 +12,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from lsts_jax.agents.ppo import PPO, Transition
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents.ppo import PPO, PPOState, Transition
 from lsts_jax.tasks import EdgeEnvState, EdgeTaskEnv, StepInfo, TaskContext
 
 
@@ -86,3 +87,32 @@ def per_edge_steps(infos: StepInfo, num_edges: int) -> jax.Array:
     """int32[E]: learning steps spent on each edge in a block of infos (roll-in steps excluded)."""
     w = infos.learn.astype(jnp.int32).reshape(-1)
     return jax.ops.segment_sum(w, infos.edge.reshape(-1), num_segments=num_edges)
+
+
+def learn_iteration(
+    learner: PPO,
+    task_env: EdgeTaskEnv,
+    learner_state: PPOState,
+    envs: EnvBatch,
+    teacher: teacher_lib.TeacherState,
+    ctx: TaskContext,
+    k_roll: jax.Array,
+    k_upd: jax.Array,
+    num_steps: int,
+    nan: jax.Array,
+) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array]:
+    """One edge-learning iteration shared by the edge curricula (LSTS, DiRL).
+
+    Roll out with only ACTIVE edges trainable, record the finished learning segments in the teacher (time
+    order), take the masked PPO update, and keep the old learner if a loss became NaN. Returns
+    (envs, teacher, learner_state, infos [T, B], nan).
+    """
+    trainable = teacher.status == teacher_lib.ACTIVE
+    envs, traj, infos, last_value = rollout(
+        learner, task_env, learner_state.params, envs, ctx, k_roll, num_steps, trainable=trainable
+    )
+    teacher = teacher_lib.record(teacher, infos.edge.reshape(-1), infos.success.reshape(-1), infos.record.reshape(-1))
+    new_learner, metrics = learner.update(learner_state, traj, last_value, k_upd)
+    nan = jnp.isnan(metrics["loss"]) | nan
+    new_learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), new_learner, learner_state)
+    return envs, teacher, new_learner, infos, nan

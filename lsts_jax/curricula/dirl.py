@@ -30,7 +30,7 @@ from flax import struct
 
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState
-from lsts_jax.curricula.common import EnvBatch, per_edge_outcomes, per_edge_steps, reset_batch, rollout
+from lsts_jax.curricula.common import EnvBatch, learn_iteration, per_edge_outcomes, per_edge_steps, reset_batch
 from lsts_jax.curricula.scratch import SuccessCurve, curve_append, curve_init
 from lsts_jax.evaluate import make_evaluator
 from lsts_jax.spec import SpecArrays, SpecGraph
@@ -179,17 +179,10 @@ class DiRLRun:
         key, k_roll, k_upd = jax.random.split(s.key, 3)
         ctx = make_context(s.teacher, self.arrays, self._target(s.teacher, s.edge_interactions))
         trainable = s.teacher.status == teacher_lib.ACTIVE
-        envs, traj, infos, last_value = rollout(
-            self.learner, self.task_env, s.learner.params, s.envs, ctx, k_roll, cfg.ppo.num_steps,
-            trainable=trainable,
-        )
-        teacher = teacher_lib.record(
-            s.teacher, infos.edge.reshape(-1), infos.success.reshape(-1), infos.record.reshape(-1)
+        envs, teacher, learner, infos, nan = learn_iteration(
+            self.learner, self.task_env, s.learner, s.envs, s.teacher, ctx, k_roll, k_upd, cfg.ppo.num_steps, s.nan
         )
         episodes, _ = per_edge_outcomes(infos, E)
-        learner, metrics = self.learner.update(s.learner, traj, last_value, k_upd)
-        nan = jnp.isnan(metrics["loss"]) | s.nan
-        learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), learner, s.learner)
         edge_inter = s.edge_interactions + per_edge_steps(infos, E)
         # An edge is done training after K learning steps (DiRL^c: or once it passes the LSTS test).
         done_e = trainable & (edge_inter >= cfg.edge_interactions)

@@ -22,7 +22,7 @@ from flax import struct
 
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState
-from lsts_jax.curricula.common import EnvBatch, per_edge_outcomes, per_edge_steps, reset_batch, rollout
+from lsts_jax.curricula.common import EnvBatch, learn_iteration, per_edge_outcomes, per_edge_steps, reset_batch
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
 
@@ -148,19 +148,10 @@ class LSTSRun:
         cfg, tcfg, E = self.config, self.config.teacher, self.num_edges
         key, k_roll, k_upd, k_sample = jax.random.split(s.key, 4)
         ctx = make_context(s.teacher, self.arrays, s.cur_edge)
-        trainable = s.teacher.status == teacher_lib.ACTIVE
-        envs, traj, infos, last_value = rollout(
-            self.learner, self.task_env, s.learner.params, s.envs, ctx, k_roll, cfg.ppo.num_steps,
-            trainable=trainable,
-        )
-        # Teacher bookkeeping: finished learning segments, in time order.
-        teacher = teacher_lib.record(
-            s.teacher, infos.edge.reshape(-1), infos.success.reshape(-1), infos.record.reshape(-1)
+        envs, teacher, learner, infos, nan = learn_iteration(
+            self.learner, self.task_env, s.learner, s.envs, s.teacher, ctx, k_roll, k_upd, cfg.ppo.num_steps, s.nan
         )
         episodes, successes = per_edge_outcomes(infos, E)
-        learner, metrics = self.learner.update(s.learner, traj, last_value, k_upd)
-        nan = jnp.isnan(metrics["loss"]) | s.nan
-        learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), learner, s.learner)
 
         n_steps = cfg.steps_per_iteration
         s = s.replace(
