@@ -223,3 +223,17 @@ def test_cli_bad_input_is_one_line(args, needle):
     assert needle in r.stderr
     assert "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_reset_start_mode_begins_at_the_source_node(doorkey):
+    """start='reset' (reference run): an episode for Key2->Door starts at q2 carrying Key2, no roll-in."""
+    env, params, spec = doorkey
+    arrays = spec.arrays_for(env.propositions)
+    tcfg = teacher_lib.TeacherConfig()
+    t = teacher_lib.on_learned(teacher_lib.init(arrays, tcfg), jnp.int32(1), arrays, tcfg)
+    task_env = EdgeTaskEnv(env, params, arrays, TaskConfig(start="reset"))
+    ctx = make_context(t, arrays, jnp.int32(3))
+    _, s = jax.jit(task_env.reset)(jax.random.PRNGKey(0), ctx)
+    assert int(s.node) == 2 and int(s.exec_edge) == 3 and bool(s.learning)
+    labels = np.asarray(env.labels(s.env, params))
+    assert labels[env.propositions.index("Key2")] and not labels[env.propositions.index("Door")]
