@@ -3,6 +3,7 @@
 Each evaluation episode starts in S0 and executes the learned edge policies along the learned path
 q0 -> ... -> F in order (the same roll-in machinery that training uses, with the last path edge as the
 target); it succeeds when an accepting node is reached. Each segment has the edge budget T.
+``chain_episode`` runs one such episode and keeps every env state, for pictures and animations of the chain.
 """
 
 from __future__ import annotations
@@ -64,3 +65,58 @@ def make_evaluator(
         )
 
     return evaluate
+
+
+@struct.dataclass
+class ChainEpisode:
+    """One evaluation episode of the policy chain, step by step (arrays of a fixed horizon H)."""
+
+    initial: Any  # env state in S0, before the first step
+    states: Any  # env states after each step, leading axis H (valid up to ``length``)
+    edge: jax.Array  # i32[H]: the edge whose policy acted at each step
+    length: jax.Array  # i32: steps until the episode ended (H if it did not end)
+    accepted: jax.Array  # bool: the episode reached an accepting node (the whole spec holds)
+
+
+def chain_episode(
+    env: Any, env_params: Any, arrays: SpecArrays, task: TaskConfig, learner: PPO, params: Any,
+    teacher: teacher_lib.TeacherState, key: jax.Array, greedy: bool = False,
+) -> ChainEpisode:
+    """One episode of the learned policy chain from S0, as ``make_evaluator`` runs it, with every env state.
+
+    ``params`` / ``teacher`` are one seed's (unbatched) learner parameters and teacher state. Before the
+    spec is learned there is no chain: the episode then runs edge 0's policy, as the evaluator does. Frames
+    for an animation: ``[initial] + states[:length]`` (e.g. ``envs_jax.gridworld.save_trajectory``).
+    """
+    eval_task = replace(task, start="rollin", continue_tasks=False)
+    task_env = EdgeTaskEnv(env, env_params, arrays, eval_task)
+    num_nodes = int(arrays.accepting.shape[0])
+    horizon = task.edge_budget * max(num_nodes - 1, 1)
+    path = teacher_lib.learned_path(teacher, arrays)
+    last = jnp.max(jnp.where(path >= 0, jnp.arange(path.shape[0]), -1))
+    target = jnp.where(last >= 0, path[jnp.maximum(last, 0)], 0)
+    ctx = make_context(teacher, arrays, target)
+    k_reset, k_run = jax.random.split(key)
+    obs, state = task_env.reset(k_reset, ctx)
+
+    def one(carry, k):
+        obs, state = carry
+        k_act, k_step = jax.random.split(k)
+        action, _, _ = learner.act(params, obs[None], state.exec_edge[None], k_act, greedy=greedy)
+        # The env state right after the step, before EdgeTaskEnv's auto-reset at an episode end (same key
+        # split as EdgeTaskEnv.step, so it is the state that step judged).
+        k_env = jax.random.split(k_step, 3)[0]
+        _, after, _, _, _ = env.step_env(k_env, state.env, action[0], env_params)
+        obs2, state2, info = task_env.step(k_step, state, action[0], ctx)
+        return (obs2, state2), (after, info.edge, info.episode_done, info.accepted)
+
+    _, (states, edges, done, accepted) = jax.lax.scan(one, (obs, state), jax.random.split(k_run, horizon))
+    ended = jnp.any(done)
+    first = jnp.argmax(done)
+    return ChainEpisode(
+        initial=state.env,
+        states=states,
+        edge=edges,
+        length=jnp.where(ended, first + 1, horizon).astype(jnp.int32),
+        accepted=ended & accepted[first],
+    )

@@ -133,10 +133,14 @@ def train(
     progress: bool = True,
     max_chunks: int | None = None,
     devices: int | str | None = None,
-) -> dict[str, Any]:
+    return_state: bool = False,
+) -> dict[str, Any] | tuple[dict[str, Any], Any]:
     """Run ``algo`` for every seed in one vmapped program; returns the summary dict (see DESIGN.md).
 
     ``max_chunks`` stops early after that many chunks (used by tests to simulate an interrupted run).
+    ``return_state=True`` returns ``(summary, state)`` instead, with ``state`` the final run state on the host
+    (leading seed axis; ``state.log`` holds the learning curves, ``state.learner.params`` / ``state.teacher``
+    the policies and the teacher, e.g. for :func:`lsts_jax.evaluate.chain_episode`).
     """
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
@@ -253,4 +257,4 @@ def train(
         )
     if ckpt is not None:
         ckpt.close()
-    return summary
+    return (summary, host) if return_state else summary
