@@ -75,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="shared interaction budget per seed (default: 4e5 quick, 5e7 otherwise)")
     tb.add_argument("--dirl-k", type=_budget, default=None, help="DiRL's per-edge budget K (interactions)")
     tb.add_argument("--quick", action="store_true", help="CPU-sized: small MLP, small budgets")
+    tb.add_argument("--preset", default=None, choices=("quick", "paper"),
+                    help="network/PPO preset of every algorithm (default: quick with --quick, else paper)")
+    tb.add_argument("--full-task-envs", type=int, default=None,
+                    help="env batch of the full-task baselines (scratch, gsrs, tscl, qrm); default: preset's")
     tb.add_argument("--eval-episodes", type=int, default=100)
     tb.add_argument("--out", default="runs/table")
     tb.add_argument("--no-progress", action="store_true")
@@ -98,6 +102,12 @@ def cmd_table(args: argparse.Namespace) -> int:
     settings = Settings.quick(args.budget) if args.quick else Settings.paper(args.budget)
     if args.dirl_k is not None:
         settings = replace(settings, dirl_edge_interactions=args.dirl_k)
+    if args.preset is not None:
+        settings = replace(settings, preset=args.preset)
+    if args.full_task_envs is not None:
+        if args.full_task_envs < 1:
+            raise CLIError(f"--full-task-envs must be >= 1, got {args.full_task_envs}")
+        settings = replace(settings, full_task_envs=args.full_task_envs)
     env, env_params = make(args.env)
     spec = parse_spec(env.default_spec)
     try:

@@ -23,7 +23,9 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig:
     """Named configurations.
 
     * ``quick``: a small MLP and 32 envs; converges on Door-Key on a 2-core CPU in minutes.
-    * ``paper``: the appendix-E network (2 conv [64, 64] + 2 dense) and a GPU-sized env batch.
+    * ``paper``: the appendix-E network (2 conv [64, 64] + 2 dense) and a GPU-sized env batch; each PPO
+      update trains only the teacher's current edge (``train_edges="current"``, as Algorithm 1 does), which
+      makes the conv-net update E x cheaper. ``with_ct`` switches back to training every edge with data.
     Both keep the paper's/reference run's teacher (eps 0.5, alpha 0.1, progress signal, x = 200 episodes,
     window 100, threshold 0.93) and PPO table (gamma 0.99, lr 1e-3, clip 0.2, GAE 0.95, entropy 0.001).
     """
@@ -41,7 +43,9 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig:
         num_minibatches=8,
         network=NetworkConfig(arch="paper", hidden=64, conv_channels=(64, 64)),
     )
-    return LSTSConfig(teacher=teacher, task=task, ppo=ppo, budget=10_000_000, chunk_iterations=64)
+    return LSTSConfig(
+        teacher=teacher, task=task, ppo=ppo, budget=10_000_000, chunk_iterations=64, train_edges="current"
+    )
 
 
 def _coerce(value: Any, current: Any, path: str) -> Any:

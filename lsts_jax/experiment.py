@@ -66,6 +66,10 @@ class Settings:
     budget: int = 400_000  # shared interaction budget per seed
     dirl_edge_interactions: int = 40_000  # DiRL's K (paper: 2e6 = 20000 episodes x 100 steps)
     full_episode_budget: int = 500  # full-task baselines and TSCL (paper)
+    # Env batch of the full-task baselines (scratch, GSRS, TSCL, QRM); None = the preset's. They spend the
+    # whole 5e7 budget, so on a GPU a wide batch turns 1.5e5 small iterations into a few thousand large
+    # ones (same interactions, counted the same way).
+    full_task_envs: int | None = None
 
     @staticmethod
     def quick(budget: int | None = None) -> Settings:
@@ -83,6 +87,7 @@ def build(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGr
         raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
     base: LSTSConfig = replace(preset(settings.preset, env_name), budget=settings.budget)
     chunk = base.chunk_iterations
+    full_ppo = base.ppo if settings.full_task_envs is None else replace(base.ppo, num_envs=settings.full_task_envs)
     if algo in LSTS_FAMILY:
         cfg = base.with_ct(algo == "lsts_ct")
         return _LSTSAdapter(LSTSRun(cfg, env, env_params, spec)), cfg
@@ -94,14 +99,14 @@ def build(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGr
         return dirl.make_run(cfg, env, env_params, spec), cfg
     if algo in ("scratch", "gsrs"):
         cfg = scratch.FullTaskConfig(
-            ppo=base.ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
+            ppo=full_ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
             threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk,
         )
         mod = scratch if algo == "scratch" else gsrs
         return mod.make_run(cfg, env, env_params, spec), cfg
     if algo == "tscl":
         cfg = tscl.TSCLConfig(
-            ppo=base.ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
+            ppo=full_ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
             threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk,
         )
         return tscl.make_run(cfg, env, env_params, spec), cfg
@@ -109,6 +114,12 @@ def build(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGr
 
     cfg = qrm.QRMConfig.from_preset(settings.preset, budget=settings.budget,
                                     episode_budget=settings.full_episode_budget, chunk_iterations=chunk)
+    if settings.full_task_envs is not None:
+        # Keep the replay ratio (sampled transitions per collected transition) of the default config.
+        n = settings.full_task_envs
+        ratio = cfg.updates_per_iteration * cfg.batch_size / cfg.steps_per_iteration
+        cfg = replace(cfg, num_envs=n, batch_size=n, updates_per_iteration=max(1, round(ratio * cfg.num_steps)),
+                      buffer_capacity=max(cfg.buffer_capacity, 64 * n))
     return qrm.make_run(cfg, env, env_params, spec), cfg
 
 

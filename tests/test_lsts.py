@@ -97,6 +97,21 @@ def test_masked_update_leaves_other_edges_bit_identical():
     assert float(metrics["samples"][1]) > 0 and float(metrics["samples"][2]) == 0
 
 
+    # The focus update (LSTS's train_edges="current") trains the same edge to the same result, with only
+    # the focus edge's parameters gathered, and leaves every other edge bit-identical.
+    focused, fmetrics = jax.jit(learner.update)(state, tr, jnp.zeros(B), jax.random.PRNGKey(3), jnp.array([1]))
+    for e in range(3):
+        got = jax.tree.leaves(jax.tree.map(lambda x, e=e: x[e], focused.params))
+        want = jax.tree.leaves(jax.tree.map(lambda x, e=e: x[e], new.params))
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    assert float(fmetrics["samples"][1]) == float(metrics["samples"][1])
+    # Focusing on an edge without learning samples changes nothing at all.
+    idle, _ = jax.jit(learner.update)(state, tr, jnp.zeros(B), jax.random.PRNGKey(3), jnp.array([2]))
+    for a, b in zip(jax.tree.leaves(idle.params), jax.tree.leaves(state.params), strict=True):
+        assert np.array_equal(a, b)
+
+
 # ------------------------------------------------------------------------------------- edge tasks
 def test_rollin_follows_learned_path_then_trains_target(doorkey):
     """With Key2 learned, an episode for Key2->Door first runs Key2's policy (roll-in), then trains e3."""

@@ -14,6 +14,7 @@ Advantages are normalised per edge (edges learn at very different reward scales)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import flax.linen as nn
@@ -144,8 +145,12 @@ class PPO:
         return action.astype(jnp.int32), logp, value
 
     def loss(self, params: Any, mb: Transition, adv: jax.Array, ret: jax.Array) -> tuple[jax.Array, Any]:
-        """Sum over edges of each edge's mean clipped-PPO loss on its own samples."""
-        cfg, E = self.config, self.num_edges
+        """Sum over edges of each edge's mean clipped-PPO loss on its own samples.
+
+        ``params`` may be any stack of edge policies (all E, or the focus sub-stack of ``update``); the
+        edge count is read from it.
+        """
+        cfg, E = self.config, jax.tree.leaves(params)[0].shape[0]
         logits, value = self.apply(params, mb.obs, mb.edge)
         logp_all = jax.nn.log_softmax(logits)
         logp = jnp.take_along_axis(logp_all, mb.action[:, None], -1)[:, 0]
@@ -191,9 +196,48 @@ class PPO:
         return state, (loss, metrics)
 
     def update(
+        self,
+        state: PPOState,
+        traj: Transition,
+        last_value: jax.Array,
+        key: jax.Array,
+        focus: jax.Array | None = None,
+    ) -> tuple[PPOState, dict[str, jax.Array]]:
+        """Epochs of shuffled minibatch steps on a [T, B] rollout; returns the new state and metrics.
+
+        ``focus`` (int32[K] of distinct edge indices, optional) restricts the update to those edges: their
+        parameters and Adam states are gathered into a K-stack, trained on their own samples, and scattered
+        back; samples of other edges are not used. With K = 1 this costs 1/E of the full update (the
+        ``select`` network evaluates every edge in the stack). LSTS uses it with the teacher's current edge:
+        the only edge a teacher step trains in Algorithm 1.
+        """
+        if focus is None:
+            return self._update(state, traj, last_value, key)
+        focus = focus.astype(jnp.int32)
+        hit = traj.edge[..., None] == focus  # [T, B, K]
+        sub_traj = traj.replace(edge=jnp.argmax(hit, -1).astype(jnp.int32), learn=traj.learn & jnp.any(hit, -1))
+        take = partial(jax.tree.map, lambda x: x[focus])
+        sub = PPOState(params=take(state.params), opt_state=take(state.opt_state), updates=state.updates)
+        sub, metrics = self._update(sub, sub_traj, last_value, key)
+
+        def put(full, part):
+            return full.at[focus].set(part)
+
+        new = PPOState(
+            params=jax.tree.map(put, state.params, sub.params),
+            opt_state=jax.tree.map(put, state.opt_state, sub.opt_state),
+            updates=sub.updates,
+        )
+        # Per-edge metrics back on the full edge axis (zeros for edges outside the focus).
+        out = {
+            k: (jnp.zeros((self.num_edges,), v.dtype).at[focus].set(v) if v.ndim == 1 else v)
+            for k, v in metrics.items()
+        }
+        return new, out
+
+    def _update(
         self, state: PPOState, traj: Transition, last_value: jax.Array, key: jax.Array
     ) -> tuple[PPOState, dict[str, jax.Array]]:
-        """Epochs of shuffled minibatch steps on a [T, B] rollout; returns the new state and metrics."""
         cfg = self.config
         adv, ret = gae(traj.reward, traj.value, traj.done, last_value, cfg.gamma, cfg.gae_lambda)
         flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (traj, adv, ret))

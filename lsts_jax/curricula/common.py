@@ -100,19 +100,20 @@ def learn_iteration(
     k_upd: jax.Array,
     num_steps: int,
     nan: jax.Array,
+    focus: jax.Array | None = None,
 ) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array]:
     """One edge-learning iteration shared by the edge curricula (LSTS, DiRL).
 
     Roll out with only ACTIVE edges trainable, record the finished learning segments in the teacher (time
-    order), take the masked PPO update, and keep the old learner if a loss became NaN. Returns
-    (envs, teacher, learner_state, infos [T, B], nan).
+    order), take the masked PPO update (restricted to the ``focus`` edges if given, see ``PPO.update``), and
+    keep the old learner if a loss became NaN. Returns (envs, teacher, learner_state, infos [T, B], nan).
     """
     trainable = teacher.status == teacher_lib.ACTIVE
     envs, traj, infos, last_value = rollout(
         learner, task_env, learner_state.params, envs, ctx, k_roll, num_steps, trainable=trainable
     )
     teacher = teacher_lib.record(teacher, infos.edge.reshape(-1), infos.success.reshape(-1), infos.record.reshape(-1))
-    new_learner, metrics = learner.update(learner_state, traj, last_value, k_upd)
+    new_learner, metrics = learner.update(learner_state, traj, last_value, k_upd, focus=focus)
     nan = jnp.isnan(metrics["loss"]) | nan
     new_learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), new_learner, learner_state)
     return envs, teacher, new_learner, infos, nan

@@ -27,6 +27,9 @@ from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
 
 
+TRAIN_EDGES = ("all", "current")
+
+
 @dataclass(frozen=True)
 class LSTSConfig:
     """Everything that defines an LSTS run (validated on construction)."""
@@ -37,20 +40,32 @@ class LSTSConfig:
     budget: int = 10_000_000  # env interactions per seed, roll-ins included
     log_capacity: int = 1024  # teacher steps kept for learning curves
     chunk_iterations: int = 64  # PPO iterations per host round-trip (checkpoint/progress granularity)
+    # Which edges a PPO update trains: "all" edges with learning samples in the rollout, or only the
+    # teacher's "current" edge (Algorithm 1 trains the sampled edge; E x cheaper updates). Samples of an
+    # edge's episodes still running when the teacher switched away are then recorded but not trained.
+    train_edges: str = "all"
 
     def __post_init__(self) -> None:
         for name in ("budget", "log_capacity", "chunk_iterations"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if self.train_edges not in TRAIN_EDGES:
+            raise ValueError(f"train_edges must be one of {TRAIN_EDGES}, got {self.train_edges!r}")
+        if self.train_edges == "current" and self.task.continue_tasks:
+            raise ValueError(
+                "train_edges='current' cannot be combined with task.continue_tasks (LSTS^ct trains the "
+                "continuation edges too); use train_edges='all'"
+            )
 
     @property
     def steps_per_iteration(self) -> int:
         return self.ppo.num_envs * self.ppo.num_steps
 
     def with_ct(self, on: bool = True) -> LSTSConfig:
-        """The LSTS^ct variant of this configuration."""
-        return replace(self, task=replace(self.task, continue_tasks=on))
+        """The LSTS^ct variant of this configuration (which trains every edge with data)."""
+        train_edges = "all" if on else self.train_edges
+        return replace(self, task=replace(self.task, continue_tasks=on), train_edges=train_edges)
 
 
 @struct.dataclass
@@ -148,8 +163,19 @@ class LSTSRun:
         cfg, tcfg, E = self.config, self.config.teacher, self.num_edges
         key, k_roll, k_upd, k_sample = jax.random.split(s.key, 4)
         ctx = make_context(s.teacher, self.arrays, s.cur_edge)
+        focus = s.cur_edge[None] if cfg.train_edges == "current" else None
         envs, teacher, learner, infos, nan = learn_iteration(
-            self.learner, self.task_env, s.learner, s.envs, s.teacher, ctx, k_roll, k_upd, cfg.ppo.num_steps, s.nan
+            self.learner,
+            self.task_env,
+            s.learner,
+            s.envs,
+            s.teacher,
+            ctx,
+            k_roll,
+            k_upd,
+            cfg.ppo.num_steps,
+            s.nan,
+            focus=focus,
         )
         episodes, successes = per_edge_outcomes(infos, E)
 
