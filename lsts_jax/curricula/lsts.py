@@ -26,7 +26,6 @@ from lsts_jax.curricula.common import EnvBatch, learn_iteration, per_edge_outcom
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
 
-
 TRAIN_EDGES = ("all", "current")
 
 
