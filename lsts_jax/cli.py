@@ -65,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     t.add_argument("--devices", default="1", help="'all' or N: shard the seeds over N devices (jax.sharding)")
     t.add_argument("--no-progress", action="store_true")
+    t.add_argument("--no-checkpoint", action="store_true", help="write summary/curves but no orbax checkpoints")
 
     tb = sub.add_parser("table", help="algorithms x seeds: the paper's comparison table, t-test, curves")
     tb.add_argument("--env", default="doorkey", choices=TRAIN_ENVS)
@@ -156,7 +157,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         summary = train(
             env, env_params, args.env, spec, config, algo=args.algo, seeds=seeds, out=args.out,
             resume=args.resume, eval_episodes=args.eval_episodes, progress=not args.no_progress,
-            devices=args.devices,
+            devices=args.devices, checkpoint=not args.no_checkpoint,
         )
     except (TrainingError, ValueError) as e:
         raise CLIError(str(e)) from None

@@ -134,6 +134,7 @@ def train(
     max_chunks: int | None = None,
     devices: int | str | None = None,
     return_state: bool = False,
+    checkpoint: bool = True,
 ) -> dict[str, Any] | tuple[dict[str, Any], Any]:
     """Run ``algo`` for every seed in one vmapped program; returns the summary dict (see DESIGN.md).
 
@@ -141,6 +142,7 @@ def train(
     ``return_state=True`` returns ``(summary, state)`` instead, with ``state`` the final run state on the host
     (leading seed axis; ``state.log`` holds the learning curves, ``state.learner.params`` / ``state.teacher``
     the policies and the teacher, e.g. for :func:`lsts_jax.evaluate.chain_episode`).
+    ``checkpoint=False`` writes the summary and curves under ``out`` but no orbax checkpoints (no resume).
     """
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
@@ -167,7 +169,9 @@ def train(
     compile_seconds = time.time() - t0
 
     ckpt = None
-    if out:
+    if resume and not checkpoint:
+        raise ValueError("resume needs checkpoints; drop --no-checkpoint")
+    if out and checkpoint:
         from lsts_jax.checkpoint import RunCheckpointer  # orbax only when checkpoints are written
 
         ckpt = RunCheckpointer(os.path.join(out, "checkpoints"))
