@@ -296,3 +296,22 @@ def test_render_topdown(env, params, tmp_path):
     assert len(ax.lines) == env.n_rays and len(ax.patches) >= 6  # rays; arena, lava, goal, 2 keys, robot
     ax.figure.savefig(tmp_path / "nav.png")
     assert (tmp_path / "nav.png").stat().st_size > 1000
+
+
+def test_lsts_train_cli_smoke_on_nav(tmp_path):
+    """`lsts train --env nav` end to end at a tiny size: summary, curves and the nav DAG's four edges."""
+    import json
+
+    from lsts_jax.cli import main
+
+    out = tmp_path / "nav"
+    rc = main(["train", "--env", "nav", "--seeds", "1", "--budget", "1024", "--eval-episodes", "4",
+               "--set", "ppo.num_envs=8", "--set", "ppo.num_steps=16", "--set", "ppo.num_minibatches=2",
+               "--no-progress", "--no-checkpoint", "--out", str(out)])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env"] == "nav" and summary["spec"] == "(Key1 | Key2) ; Goal ensuring !Lava"
+    seed = summary["seeds"][0]
+    assert seed["interactions"] >= 1024 and 0.0 <= seed["success_rate"] <= 1.0
+    assert (out / "curves.csv").exists() and (out / "curves.png").exists()
+    assert not (out / "checkpoints").exists()
