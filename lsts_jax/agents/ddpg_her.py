@@ -28,6 +28,7 @@ import optax
 from flax import struct
 
 from lsts_jax.agents.replay import EpisodeBuffer, Episodes, HERBatch, add_episodes, init_buffer, sample_her
+from lsts_jax.validation import require_positive_ints
 
 
 @dataclass(frozen=True)
@@ -59,10 +60,9 @@ class DDPGHERConfig:
     def __post_init__(self) -> None:
         if not self.hidden or any((not isinstance(h, int)) or h < 1 for h in self.hidden):
             raise ValueError(f"ddpg.hidden must be a non-empty tuple of ints >= 1, got {self.hidden!r}")
-        for name in ("batch_size", "buffer_episodes", "num_envs", "n_batches", "num_cycles", "eval_every"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"ddpg.{name} must be an integer >= 1, got {v!r}")
+        require_positive_ints(
+            self, ("batch_size", "buffer_episodes", "num_envs", "n_batches", "num_cycles", "eval_every"), "ddpg."
+        )
         if not isinstance(self.eval_envs, int) or self.eval_envs < 0:
             raise ValueError(f"ddpg.eval_envs must be an integer >= 0, got {self.eval_envs!r}")
         for name in ("actor_lr", "critic_lr", "clip_obs", "norm_clip", "norm_eps"):

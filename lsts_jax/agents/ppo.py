@@ -24,6 +24,7 @@ import optax
 from flax import struct
 
 from lsts_jax.agents.networks import NetworkConfig, apply_stack, init_stack, make_network
+from lsts_jax.validation import require_positive_ints
 
 
 @dataclass(frozen=True)
@@ -46,10 +47,7 @@ class PPOConfig:
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def __post_init__(self) -> None:
-        positive_int = ("num_envs", "num_steps", "update_epochs", "num_minibatches")
-        for name in positive_int:
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"ppo.{name} must be an integer >= 1, got {getattr(self, name)!r}")
+        require_positive_ints(self, ("num_envs", "num_steps", "update_epochs", "num_minibatches"), "ppo.")
         for name in ("gamma", "gae_lambda"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"ppo.{name} must be in [0, 1], got {getattr(self, name)}")

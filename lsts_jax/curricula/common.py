@@ -6,7 +6,8 @@ return PPO training data and what the teacher needs"; this module is the one hom
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -15,6 +16,18 @@ from flax import struct
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOState, Transition
 from lsts_jax.tasks import EdgeEnvState, EdgeTaskEnv, StepInfo, TaskContext
+
+S = TypeVar("S")
+
+
+def run_iterations(running: Callable[[S], jax.Array], iteration: Callable[[S], S], state: S, k: int) -> S:
+    """``iteration`` while ``running`` holds, at most ``k`` more times (``state.iteration`` counts them).
+
+    Every curriculum's ``_chunk`` is this loop: a bounded slice of its run, so the host can checkpoint and
+    report progress between slices.
+    """
+    stop = state.iteration + k
+    return jax.lax.while_loop(lambda st: running(st) & (st.iteration < stop), iteration, state)
 
 
 @struct.dataclass

@@ -30,11 +30,19 @@ from flax import struct
 
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState
-from lsts_jax.curricula.common import EnvBatch, learn_iteration, per_edge_outcomes, per_edge_steps, reset_batch
+from lsts_jax.curricula.common import (
+    EnvBatch,
+    learn_iteration,
+    per_edge_outcomes,
+    per_edge_steps,
+    reset_batch,
+    run_iterations,
+)
 from lsts_jax.curricula.scratch import SuccessCurve, curve_append, curve_init
 from lsts_jax.evaluate import make_evaluator
 from lsts_jax.spec import SpecArrays, SpecGraph
 from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
+from lsts_jax.validation import require_positive_ints
 
 
 @dataclass(frozen=True)
@@ -52,10 +60,7 @@ class DiRLConfig:
     chunk_iterations: int = 64
 
     def __post_init__(self) -> None:
-        for name in ("edge_interactions", "budget", "log_capacity", "chunk_iterations"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"dirl.{name} must be an integer >= 1, got {v!r}")
+        require_positive_ints(self, ("edge_interactions", "budget", "log_capacity", "chunk_iterations"), "dirl.")
         if not 0.0 < self.min_success < 1.0:
             raise ValueError(f"dirl.min_success must be in (0, 1), got {self.min_success}")
 
@@ -235,8 +240,7 @@ class DiRLRun:
 
     def _chunk(self, s: DiRLState) -> DiRLState:
         """At most ``chunk_iterations`` more iterations, then one learning-curve row."""
-        stop = s.iteration + self.config.chunk_iterations
-        s = jax.lax.while_loop(lambda st: self._running(st) & (st.iteration < stop), self._iteration, s)
+        s = run_iterations(self._running, self._iteration, s, self.config.chunk_iterations)
         sr = teacher_lib.success_rate(s.teacher, self.config.teacher)
         est = chain_success(sr, self.arrays, self.edge_order, usable=s.teacher.hist_count > 0)
         return s.replace(curve=curve_append(s.curve, s.interactions, est))

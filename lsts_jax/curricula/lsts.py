@@ -22,9 +22,17 @@ from flax import struct
 
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState
-from lsts_jax.curricula.common import EnvBatch, learn_iteration, per_edge_outcomes, per_edge_steps, reset_batch
+from lsts_jax.curricula.common import (
+    EnvBatch,
+    learn_iteration,
+    per_edge_outcomes,
+    per_edge_steps,
+    reset_batch,
+    run_iterations,
+)
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
+from lsts_jax.validation import require_positive_ints
 
 TRAIN_EDGES = ("all", "current")
 
@@ -45,10 +53,7 @@ class LSTSConfig:
     train_edges: str = "all"
 
     def __post_init__(self) -> None:
-        for name in ("budget", "log_capacity", "chunk_iterations"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
         if self.train_edges not in TRAIN_EDGES:
             raise ValueError(f"train_edges must be one of {TRAIN_EDGES}, got {self.train_edges!r}")
         if self.train_edges == "current" and self.task.continue_tasks:
@@ -243,12 +248,7 @@ class LSTSRun:
 
     def _chunk(self, s: RunState) -> RunState:
         """At most ``chunk_iterations`` more iterations (the host checkpoints between chunks)."""
-        stop = s.iteration + self.config.chunk_iterations
-
-        def cond(st):
-            return self._running(st) & (st.iteration < stop)
-
-        return jax.lax.while_loop(cond, self._iteration, s)
+        return run_iterations(self._running, self._iteration, s, self.config.chunk_iterations)
 
 
 def make_run(config: LSTSConfig, env: Any, env_params: Any, spec: SpecGraph) -> LSTSRun:

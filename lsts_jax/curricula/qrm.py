@@ -21,9 +21,11 @@ import optax
 from flax import struct
 
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.curricula.common import run_iterations
 from lsts_jax.curricula.scratch import Outcomes, SuccessCurve, curve_append, curve_init, outcomes_init
 from lsts_jax.spec import SpecArrays, SpecGraph
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
+from lsts_jax.validation import require_positive_ints
 
 
 @dataclass(frozen=True)
@@ -53,10 +55,7 @@ class QRMConfig:
     def __post_init__(self) -> None:
         ints = ("num_envs", "num_steps", "updates_per_iteration", "batch_size", "buffer_capacity", "target_every",
                 "eps_decay", "hidden", "episode_budget", "window", "budget", "log_capacity", "chunk_iterations")
-        for name in ints:
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"qrm.{name} must be an integer >= 1, got {v!r}")
+        require_positive_ints(self, ints, "qrm.")
         for name in ("gamma", "eps_start", "eps_end", "eval_eps", "threshold"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"qrm.{name} must be in [0, 1], got {getattr(self, name)}")
@@ -263,8 +262,7 @@ class QRMRun:
         )
 
     def _chunk(self, s: QRMState) -> QRMState:
-        stop = s.iteration + self.config.chunk_iterations
-        s = jax.lax.while_loop(lambda st: self._running(st) & (st.iteration < stop), self._iteration, s)
+        s = run_iterations(self._running, self._iteration, s, self.config.chunk_iterations)
         sr = teacher_lib.success_rate(s.outcomes, self.config.outcome_config)[0]
         return s.replace(curve=curve_append(s.curve, s.interactions, sr))
 

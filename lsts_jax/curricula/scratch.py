@@ -21,8 +21,10 @@ from flax import struct
 
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState, Transition
+from lsts_jax.curricula.common import run_iterations
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
+from lsts_jax.validation import require_positive_ints
 
 
 # ------------------------------------------------------------------------------------ shared pieces
@@ -83,10 +85,7 @@ class FullTaskConfig:
     chunk_iterations: int = 64
 
     def __post_init__(self) -> None:
-        for name in ("episode_budget", "window", "budget", "log_capacity", "chunk_iterations"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        require_positive_ints(self, ("episode_budget", "window", "budget", "log_capacity", "chunk_iterations"))
         if not 0.0 <= self.threshold <= 1.0:
             raise ValueError(f"threshold must be in [0, 1], got {self.threshold}")
         if self.shaping_scale < 0:
@@ -215,8 +214,7 @@ class FullTaskRun:
         )
 
     def _chunk(self, s: FullTaskRunState) -> FullTaskRunState:
-        stop = s.iteration + self.config.chunk_iterations
-        s = jax.lax.while_loop(lambda st: self._running(st) & (st.iteration < stop), self._iteration, s)
+        s = run_iterations(self._running, self._iteration, s, self.config.chunk_iterations)
         sr = teacher_lib.success_rate(s.outcomes, self.config.outcome_config)[0]
         return s.replace(curve=curve_append(s.curve, s.interactions, sr))
 

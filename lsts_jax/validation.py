@@ -1,0 +1,14 @@
+"""Host-side checks shared by the frozen config dataclasses (run before anything is traced)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+
+def require_positive_ints(obj: Any, names: Iterable[str], prefix: str = "") -> None:
+    """Raise ``ValueError`` naming the field unless every ``obj.<name>`` is an int >= 1 (bools rejected)."""
+    for name in names:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{prefix}{name} must be an integer >= 1, got {v!r}")
