@@ -92,6 +92,7 @@ def chain_episode(
     task_env = EdgeTaskEnv(env, env_params, arrays, eval_task)
     num_nodes = int(arrays.accepting.shape[0])
     horizon = task.edge_budget * max(num_nodes - 1, 1)
+    params, teacher = jax.tree.map(jnp.asarray, (params, teacher))  # host (numpy) copies are fine too
     path = teacher_lib.learned_path(teacher, arrays)
     last = jnp.max(jnp.where(path >= 0, jnp.arange(path.shape[0]), -1))
     target = jnp.where(last >= 0, path[jnp.maximum(last, 0)], 0)

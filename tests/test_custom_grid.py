@@ -16,27 +16,30 @@ EAST, SOUTH, WEST, NORTH = range(4)
 
 LAYOUT = """
     ##########
-    #...#....#
-    #A..D..G.#
+    #...#G..S#
+    #A..D....#
     #K..#....#
     #...###.##
     #E..F...L#
     ##########
 """
-SPEC = "((Key ; Door) | (Extinguisher ; Fire)) ; Goal ensuring !Lava"
+SPEC = "((Key ; Door) | (Extinguisher ; Fire)) ; Rescued ; Exit ensuring !Lava"
 
 
 @pytest.fixture(scope="module")
 def env():
     return from_ascii(
         LAYOUT,
-        legend={"K": "key1", "D": "door_locked", "G": "goal", "E": "extinguisher", "F": "fire", "L": "lava"},
+        legend={"K": "key1", "D": "door_locked", "E": "extinguisher", "F": "fire", "S": "survivor", "G": "goal",
+                "L": "lava"},
         propositions={
             "Key": carrying("key1"), "Door": is_open("D"), "Extinguisher": carrying("extinguisher"),
-            "Fire": none_left("fire"), "Goal": standing_on("goal"), "Lava": standing_on("lava"),
+            "Fire": none_left("fire"), "Rescued": none_left("survivor"), "Exit": standing_on("goal"),
+            "Lava": standing_on("lava"),
         },
         spec=SPEC,
-        success="Goal",
+        success="Exit",
+        consume_key=True,
     )
 
 
@@ -54,7 +57,7 @@ def test_map_parsed_as_drawn(env):
     assert (env.width, env.height) == (10, 7)
     assert env.start_pos == (1, 2)
     assert env.num_actions == 8  # fire on the map -> extinguish / rescue actions
-    assert env.propositions == ("Key", "Door", "Extinguisher", "Fire", "Goal", "Lava")
+    assert env.propositions == ("Key", "Door", "Extinguisher", "Fire", "Rescued", "Exit", "Lava")
     assert env.default_spec == SPEC
     obs, s = env.reset(jax.random.PRNGKey(0), env.default_params)
     assert obs.shape == env.observation_space(env.default_params).shape
@@ -63,17 +66,18 @@ def test_map_parsed_as_drawn(env):
     assert render(s, tile_size=4).shape == (7 * 4, 10 * 4, 3)
     spec = parse_spec(env.default_spec)
     spec.validate(env.propositions)
-    assert spec.num_edges == 6
+    assert spec.num_edges == 7
 
 
 def test_key_route_labels_reward_and_termination(env):
     _, s = env.reset(jax.random.PRNGKey(0), env.default_params)
     s = s.replace(agent_dir=jnp.int32(SOUTH))
-    s, out = run(env, s, [PICK, L, F, F, TOG, F, F, F, F])
+    s, out = run(env, s, [PICK, L, F, F, TOG, F, F, F, F, F, L, RES, F, L, F, F, F])
     assert out[0][0]["Key"] and not out[0][0]["Door"]
-    assert out[4][0]["Door"] and out[4][0]["Key"]
+    assert out[4][0]["Door"] and not out[4][0]["Key"]  # consume_key: the key is used up by the door
+    assert out[11][0]["Rescued"] and not out[10][0]["Rescued"]
     labels, reward, term = out[-1]
-    assert labels["Goal"] and term and reward > 0.9
+    assert labels["Exit"] and labels["Rescued"] and term and reward > 0.9
     assert not any(t for _, _, t in out[:-1])
 
 
