@@ -56,6 +56,9 @@ class DDPGHERConfig:
     num_cycles: int = 50
     eval_envs: int = 10
     eval_every: int = 10
+    # how the driver batches its envs: "vmap" (accelerators) or "map" (lax.map, a loop over single envs:
+    # XLA:CPU runs vmapped MJX ~30x slower than such a loop)
+    env_batch: str = "vmap"
 
     def __post_init__(self) -> None:
         if not self.hidden or any((not isinstance(h, int)) or h < 1 for h in self.hidden):
@@ -63,6 +66,8 @@ class DDPGHERConfig:
         require_positive_ints(
             self, ("batch_size", "buffer_episodes", "num_envs", "n_batches", "num_cycles", "eval_every"), "ddpg."
         )
+        if self.env_batch not in ("vmap", "map"):
+            raise ValueError(f"ddpg.env_batch must be 'vmap' or 'map', got {self.env_batch!r}")
         if not isinstance(self.eval_envs, int) or self.eval_envs < 0:
             raise ValueError(f"ddpg.eval_envs must be an integer >= 0, got {self.eval_envs!r}")
         for name in ("actor_lr", "critic_lr", "clip_obs", "norm_clip", "norm_eps"):
@@ -396,15 +401,20 @@ def _build(env: Any, config: DDPGHERConfig):
     def split(obs):
         return obs[..., sl["observation"]], obs[..., sl["achieved_goal"]], obs[..., sl["desired_goal"]]
 
+    def batched(f):
+        if cfg.env_batch == "vmap":
+            return jax.vmap(f)
+        return lambda *xs: jax.lax.map(lambda x: f(*x), xs)
+
     def rollout(agent: DDPGState, key: jax.Array, n: int, explore: bool) -> tuple[Episodes, dict]:
         k_reset, k_steps = jax.random.split(key)
-        states = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+        states = batched(env.reset)(jax.random.split(k_reset, n))
         edge = jnp.zeros(n, jnp.int32)
 
         def body(s, k):
             o, ag, g = split(s.obs)
             a = act(agent, jnp.concatenate([o, g], -1), edge, k, explore)
-            s2 = jax.vmap(env.step)(s, a)
+            s2 = batched(env.step)(s, a)
             return s2, (o, ag, a, s2.info["is_success"])
 
         final, (o, ag, a, succ) = jax.lax.scan(body, states, jax.random.split(k_steps, T))
