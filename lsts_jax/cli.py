@@ -83,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--eval-episodes", type=int, default=100)
     tb.add_argument("--out", default="runs/table")
     tb.add_argument("--no-progress", action="store_true")
+    tb.add_argument("--resume", action="store_true",
+                    help="reuse the algorithms already in --out/results.json (same env, seeds, settings)")
     return p
 
 
@@ -113,7 +115,7 @@ def cmd_table(args: argparse.Namespace) -> int:
     spec = parse_spec(env.default_spec)
     try:
         summary = run_table(env, env_params, args.env, spec, algos, seeds, settings, out=args.out,
-                            eval_episodes=args.eval_episodes, progress=not args.no_progress)
+                            eval_episodes=args.eval_episodes, progress=not args.no_progress, resume=args.resume)
     except ValueError as e:
         raise CLIError(str(e)) from None
     print(f"{args.env}: {spec.text}  seeds {seeds}  budget {settings.budget:.3g}  ({summary['device']}, "

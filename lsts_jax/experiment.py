@@ -296,42 +296,77 @@ def plot_curves(path: str, results: dict[str, dict[str, Any]], budget: int, titl
 
 def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: list[str], seeds: list[int],
               settings: Settings, out: str | None = None, eval_episodes: int = 100,
-              progress: bool = True) -> dict[str, Any]:
-    """Every algorithm x seeds; writes results.json, table.md and curves.png under ``out``."""
+              progress: bool = True, resume: bool = False) -> dict[str, Any]:
+    """Every algorithm x seeds; writes results.json, table.md and curves.png under ``out``.
+
+    The files are rewritten after every algorithm, so an interrupted table keeps what it finished;
+    ``resume=True`` reuses the algorithms already in ``out/results.json`` (same env, spec, seeds and
+    settings; anything else is an error) and runs only the missing ones.
+    """
     for a in algos:
         if a not in ALGOS:
             raise ValueError(f"--algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
     t0 = time.time()
     load_before = os.getloadavg()
     results: dict[str, dict[str, Any]] = {}
+    wall_before = 0.0
+    path = os.path.join(out, "results.json") if out else None
+    if resume and path and os.path.exists(path):
+        with open(path) as f:
+            old = json.load(f)
+        settings_json = json.loads(json.dumps(to_dict(settings)))
+        want = {"env": env_name, "spec": spec.text, "seeds": seeds, "settings": settings_json}
+        for k, v in want.items():
+            if old.get(k) != v:
+                raise ValueError(f"--resume: {path} has a different {k} ({old.get(k)!r} vs {v!r})")
+        results = {a: r for a, r in old["results"].items() if a in algos}
+        wall_before = float(old.get("wall_seconds", 0.0))
+        if progress and results:
+            print(f"resumed {', '.join(results)} from {path}", file=sys.stderr, flush=True)
+
+    def summarise() -> dict[str, Any]:
+        d = jax.devices()[0]
+        ordered = {a: results[a] for a in algos if a in results}
+        return {
+            "env": env_name,
+            "spec": spec.text,
+            "settings": to_dict(settings),
+            "seeds": seeds,
+            "device": f"{d.platform}:{getattr(d, 'device_kind', '')}",
+            "jax_version": jax.__version__,
+            "wall_seconds": wall_before + time.time() - t0,
+            "load_average_before": list(load_before),
+            "load_average_after": list(os.getloadavg()),
+            "results": ordered,
+            "complete": all(a in results for a in algos),
+            "ttest": ttest(ordered),
+            "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()},
+            "table_markdown": markdown_table(ordered, settings.budget),
+        }
+
+    def write(summary: dict[str, Any], plot: bool) -> None:
+        if not out:
+            return
+        os.makedirs(out, exist_ok=True)
+        tmp = path + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(summary, f, indent=1)
+        os.replace(tmp, path)
+        with open(os.path.join(out, "table.md"), "w") as f:
+            f.write(summary["table_markdown"] + "\n\n" + format_ttest(summary["ttest"]) + "\n")
+        if plot:
+            plot_curves(os.path.join(out, "curves.png"), summary["results"], settings.budget,
+                        title=f"{env_name}: {spec.text} ({len(seeds)} seeds, {settings.preset})")
+
     for a in algos:
+        if a in results:
+            continue
         if progress:
             print(f"== {a}", file=sys.stderr, flush=True)
         results[a] = run_algorithm(a, settings, env, env_params, spec, seeds, env_name, eval_episodes, progress)
-    d = jax.devices()[0]
-    summary = {
-        "env": env_name,
-        "spec": spec.text,
-        "settings": to_dict(settings),
-        "seeds": seeds,
-        "device": f"{d.platform}:{getattr(d, 'device_kind', '')}",
-        "jax_version": jax.__version__,
-        "wall_seconds": time.time() - t0,
-        "load_average_before": list(load_before),
-        "load_average_after": list(os.getloadavg()),
-        "results": results,
-        "ttest": ttest(results),
-        "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()},
-    }
-    summary["table_markdown"] = markdown_table(results, settings.budget)
-    if out:
-        os.makedirs(out, exist_ok=True)
-        with open(os.path.join(out, "results.json"), "w") as f:
-            json.dump(summary, f, indent=1)
-        with open(os.path.join(out, "table.md"), "w") as f:
-            f.write(summary["table_markdown"] + "\n\n" + format_ttest(summary["ttest"]) + "\n")
-        plot_curves(os.path.join(out, "curves.png"), results, settings.budget,
-                    title=f"{env_name}: {spec.text} ({len(seeds)} seeds, {settings.preset})")
+        write(summarise(), plot=False)
+    summary = summarise()
+    write(summary, plot=True)
     return summary
 
 

@@ -204,3 +204,33 @@ def test_table_cli_rejects_unknown_algo(capsys):
 
     assert main(["table", "--quick", "--algos", "lsts,foo"]) == 2
     assert "unknown foo" in capsys.readouterr().err
+
+
+def test_table_writes_after_each_algorithm_and_resumes(doorkey, tmp_path, monkeypatch):
+    """results.json is rewritten after every algorithm; --resume runs only the missing ones."""
+    import json
+
+    from lsts_jax import experiment
+
+    env, params, spec = doorkey
+    ran = []
+
+    def fake_run(algo, *args, **kwargs):
+        ran.append(algo)
+        return _fake([0.9, 0.95], conv_at=1000) if algo == "lsts" else _fake([0.0, 0.1])
+
+    monkeypatch.setattr(experiment, "run_algorithm", fake_run)
+    monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
+    settings = experiment.Settings.quick(10_000)
+    out = str(tmp_path / "t")
+    experiment.run_table(env, params, "doorkey", spec, ["lsts", "scratch"], [0, 1], settings, out=out,
+                         progress=False)
+    first = json.loads((tmp_path / "t" / "results.json").read_text())
+    assert first["complete"] and list(first["results"]) == ["lsts", "scratch"]
+    ran.clear()
+    s = experiment.run_table(env, params, "doorkey", spec, ["lsts", "scratch", "gsrs"], [0, 1], settings,
+                             out=out, progress=False, resume=True)
+    assert ran == ["gsrs"] and list(s["results"]) == ["lsts", "scratch", "gsrs"] and s["ttest"] is not None
+    with pytest.raises(ValueError, match="different seeds"):
+        experiment.run_table(env, params, "doorkey", spec, ["lsts"], [0, 1, 2], settings, out=out,
+                             progress=False, resume=True)
