@@ -28,6 +28,7 @@ class RunCheckpointer:
         self.manager = ocp.CheckpointManager(self.directory, options=options, item_names=("state", "meta"))
 
     def latest_step(self) -> int | None:
+        """The newest saved step (chunk count), or None when nothing was saved yet."""
         return self.manager.latest_step()
 
     def save(self, step: int, state: Any, meta: dict[str, Any]) -> None:
@@ -54,4 +55,5 @@ class RunCheckpointer:
         return state, dict(out.meta)
 
     def close(self) -> None:
+        """Wait for pending saves and release the checkpoint manager."""
         self.manager.close()

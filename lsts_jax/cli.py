@@ -48,6 +48,7 @@ def _budget(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argparse parser of ``lsts`` and its subcommands."""
     p = argparse.ArgumentParser(prog="lsts", description="LSTS curriculum RL in pure JAX")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -89,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_table(args: argparse.Namespace) -> int:
+    """``lsts table``: run the comparison table; returns the exit status."""
     from dataclasses import replace
 
     from envs_jax.registry import make
@@ -128,6 +130,7 @@ def cmd_table(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    """``lsts train``: validate the arguments, train, print the final table; returns the exit status."""
     from envs_jax.registry import make
     from lsts_jax.config import apply_overrides, parse_set_args, preset
     from lsts_jax.spec import SpecError, parse_spec
@@ -194,6 +197,7 @@ def _print_final_table(summary: dict) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``lsts`` console script; returns the exit status (2 on a user error)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -24,6 +24,7 @@ from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
 
 @struct.dataclass
 class EvalResult:
+    """Outcome of ``evaluate``: success rate of the policy chain, episodes, learned path, env steps."""
     success_rate: jax.Array  # f32: fraction of episodes that reached an accepting node
     episodes: jax.Array  # i32
     path: jax.Array  # i32[N-1]: edge ids along the learned path, -1 padded

@@ -73,10 +73,12 @@ class Settings:
 
     @staticmethod
     def quick(budget: int | None = None) -> Settings:
+        """CPU-sized settings (quick preset; budget 4e5 unless given, DiRL K = 4e4)."""
         return Settings("quick", budget or 400_000, 40_000)
 
     @staticmethod
     def paper(budget: int | None = None) -> Settings:
+        """The paper's settings (paper preset; budget 5e7 unless given, DiRL K = 2e6)."""
         return Settings("paper", budget or 50_000_000, 2_000_000)
 
 
@@ -371,6 +373,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
 
 
 def format_ttest(t: dict[str, Any] | None) -> str:
+    """One line describing the t-test result (or why there is none)."""
     if t is None:
         return "t-test: needs lsts and at least one baseline"
     verdict = "significant" if t["significant_95"] else "not significant"

@@ -17,6 +17,7 @@ from lsts_jax.spec import SpecGraph
 
 
 def edge_label(spec: SpecGraph, e: int) -> str:
+    """``q<src>->q<dst> <literals>`` label of edge ``e`` (curves.csv and plot titles)."""
     s, d, props = spec.edges[e]
     lits = sorted(props) + [f"!{a}" for a in sorted(spec.edge_neg[e])]
     return f"q{s}->q{d} {'&'.join(lits)}"
@@ -67,6 +68,7 @@ def aggregate(seeds: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def write_summary(path: str, summary: dict[str, Any]) -> None:
+    """Write summary.json atomically (temporary file, then rename)."""
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
         json.dump(summary, f, indent=2)

@@ -361,14 +361,17 @@ class SpecArrays:
 
     @property
     def num_nodes(self) -> int:
+        """Number of DAG nodes N."""
         return self.out_edges.shape[0]
 
     @property
     def num_edges(self) -> int:
+        """Number of DAG edges E."""
         return self.out_edges.shape[1]
 
     @property
     def num_props(self) -> int:
+        """Number of environment propositions P the arrays are laid out for."""
         return self.avoid.shape[0]
 
 
@@ -392,6 +395,7 @@ class SpecGraph:
     # basic views --------------------------------------------------------------------------------
     @property
     def num_edges(self) -> int:
+        """Number of DAG edges E."""
         return len(self.edges)
 
     @property
@@ -405,6 +409,7 @@ class SpecGraph:
         return tuple(sorted(atoms))
 
     def to_networkx(self) -> nx.DiGraph:
+        """The DAG as an ``nx.DiGraph`` (node attrs initial / accepting / props, edge attrs props / neg / id)."""
         g = nx.DiGraph()
         for n in range(self.num_nodes):
             neg = self.node_neg[n] if self.node_neg else frozenset()

@@ -56,6 +56,7 @@ class TaskContext:
 
 @struct.dataclass
 class EdgeEnvState:
+    """One env's edge episode: env state, DAG node, target edge, acting edge, step counters."""
     env: Any
     node: jax.Array  # i32: DAG node reached in this episode
     target: jax.Array  # i32: the edge this episode was started for
@@ -97,6 +98,7 @@ def node_seen_table(state: teacher_lib.TeacherState, arrays: SpecArrays) -> jax.
 def make_context(
     state: teacher_lib.TeacherState, arrays: SpecArrays, new_target: jax.Array
 ) -> TaskContext:
+    """The TaskContext for this iteration: new episodes target ``new_target`` along the learned routes."""
     return TaskContext(
         new_target=jnp.asarray(new_target, jnp.int32),
         route=teacher_lib.rollin_route(state, arrays),
@@ -230,6 +232,7 @@ class EdgeTaskEnv:
 
 @struct.dataclass
 class FullTaskState:
+    """One env's full-task episode: env state, automaton node, step counter."""
     env: Any
     node: jax.Array  # automaton node (position automaton of the spec) reached so far
     t: jax.Array
@@ -248,6 +251,7 @@ class FullTaskEnv:
         self.num_actions = int(env.num_actions)
 
     def reset(self, key: jax.Array) -> tuple[jax.Array, FullTaskState]:
+        """A fresh full-task episode from S0 at the automaton's q0."""
         obs, env_state = self.env.reset_env(key, self.params)
         return obs, FullTaskState(env=env_state, node=jnp.zeros((), jnp.int32), t=jnp.zeros((), jnp.int32))
 

@@ -104,6 +104,7 @@ class TeacherConfig:
 
 @flax.struct.dataclass
 class TeacherState:
+    """The teacher's state: per-edge status, Q-values, outcome ring buffers, learned path (a pytree)."""
     status: jax.Array  # i32[E]  INACTIVE / ACTIVE / LEARNED / DISCARDED
     q: jax.Array  # f32[E]  teacher Q-values (-inf = not sampleable)
     hist: jax.Array  # f32[E, H]  ring buffer of episode outcomes (1 success, 0 failure)

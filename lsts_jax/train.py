@@ -50,6 +50,7 @@ class Progress:
             self._live.start()
 
     def update(self, seeds: list[int], state: Any, budget: int) -> None:
+        """Show the seeds' teacher steps, interactions, learned / discarded edges and state."""
         if not self.enabled:
             return
         inter = np.asarray(state.interactions)
@@ -83,6 +84,7 @@ class Progress:
             )
 
     def close(self) -> None:
+        """Stop the live display (if any)."""
         if self._live is not None:
             self._live.stop()
 
@@ -115,6 +117,7 @@ def seed_sharding(num_seeds: int, devices: int | str | None):
 
 
 def device_description() -> str:
+    """``platform:kind xN`` of the default devices, for summary.json."""
     d = jax.devices()[0]
     return f"{d.platform}:{getattr(d, 'device_kind', '')} x{jax.device_count()}"
 

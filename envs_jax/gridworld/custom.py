@@ -151,6 +151,7 @@ class AsciiGridEnv(GridEnv):
 
     @property
     def name(self) -> str:
+        """The name given to ``from_ascii``."""
         return self._env_name
 
     def labels(self, state: g.GridState, params: Any = None) -> jax.Array:

@@ -164,24 +164,30 @@ class Nav(environment.Environment[EnvState, EnvParams]):
     # ----------------------------------------------------------------------------------------- gymnax API
     @property
     def default_params(self) -> EnvParams:
+        """The env's default EnvParams."""
         return EnvParams()
 
     @property
     def name(self) -> str:
+        """Registry id of the env."""
         return "Nav-LSTS-v0"
 
     @property
     def num_actions(self) -> int:
+        """Size of the discrete action set (6)."""
         return 6
 
     def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
+        """Discrete action space of 6 actions."""
         return spaces.Discrete(6)
 
     @property
     def obs_dim(self) -> int:
+        """Length of the observation vector (ray features + 2 with the camera, 11 otherwise)."""
         return self.n_rays * _RAY_FEATURES + 2 if self.obs_mode == "camera" else 11
 
     def observation_space(self, params: EnvParams | None = None) -> spaces.Box:
+        """Box of the observation vector."""
         low = 0.0 if self.obs_mode == "camera" else -1.0
         return spaces.Box(low, 1.0, (self.obs_dim,), jnp.float32)
 
@@ -227,6 +233,7 @@ class Nav(environment.Environment[EnvState, EnvParams]):
         return self.get_obs(state, params), state, reward, terminated, info
 
     def is_terminated(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """The episode ended: in lava, or at the goal while carrying."""
         return self._in_lava(state.pos) | (self._in_goal(state.pos) & (state.carrying > 0))
 
     def get_obs(

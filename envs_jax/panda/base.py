@@ -118,22 +118,27 @@ class PandaEnv(Env):
     # ---- brax Env API --------------------------------------------------------------------------------
     @property
     def observation_size(self) -> int:
+        """Length of ``state.obs``: observation + achieved goal + desired goal."""
         return self.obs_dim + 2 * self.goal_size
 
     @property
     def action_size(self) -> int:
+        """3: end-effector displacement (x, y, z), scaled by 5 cm per step."""
         return 3
 
     @property
     def backend(self) -> str:
+        """The physics backend name (``mjx``), as brax envs report it."""
         return "mjx"
 
     @property
     def dt(self) -> float:
+        """Control period in seconds (0.04, panda-gym's)."""
         return CTRL_DT
 
     @property
     def goal_size(self) -> int:
+        """Length of a goal vector: 3 per target."""
         return 3 * self.n_targets
 
     @property
@@ -152,6 +157,7 @@ class PandaEnv(Env):
         }
 
     def reset(self, rng: jax.Array) -> State:
+        """A fresh episode: objects and goals sampled as in panda-gym, arm at the neutral pose."""
         k_obj, k_goal = jax.random.split(rng)
         objects = self._sample_objects(k_obj)
         return self.reset_with(objects, self._sample_goals(k_goal, objects))
@@ -174,6 +180,7 @@ class PandaEnv(Env):
         return self._make_state(d, zero, zero, steps=jnp.zeros((), jnp.int32))
 
     def step(self, state: State, action: jax.Array) -> State:
+        """One 0.04 s control step: IK towards ee + 0.05 * action, physics substeps, obs, reward, labels."""
         d = state.pipeline_state
         action = jnp.clip(action, -1.0, 1.0)
         target = d.site_xpos[self._ee] + ACTION_SCALE * action
@@ -204,9 +211,11 @@ class PandaEnv(Env):
 
     # ---- mechanics -----------------------------------------------------------------------------------
     def ee_pos(self, d: mjx.Data) -> jax.Array:
+        """End-effector (grip site) position in world coordinates."""
         return d.site_xpos[self._ee]
 
     def ee_vel(self, d: mjx.Data) -> jax.Array:
+        """End-effector linear velocity (site Jacobian times joint velocities)."""
         jacp, _ = mjx.jac(self._m, d, d.site_xpos[self._ee], self._hand)
         return d.qvel @ jacp
 

@@ -90,6 +90,7 @@ class DDPGHERConfig:
 
 # ---- networks ----------------------------------------------------------------------------------------
 class Actor(nn.Module):
+    """Deterministic policy: MLP with ReLU hidden layers and tanh actions in [-1, 1]."""
     hidden: tuple[int, ...]
     act_size: int
 
@@ -101,6 +102,7 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
+    """Q(s, g, a): MLP with ReLU hidden layers and a scalar output."""
     hidden: tuple[int, ...]
 
     @nn.compact
@@ -113,6 +115,7 @@ class Critic(nn.Module):
 # ---- running normalisation (per edge) ----------------------------------------------------------------
 @struct.dataclass
 class RunningNorm:
+    """Running mean / variance per edge (Chan et al. parallel update), for observation and goal normalisation."""
     count: jax.Array  # [E]
     mean: jax.Array  # [E, D]
     m2: jax.Array  # [E, D]
@@ -151,6 +154,7 @@ def _normalize(
 # ---- learner state -----------------------------------------------------------------------------------
 @struct.dataclass
 class DDPGState:
+    """Everything learnable of the edge-stacked DDPG + HER learner (leading edge axis E)."""
     actor: Any  # params, leading edge axis E
     critic: Any
     actor_target: Any
@@ -167,6 +171,7 @@ class DDPGState:
 
     @property
     def num_edges(self) -> int:
+        """Number of edge policies E in the stack."""
         return int(self.updates.shape[0])
 
 
@@ -362,6 +367,7 @@ class DDPGHER:
         self.act_size, self.num_edges = act_size, num_edges
 
     def init(self, key: jax.Array) -> DDPGState:
+        """Fresh learner state for this learner's sizes and config."""
         return init(key, self.obs_size, self.goal_size, self.act_size, self.num_edges, self.config)
 
     act = staticmethod(act)
@@ -371,6 +377,7 @@ class DDPGHER:
 
 # ---- single-task driver ------------------------------------------------------------------------------
 class TrainCarry(NamedTuple):
+    """State of the single-task driver between cycles: learner, replay, PRNG key, counters."""
     agent: DDPGState
     buffer: EpisodeBuffer
     key: jax.Array

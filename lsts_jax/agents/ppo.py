@@ -80,6 +80,7 @@ class Transition:
 
 @struct.dataclass
 class PPOState:
+    """Edge-stacked PPO state: parameters and optimiser state with a leading edge axis E."""
     params: Any  # leading edge axis E
     opt_state: Any  # leading edge axis E
     updates: jax.Array  # int32: number of minibatch steps taken (any edge)
@@ -125,6 +126,7 @@ class PPO:
         self.tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.lr, eps=1e-5))
 
     def init(self, key: jax.Array, obs_example: jax.Array) -> PPOState:
+        """Initial parameters for all E edges (independent draws) and their optimiser states."""
         params = init_stack(self.network, key, self.num_edges, obs_example)
         opt_state = jax.vmap(self.tx.init)(params)
         return PPOState(params=params, opt_state=opt_state, updates=jnp.zeros((), jnp.int32))

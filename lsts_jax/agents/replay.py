@@ -18,6 +18,7 @@ from flax import struct
 
 @struct.dataclass
 class EpisodeBuffer:
+    """Ring buffer of whole episodes per edge (HER relabels goals within an episode)."""
     obs: jax.Array  # [E, N, T+1, O]
     ag: jax.Array  # [E, N, T+1, G]
     goal: jax.Array  # [E, N, G]
@@ -27,10 +28,12 @@ class EpisodeBuffer:
 
     @property
     def capacity(self) -> int:
+        """Episodes each edge's ring holds (N)."""
         return self.obs.shape[1]
 
     @property
     def episode_length(self) -> int:
+        """Steps per stored episode (T)."""
         return self.act.shape[2]
 
 

@@ -32,11 +32,13 @@ def run_iterations(running: Callable[[S], jax.Array], iteration: Callable[[S], S
 
 @struct.dataclass
 class EnvBatch:
+    """A batch of edge episodes: current observations and edge-env states (leading batch axis B)."""
     obs: jax.Array  # [B, ...]
     state: EdgeEnvState  # [B]
 
 
 def reset_batch(task_env: EdgeTaskEnv, key: jax.Array, ctx: TaskContext, num_envs: int) -> EnvBatch:
+    """``num_envs`` fresh edge episodes for ``ctx.new_target`` (vmapped reset)."""
     obs, state = jax.vmap(task_env.reset, in_axes=(0, None))(jax.random.split(key, num_envs), ctx)
     return EnvBatch(obs=obs, state=state)
 

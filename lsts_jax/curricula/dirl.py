@@ -66,6 +66,7 @@ class DiRLConfig:
 
     @property
     def steps_per_iteration(self) -> int:
+        """Env steps per PPO iteration (num_envs x num_steps)."""
         return self.ppo.num_envs * self.ppo.num_steps
 
 
@@ -111,6 +112,7 @@ def chain_success(
 
 @struct.dataclass
 class DiRLState:
+    """DiRL run state: teacher bookkeeping, learner, env batch, counters (one seed)."""
     key: jax.Array
     teacher: teacher_lib.TeacherState  # bookkeeping only (see module docstring)
     learner: PPOState
@@ -129,6 +131,7 @@ class DiRLState:
 
     @property
     def finished(self) -> jax.Array:
+        """The run stopped: spec learned, no edge left to train, or a NaN loss."""
         return self.teacher.done | self.stuck | self.nan
 
 
@@ -247,6 +250,7 @@ class DiRLRun:
 
     # -- what the experiment driver needs ----------------------------------------------------------
     def converged(self, s: DiRLState) -> jax.Array:
+        """bool: an accepting node was reached by learned edges."""
         return s.teacher.done
 
     def make_evaluate(self, episodes: int = 100):
@@ -256,4 +260,5 @@ class DiRLRun:
 
 
 def make_run(config: DiRLConfig, env: Any, env_params: Any, spec: SpecGraph) -> DiRLRun:
+    """Build (and jit) the DiRL program for this configuration, env and specification."""
     return DiRLRun(config, env, env_params, spec)

@@ -32,13 +32,16 @@ def shaping_reward(phi: jax.Array, node: jax.Array, next_node: jax.Array, gamma:
 
 
 class GSRSRun(FullTaskRun):
+    """PPO on the full task with potential-based shaping from the spec automaton (GSRS baseline)."""
     def __init__(self, config: FullTaskConfig, env: Any, env_params: Any, spec: SpecGraph):
         super().__init__(config, env, env_params, spec)
         self.phi = potential(self.arrays, config.shaping_scale)
 
     def shaping(self, node: jax.Array, next_node: jax.Array) -> jax.Array:
+        """Potential-based shaping reward gamma * phi(next_node) - phi(node)."""
         return shaping_reward(self.phi, node, next_node, self.config.ppo.gamma)
 
 
 def make_run(config: FullTaskConfig, env: Any, env_params: Any, spec: SpecGraph) -> GSRSRun:
+    """Build (and jit) the GSRS program for this configuration, env and specification."""
     return GSRSRun(config, env, env_params, spec)

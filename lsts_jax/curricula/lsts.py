@@ -64,6 +64,7 @@ class LSTSConfig:
 
     @property
     def steps_per_iteration(self) -> int:
+        """Env steps per PPO iteration (num_envs x num_steps)."""
         return self.ppo.num_envs * self.ppo.num_steps
 
     def with_ct(self, on: bool = True) -> LSTSConfig:
@@ -86,6 +87,7 @@ class CurveLog:
 
 @struct.dataclass
 class RunState:
+    """The whole state of one LSTS run (one seed; ``vmap`` adds a leading seed axis)."""
     key: jax.Array
     teacher: teacher_lib.TeacherState
     learner: PPOState
@@ -105,6 +107,7 @@ class RunState:
 
     @property
     def finished(self) -> jax.Array:
+        """The run stopped: spec learned or a NaN loss."""
         return self.teacher.done | self.nan
 
 

@@ -30,6 +30,7 @@ from lsts_jax.validation import require_positive_ints
 
 @dataclass(frozen=True)
 class QRMConfig:
+    """Q-learning for reward machines (QRM baseline): DQN sizes, exploration, replay, budgets."""
     num_envs: int = 32
     num_steps: int = 8  # env steps per iteration (per env)
     updates_per_iteration: int = 2
@@ -62,14 +63,17 @@ class QRMConfig:
 
     @property
     def steps_per_iteration(self) -> int:
+        """Env steps per iteration (num_envs x num_steps)."""
         return self.num_envs * self.num_steps
 
     @property
     def outcome_config(self) -> teacher_lib.TeacherConfig:
+        """Window and threshold of the full-task success test, as a TeacherConfig."""
         return teacher_lib.TeacherConfig(window=self.window, threshold=self.threshold)
 
     @staticmethod
     def from_preset(name: str, **kw: Any) -> QRMConfig:
+        """The QRM configuration matching a named preset (``quick`` or ``paper``)."""
         if name == "quick":
             return QRMConfig(num_envs=32, num_steps=8, buffer_capacity=20_000, learning_starts=2_000,
                              eps_decay=150_000, chunk_iterations=kw.pop("chunk_iterations", 32) * 4, **kw)
@@ -95,6 +99,7 @@ class QNetwork(nn.Module):
 
 @struct.dataclass
 class Replay:
+    """Uniform transition replay with the labels of the next state (for counterfactual updates)."""
     obs: jax.Array  # [C, ...]
     action: jax.Array  # i32[C]
     next_obs: jax.Array  # [C, ...] the true next observation (before any auto-reset)
@@ -105,6 +110,7 @@ class Replay:
 
 
 def replay_init(capacity: int, obs_example: jax.Array, num_props: int) -> Replay:
+    """An empty replay of ``capacity`` transitions shaped like ``obs_example``."""
     z = jnp.zeros((capacity,) + obs_example.shape, obs_example.dtype)
     return Replay(obs=z, action=jnp.zeros(capacity, jnp.int32), next_obs=z,
                   labels=jnp.zeros((capacity, num_props), bool), fail=jnp.zeros(capacity, bool),
@@ -141,6 +147,7 @@ def counterfactual_targets(
 
 @struct.dataclass
 class QRMState:
+    """QRM run state: Q-network parameters, target, replay, env batch, counters (one seed)."""
     key: jax.Array
     params: Any
     target_params: Any
@@ -158,6 +165,7 @@ class QRMState:
 
 
 class QRMRun:
+    """The compiled pieces of QRM on one env and spec (one Q-head per automaton node)."""
     def __init__(self, config: QRMConfig, env: Any, env_params: Any, spec: SpecGraph):
         spec.validate(env.propositions)
         self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
@@ -194,6 +202,7 @@ class QRMRun:
         return jnp.where(explore, rand, jnp.argmax(q_node, -1)).astype(jnp.int32)
 
     def rollout(self, params, obs, es, key, num_steps, eps):
+        """``num_steps`` epsilon-greedy steps of the env batch; returns the new batch and transitions."""
         n = obs.shape[0]
         step = jax.vmap(self.task_env.step)
         avoid = self.arrays.avoid
@@ -210,6 +219,7 @@ class QRMRun:
         return jax.lax.scan(one, (obs, es), jax.random.split(key, num_steps))
 
     def loss(self, params, target_params, batch):
+        """Huber TD loss of every automaton node's Q-head on counterfactual targets, averaged over valid pairs."""
         obs, action, next_obs, labels, fail = batch
         q_next = self.net.apply(target_params, next_obs)
         target, _, valid = counterfactual_targets(q_next, labels, fail, self.arrays, self.task_env.advance,
@@ -267,6 +277,7 @@ class QRMRun:
         return s.replace(curve=curve_append(s.curve, s.interactions, sr))
 
     def converged(self, s: QRMState) -> jax.Array:
+        """bool: the full-task success window passed the threshold."""
         return s.done
 
     def make_evaluate(self, episodes: int = 100):
@@ -285,4 +296,5 @@ class QRMRun:
 
 
 def make_run(config: QRMConfig, env: Any, env_params: Any, spec: SpecGraph) -> QRMRun:
+    """Build (and jit) the QRM program for this configuration, env and specification."""
     return QRMRun(config, env, env_params, spec)

@@ -38,6 +38,7 @@ class SuccessCurve:
 
 
 def curve_init(capacity: int) -> SuccessCurve:
+    """An empty training-success curve with room for ``capacity`` rows."""
     return SuccessCurve(
         interactions=jnp.zeros(capacity, jnp.int32),
         success=jnp.zeros(capacity, jnp.float32),
@@ -46,6 +47,7 @@ def curve_init(capacity: int) -> SuccessCurve:
 
 
 def curve_append(curve: SuccessCurve, interactions: jax.Array, success: jax.Array) -> SuccessCurve:
+    """Append one (interactions, success) row; rows past the capacity are dropped."""
     cap = curve.interactions.shape[0]
     row = jnp.minimum(curve.length, cap - 1)
     write = curve.length < cap
@@ -65,6 +67,7 @@ class Outcomes:
 
 
 def outcomes_init(num_tasks: int, config: teacher_lib.TeacherConfig) -> Outcomes:
+    """Empty outcome ring buffers for ``num_tasks`` tasks (the teacher's convergence test)."""
     return Outcomes(
         hist=jnp.zeros((num_tasks, config.history), jnp.float32), hist_count=jnp.zeros(num_tasks, jnp.int32)
     )
@@ -93,15 +96,18 @@ class FullTaskConfig:
 
     @property
     def steps_per_iteration(self) -> int:
+        """Env steps per PPO iteration (num_envs x num_steps)."""
         return self.ppo.num_envs * self.ppo.num_steps
 
     @property
     def outcome_config(self) -> teacher_lib.TeacherConfig:
+        """Window and threshold of the full-task success test, as a TeacherConfig."""
         return teacher_lib.TeacherConfig(window=self.window, threshold=self.threshold)
 
 
 @struct.dataclass
 class FullTaskRunState:
+    """State of a full-task PPO run (scratch / GSRS baselines; one seed)."""
     key: jax.Array
     learner: PPOState
     obs: jax.Array  # [B, ...]
@@ -118,6 +124,7 @@ class FullTaskRunState:
 
     @property
     def finished(self) -> jax.Array:
+        """The run stopped: converged or a NaN loss."""
         return self.done | self.nan
 
 
@@ -220,6 +227,7 @@ class FullTaskRun:
 
     # -- what the experiment driver needs ----------------------------------------------------------
     def converged(self, s: FullTaskRunState) -> jax.Array:
+        """bool: the full-task success window passed the threshold."""
         return s.done
 
     def make_evaluate(self, episodes: int = 100):
@@ -241,4 +249,5 @@ class ScratchRun(FullTaskRun):
 
 
 def make_run(config: FullTaskConfig, env: Any, env_params: Any, spec: SpecGraph) -> ScratchRun:
+    """Build (and jit) PPO from scratch on the full task for this configuration, env and spec."""
     return ScratchRun(config, env, env_params, spec)

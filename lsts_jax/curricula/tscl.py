@@ -36,14 +36,17 @@ class SharedPPO(PPO):
         super().__init__(config, num_actions, 1)
 
     def apply(self, params: Any, obs: jax.Array, edge: jax.Array):
+        """One shared policy for every task: the edge index is ignored."""
         return super().apply(params, obs, jnp.zeros_like(edge))
 
     def loss(self, params: Any, mb: Any, adv: jax.Array, ret: jax.Array):
+        """The PPO loss with every sample on the shared policy."""
         return super().loss(params, mb.replace(edge=jnp.zeros_like(mb.edge)), adv, ret)
 
 
 @dataclass(frozen=True)
 class TSCLConfig:
+    """Teacher-Student curriculum learning baseline: task list (the last is the target), budgets."""
     tasks: tuple[str, ...] = ("Key1", "Key2", "Door", "Goal")  # the last one is the target task
     eps: float = 0.1
     alpha: float = 0.1
@@ -72,6 +75,7 @@ class TSCLConfig:
 
     @property
     def target_config(self) -> teacher_lib.TeacherConfig:
+        """Window and threshold of the target task's success test, as a TeacherConfig."""
         return teacher_lib.TeacherConfig(window=self.window, threshold=self.threshold)
 
 
@@ -84,6 +88,7 @@ def task_spec(config: TSCLConfig, spec: SpecGraph) -> SpecGraph:
 
 
 class TSCLRun(LSTSRun):
+    """TSCL on the LSTS machinery: independent tasks from S0, one shared policy, a bandit teacher."""
     def __init__(self, config: TSCLConfig, env: Any, env_params: Any, spec: SpecGraph):
         self.tscl = config
         super().__init__(config.lsts_config(), env, env_params, task_spec(config, spec))
@@ -100,6 +105,7 @@ class TSCLRun(LSTSRun):
 
     # -- what the experiment driver needs ----------------------------------------------------------
     def converged(self, s: RunState) -> jax.Array:
+        """bool: the target task converged."""
         return s.converged_at >= 0
 
     def make_evaluate(self, episodes: int = 100):
@@ -119,4 +125,5 @@ class TSCLRun(LSTSRun):
 
 
 def make_run(config: TSCLConfig, env: Any, env_params: Any, spec: SpecGraph) -> TSCLRun:
+    """Build (and jit) the TSCL program for this configuration, env and specification."""
     return TSCLRun(config, env, env_params, spec)
