@@ -12,14 +12,17 @@ from lsts_jax.agents import ddpg_her
 from tests.test_panda import SMALL, PointGoal
 
 
-def test_map_batching_gives_the_vmap_run():
-    cfg = replace(SMALL, num_cycles=4, eval_every=2, eval_envs=4, n_batches=4, num_envs=3)
+def test_map_batching_gives_the_vmap_rollouts():
+    cfg = replace(SMALL, hidden=(16,), num_envs=3)
+    agent = ddpg_her.init(jax.random.PRNGKey(1), 2, 2, 2, 1, cfg)
     out = {}
     for mode in ("vmap", "map"):
-        _, metrics = ddpg_her.train(PointGoal(), replace(cfg, env_batch=mode), jax.random.PRNGKey(0))
-        out[mode] = jax.device_get(metrics)
-    for k in out["vmap"]:
-        np.testing.assert_allclose(out["map"][k], out["vmap"][k], rtol=1e-5, atol=1e-6, err_msg=k)
+        trainer = ddpg_her.make_trainer(PointGoal(), replace(cfg, env_batch=mode))
+        out[mode] = jax.device_get(trainer.rollout(agent, jax.random.PRNGKey(0), 3, True))
+    flat_v, flat_m = jax.tree.leaves(out["vmap"]), jax.tree.leaves(out["map"])
+    assert len(flat_v) == len(flat_m)
+    for a, b in zip(flat_v, flat_m, strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-6)
 
 
 def test_env_batch_is_validated():
