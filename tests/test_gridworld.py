@@ -432,6 +432,58 @@ def test_onehot_obs_channels(dk, sr):
     assert o2[5, 6, ch2["survivor"]] == 1 and o2[10, 6, ch2["fire"]] == 1 and o2[2, 11, ch2["extinguisher"]]
 
 
+def _take(x, i):
+    return x[i]
+
+
+def _obs_reference(state, tiles, carried):
+    """The one-hot observation written the plain way (numpy, one cell at a time) for the tests."""
+    grid, (x, y) = np.asarray(state.grid), np.asarray(state.agent_pos)
+    nt = len(tiles)
+    obs = np.zeros(grid.shape + (nt + 5 + len(carried),), np.uint8)
+    for i, t in enumerate(tiles):
+        obs[..., i] = grid == t
+    for i, c in enumerate(carried):
+        obs[..., nt + 5 + i] = int(state.carrying) == c
+    obs[y, x, nt] = 1
+    obs[y, x, nt + 1 + int(state.agent_dir)] = 1
+    return obs
+
+
+@pytest.mark.parametrize("impl", ["words", "compare"])
+def test_onehot_impls_match_reference_on_random_states(dk, sr, impl):
+    """Both one-hot implementations equal the plain definition, on arbitrary grids, carried items, poses."""
+    for env, _ in (dk, sr):
+        h, w = env.height, env.width
+        ks = jax.random.split(jax.random.PRNGKey(7), 4)
+        n = 24
+        grids = jax.random.randint(ks[0], (n, h, w), 0, g.NUM_TILES).astype(jnp.int8)
+        pos = jax.random.randint(ks[1], (n, 2), 0, min(h, w))
+        dirs = jax.random.randint(ks[2], (n,), 0, 4)
+        carrying = jax.random.randint(ks[3], (n,), 0, g.NUM_TILES)
+        base = env.initial_state(KEY)
+        states = base.replace(grid=grids, agent_pos=pos, agent_dir=dirs, carrying=carrying,
+                              time=jnp.zeros(n, jnp.int32), terminated=jnp.zeros(n, bool))
+        observe = functools.partial(g.obs_onehot, tiles=env.OBS_TILES, carried=env.OBS_CARRIED, impl=impl)
+        obs = jax.jit(jax.vmap(observe))(states)
+        assert obs.dtype == jnp.uint8 and obs.shape == (n,) + env.observation_space(None).shape
+        for i in range(n):
+            s = jax.tree.map(functools.partial(_take, i=i), states)
+            np.testing.assert_array_equal(np.asarray(obs[i]), _obs_reference(s, env.OBS_TILES, env.OBS_CARRIED))
+    with pytest.raises(ValueError, match="obs_impl"):
+        DoorKey(obs_impl="fast")
+
+
+def test_auto_reset_heading_is_uniform(dk):
+    """The auto-reset draws the start heading from a hash of the step key: uniform over the 4 headings."""
+    from envs_jax.gridworld.base import hashed_heading
+
+    for keys in (jax.random.split(KEY, 4000), jax.vmap(jax.random.PRNGKey)(jnp.arange(4000))):
+        counts = np.bincount(np.asarray(jax.vmap(hashed_heading)(keys)), minlength=4)
+        assert counts.min() > 850, counts  # 1000 expected each
+    assert int(hashed_heading(jax.random.key(3))) in range(4)  # typed keys too
+
+
 def test_bad_constructor_args():
     with pytest.raises(ValueError, match="obs_mode"):
         DoorKey(obs_mode="pixels")

@@ -24,6 +24,27 @@ def random_heading(key: jax.Array) -> jax.Array:
     return (jax.random.bits(key, (), jnp.uint32) >> 30).astype(jnp.int32)
 
 
+def hashed_heading(key: jax.Array) -> jax.Array:
+    """Uniform heading in {0, 1, 2, 3} from a cheap integer hash of the key's words (auto-reset path).
+
+    The key words (a threefry output whenever the key came from ``split`` / ``fold_in``) are folded and
+    put through murmur3's 32-bit finaliser; the top two bits are the heading. A dozen integer ops per
+    env instead of a threefry call, which on CPU is a rolled 5-iteration while loop of its own and cost
+    more than the whole grid step (see bench/RESULTS.md).
+    """
+    data = jax.random.key_data(key) if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key) else key
+    words = jnp.asarray(data).astype(jnp.uint32).reshape(-1)
+    h = words[0]
+    for i in range(1, words.shape[0]):
+        h = h ^ (words[i] * jnp.uint32(0x9E3779B9))
+    h = h ^ (h >> 16)
+    h = h * jnp.uint32(0x85EBCA6B)
+    h = h ^ (h >> 13)
+    h = h * jnp.uint32(0xC2B2AE35)
+    h = h ^ (h >> 16)
+    return (h >> 30).astype(jnp.int32)
+
+
 @struct.dataclass
 class EnvParams(environment.EnvParams):
     """Step budget T of an episode (reward 1 - 0.9 t / T); 500 = the full-task budget."""
@@ -43,14 +64,20 @@ class GridEnv(environment.Environment[g.GridState, EnvParams]):
     OBS_CARRIED: ClassVar[tuple[int, ...]] = ()
     NUM_ACTIONS: ClassVar[int] = 6
     CONSUME_KEY: ClassVar[bool] = False
+    #: ``step_env`` ignores its key (the grid dynamics are deterministic), so ``step`` hands the same key
+    #: to the auto-reset; a subclass with random dynamics sets this False to get a split.
+    DETERMINISTIC_STEP: ClassVar[bool] = True
 
     propositions: tuple[str, ...] = ()
     default_spec: str = ""
 
-    def __init__(self, obs_mode: str = "onehot", max_steps_in_episode: int = 500):
+    def __init__(self, obs_mode: str = "onehot", max_steps_in_episode: int = 500, obs_impl: str = "auto"):
         super().__init__()
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode={obs_mode!r} is not supported; allowed: {', '.join(OBS_MODES)}")
+        if obs_impl not in g.OBS_IMPLS:
+            raise ValueError(f"obs_impl={obs_impl!r} is not supported; allowed: {', '.join(g.OBS_IMPLS)}")
+        self.obs_impl = obs_impl
         if int(max_steps_in_episode) < 1:
             raise ValueError(f"max_steps_in_episode must be >= 1, got {max_steps_in_episode}")
         self.obs_mode = obs_mode
@@ -99,7 +126,7 @@ class GridEnv(environment.Environment[g.GridState, EnvParams]):
     def get_obs(self, state: g.GridState, params: Any = None, key: Any = None) -> jax.Array:
         if self.obs_mode == "minigrid":
             return g.obs_minigrid(state)
-        return g.obs_onehot(state, self.OBS_TILES, self.OBS_CARRIED)
+        return g.obs_onehot(state, self.OBS_TILES, self.OBS_CARRIED, self.obs_impl)
 
     def is_terminated(self, state: g.GridState, params: EnvParams) -> jax.Array:
         return state.terminated
@@ -111,17 +138,24 @@ class GridEnv(environment.Environment[g.GridState, EnvParams]):
         """gymnax 1.0's auto-resetting step, computing the observation once, of the state returned.
 
         Same outputs as ``Environment.step`` (obs, state, reward, terminated, truncated, info with
-        ``terminated``, ``truncated``, ``final_observation``); gymnax computes the step and the reset
-        observation and selects between them, which doubles the dominant cost here. ``final_observation``
-        is only computed when a caller uses it (XLA drops it otherwise).
+        ``terminated``, ``truncated``, ``final_observation``). Two costs of gymnax's generic version are
+        avoided, with the same distribution of outcomes: it computes the stepped and the reset
+        observation and selects between them (here: select the state, observe once), and it draws the
+        reset with a full ``reset_env`` behind a key split (here: the start state is a constant and only
+        its heading is random, ``hashed_heading(key)``; the deterministic ``step_env`` needs no key of
+        its own, see ``DETERMINISTIC_STEP``). ``final_observation`` is only computed when a caller uses
+        it (XLA drops it otherwise).
         """
         if params is None:
             params = self.default_params
-        key_step, key_reset = jax.random.split(key)
+        if self.DETERMINISTIC_STEP:
+            key_step = key_reset = key
+        else:
+            key_step, key_reset = jax.random.split(key)
         obs_st, state_st, reward, terminated, info = self.step_env(key_step, state, action, params)
         truncated = self.is_truncated(state_st, params)
         done = jnp.logical_or(terminated, truncated)
-        state_re = self.initial_state(key_reset)
+        state_re = self.initial_state(key_reset, heading=hashed_heading(key_reset))
         state = jax.tree.map(lambda x, y: jax.lax.select(done, x, y), state_re, state_st)
         info = {**info, "terminated": terminated, "truncated": truncated, "final_observation": obs_st}
         return self.get_obs(state), state, reward, terminated, truncated, info
@@ -141,12 +175,12 @@ class GridEnv(environment.Environment[g.GridState, EnvParams]):
         return self.get_obs(state), state, reward, terminated, {}
 
     # ------------------------------------------------------------------------------- map helpers
-    def initial_state(self, key: jax.Array) -> g.GridState:
-        """The map's start state with a uniformly random heading."""
+    def initial_state(self, key: jax.Array, heading: jax.Array | None = None) -> g.GridState:
+        """The map's start state with a uniformly random heading (``random_heading(key)`` unless given)."""
         return g.GridState(
             time=jnp.int32(0),
             agent_pos=jnp.asarray(self.start_pos, jnp.int32),
-            agent_dir=random_heading(key),
+            agent_dir=random_heading(key) if heading is None else jnp.asarray(heading, jnp.int32),
             carrying=jnp.int32(g.EMPTY),
             grid=jnp.asarray(self._grid0_np),
             terminated=jnp.bool_(False),

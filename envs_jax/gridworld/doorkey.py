@@ -87,8 +87,8 @@ class DoorKey(GridEnv):
     propositions = ("Key1", "Key2", "Door", "Goal", "Lava")
     default_spec = "(Key1 | Key2) ; Door ; Goal ensuring !Lava"
 
-    def __init__(self, obs_mode: str = "onehot", max_steps_in_episode: int = 500):
-        super().__init__(obs_mode=obs_mode, max_steps_in_episode=max_steps_in_episode)
+    def __init__(self, obs_mode: str = "onehot", max_steps_in_episode: int = 500, obs_impl: str = "auto"):
+        super().__init__(obs_mode=obs_mode, max_steps_in_episode=max_steps_in_episode, obs_impl=obs_impl)
         self.key1_pos = self.cells("E")[0]
         self.key2_pos = self.cells("H")[0]
         self.door_pos = self.cells("D")[0]

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 from gymnax.environments import environment
 
@@ -48,8 +49,23 @@ ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "extingu
 #: (dx, dy) per heading: 0 east, 1 south, 2 west, 3 north (MiniGrid's DIR_TO_VEC).
 DIR_VEC = jnp.array([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=jnp.int32)
 
-_WALKABLE = jnp.zeros(NUM_TILES, bool).at[jnp.array([EMPTY, LAVA, GOAL, DOOR_OPEN])].set(True)
-_PICKABLE = jnp.zeros(NUM_TILES, bool).at[jnp.array([KEY1, KEY2, EXTINGUISHER])].set(True)
+# Tiles the agent can enter / pick up, as bit masks over tile codes: ``(mask >> tile) & 1`` is a shift,
+# where a table lookup would be a gather per env under vmap.
+_WALKABLE_BITS = (1 << EMPTY) | (1 << LAVA) | (1 << GOAL) | (1 << DOOR_OPEN)
+_PICKABLE_BITS = (1 << KEY1) | (1 << KEY2) | (1 << EXTINGUISHER)
+
+
+def _in_set(bits: int, tile: jax.Array) -> jax.Array:
+    """tile (int32, 0 <= tile < NUM_TILES) is in the set given as a bit mask."""
+    return ((jnp.int32(bits) >> tile) & 1) == 1
+
+
+def _dir_vec(direction: jax.Array) -> jax.Array:
+    """DIR_VEC[direction] without a table lookup: (dx, dy) = (1, 0), (0, 1), (-1, 0), (0, -1)."""
+    d = jnp.asarray(direction, jnp.int32)
+    dx = (d == 0).astype(jnp.int32) - (d == 2).astype(jnp.int32)
+    dy = (d == 1).astype(jnp.int32) - (d == 3).astype(jnp.int32)
+    return jnp.stack([dx, dy])
 
 
 @struct.dataclass
@@ -65,8 +81,6 @@ class GridState(environment.EnvState):
 
 def parse_map(rows: tuple[str, ...], legend: dict[str, int]) -> tuple:
     """Text map -> (int8 grid [H, W], {char: [(x, y), ...]}); chars not in ``legend`` are floor."""
-    import numpy as np
-
     h, w = len(rows), len(rows[0])
     if any(len(r) != w for r in rows):
         raise ValueError(f"map rows must all have width {w}")
@@ -81,7 +95,7 @@ def parse_map(rows: tuple[str, ...], legend: dict[str, int]) -> tuple:
 
 def front_pos(state: GridState) -> jax.Array:
     """(x, y) of the cell the agent faces."""
-    return state.agent_pos + DIR_VEC[state.agent_dir]
+    return state.agent_pos + _dir_vec(state.agent_dir)
 
 
 def apply_action(state: GridState, action: jax.Array, *, consume_key: bool = False) -> GridState:
@@ -99,11 +113,11 @@ def apply_action(state: GridState, action: jax.Array, *, consume_key: bool = Fal
     new_dir = (state.agent_dir + turn) % 4
 
     # Position.
-    move = (action == FORWARD) & _WALKABLE[tile]
+    move = (action == FORWARD) & _in_set(_WALKABLE_BITS, tile)
     new_pos = jnp.where(move, fpos, state.agent_pos)
 
     # The cell in front and the inventory.
-    pick = (action == PICKUP) & _PICKABLE[tile] & empty_hands
+    pick = (action == PICKUP) & _in_set(_PICKABLE_BITS, tile) & empty_hands
     drop = (action == DROP) & (tile == EMPTY) & ~empty_hands
     unlock = (action == TOGGLE) & (tile == DOOR_LOCKED) & has_key
     open_ = (action == TOGGLE) & (tile == DOOR_CLOSED)
@@ -164,27 +178,89 @@ def obs_minigrid(state: GridState) -> jax.Array:
     return enc.at[y, x].set(agent)
 
 
-def obs_onehot(state: GridState, tiles: tuple[int, ...], carried: tuple[int, ...]) -> jax.Array:
+OBS_IMPLS = ("auto", "words", "compare")
+
+
+def tile_channel_table(tiles: tuple[int, ...]) -> np.ndarray:
+    """int8 [NUM_TILES]: the one-hot channel of each tile code (-1 = the tile has no channel)."""
+    table = np.full(NUM_TILES, -1, np.int8)
+    for i, t in enumerate(tiles):
+        table[t] = i
+    return table
+
+
+def _channel_of(values: jax.Array, table: np.ndarray) -> jax.Array:
+    """Channel index (int32, -1 = none) of tile codes: a short ``where`` chain over the codes whose
+    channel differs from the code itself (branch-free, vectorises; no table gather)."""
+    v = values.astype(jnp.int32)
+    out = v
+    for t in range(NUM_TILES):
+        if table[t] != t:
+            out = jnp.where(v == t, jnp.int32(table[t]), out)
+    return jnp.where(v >= NUM_TILES, -1, out)
+
+
+def _carried_channel(carrying: jax.Array, nt: int, carried: tuple[int, ...]) -> jax.Array:
+    """Channel (int32) of the carried-item plane that is on, -1 when no listed object is carried."""
+    ch = jnp.int32(-1)
+    for i, c in enumerate(carried):
+        ch = jnp.where(carrying == c, jnp.int32(nt + 5 + i), ch)
+    return ch
+
+
+def obs_onehot(
+    state: GridState, tiles: tuple[int, ...], carried: tuple[int, ...], impl: str = "auto"
+) -> jax.Array:
     """uint8 [H, W, len(tiles) + 5 + len(carried)]: tile one-hots, agent, 4 headings, carried planes.
 
-    One int8 comparison of the grid against a per-channel code vector (wide SIMD on CPU, fused by XLA),
-    OR-ed with the carried-item flags, then the agent's 5 channels are written into its single cell.
-    This is ~2x faster on CPU than building a per-cell bit pattern and several times faster than
-    concatenating separately built planes.
+    Channel ``i < len(tiles)`` is 1 where the cell holds ``tiles[i]``; then the agent channel and the
+    four heading channels (east, south, west, north), which are 1 only at the agent's cell (whose own
+    tile channel stays on); then one whole plane per ``carried`` object, all ones while it is carried.
+
+    Every cell is one channel index ``c`` (a ``where`` chain on its tile code) and the carried item one
+    more, so the observation is ``(lane == c) | (lane == carried)`` per cell; the agent's single cell is
+    written afterwards with ``dynamic_update_slice``. Two equal-valued implementations (``impl``):
+
+    * ``"words"`` (the CPU default): the 16 bytes of a cell are built as four uint32 words,
+      ``1 << 8 (c % 4)`` in word ``c // 4``, and the result is bitcast to bytes. XLA:CPU vectorises this
+      loop over cells (AVX2/AVX-512); the byte-wise compare below compiles to scalar code there, ~3x
+      slower. Channel counts that are not a multiple of 4 are padded to whole words and sliced.
+    * ``"compare"`` (the default elsewhere): the direct uint8 compare, one elementwise kernel that
+      writes each byte once (what a GPU wants).
     """
+    if impl not in OBS_IMPLS:
+        raise ValueError(f"obs impl {impl!r} is not supported; allowed: {', '.join(OBS_IMPLS)}")
+    if impl == "auto":
+        impl = "words" if jax.default_backend() == "cpu" else "compare"
+    h, w = state.grid.shape
     nt, n_ch = len(tiles), len(tiles) + 5 + len(carried)
-    # Materialise the state first: else XLA fuses the step's grid update into every output channel.
-    state = jax.lax.optimization_barrier(state)
-    codes = jnp.array(list(tiles) + [-1] * (n_ch - nt), state.grid.dtype)
-    carry_flags = jnp.zeros(n_ch, bool)
-    for i, c in enumerate(carried):
-        carry_flags = carry_flags.at[nt + 5 + i].set(state.carrying == c)
-    obs = ((state.grid[..., None] == codes) | carry_flags).astype(jnp.uint8)
+    table = tile_channel_table(tiles)
+    cell = _channel_of(state.grid.reshape(h * w, 1), table)  # [H*W, 1]
+    carry = _carried_channel(state.carrying, nt, carried)
     x, y = state.agent_pos[0], state.agent_pos[1]
-    agent = ((jnp.arange(5) == 0) | (jnp.arange(5) == state.agent_dir + 1)).astype(jnp.uint8)
-    here = jax.lax.dynamic_slice(obs, (y, x, 0), (1, 1, n_ch))
-    here = here.at[0, 0, nt : nt + 5].set(agent)
-    return jax.lax.dynamic_update_slice(obs, here, (y, x, 0))
+    here = _channel_of(state.grid[y, x], table)
+    heading = nt + 1 + state.agent_dir.astype(jnp.int32)
+    if impl == "compare":
+        lane = jax.lax.broadcasted_iota(jnp.int32, (h * w, n_ch), 1)
+        obs = ((lane == cell) | (lane == carry)).astype(jnp.uint8)
+        lane1 = lane[:1]
+        agent = (lane1 == here) | (lane1 == carry) | (lane1 == nt) | (lane1 == heading)
+        obs = jax.lax.dynamic_update_slice(obs, agent.astype(jnp.uint8), (y * w + x, 0))
+        return obs.reshape(h, w, n_ch)
+    n_words = -(-n_ch // 4)
+    word = jax.lax.broadcasted_iota(jnp.uint32, (h * w, n_words), 1)
+
+    def bit(ch: jax.Array, word: jax.Array) -> jax.Array:
+        """The uint32 word ``word`` of a one-hot byte vector with a 1 at channel ``ch`` (-1: none)."""
+        ch = ch.astype(jnp.uint32)  # -1 -> 0xFFFFFFFF, whose word index matches nothing
+        return jnp.where(ch >> 2 == word, jnp.left_shift(jnp.uint32(1), (ch & 3) << 3), jnp.uint32(0))
+
+    words = bit(cell, word) | bit(carry, word)
+    word1 = word[:1]
+    agent = bit(here, word1) | bit(carry, word1) | bit(jnp.int32(nt), word1) | bit(heading, word1)
+    words = jax.lax.dynamic_update_slice(words, agent, (y * w + x, 0))
+    obs = jax.lax.bitcast_convert_type(words, jnp.uint8).reshape(h, w, n_words * 4)
+    return obs if n_words * 4 == n_ch else obs[..., :n_ch]
 
 
 def onehot_channel_names(tiles: tuple[int, ...], carried: tuple[int, ...]) -> tuple[str, ...]:

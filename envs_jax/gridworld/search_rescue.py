@@ -113,8 +113,8 @@ class SearchRescue(GridEnv):
         "Key ; Door ; ((Rescued ; Extinguisher ; Fire) | (Extinguisher ; Fire ; Rescued)) ensuring !Lava"
     )
 
-    def __init__(self, obs_mode: str = "onehot", max_steps_in_episode: int = 500):
-        super().__init__(obs_mode=obs_mode, max_steps_in_episode=max_steps_in_episode)
+    def __init__(self, obs_mode: str = "onehot", max_steps_in_episode: int = 500, obs_impl: str = "auto"):
+        super().__init__(obs_mode=obs_mode, max_steps_in_episode=max_steps_in_episode, obs_impl=obs_impl)
         self.key_pos = self.cells("K")[0]
         self.door_pos = self.cells("D")[0]
         self.extinguisher_pos = self.cells("E")[0]
@@ -125,6 +125,15 @@ class SearchRescue(GridEnv):
     def name(self) -> str:
         return "SearchRescue-LSTS-v0"
 
+    def _fire_out(self, state: g.GridState) -> jax.Array:
+        # Fire and survivors are fixed objects (nothing moves or creates them; extinguish / rescue only
+        # clear their cells), so "none left" reads their map cells instead of counting the whole grid.
+        return state.grid[self.fire_pos[1], self.fire_pos[0]] != g.FIRE
+
+    def _rescued(self, state: g.GridState) -> jax.Array:
+        left = [state.grid[y, x] == g.SURVIVOR for x, y in self.survivor_pos]
+        return ~jnp.any(jnp.stack(left))
+
     def labels(self, state: g.GridState, params: Any = None) -> jax.Array:
         door = state.grid[self.door_pos[1], self.door_pos[0]] == g.DOOR_OPEN
         return jnp.stack(
@@ -132,14 +141,14 @@ class SearchRescue(GridEnv):
                 state.carrying == g.KEY1,
                 door,
                 state.carrying == g.EXTINGUISHER,
-                self.count(state, g.FIRE) == 0,
-                self.count(state, g.SURVIVOR) == 0,
+                self._fire_out(state),
+                self._rescued(state),
                 g.tile_at(state, state.agent_pos) == g.LAVA,
             ]
         )
 
     def _outcome(self, state: g.GridState) -> tuple[jax.Array, jax.Array]:
-        done = (self.count(state, g.FIRE) == 0) & (self.count(state, g.SURVIVOR) == 0)
+        done = self._fire_out(state) & self._rescued(state)
         lava = g.tile_at(state, state.agent_pos) == g.LAVA
         return done | lava, done & ~lava
 
