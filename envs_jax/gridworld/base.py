@@ -91,22 +91,27 @@ class GridEnv(environment.Environment[g.GridState, EnvParams]):
     # ------------------------------------------------------------------------------------ gymnax API
     @property
     def default_params(self) -> EnvParams:
+        """EnvParams with this env's episode step budget."""
         return EnvParams(max_steps_in_episode=self._max_steps)
 
     @property
     def num_actions(self) -> int:
+        """Size of the discrete action set."""
         return self.NUM_ACTIONS
 
     def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
+        """Discrete action space (6 actions, 8 with extinguish / rescue)."""
         return spaces.Discrete(self.NUM_ACTIONS)
 
     def observation_space(self, params: EnvParams | None = None) -> spaces.Box:
+        """Box of the observation (one-hot planes, or MiniGrid's 3-channel encoding)."""
         if self.obs_mode == "minigrid":
             return spaces.Box(0, 255, (self.height, self.width, 3), jnp.uint8)
         c = len(self.OBS_TILES) + 5 + len(self.OBS_CARRIED)
         return spaces.Box(0, 1, (self.height, self.width, c), jnp.uint8)
 
     def state_space(self, params: EnvParams | None = None) -> spaces.Dict:
+        """Dict space of the GridState fields."""
         return spaces.Dict(
             {
                 "agent_pos": spaces.Box(0, max(self.height, self.width) - 1, (2,), jnp.int32),
@@ -124,11 +129,13 @@ class GridEnv(environment.Environment[g.GridState, EnvParams]):
         return g.onehot_channel_names(self.OBS_TILES, self.OBS_CARRIED)
 
     def get_obs(self, state: g.GridState, params: Any = None, key: Any = None) -> jax.Array:
+        """Observation of ``state`` in this env's ``obs_mode``."""
         if self.obs_mode == "minigrid":
             return g.obs_minigrid(state)
         return g.obs_onehot(state, self.OBS_TILES, self.OBS_CARRIED, self.obs_impl)
 
     def is_terminated(self, state: g.GridState, params: EnvParams) -> jax.Array:
+        """Whether the episode ended in ``state`` (goal, lava, whole task)."""
         return state.terminated
 
     @partial(jax.jit, static_argnames=("self",))
@@ -161,12 +168,14 @@ class GridEnv(environment.Environment[g.GridState, EnvParams]):
         return self.get_obs(state), state, reward, terminated, truncated, info
 
     def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, g.GridState]:
+        """The map's start state (random heading) and its observation."""
         state = self.initial_state(key)
         return self.get_obs(state), state
 
     def step_env(
         self, key: jax.Array, state: g.GridState, action: jax.Array, params: EnvParams
     ) -> tuple[jax.Array, g.GridState, jax.Array, jax.Array, dict[str, Any]]:
+        """One step without auto-reset: (obs, state, reward, terminated, info)."""
         state = g.apply_action(state, action, consume_key=self.CONSUME_KEY)
         state = state.replace(time=state.time + 1)
         terminated, success = self._outcome(state)
@@ -199,9 +208,11 @@ class GridEnv(environment.Environment[g.GridState, EnvParams]):
         raise NotImplementedError
 
     def labels(self, state: g.GridState, params: Any = None) -> jax.Array:
+        """bool[P]: which propositions hold in ``state`` (maps implement this)."""
         raise NotImplementedError
 
     def reset_to_props(self, key: jax.Array, params: Any, seen: jax.Array) -> tuple[jax.Array, g.GridState]:
+        """Hand-built start of the DAG node reached after the propositions ``seen`` (maps implement this)."""
         raise NotImplementedError
 
     # Convenience for hand-built starts.

@@ -96,9 +96,11 @@ class DoorKey(GridEnv):
 
     @property
     def name(self) -> str:
+        """Registry id of the env."""
         return "DoorKey-LSTS-v0"
 
     def labels(self, state: g.GridState, params: Any = None) -> jax.Array:
+        """bool[5]: Key1, Key2 (carried), Door (open), Goal (standing on it), Lava (standing in it)."""
         here = g.tile_at(state, state.agent_pos)
         door = state.grid[self.door_pos[1], self.door_pos[0]] == g.DOOR_OPEN
         return jnp.stack(

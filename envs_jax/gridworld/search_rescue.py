@@ -123,6 +123,7 @@ class SearchRescue(GridEnv):
 
     @property
     def name(self) -> str:
+        """Registry id of the env."""
         return "SearchRescue-LSTS-v0"
 
     def _fire_out(self, state: g.GridState) -> jax.Array:
@@ -135,6 +136,7 @@ class SearchRescue(GridEnv):
         return ~jnp.any(jnp.stack(left))
 
     def labels(self, state: g.GridState, params: Any = None) -> jax.Array:
+        """bool[6]: Key, Door, Extinguisher, Fire (out), Rescued (all), Lava."""
         door = state.grid[self.door_pos[1], self.door_pos[0]] == g.DOOR_OPEN
         return jnp.stack(
             [
