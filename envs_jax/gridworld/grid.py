@@ -221,17 +221,17 @@ def obs_onehot(
     more, so the observation is ``(lane == c) | (lane == carried)`` per cell; the agent's single cell is
     written afterwards with ``dynamic_update_slice``. Two equal-valued implementations (``impl``):
 
-    * ``"words"`` (the CPU default): the 16 bytes of a cell are built as four uint32 words,
+    * ``"words"`` (the default, ``"auto"``): the 16 bytes of a cell are built as four uint32 words,
       ``1 << 8 (c % 4)`` in word ``c // 4``, and the result is bitcast to bytes. XLA:CPU vectorises this
       loop over cells (AVX2/AVX-512); the byte-wise compare below compiles to scalar code there, ~3x
-      slower. Channel counts that are not a multiple of 4 are padded to whole words and sliced.
-    * ``"compare"`` (the default elsewhere): the direct uint8 compare, one elementwise kernel that
-      writes each byte once (what a GPU wants).
+      slower. On an H100 it is 2.5x faster too (1.04e9 vs 4.0e8 Door-Key steps/s at 2^18 envs: word
+      stores instead of byte stores). Channel counts that are not a multiple of 4 are padded and sliced.
+    * ``"compare"``: the direct uint8 compare, one elementwise kernel that writes each byte once.
     """
     if impl not in OBS_IMPLS:
         raise ValueError(f"obs impl {impl!r} is not supported; allowed: {', '.join(OBS_IMPLS)}")
     if impl == "auto":
-        impl = "words" if jax.default_backend() == "cpu" else "compare"
+        impl = "words"
     h, w = state.grid.shape
     nt, n_ch = len(tiles), len(tiles) + 5 + len(carried)
     table = tile_channel_table(tiles)
