@@ -2,11 +2,19 @@
 
 Stages (``--stages``, in order): ``reach``, ``push`` (train until the deterministic evaluation success
 reaches the threshold or the time cap), ``physics`` (PandaPush env steps/s, random actions, at each of
-``--sizes`` envs), ``learner`` (steps/s of whole DDPG+HER cycles with ``num_envs`` = each size). Compile
-time is measured separately from run time everywhere. A global ``--deadline`` (seconds) skips stages that
-would not fit. Prints a table; writes JSON to ``$OUT/panda_bench.json`` when ``OUT`` is set.
+``--sizes`` envs), ``learner`` (steps/s of whole DDPG+HER cycles with ``num_envs`` = each size),
+``pybullet`` (the CPU anchor: panda-gym's PyBullet ``PandaPush-v3``, one env stepped in a Python loop with
+random actions; skipped with a message where panda-gym / pybullet are not installed). Compile time is
+measured separately from run time everywhere; throughputs are medians of ``--runs`` (>= 3) timed calls. A
+global ``--deadline`` (seconds) skips stages that would not fit. Prints a table; writes JSON after every
+stage to ``--json`` (default ``$OUT/panda_bench.json`` when ``OUT`` is set).
 
+On CPU the env batch runs through ``lax.map`` (``--batch-mode auto``): XLA:CPU runs vmapped MJX ~30x
+slower than a loop over single envs; on GPU it is ``vmap``.
+
+    python -m bench.run panda --stages physics,learner,pybullet --sizes 1024,4096,16384     # GPU
     python bench/panda_bench.py --stages reach,push,physics,learner --deadline 300
+    python -m bench.run panda --ci     # CPU smoke: physics at 2 envs (lax.map), PyBullet anchor
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from bench._common import machine, median  # noqa: E402
 from envs_jax.panda.push import PandaPush  # noqa: E402
 from envs_jax.panda.reach import PandaReach  # noqa: E402
 from lsts_jax.agents.ddpg_her import DDPGHERConfig, make_trainer  # noqa: E402
@@ -33,11 +42,23 @@ REACH = DDPGHERConfig(num_envs=64, n_batches=50, batch_size=256, eval_envs=256, 
 PUSH = DDPGHERConfig(num_envs=64, n_batches=200, batch_size=512, eval_envs=256, eval_every=5)
 
 
+JSON_PATH: str | None = None
+
+
 def save() -> None:
-    out = os.environ.get("OUT")
+    out = JSON_PATH or (os.path.join(os.environ["OUT"], "panda_bench.json") if os.environ.get("OUT") else None)
     if out:
-        with open(os.path.join(out, "panda_bench.json"), "w") as f:
+        os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+        with open(out + ".tmp", "w") as f:
             json.dump(RESULTS, f, indent=1)
+        os.replace(out + ".tmp", out)
+
+
+def batched(f, n: int, mode: str):
+    """f over a leading batch axis of n: ``vmap`` or ``lax.map`` (a loop; XLA:CPU runs vmapped MJX slowly)."""
+    if mode == "vmap":
+        return jax.vmap(f)
+    return lambda *xs: jax.lax.map(lambda x: f(*x), xs)
 
 
 def left(deadline: float) -> float:
@@ -105,7 +126,7 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
     return res
 
 
-def physics(sizes: list[int], steps: int, deadline: float) -> dict:
+def physics(sizes: list[int], steps: int, deadline: float, runs: int = 3, mode: str = "vmap") -> dict:
     """PandaPush env steps/s with random actions; the sizes are compiled in parallel threads (AOT)."""
     from concurrent.futures import ThreadPoolExecutor
 
@@ -114,11 +135,11 @@ def physics(sizes: list[int], steps: int, deadline: float) -> dict:
 
     def make(n):
         def run(key):
-            states = jax.vmap(env.reset)(jax.random.split(key, n))
+            states = batched(env.reset, n, mode)(jax.random.split(key, n))
 
             def body(s, k):
                 a = jax.random.uniform(k, (n, 3), minval=-1.0, maxval=1.0)
-                return jax.vmap(env.step)(s, a), None
+                return batched(env.step, n, mode)(s, a), None
 
             s, _ = jax.lax.scan(body, states, jax.random.split(key, steps))
             return s.obs
@@ -133,14 +154,20 @@ def physics(sizes: list[int], steps: int, deadline: float) -> dict:
     wall_compile = time.time() - t
     for n, (f, c) in zip(sizes, built, strict=True):
         block(f(jax.random.PRNGKey(0)))  # warm-up
-        t = time.time()
-        block(f(jax.random.PRNGKey(1)))
-        r = time.time() - t
+        ts = []
+        for i in range(runs):
+            t = time.time()
+            block(f(jax.random.PRNGKey(1 + i)))
+            ts.append(time.time() - t)
+        r = median(ts)
         out[str(n)] = {
             "compile_s": round(c, 1),
-            "run_s": round(r, 3),
-            "env_steps_per_s": round(n * steps / r),
-            "physics_steps_per_s": round(n * steps * env.n_substeps / r),
+            "run_s": round(r, 4),
+            "runs_s": ts,
+            "steps": steps,
+            "batch_mode": mode,
+            "env_steps_per_s": n * steps / r,
+            "physics_steps_per_s": n * steps * env.n_substeps / r,
         }
         print(f"  physics {n:>6d} envs: {n * steps / r:12.0f} env steps/s  (compile {c:.1f}s)", flush=True)
         RESULTS["physics"] = out
@@ -149,7 +176,7 @@ def physics(sizes: list[int], steps: int, deadline: float) -> dict:
     return out
 
 
-def learner(sizes: list[int], cycles: int, deadline: float) -> dict:
+def learner(sizes: list[int], cycles: int, deadline: float, runs: int = 3, tiny: bool = False) -> dict:
     env = PandaPush()
     out = {}
     for n in sizes:
@@ -159,26 +186,35 @@ def learner(sizes: list[int], cycles: int, deadline: float) -> dict:
         cfg = DDPGHERConfig(
             num_envs=n, n_batches=50, batch_size=512, eval_envs=0, buffer_episodes=max(2 * n, 4096)
         )
+        if tiny:
+            cfg = DDPGHERConfig(num_envs=n, n_batches=2, batch_size=32, eval_envs=0, buffer_episodes=64,
+                                hidden=(32,))
         tr = make_trainer(env, cfg)
         t = time.time()
         carry = block(tr.init(jax.random.PRNGKey(0)))
         carry, m = tr.run(carry, cycles)
         block(m)
         c = time.time() - t
-        t = time.time()
-        carry, m = tr.run(carry, cycles)
-        block(m)
-        r = time.time() - t
+        ts = []
+        for _ in range(runs):
+            t = time.time()
+            carry, m = tr.run(carry, cycles)
+            block(m)
+            ts.append(time.time() - t)
+        r = median(ts)
         sps = n * env.episode_length * cycles / r
         out[str(n)] = {
             "compile_s": round(c, 1),
-            "run_s": round(r, 3),
-            "env_steps_per_s": round(sps),
-            "n_batches": 50,
-            "batch_size": 512,
+            "run_s": round(r, 4),
+            "runs_s": ts,
+            "cycles": cycles,
+            "env_steps_per_s": sps,
+            "n_batches": cfg.n_batches,
+            "batch_size": cfg.batch_size,
         }
         print(
-            f"  learner {n:>6d} envs: {sps:12.0f} env steps/s incl. 50 updates/cycle (compile {c:.1f}s)",
+            f"  learner {n:>6d} envs: {sps:12.0f} env steps/s incl. {cfg.n_batches} updates/cycle "
+            f"(compile {c:.1f}s)",
             flush=True,
         )
         RESULTS["learner"] = out
@@ -186,16 +222,83 @@ def learner(sizes: list[int], cycles: int, deadline: float) -> dict:
     return out
 
 
-def main() -> None:
+def pybullet_anchor(steps: int, runs: int) -> dict:
+    """panda-gym's PandaPush-v3 (PyBullet), one env, random actions, reset at episode end, Python loop."""
+    try:
+        import gymnasium as gym
+        import panda_gym  # noqa: F401  (registers Panda*-v3)
+    except ImportError as e:
+        msg = f"skipped: panda-gym / pybullet not installed ({e}); pip install panda-gym pybullet"
+        print(f"  pybullet anchor {msg}", flush=True)
+        return {"skipped": msg}
+    import numpy as np
+
+    env = gym.make("PandaPush-v3")
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    rates = []
+    for _ in range(runs):
+        acts = [env.action_space.sample() for _ in range(steps)]
+        t = time.perf_counter()
+        for a in acts:
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+        rates.append(steps / (time.perf_counter() - t))
+    sim = env.unwrapped.sim
+    sub = int(getattr(sim, "n_substeps", 1))
+    env.close()
+    sps = float(np.median(rates))
+    out = {"env": "PandaPush-v3", "panda_gym": panda_gym.__version__, "steps": steps, "runs_env_steps_per_s": rates,
+           "env_steps_per_s": sps, "n_substeps": sub, "physics_steps_per_s": sps * sub,
+           "timestep_s": float(getattr(sim, "timestep", float("nan")))}
+    print(f"  pybullet PandaPush-v3 (1 env, Python loop): {sps:,.0f} env steps/s ({sub} substeps)", flush=True)
+    return out
+
+
+def rows_of(results: dict) -> list[dict]:
+    """The table rows: one per (stage, size), with the ratio to the PyBullet anchor where it ran."""
+    anchor = results.get("pybullet", {}).get("env_steps_per_s") if isinstance(results.get("pybullet"), dict) else None
+    rows = []
+    for stage in ("physics", "learner"):
+        for n, v in results.get(stage, {}).items():
+            if isinstance(v, dict):
+                rows.append({"stage": stage, "num_envs": int(n), **v,
+                             "ratio_vs_pybullet": v["env_steps_per_s"] / anchor if anchor else None})
+    if anchor:
+        rows.append({"stage": "pybullet", "num_envs": 1, **results["pybullet"], "ratio_vs_pybullet": 1.0})
+    for stage in ("reach", "push"):
+        if isinstance(results.get(stage), dict):
+            rows.append({"stage": stage, **{k: results[stage][k] for k in ("reached", "compile_s", "final_eval")}})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser()
     p.add_argument("--stages", default="reach,push,physics,learner")
     p.add_argument("--deadline", type=float, default=300.0)
     p.add_argument("--sizes", default="1024,4096,16384")
+    p.add_argument("--physics-steps", type=int, default=50, help="env steps per timed physics call")
+    p.add_argument("--cycles", type=int, default=2, help="DDPG+HER cycles per timed learner call")
+    p.add_argument("--runs", type=int, default=3, help="timed calls per size (median reported, >= 3)")
+    p.add_argument("--batch-mode", default="auto", choices=("auto", "vmap", "map"))
+    p.add_argument("--pybullet-steps", type=int, default=2000)
     p.add_argument("--reach-cap", type=float, default=40.0)
     p.add_argument("--push-cap", type=float, default=150.0)
     p.add_argument("--tiny", action="store_true", help="CPU smoke run of this script (tiny configs)")
-    a = p.parse_args()
-    global REACH, PUSH
+    p.add_argument("--ci", action="store_true", help="CPU smoke: physics at 2 envs, 3 steps; PyBullet anchor")
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    global REACH, PUSH, T0, RESULTS, JSON_PATH
+    T0 = time.time()
+    JSON_PATH = a.json
+    RESULTS = {"device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "machine": machine(),
+               "config": vars(a)}
+    if a.runs < 3:
+        p.error("--runs must be >= 3")
+    if a.ci:
+        a.stages, a.sizes, a.physics_steps, a.pybullet_steps, a.tiny = "physics,pybullet", "2", 3, 200, True
+    mode = a.batch_mode if a.batch_mode != "auto" else ("map" if jax.default_backend() == "cpu" else "vmap")
     if a.tiny:
         tiny = dict(
             num_envs=4,
@@ -220,19 +323,28 @@ def main() -> None:
         RESULTS["push"] = train_to("push", PandaPush(), PUSH, 0.9, cap) if cap > 20 else "skipped (deadline)"
         save()
     if "physics" in stages:
-        physics(sizes, 50, a.deadline)
+        physics(sizes, a.physics_steps, a.deadline, a.runs, mode)
     if "learner" in stages:
-        learner(sizes, 2, a.deadline)
+        learner(sizes, a.cycles, a.deadline, a.runs, a.tiny)
+    if "pybullet" in stages:
+        RESULTS["pybullet"] = pybullet_anchor(a.pybullet_steps, a.runs)
+        save()
     RESULTS["total_s"] = round(time.time() - T0, 1)
+    rows = rows_of(RESULTS)
+    RESULTS["rows"] = rows
+    RESULTS["complete"] = True
     save()
-    print("\n| stage | result |\n| --- | --- |")
-    for k in ("reach", "push"):
-        if isinstance(RESULTS.get(k), dict):
-            r = RESULTS[k]
-            print(f"| {k} | reached {r['reached']} compile {r['compile_s']}s final eval {r['final_eval']} |")
-    for k in ("physics", "learner"):
-        for n, v in RESULTS.get(k, {}).items():
-            print(f"| {k} {n} | {v} |")
+    print("\n| stage | num_envs | env steps/s (median) | physics steps/s | compile s | / PyBullet |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        if "env_steps_per_s" in r:
+            ratio = f"{r['ratio_vs_pybullet']:.3g}x" if r.get("ratio_vs_pybullet") else "n/a"
+            phys = f"{r['physics_steps_per_s']:.3g}" if "physics_steps_per_s" in r else ""
+            print(f"| {r['stage']} | {r['num_envs']} | {r['env_steps_per_s']:.3g} | {phys} | "
+                  f"{r.get('compile_s', '')} | {ratio} |")
+        else:
+            print(f"| {r['stage']} | reached {r['reached']} | final eval {r['final_eval']} | | {r['compile_s']} | |")
+    return rows
 
 
 if __name__ == "__main__":

@@ -1,0 +1,44 @@
+"""The benchmarks still run: every bench script at its CPU smoke size through ``python -m bench.run all --ci``.
+
+One subprocess (the env benchmark sets XLA's host device count at import, which must not leak into this test
+session), sharing the test session's persistent compilation cache (tests/conftest.py) so a repeated run
+skips most XLA compiles; checks that each script wrote its JSON and that its rows report positive throughput.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# the throughput field of each benchmark's rows
+RATE = {"env": "steps_per_s", "train": "steps_per_s", "roofline": "steps_per_s", "lsts": "steps_per_s",
+        "panda": "env_steps_per_s"}
+
+
+def test_every_benchmark_runs_at_ci_size(tmp_path):
+    cache = os.environ.get("LSTS_TEST_JAX_CACHE", os.path.join(tempfile.gettempdir(), "lsts-jax-test-cache"))
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1", JAX_COMPILATION_CACHE_DIR=cache,
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    env.pop("OUT", None)
+    proc = subprocess.run([sys.executable, "-m", "bench.run", "all", "--ci", "--out", str(tmp_path)], cwd=ROOT,
+                          env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
+    for name, key in RATE.items():
+        data = json.loads((tmp_path / f"{name}.json").read_text())
+        rows = data["rows"] if "rows" in data else data["ours"]
+        timed = [r for r in rows if key in r]
+        assert timed, f"{name}: no timed rows in {rows}"
+        assert all(r[key] > 0 for r in timed), f"{name}: {[r[key] for r in timed]}"
+    train = json.loads((tmp_path / "train.json").read_text())
+    assert {r["learner"] for r in train["rows"]} == {"ours", "anchor"}
+    assert all(r["ratio_vs_anchor"] > 0 for r in train["rows"])
+    roof = json.loads((tmp_path / "roofline.json").read_text())
+    assert roof["limits"]["fp32_default_flops"] > 0 and roof["limits"]["bandwidth_bytes_per_s"] > 0
+    assert all(r["flops_per_step"] > 0 and r["bytes_per_step"] > 0 and r["fraction_of_bound"] > 0
+               for r in roof["rows"])
