@@ -21,7 +21,9 @@ weight gradient + input gradient, none for the layers that read the observation)
 device's limits are measured here: a large matmul (fp32 at the default precision, which the training step
 uses, fp32 at 'highest', bf16) and the bandwidth of a large element-wise update (read + write). The
 measured env steps/s (``--train-json`` from train_throughput, or measured here) then give the FLOP/s and
-bytes/s reached and the fraction of the roofline bound min(peak / flops_per_step, bandwidth / bytes_per_step).
+bytes/s reached and the fraction of the roofline bound min(peak / flops_per_step, bandwidth / bytes_per_step),
+where flops_per_step is the larger of XLA's count and the analytic one (XLA:GPU does not count every cuBLAS
+gemm call).
 
     python -m bench.run roofline                                     # CPU: measures a small train row too
     python -m bench.run roofline --train-json $OUT/train.json --json $OUT/roofline.json   # after train
@@ -207,11 +209,12 @@ def per_env_step(learner: str, net: str, T: int, overrides: dict[str, str], fit_
             for piece in ("act", "env", "minibatch", "value"):
                 xs = np.array(fit_sizes, float)
                 ys = np.array([m[0][piece][q] for m in measured])
-                if len(xs) == 1:
-                    vals[piece] = ys[0] * B / xs[0]
-                else:
+                near = int(np.argmin(np.abs(xs - B)))
+                vals[piece] = ys[near] * B / xs[near]  # proportional to the nearest analysed size
+                if len(xs) > 1:
                     slope, icpt = np.polyfit(xs, ys, 1)
-                    vals[piece] = icpt + slope * B
+                    if slope > 0 and icpt + slope * B > 0:  # a fixed cost per call plus a cost per sample
+                        vals[piece] = icpt + slope * B
             per_step = (T * vals["act"] + T * vals["env"] + shape["U"] * shape["M"] * vals["minibatch"]
                         + vals["value"]) / (B * T)
             out[q] = per_step
@@ -226,7 +229,7 @@ def per_env_step(learner: str, net: str, T: int, overrides: dict[str, str], fit_
                                         + shape["U"] * shape["E_update"] * (3 * f1 - f_in))
         return out
 
-    return at, shape, measured
+    return at, shape, measured, list(fit_sizes)
 
 
 # ------------------------------------------------------------------------------ main
@@ -241,7 +244,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     ap.add_argument("--learners", default="ours,anchor")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="as in train_throughput")
     ap.add_argument("--fit-sizes", default=None,
-                    help="B at which each piece is cost-analysed, linear fit (default 1024,16384 GPU; 32,128 CPU)")
+                    help="B at which each piece is cost-analysed, linear fit (default: the smallest and largest "
+                         "num_envs of the rows analysed, or B/4 and B for a single size)")
     ap.add_argument("--matmul-n", type=int, default=None, help="default: 8192 on GPU, 1024 on CPU")
     ap.add_argument("--bandwidth-n", type=int, default=None, help="float32 elements; default 2^28 GPU, 2^24 CPU")
     ap.add_argument("--reps", type=int, default=None, help="ops chained per timed call (default 10 GPU, 3 CPU)")
@@ -251,9 +255,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     a = ap.parse_args(argv)
     gpu = jax.default_backend() != "cpu"
     if a.ci:
-        a.nets, a.num_envs, a.fit_sizes, a.num_steps = "mlp", "16", "16", 16
+        a.nets, a.num_envs, a.num_steps = "mlp", "16", 16
         a.matmul_n, a.bandwidth_n, a.reps = a.matmul_n or 512, a.bandwidth_n or 2**22, a.reps or 2
-    a.fit_sizes = a.fit_sizes or ("1024,16384" if gpu else "32,128")
     a.matmul_n = a.matmul_n or (8192 if gpu else 1024)
     a.bandwidth_n = a.bandwidth_n or (2**28 if gpu else 2**24)
     a.reps = a.reps or (10 if gpu else 3)
@@ -291,22 +294,32 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     for r in train_rows:
         k = (r["learner"], r["net"], r["num_steps"], json.dumps(r.get("overrides", {}), sort_keys=True))
         if k not in fits:
-            fits[k] = per_env_step(r["learner"], r["net"], r["num_steps"], r.get("overrides", {}),
-                                   csv_ints(a.fit_sizes))
-        at, shape, _ = fits[k]
+            if a.fit_sizes:
+                sizes = csv_ints(a.fit_sizes)
+            else:
+                same = sorted({q["num_envs"] for q in train_rows if q["learner"] == r["learner"]
+                               and q["net"] == r["net"] and q["num_steps"] == r["num_steps"]})
+                lo, hi = same[0], same[-1]
+                sizes = [lo, hi] if hi > lo else [max(hi // 4, 8), hi]
+            fits[k] = per_env_step(r["learner"], r["net"], r["num_steps"], r.get("overrides", {}), sizes)
+        at, shape, _, _ = fits[k]
         c = at(r["num_envs"])
         sps = r["steps_per_s"]
-        flops_s, bytes_s = c["flops"] * sps, c["bytes"] * sps
-        bound = min(lim["fp32_default_flops"] / c["flops"], lim["bandwidth_bytes_per_s"] / c["bytes"])
+        # XLA:GPU's cost analysis does not count all cuBLAS gemm custom calls: the work is the larger of XLA's
+        # count and the analytic matmul/conv count
+        work = max(c["flops"], c["analytic_matmul_flops"])
+        flops_s, bytes_s = work * sps, c["bytes"] * sps
+        bound = min(lim["fp32_default_flops"] / work, lim["bandwidth_bytes_per_s"] / c["bytes"])
         row = {
             "learner": r["learner"], "net": r["net"], "num_envs": r["num_envs"], "seeds": r["seeds"],
             "train_edges": r.get("train_edges", "?"), "steps_per_s": sps, "flops_per_step": c["flops"],
-            "analytic_matmul_flops_per_step": c["analytic_matmul_flops"], "bytes_per_step": c["bytes"],
+            "analytic_matmul_flops_per_step": c["analytic_matmul_flops"], "flops_used": work,
+            "bytes_per_step": c["bytes"], "fit_sizes": fits[k][3],
             "flops_parts": c["flops_parts"],
             "bytes_parts": c["bytes_parts"], "achieved_flops_per_s": flops_s, "achieved_bytes_per_s": bytes_s,
             "fraction_of_fp32_peak": flops_s / lim["fp32_default_flops"],
             "fraction_of_bandwidth": bytes_s / lim["bandwidth_bytes_per_s"],
-            "bound_steps_per_s": bound, "bound_by": "compute" if bound == lim["fp32_default_flops"] / c["flops"]
+            "bound_steps_per_s": bound, "bound_by": "compute" if bound == lim["fp32_default_flops"] / work
             else "memory", "fraction_of_bound": sps / bound, "shape": shape,
         }
         rows.append(row)
