@@ -275,6 +275,9 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     if a.train_json:
         train_rows = []
         for path in csv_strs(a.train_json):
+            if not os.path.exists(path):
+                print(f"WARNING: {path} does not exist (its train run did not get that far); skipped", flush=True)
+                continue
             with open(path) as f:
                 tj = json.load(f)
             train_rows += tj["rows"]
