@@ -295,7 +295,11 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     fits: dict[tuple, Any] = {}
     rows = []
     for r in train_rows:
-        k = (r["learner"], r["net"], r["num_steps"], json.dumps(r.get("overrides", {}), sort_keys=True))
+        over = dict(r.get("overrides", {}))
+        if r["learner"] == "ours" and r.get("train_edges") in ("all", "current"):
+            over["train_edges"] = r["train_edges"]  # as measured, whatever the preset says now
+        r = dict(r, overrides=over)
+        k = (r["learner"], r["net"], r["num_steps"], json.dumps(over, sort_keys=True))
         if k not in fits:
             if a.fit_sizes:
                 sizes = csv_ints(a.fit_sizes)
