@@ -41,7 +41,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -57,6 +56,8 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench._common import cpu_name  # noqa: E402
+
 OURS = ("doorkey", "search_rescue")
 ANCHORS = ("navix", "gymnax", "gymnax_coords")
 ENVS = OURS + ANCHORS
@@ -65,18 +66,6 @@ CPU_BATCHES = (1, 64, 256, 1024, 4096)
 LARGE_BATCHES = (16384, 65536, 262144)
 CI_BATCHES = (64,)
 CI_ENVS = ("doorkey", "search_rescue", "gymnax")  # navix compiles for ~30 s on a 2-core CPU
-
-
-def cpu_name() -> str:
-    """lscpu's model name (falls back to platform.processor())."""
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown"
 
 
 def import_navix():

@@ -92,39 +92,14 @@ def write_curves_csv(path: str, spec: SpecGraph, seeds: list[int], log: Any) -> 
 
 
 def plot_curves(path: str, spec: SpecGraph, seeds: list[int], log: Any, title: str = "") -> None:
-    """Per-edge windowed success vs interactions, one panel per edge, one line per seed."""
+    """Write ``plots.edge_curves`` (per-edge windowed success, one line per seed) to ``path`` (PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    E = spec.num_edges
-    cols = min(E, 3)
-    rows = (E + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False, sharey=True)
-    length = np.asarray(log.length)
-    for e in range(E):
-        ax = axes[e // cols][e % cols]
-        for i, seed in enumerate(seeds):
-            n = int(length[i])
-            x = np.asarray(log.interactions[i, :n])
-            y = np.asarray(log.success[i, :n, e])
-            st = np.asarray(log.status[i, :n, e])
-            ax.plot(x, y, lw=1.2, label=f"seed {seed}")
-            gone = np.flatnonzero(st == teacher_lib.DISCARDED)
-            if gone.size:
-                ax.axvline(x[gone[0]], color="grey", ls=":", lw=0.8)
-        ax.set_title(edge_label(spec, e), fontsize=9)
-        ax.set_ylim(-0.02, 1.02)
-        ax.set_xlabel("interactions")
-        ax.grid(alpha=0.3)
-    for k in range(E, rows * cols):
-        axes[k // cols][k % cols].axis("off")
-    axes[0][0].set_ylabel("success (last window)")
-    if len(seeds) <= 10:
-        axes[0][0].legend(fontsize=7)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    from lsts_jax.plots import edge_curves
+
+    fig = edge_curves(spec, log, seeds, title=title)
     fig.savefig(path, dpi=110)
     plt.close(fig)
