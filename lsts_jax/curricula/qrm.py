@@ -21,8 +21,7 @@ import optax
 from flax import struct
 
 from lsts_jax import teacher as teacher_lib
-from lsts_jax.curricula.common import run_iterations
-from lsts_jax.curricula.scratch import Outcomes, SuccessCurve, curve_append, curve_init, outcomes_init
+from lsts_jax.curricula.scratch import Outcomes, SuccessCurve, curve_init, full_task_chunk, outcomes_init
 from lsts_jax.spec import SpecArrays, SpecGraph
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
 from lsts_jax.validation import require_positive_ints
@@ -272,9 +271,7 @@ class QRMRun:
         )
 
     def _chunk(self, s: QRMState) -> QRMState:
-        s = run_iterations(self._running, self._iteration, s, self.config.chunk_iterations)
-        sr = teacher_lib.success_rate(s.outcomes, self.config.outcome_config)[0]
-        return s.replace(curve=curve_append(s.curve, s.interactions, sr))
+        return full_task_chunk(self, s)
 
     def converged(self, s: QRMState) -> jax.Array:
         """bool: the full-task success window passed the threshold."""

@@ -73,6 +73,14 @@ def outcomes_init(num_tasks: int, config: teacher_lib.TeacherConfig) -> Outcomes
     )
 
 
+def full_task_chunk(run: Any, s: Any) -> Any:
+    """``run._chunk`` of a full-task baseline (scratch, GSRS, QRM): at most ``chunk_iterations`` more
+    iterations, then one learning-curve row with the full task's windowed success."""
+    s = run_iterations(run._running, run._iteration, s, run.config.chunk_iterations)
+    sr = teacher_lib.success_rate(s.outcomes, run.config.outcome_config)[0]
+    return s.replace(curve=curve_append(s.curve, s.interactions, sr))
+
+
 # ------------------------------------------------------------------------------------ full-task PPO
 @dataclass(frozen=True)
 class FullTaskConfig:
@@ -221,9 +229,7 @@ class FullTaskRun:
         )
 
     def _chunk(self, s: FullTaskRunState) -> FullTaskRunState:
-        s = run_iterations(self._running, self._iteration, s, self.config.chunk_iterations)
-        sr = teacher_lib.success_rate(s.outcomes, self.config.outcome_config)[0]
-        return s.replace(curve=curve_append(s.curve, s.interactions, sr))
+        return full_task_chunk(self, s)
 
     # -- what the experiment driver needs ----------------------------------------------------------
     def converged(self, s: FullTaskRunState) -> jax.Array:
