@@ -152,6 +152,8 @@ def train(
     seeds = list(range(2)) if seeds is None else list(seeds)
     if not seeds:
         raise ValueError("need at least one seed")
+    if resume and not checkpoint:
+        raise ValueError("resume needs checkpoints; drop --no-checkpoint")
     if algo == "lsts_ct":
         config = config.with_ct(True)
     t_start = time.time()
@@ -172,8 +174,6 @@ def train(
     compile_seconds = time.time() - t0
 
     ckpt = None
-    if resume and not checkpoint:
-        raise ValueError("resume needs checkpoints; drop --no-checkpoint")
     if out and checkpoint:
         from lsts_jax.checkpoint import RunCheckpointer  # orbax only when checkpoints are written
 
