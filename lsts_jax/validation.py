@@ -12,3 +12,11 @@ def require_positive_ints(obj: Any, names: Iterable[str], prefix: str = "") -> N
         v = getattr(obj, name)
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"{prefix}{name} must be an integer >= 1, got {v!r}")
+
+
+def require_unit_interval(obj: Any, names: Iterable[str], prefix: str = "") -> None:
+    """Raise ``ValueError`` naming the field unless every ``obj.<name>`` lies in [0, 1]."""
+    for name in names:
+        v = getattr(obj, name)
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"{prefix}{name} must be in [0, 1], got {v}")

@@ -28,7 +28,7 @@ import optax
 from flax import struct
 
 from lsts_jax.agents.replay import EpisodeBuffer, Episodes, HERBatch, add_episodes, init_buffer, sample_her
-from lsts_jax.validation import require_positive_ints
+from lsts_jax.validation import require_positive_ints, require_unit_interval
 
 
 @dataclass(frozen=True)
@@ -73,9 +73,7 @@ class DDPGHERConfig:
         for name in ("actor_lr", "critic_lr", "clip_obs", "norm_clip", "norm_eps"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"ddpg.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("polyak", "random_eps", "future_p"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"ddpg.{name} must be in [0, 1], got {getattr(self, name)}")
+        require_unit_interval(self, ("polyak", "random_eps", "future_p"), "ddpg.")
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"ddpg.gamma must be in [0, 1), got {self.gamma}")
         for name in ("action_l2", "noise_eps"):

@@ -24,7 +24,7 @@ import optax
 from flax import struct
 
 from lsts_jax.agents.networks import NetworkConfig, apply_stack, init_stack, make_network
-from lsts_jax.validation import require_positive_ints
+from lsts_jax.validation import require_positive_ints, require_unit_interval
 
 
 @dataclass(frozen=True)
@@ -48,9 +48,7 @@ class PPOConfig:
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("num_envs", "num_steps", "update_epochs", "num_minibatches"), "ppo.")
-        for name in ("gamma", "gae_lambda"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"ppo.{name} must be in [0, 1], got {getattr(self, name)}")
+        require_unit_interval(self, ("gamma", "gae_lambda"), "ppo.")
         for name in ("lr", "clip_eps", "max_grad_norm"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"ppo.{name} must be > 0, got {getattr(self, name)}")

@@ -24,7 +24,7 @@ from lsts_jax import teacher as teacher_lib
 from lsts_jax.curricula.scratch import Outcomes, SuccessCurve, curve_init, full_task_chunk, outcomes_init
 from lsts_jax.spec import SpecArrays, SpecGraph
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
-from lsts_jax.validation import require_positive_ints
+from lsts_jax.validation import require_positive_ints, require_unit_interval
 
 
 @dataclass(frozen=True)
@@ -56,9 +56,7 @@ class QRMConfig:
         ints = ("num_envs", "num_steps", "updates_per_iteration", "batch_size", "buffer_capacity", "target_every",
                 "eps_decay", "hidden", "episode_budget", "window", "budget", "log_capacity", "chunk_iterations")
         require_positive_ints(self, ints, "qrm.")
-        for name in ("gamma", "eps_start", "eps_end", "eval_eps", "threshold"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"qrm.{name} must be in [0, 1], got {getattr(self, name)}")
+        require_unit_interval(self, ("gamma", "eps_start", "eps_end", "eval_eps", "threshold"), "qrm.")
 
     @property
     def steps_per_iteration(self) -> int:

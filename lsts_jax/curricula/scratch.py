@@ -24,7 +24,7 @@ from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState, Transition
 from lsts_jax.curricula.common import run_iterations
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
-from lsts_jax.validation import require_positive_ints
+from lsts_jax.validation import require_positive_ints, require_unit_interval
 
 
 # ------------------------------------------------------------------------------------ shared pieces
@@ -97,8 +97,7 @@ class FullTaskConfig:
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("episode_budget", "window", "budget", "log_capacity", "chunk_iterations"))
-        if not 0.0 <= self.threshold <= 1.0:
-            raise ValueError(f"threshold must be in [0, 1], got {self.threshold}")
+        require_unit_interval(self, ("threshold",))
         if self.shaping_scale < 0:
             raise ValueError(f"shaping_scale must be >= 0, got {self.shaping_scale}")
 
