@@ -24,6 +24,8 @@ import jax.numpy as jnp
 
 ARCHS = ("mlp", "paper")
 EDGE_APPLY = ("select", "gather")
+CONV_IMPLS = ("matmul", "xla")
+DTYPES = ("float32", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -34,8 +36,18 @@ class NetworkConfig:
     hidden: int = 64
     conv_channels: tuple[int, ...] = (64, 64)
     edge_apply: str = "select"
+    # "matmul": convs as patch einsums (batched matmuls under the edge/seed vmaps; fast on GPU and CPU);
+    # "xla": flax's nn.Conv (grouped convolutions under those vmaps). Same parameters and outputs.
+    conv_impl: str = "matmul"
+    # compute dtype of the paper network's convs and dense layers (parameters, heads' outputs and the
+    # loss stay float32); bfloat16 doubles the matmul rate on tensor-core GPUs
+    dtype: str = "float32"
 
     def __post_init__(self) -> None:
+        if self.dtype not in DTYPES:
+            raise ValueError(f"network.dtype must be one of {DTYPES}, got {self.dtype!r}")
+        if self.conv_impl not in CONV_IMPLS:
+            raise ValueError(f"network.conv_impl must be one of {CONV_IMPLS}, got {self.conv_impl!r}")
         if self.arch not in ARCHS:
             raise ValueError(f"network.arch must be one of {ARCHS}, got {self.arch!r}")
         if self.edge_apply not in EDGE_APPLY:
@@ -78,26 +90,65 @@ class MLPActorCritic(nn.Module):
         return logits, value[..., 0]
 
 
+class PatchConv(nn.Module):
+    """3x3-style SAME convolution written as shifted slices + one einsum (same parameters as ``nn.Conv``).
+
+    Why: the edge stack and the seed vmap put a batch axis on the conv *weights*. XLA lowers a conv with
+    batched weights to a grouped convolution, whose gradient is very slow on GPU (cuDNN) and inside
+    ``lax.scan`` on CPU; as an einsum over patches the same computation is a batched matmul. The
+    ``kernel`` [kh, kw, cin, cout] and ``bias`` params match ``nn.Conv``'s layout, values and init.
+    """
+
+    features: int
+    kernel_size: tuple[int, int] = (3, 3)
+    kernel_init: nn.initializers.Initializer = nn.initializers.lecun_normal()
+    dtype: Any = None  # compute dtype (None: the input's)
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kh, kw = self.kernel_size
+        cin = x.shape[-1]
+        kernel = self.param("kernel", self.kernel_init, (kh, kw, cin, self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        h, w = x.shape[-3], x.shape[-2]
+        top, left = (kh - 1) // 2, (kw - 1) // 2
+        pad = [(0, 0)] * (x.ndim - 3) + [(top, kh - 1 - top), (left, kw - 1 - left), (0, 0)]
+        if self.dtype is not None:
+            x, kernel, bias = (v.astype(self.dtype) for v in (x, kernel, bias))
+        xp = jnp.pad(x, pad)
+        patches = jnp.stack(
+            [jnp.stack([xp[..., i : i + h, j : j + w, :] for j in range(kw)], -2) for i in range(kh)], -3
+        )  # [..., H, W, kh, kw, cin]
+        return jnp.einsum("...hwijc,ijco->...hwo", patches, kernel) + bias
+
+
 class PaperActorCritic(nn.Module):
     """Appendix E: 2 conv layers [64, 64] then 2 linear layers with relu; shared torso, two heads."""
 
     num_actions: int
     hidden: int = 64
     conv_channels: Sequence[int] = (64, 64)
+    conv_impl: str = "matmul"
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         x = _preprocess(obs)
+        dt = jnp.dtype(self.dtype)
         if x.ndim == 2:  # flat observations: no spatial structure to convolve
             x = x[:, None, None, :]
         init = _init(2.0**0.5)
-        for ch in self.conv_channels:
-            x = nn.relu(nn.Conv(ch, (3, 3), padding="SAME", kernel_init=init)(x))
+        for i, ch in enumerate(self.conv_channels):
+            if self.conv_impl == "matmul":
+                conv = PatchConv(ch, (3, 3), kernel_init=init, dtype=dt, name=f"Conv_{i}")
+            else:
+                conv = nn.Conv(ch, (3, 3), padding="SAME", kernel_init=init, dtype=dt, name=f"Conv_{i}")
+            x = nn.relu(conv(x))
         x = x.reshape(x.shape[0], -1)
-        x = nn.relu(nn.Dense(self.hidden, kernel_init=init)(x))
-        x = nn.relu(nn.Dense(self.hidden, kernel_init=init)(x))
-        logits = nn.Dense(self.num_actions, kernel_init=_init(0.01))(x)
-        value = nn.Dense(1, kernel_init=_init(1.0))(x)
+        x = nn.relu(nn.Dense(self.hidden, kernel_init=init, dtype=dt)(x))
+        x = nn.relu(nn.Dense(self.hidden, kernel_init=init, dtype=dt)(x))
+        logits = nn.Dense(self.num_actions, kernel_init=_init(0.01))(x.astype(jnp.float32))
+        value = nn.Dense(1, kernel_init=_init(1.0))(x.astype(jnp.float32))
         return logits, value[..., 0]
 
 
@@ -105,7 +156,13 @@ def make_network(config: NetworkConfig, num_actions: int) -> nn.Module:
     """The flax module for one edge's policy."""
     if config.arch == "mlp":
         return MLPActorCritic(num_actions=num_actions, hidden=config.hidden)
-    return PaperActorCritic(num_actions=num_actions, hidden=config.hidden, conv_channels=config.conv_channels)
+    return PaperActorCritic(
+        num_actions=num_actions,
+        hidden=config.hidden,
+        conv_channels=config.conv_channels,
+        conv_impl=config.conv_impl,
+        dtype=config.dtype,
+    )
 
 
 def init_stack(module: nn.Module, key: jax.Array, num_edges: int, obs_example: jax.Array) -> Any:
