@@ -15,9 +15,24 @@ from flax import struct
 
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOState, Transition
+from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import EdgeEnvState, EdgeTaskEnv, StepInfo, TaskContext
 
 S = TypeVar("S")
+
+
+class EdgeCurriculum:
+    """What every edge-task curriculum (LSTS, TSCL, DiRL) is built from: the validated spec's arrays, the
+    edge-task env over the user's env, and the edge-stacked PPO learner. Subclasses add their jitted
+    ``init`` / ``chunk`` (and ``run``)."""
+
+    def __init__(self, config: Any, env: Any, env_params: Any, spec: SpecGraph):
+        spec.validate(env.propositions)
+        self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
+        self.arrays = spec.arrays_for(env.propositions)
+        self.num_edges = spec.num_edges
+        self.task_env = EdgeTaskEnv(env, env_params, self.arrays, config.task, config.teacher)
+        self.learner = PPO(config.ppo, self.task_env.num_actions, self.num_edges)
 
 
 def run_iterations(running: Callable[[S], jax.Array], iteration: Callable[[S], S], state: S, k: int) -> S:

@@ -29,8 +29,9 @@ import numpy as np
 from flax import struct
 
 from lsts_jax import teacher as teacher_lib
-from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState
+from lsts_jax.agents.ppo import PPOConfig, PPOState
 from lsts_jax.curricula.common import (
+    EdgeCurriculum,
     EnvBatch,
     learn_iteration,
     per_edge_outcomes,
@@ -41,7 +42,7 @@ from lsts_jax.curricula.common import (
 from lsts_jax.curricula.scratch import SuccessCurve, curve_append, curve_init
 from lsts_jax.evaluate import make_evaluator
 from lsts_jax.spec import SpecArrays, SpecGraph
-from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
+from lsts_jax.tasks import TaskConfig, make_context
 from lsts_jax.validation import require_positive_ints
 
 
@@ -135,17 +136,12 @@ class DiRLState:
         return self.teacher.done | self.stuck | self.nan
 
 
-class DiRLRun:
+class DiRLRun(EdgeCurriculum):
     """The compiled pieces of a DiRL / DiRL^c configuration on one env and spec."""
 
     def __init__(self, config: DiRLConfig, env: Any, env_params: Any, spec: SpecGraph):
-        spec.validate(env.propositions)
-        self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
-        self.arrays = spec.arrays_for(env.propositions)
-        self.num_edges = spec.num_edges
+        super().__init__(config, env, env_params, spec)
         self.edge_order = jnp.asarray(topological_edge_order(spec))
-        self.task_env = EdgeTaskEnv(env, env_params, self.arrays, config.task, config.teacher)
-        self.learner = PPO(config.ppo, self.task_env.num_actions, self.num_edges)
         self.init = jax.jit(self._init)
         self.chunk = jax.jit(self._chunk)
 

@@ -21,8 +21,9 @@ import jax.numpy as jnp
 from flax import struct
 
 from lsts_jax import teacher as teacher_lib
-from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState
+from lsts_jax.agents.ppo import PPOConfig, PPOState
 from lsts_jax.curricula.common import (
+    EdgeCurriculum,
     EnvBatch,
     learn_iteration,
     per_edge_outcomes,
@@ -31,7 +32,7 @@ from lsts_jax.curricula.common import (
     run_iterations,
 )
 from lsts_jax.spec import SpecGraph
-from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
+from lsts_jax.tasks import TaskConfig, make_context
 from lsts_jax.validation import require_positive_ints
 
 TRAIN_EDGES = ("all", "current")
@@ -111,16 +112,11 @@ class RunState:
         return self.teacher.done | self.nan
 
 
-class LSTSRun:
+class LSTSRun(EdgeCurriculum):
     """The compiled pieces of one LSTS configuration on one env and spec (see module docstring)."""
 
     def __init__(self, config: LSTSConfig, env: Any, env_params: Any, spec: SpecGraph):
-        spec.validate(env.propositions)
-        self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
-        self.arrays = spec.arrays_for(env.propositions)
-        self.num_edges = spec.num_edges
-        self.task_env = EdgeTaskEnv(env, env_params, self.arrays, config.task, config.teacher)
-        self.learner = PPO(config.ppo, self.task_env.num_actions, self.num_edges)
+        super().__init__(config, env, env_params, spec)
         self.run = jax.jit(self._run)
         self.chunk = jax.jit(self._chunk)
         self.init = jax.jit(self._init)
