@@ -273,6 +273,26 @@ def rows_of(results: dict) -> list[dict]:
     return rows
 
 
+def ddpg_overrides(cfg: DDPGHERConfig, items: list[str]) -> DDPGHERConfig:
+    """``["n_batches=40", "batch_size=4864"]`` applied to a DDPGHERConfig (validated by its constructor)."""
+    import dataclasses
+
+    fields = {f.name: f for f in dataclasses.fields(cfg)}
+    over = {}
+    for item in items:
+        k, _, v = item.partition("=")
+        if k not in fields:
+            raise SystemExit(f"--push-set: unknown DDPGHERConfig field {k!r}; allowed: {', '.join(fields)}")
+        cur = getattr(cfg, k)
+        if isinstance(cur, tuple):
+            over[k] = tuple(int(x) for x in v.split(","))
+        elif isinstance(cur, (int, float)):
+            over[k] = type(cur)(float(v))
+        else:
+            over[k] = v
+    return dataclasses.replace(cfg, **over)
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser()
     p.add_argument("--stages", default="reach,push,physics,learner")
@@ -287,6 +307,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--push-cap", type=float, default=150.0)
     p.add_argument("--tiny", action="store_true", help="CPU smoke run of this script (tiny configs)")
     p.add_argument("--ci", action="store_true", help="CPU smoke: physics at 2 envs, 3 steps; PyBullet anchor")
+    p.add_argument("--push-set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a DDPGHERConfig field of the push stage, e.g. --push-set n_batches=40")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     global REACH, PUSH, T0, RESULTS, JSON_PATH
@@ -310,6 +332,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             hidden=(32,),
         )
         REACH, PUSH = DDPGHERConfig(**tiny), DDPGHERConfig(**tiny)
+    if a.push_set:
+        PUSH = ddpg_overrides(PUSH, a.push_set)
     sizes = [int(s) for s in a.sizes.split(",")]
     stages = a.stages.split(",")
     print(f"device {RESULTS['device']}, jax {jax.__version__}", flush=True)
