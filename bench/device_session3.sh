@@ -26,22 +26,22 @@ step() {  # step NAME SECONDS CMD...: run with a limit, keep the log, print its 
 }
 
 if [ "$part" = a ]; then  # issues 4 and 7: what must be measured first
-  step lsts_paper10 170 python3 bench/lsts_runs.py --seeds 10 --presets paper --algos lsts --starts rollin \
+  step lsts_paper10 150 python3 bench/lsts_runs.py --seeds 10 --presets paper --algos lsts --starts rollin \
     --json "$OUT/s/lsts_paper10.json"
-  step train_paper 80 python3 bench/train_throughput.py --nets paper --num-envs 256 --seeds 10 --iters 2 \
+  step train_paper 70 python3 bench/train_throughput.py --nets paper --num-envs 256 --seeds 10 --iters 2 \
     --learners ours,anchor --json "$OUT/s/train_paper.json"
-  step train_paper_xla 60 python3 bench/train_throughput.py --nets paper --num-envs 256 --seeds 10 --iters 2 \
-    --learners ours --set ppo.network.conv_impl=xla --json "$OUT/s/train_paper_xla.json"
-  step roofline 45 python3 bench/roofline.py --train-json "$OUT/s/train_paper.json" --json "$OUT/s/roofline.json"
-  step lsts_1seed 40 python3 bench/lsts_runs.py --seeds 1 --presets quick --algos lsts --starts rollin \
+  step roofline 40 python3 bench/roofline.py --train-json "$OUT/s/train_paper.json" --json "$OUT/s/roofline.json"
+  step lsts_1seed 35 python3 bench/lsts_runs.py --seeds 1 --presets quick --algos lsts --starts rollin \
     --json "$OUT/s/lsts_1seed.json"
-  step panda_rates 170 python3 bench/panda_bench.py --stages physics,learner --sizes 1024,4096,16384 \
-    --deadline 165 --json "$OUT/s/panda_rates.json"
+  step panda_rates 150 python3 bench/panda_bench.py --stages physics,learner --sizes 1024,4096,16384 \
+    --deadline 145 --json "$OUT/s/panda_rates.json"
+  step train_paper_xla 50 python3 bench/train_throughput.py --nets paper --num-envs 256 --seeds 10 --iters 2 \
+    --learners ours --set ppo.network.conv_impl=xla --json "$OUT/s/train_paper_xla.json"
 else  # issues 5 and 10, and the bf16 variant
   step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \
     --push-set num_envs=38 --push-set n_batches=40 --push-set batch_size=4864 --json "$OUT/s/push.json"
-  step nav 150 python3 -m lsts_jax.cli train --env nav --seeds 10 --budget 2e7 --set ppo.num_envs=128 \
-    --no-progress --no-checkpoint --out "$OUT/s/nav"
+  step nav 150 python3 -m lsts_jax.cli train --env nav --seeds 10 --budget 3e7 --set ppo.num_envs=64 \
+    --set ppo.num_minibatches=8 --set ppo.ent_coef=0.01 --no-progress --no-checkpoint --out "$OUT/s/nav"
   step train_paper_bf16 70 python3 bench/train_throughput.py --nets paper --num-envs 256 --seeds 10 --iters 2 \
     --learners ours --set ppo.network.dtype=bfloat16 --json "$OUT/s/train_paper_bf16.json"
   step train_paper_f32 70 python3 bench/train_throughput.py --nets paper --num-envs 256 --seeds 10 --iters 2 \
