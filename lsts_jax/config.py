@@ -18,12 +18,19 @@ from lsts_jax.teacher import TeacherConfig
 
 PRESETS = ("quick", "paper")
 
+#: The quick preset on ``nav``: the 2.4-4.4 m sparse edges need more exploration than Door-Key's. With
+#: these (2-core CPU, 2 seeds, 2026-12-15) both seeds converged at 4.3e6 / 4.8e6 interactions with composed
+#: success 0.97 / 0.90 and the long Key1 -> Goal edge discarded; with the Door-Key quick settings and a 5e6
+#: budget only 2/10 and 6/10 seeds converged on an H100 (bench/RESULTS.md, "Continuous navigation").
+NAV_QUICK = {"ppo.num_envs": 64, "ppo.num_minibatches": 8, "ppo.ent_coef": 0.01, "budget": 20_000_000}
+
 
 def preset(name: str, env: str = "doorkey") -> LSTSConfig:
     """Named configurations.
 
     * ``quick``: a small MLP and 32 envs; converges on Door-Key on a 2-core CPU in about a minute.
     * ``paper``: the appendix-E network (2 conv [64, 64] + 2 dense) and a GPU-sized env batch.
+    * ``env="nav"`` with ``quick``: 64 envs, 8 minibatches, entropy 0.01, budget 2e7 (``NAV_QUICK``).
     In both, each PPO update trains only the teacher's current edge (``train_edges="current"``, as
     Algorithm 1 does), which makes the update E x cheaper (H100, quick, 10 seeds: 10.3 s instead of 34 s,
     10/10 converged, composed success 0.94). ``with_ct`` switches back to training every edge with data.
@@ -36,9 +43,12 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig:
     task = TaskConfig(edge_budget=100)
     if name == "quick":
         ppo = PPOConfig(num_envs=32, num_steps=32, update_epochs=4, num_minibatches=4, network=NetworkConfig())
-        return LSTSConfig(
+        cfg = LSTSConfig(
             teacher=teacher, task=task, ppo=ppo, budget=5_000_000, chunk_iterations=32, train_edges="current"
         )
+        if env == "nav":
+            cfg = apply_overrides(cfg, NAV_QUICK)
+        return cfg
     ppo = PPOConfig(
         num_envs=256,
         num_steps=32,
