@@ -14,6 +14,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # the throughput field of each benchmark's rows
@@ -42,3 +44,16 @@ def test_every_benchmark_runs_at_ci_size(tmp_path):
     assert roof["limits"]["fp32_default_flops"] > 0 and roof["limits"]["bandwidth_bytes_per_s"] > 0
     assert all(r["flops_per_step"] > 0 and r["bytes_per_step"] > 0 and r["fraction_of_bound"] > 0
                for r in roof["rows"])
+
+
+def test_panda_bench_push_overrides_are_typed_and_checked():
+    sys.path.insert(0, str(ROOT))
+    from bench.panda_bench import PUSH, ddpg_overrides
+
+    cfg = ddpg_overrides(PUSH, ["num_envs=38", "batch_size=4864", "gamma=0.95", "hidden=64,64", "env_batch=map"])
+    assert (cfg.num_envs, cfg.batch_size, cfg.gamma, cfg.hidden, cfg.env_batch) == (38, 4864, 0.95, (64, 64), "map")
+    assert isinstance(cfg.num_envs, int) and isinstance(cfg.gamma, float)
+    with pytest.raises(SystemExit, match="unknown DDPGHERConfig field 'n_batch'"):
+        ddpg_overrides(PUSH, ["n_batch=40"])
+    with pytest.raises(ValueError, match="ddpg.env_batch"):
+        ddpg_overrides(PUSH, ["env_batch=pmap"])
