@@ -342,8 +342,9 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             "results": ordered,
             "complete": all(a in results for a in algos),
             "ttest": ttest(ordered),
-            "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()},
-            "table_markdown": markdown_table(ordered, settings.budget),
+            "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()} if env_name == "doorkey" else {},
+            # the paper's Table 1 is the Door-Key gridworld's; other envs get no paper columns
+            "table_markdown": markdown_table(ordered, settings.budget, with_paper=env_name == "doorkey"),
         }
 
     def write(summary: dict[str, Any], plot: bool) -> None:

@@ -197,6 +197,8 @@ def test_table_and_ttest():
     md = markdown_table(res, 50_000_000)
     assert "| LSTS | (6.000 +- 0.000) e6 | 0.96 +- 0.01 | 100% | (6.12 +- 0.25) e6 |" in md
     assert "| QRM | 5e+07 budget |" in md
+    bare = markdown_table(res, 50_000_000, with_paper=False)  # envs other than Door-Key: no paper columns
+    assert "paper" not in bare and "| LSTS | (6.000 +- 0.000) e6 | 0.96 +- 0.01 | 100% |" in bare
 
 
 def test_table_cli_rejects_unknown_algo(capsys):
