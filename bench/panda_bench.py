@@ -34,6 +34,7 @@ from bench._common import machine, median  # noqa: E402
 from envs_jax.panda.push import PandaPush  # noqa: E402
 from envs_jax.panda.reach import PandaReach  # noqa: E402
 from lsts_jax.agents.ddpg_her import DDPGHERConfig, make_trainer  # noqa: E402
+from lsts_jax.config import apply_overrides, parse_set_args  # noqa: E402
 
 T0 = time.time()
 RESULTS: dict = {"device": str(jax.devices()[0].device_kind), "jax": jax.__version__}
@@ -274,23 +275,9 @@ def rows_of(results: dict) -> list[dict]:
 
 
 def ddpg_overrides(cfg: DDPGHERConfig, items: list[str]) -> DDPGHERConfig:
-    """``["n_batches=40", "batch_size=4864"]`` applied to a DDPGHERConfig (validated by its constructor)."""
-    import dataclasses
-
-    fields = {f.name: f for f in dataclasses.fields(cfg)}
-    over = {}
-    for item in items:
-        k, _, v = item.partition("=")
-        if k not in fields:
-            raise SystemExit(f"--push-set: unknown DDPGHERConfig field {k!r}; allowed: {', '.join(fields)}")
-        cur = getattr(cfg, k)
-        if isinstance(cur, tuple):
-            over[k] = tuple(int(x) for x in v.split(","))
-        elif isinstance(cur, (int, float)):
-            over[k] = type(cur)(float(v))
-        else:
-            over[k] = v
-    return dataclasses.replace(cfg, **over)
+    """``["n_batches=40", "batch_size=4864"]`` applied to a DDPGHERConfig: the same typed, validated dotted
+    overrides as ``lsts train --set`` (``lsts_jax.config.apply_overrides``); ValueError names a bad field."""
+    return apply_overrides(cfg, parse_set_args(items))
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -333,7 +320,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         )
         REACH, PUSH = DDPGHERConfig(**tiny), DDPGHERConfig(**tiny)
     if a.push_set:
-        PUSH = ddpg_overrides(PUSH, a.push_set)
+        try:
+            PUSH = ddpg_overrides(PUSH, a.push_set)
+        except ValueError as e:
+            p.error(f"--push-set: {e}")
     sizes = [int(s) for s in a.sizes.split(",")]
     stages = a.stages.split(",")
     print(f"device {RESULTS['device']}, jax {jax.__version__}", flush=True)

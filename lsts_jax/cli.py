@@ -124,7 +124,7 @@ def cmd_table(args: argparse.Namespace) -> int:
           f"wall {summary['wall_seconds']:.0f}s)")
     print(summary["table_markdown"])
     print(format_ttest(summary["ttest"]))
-    if args.env == "doorkey":
+    if summary["paper_rows"]:
         print(f"paper rows: lsts_facts.md section 4 ({len(PAPER_ROWS)} approaches, 10 seeds, 5e7 budget)")
     else:
         print("no paper columns: the paper's Table 1 is the Door-Key gridworld's")

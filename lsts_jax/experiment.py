@@ -308,6 +308,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
     for a in algos:
         if a not in ALGOS:
             raise ValueError(f"--algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
+    with_paper = env_name == "doorkey"  # the paper's Table 1 is the Door-Key gridworld's
     t0 = time.time()
     load_before = os.getloadavg()
     results: dict[str, dict[str, Any]] = {}
@@ -342,9 +343,8 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             "results": ordered,
             "complete": all(a in results for a in algos),
             "ttest": ttest(ordered),
-            "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()} if env_name == "doorkey" else {},
-            # the paper's Table 1 is the Door-Key gridworld's; other envs get no paper columns
-            "table_markdown": markdown_table(ordered, settings.budget, with_paper=env_name == "doorkey"),
+            "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()} if with_paper else {},
+            "table_markdown": markdown_table(ordered, settings.budget, with_paper=with_paper),
         }
 
     def write(summary: dict[str, Any], plot: bool) -> None:

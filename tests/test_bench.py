@@ -53,7 +53,7 @@ def test_panda_bench_push_overrides_are_typed_and_checked():
     cfg = ddpg_overrides(PUSH, ["num_envs=38", "batch_size=4864", "gamma=0.95", "hidden=64,64", "env_batch=map"])
     assert (cfg.num_envs, cfg.batch_size, cfg.gamma, cfg.hidden, cfg.env_batch) == (38, 4864, 0.95, (64, 64), "map")
     assert isinstance(cfg.num_envs, int) and isinstance(cfg.gamma, float)
-    with pytest.raises(SystemExit, match="unknown DDPGHERConfig field 'n_batch'"):
+    with pytest.raises(ValueError, match="unknown config field 'n_batch'"):
         ddpg_overrides(PUSH, ["n_batch=40"])
     with pytest.raises(ValueError, match="ddpg.env_batch"):
         ddpg_overrides(PUSH, ["env_batch=pmap"])
