@@ -145,6 +145,15 @@ def curve_of(algo: str, run: Any, host: Any, i: int) -> tuple[np.ndarray, np.nda
     return x, np.asarray(est)
 
 
+def seed_extras(host: Any, i: int) -> dict[str, Any]:
+    """Per-seed fields only some algorithms have: ``edge_interactions`` (learning steps per spec edge, like
+    ``lsts train``'s summary) where the state counts them (LSTS, LSTS^ct, DiRL, DiRL^c)."""
+    extras: dict[str, Any] = {}
+    if hasattr(host, "edge_interactions"):
+        extras["edge_interactions"] = [int(v) for v in np.asarray(host.edge_interactions[i])]
+    return extras
+
+
 def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGraph, seeds: list[int],
                   env_name: str = "doorkey", eval_episodes: int = 100, progress: bool = True) -> dict[str, Any]:
     """Run one algorithm for every seed (vmapped); returns its results entry."""
@@ -158,8 +167,12 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
     budget = settings.budget
 
     def running(st: Any) -> bool:
-        stuck = np.asarray(getattr(st, "stuck", np.zeros(len(seeds), bool)))
-        act = ~np.asarray(conv_fn(st)) & ~np.asarray(st.nan) & ~stuck
+        # A seed can stop without converging (DiRL: the popped accepting path has an edge that fails the
+        # LSTS test), so a state's ``finished`` (where it has one) stops it too.
+        none = np.zeros(len(seeds), bool)
+        stuck = np.asarray(getattr(st, "stuck", none))
+        finished = np.asarray(getattr(st, "finished", none))
+        act = ~np.asarray(conv_fn(st)) & ~np.asarray(st.nan) & ~stuck & ~finished
         return bool(np.any(act & (np.asarray(st.interactions) < budget)))
 
     t_run = time.time()
@@ -189,6 +202,7 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
             "eval_episodes": eval_episodes,
             "nan": bool(host.nan[i]),
             "curve": {"interactions": [int(v) for v in x], "success": [round(float(v), 4) for v in y]},
+            **seed_extras(host, i),
         })
     inter = np.array([e["interactions"] for e in per_seed], float)
     succ = np.array([e["success_rate"] for e in per_seed], float)

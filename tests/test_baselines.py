@@ -166,6 +166,65 @@ def test_dirl_expands_and_counts(doorkey):
     np.testing.assert_array_equal(np.asarray(ev), [0.0, 0.0])
 
 
+def _outcomes(teacher, success, config):
+    """``teacher`` with every edge's outcome window full of ``success[e]`` (0 or 1) and enough of them."""
+    hist = jnp.tile(jnp.asarray(success, jnp.float32)[:, None], (1, config.history))
+    return teacher.replace(hist=hist, hist_count=jnp.full(hist.shape[0], 10 * config.history + 1, jnp.int32))
+
+
+def test_path_converged_checks_every_edge_back_to_q0():
+    spec = parse_spec("(a | b) ; c")  # q0 -a-> q1 -c-> q3, q0 -b-> q2 -c-> q3
+    arr, cfg = spec.arrays, teacher_lib.TeacherConfig(window=4)
+    e_a, e_b = _edge(spec, 0, {"a"}), _edge(spec, 0, {"b"})
+    q1, q2 = spec.edges[e_a][1], spec.edges[e_b][1]
+    e_ac = next(i for i, (s, _, _) in enumerate(spec.edges) if s == q1)
+    e_bc = next(i for i, (s, _, _) in enumerate(spec.edges) if s == q2)
+    goal = spec.edges[e_ac][1]
+    sr = np.zeros(spec.num_edges, np.float32)
+    sr[[e_a, e_ac, e_b]] = 1.0  # e_bc never succeeded
+    t = _outcomes(teacher_lib.init(arr, cfg), sr, cfg)
+    fn = jax.jit(dirl.path_converged, static_argnums=3)
+
+    def tree(*edges):
+        inc = np.full(arr.num_nodes, -1, np.int32)
+        for e in edges:
+            inc[spec.edges[e][1]] = e
+        reached = (inc >= 0) | (np.arange(arr.num_nodes) == 0)
+        return t.replace(incoming=jnp.asarray(inc), reached=jnp.asarray(reached))
+
+    assert bool(fn(tree(e_a, e_ac), arr, goal, cfg))  # every path edge passes
+    assert not bool(fn(tree(e_b, e_bc), arr, goal, cfg))  # last edge never succeeded
+    assert bool(fn(tree(e_b, e_bc), arr, q2, cfg)) and bool(fn(tree(), arr, 0, cfg))  # prefix; q0: empty
+    assert not bool(fn(tree(e_a), arr, goal, cfg))  # goal not reached
+    few = tree(e_a, e_ac).replace(hist_count=jnp.full(spec.num_edges, cfg.window, jnp.int32))
+    assert not bool(fn(few, arr, goal, cfg))  # the test wants more than min_count outcomes
+    # vmappable over seeds
+    both = jax.tree.map(lambda x, y: jnp.stack([x, y]), tree(e_a, e_ac), tree(e_b, e_bc))
+    np.testing.assert_array_equal(jax.vmap(lambda s: dirl.path_converged(s, arr, goal, cfg))(both), [True, False])
+
+
+@pytest.mark.parametrize("stop_on_converge", [False, True], ids=["dirl", "dirl_c"])
+def test_dirl_pop_on_a_failing_path_ends_but_does_not_converge(doorkey, stop_on_converge):
+    """Costs are capped at -log(min_success), so Dijkstra pops an accepting node over a never-successful edge:
+    the run ends there (done, finished) but is not converged (converged_at -1); with passing edges it is."""
+    env, params, spec = doorkey
+    cfg = dirl.DiRLConfig(ppo=TINY_PPO, edge_interactions=64, budget=10**6, chunk_iterations=4,
+                          stop_on_converge=stop_on_converge)
+    run = dirl.make_run(cfg, env, params, spec)
+    arr = spec.arrays
+    s0 = run.init(jax.random.PRNGKey(0))
+    # every edge trained, every non-accepting node expanded: Dijkstra's next pop is an accepting node
+    base = s0.replace(teacher=s0.teacher.replace(status=jnp.full(spec.num_edges, teacher_lib.LEARNED, jnp.int32)),
+                      expanded=~arr.accepting, interactions=jnp.asarray(1234, jnp.int32))
+    into_goal = np.asarray(arr.accepting)[np.asarray(arr.edge_dst)]
+    pop = jax.jit(run._pop)
+    for success, conv in ((np.ones(spec.num_edges), True), (np.where(into_goal, 0.0, 1.0), False)):
+        s = pop(base.replace(teacher=_outcomes(base.teacher, success, cfg.teacher)))
+        assert bool(s.teacher.done) and bool(s.finished) and bool(arr.accepting[int(s.teacher.final_node)])
+        assert bool(run.converged(s)) == conv
+        assert int(s.converged_at) == (1234 if conv else -1)
+
+
 def test_tscl_and_qrm_run(doorkey):
     env, params, spec = doorkey
     tcfg = tscl.TSCLConfig(ppo=TINY_PPO, episode_budget=20, episodes_per_step=4, budget=10**6, chunk_iterations=3)
@@ -206,6 +265,53 @@ def test_table_cli_rejects_unknown_algo(capsys):
 
     assert main(["table", "--quick", "--algos", "lsts,foo"]) == 2
     assert "unknown foo" in capsys.readouterr().err
+
+
+def test_run_algorithm_stops_finished_seeds_and_reports_edge_interactions(doorkey, monkeypatch):
+    """A seed that ends without converging (DiRL on a failing path) stops the driver's loop; per-seed entries
+    carry ``edge_interactions`` where the state counts them."""
+    from flax import struct
+
+    from lsts_jax import experiment
+    from lsts_jax.curricula.scratch import curve_append, curve_init
+
+    @struct.dataclass
+    class State:
+        interactions: jax.Array
+        nan: jax.Array
+        done: jax.Array
+        converged_at: jax.Array
+        edge_interactions: jax.Array
+        curve: object
+
+        @property
+        def finished(self):
+            return self.done | self.nan
+
+    class Run:  # ends at 300 interactions, not converged; keeps counting if stepped on (the old loop did)
+        def _init(self, key):
+            z = jnp.zeros((), jnp.int32)
+            return State(z, jnp.array(False), jnp.array(False), z - 1, jnp.zeros(2, jnp.int32), curve_init(8))
+
+        def _chunk(self, s):
+            i = s.interactions + 100
+            return s.replace(interactions=i, done=i >= 300, edge_interactions=s.edge_interactions + jnp.array([60, 40]),
+                             curve=curve_append(s.curve, i, jnp.float32(0.0)))
+
+        def converged(self, s):
+            return s.converged_at >= 0
+
+        def make_evaluate(self, episodes):
+            return lambda s, key: jnp.float32(0.0)
+
+    monkeypatch.setattr(experiment, "build", lambda *a, **k: (Run(), experiment.Settings()))
+    env, params, spec = doorkey
+    r = experiment.run_algorithm("dirl", experiment.Settings.quick(10_000), env, params, spec, [0, 1],
+                                 progress=False)
+    for seed in r["seeds"]:
+        assert seed["interactions"] == 300 and not seed["converged"] and seed["converged_at"] is None
+        assert seed["edge_interactions"] == [180, 120]
+    assert experiment.seed_extras(object(), 0) == {}  # no invented numbers for edge-less algorithms
 
 
 def test_table_writes_after_each_algorithm_and_resumes(doorkey, tmp_path, monkeypatch):

@@ -7,6 +7,14 @@ Episodes of an edge out of q start in S0 and roll in along the best known path q
 predecessor tree), so the start states of an edge are end states of successful roll-outs; those roll-in
 steps are real and counted. The run ends when Dijkstra pops an accepting node: that path is the output.
 
+Convergence (``converged`` / ``converged_at``), the same for DiRL and DiRL^c: the run converged when Dijkstra
+pops an accepting node AND every edge of the popped path (the predecessor tree followed from that node back
+to q0) passes the LSTS convergence test ``teacher.converged`` (see ``path_converged``). Edge costs are capped
+at -log(min_success), so Dijkstra can pop an accepting node over an edge that never succeeded; such a run
+still ends there (its output path is fixed, DiRL cannot improve it, and it is evaluated like any other)
+but is NOT converged: ``converged_at`` stays -1 and ``converged(state)`` is False. ``DiRLState.finished``
+(the run stopped) is the separate notion the drivers use to stop stepping a seed.
+
 The teacher machinery is reused for the bookkeeping: ``TeacherState.status`` ACTIVE = being trained now,
 LEARNED = trained (frozen), ``incoming``/``reached`` = the predecessor tree (so ``rollin_route`` and the
 composed-chain evaluator work unchanged), ``hist`` = each edge's recent outcomes. Within one expansion the
@@ -111,6 +119,18 @@ def chain_success(
     return jnp.exp(-jnp.min(jnp.where(arrays.accepting, dist, jnp.inf)))
 
 
+def path_converged(
+    teacher: teacher_lib.TeacherState, arrays: SpecArrays, node: jax.Array, config: teacher_lib.TeacherConfig
+) -> jax.Array:
+    """bool: ``node`` is reached and every edge q0 -> ``node`` on the tree ``teacher.incoming`` passes
+    ``teacher.converged`` (the LSTS test DiRL^c stops an edge on). Vacuously True for q0; jittable."""
+    node = jnp.asarray(node, jnp.int32)
+    path = teacher_lib.path_to(teacher, arrays, node)  # edge ids, padded with -1
+    conv = jax.vmap(lambda e: teacher_lib.converged(teacher, e, config))(path)
+    reached = (node >= 0) & teacher.reached[jnp.maximum(node, 0)]
+    return reached & jnp.all(jnp.where(path >= 0, conv, True))
+
+
 @struct.dataclass
 class DiRLState:
     """DiRL run state: teacher bookkeeping, learner, env batch, counters (one seed)."""
@@ -125,14 +145,15 @@ class DiRLState:
     edge_interactions: jax.Array  # i32[E]: learning steps per edge
     edge_episodes: jax.Array  # i32[E]
     iteration: jax.Array
-    converged_at: jax.Array  # i32: interactions when an accepting node was popped (-1 if not)
+    converged_at: jax.Array  # i32: interactions when an accepting node was popped with every path edge
+    #   passing the LSTS test (``path_converged``); -1 if not (also when the run ended on a failing path)
     stuck: jax.Array  # bool: no reachable node left to expand (cannot happen on a well-formed DAG)
     nan: jax.Array
     curve: SuccessCurve  # one row per chunk: best path's product of windowed edge success rates
 
     @property
     def finished(self) -> jax.Array:
-        """The run stopped: spec learned, no edge left to train, or a NaN loss."""
+        """The run stopped: an accepting node popped (converged or not), no node left to pop, or a NaN loss."""
         return self.teacher.done | self.stuck | self.nan
 
 
@@ -229,11 +250,13 @@ class DiRLRun(EdgeCurriculum):
             done=s.teacher.done | accept,
             final_node=jnp.where(accept, node, s.teacher.final_node).astype(jnp.int32),
         )
+        # Popping an accepting node ends the run; it converged only if every edge of that path passes the test.
+        conv = accept & path_converged(teacher, arr, node, cfg.teacher)
         return s.replace(
             teacher=teacher,
             expanded=s.expanded.at[node].set(s.expanded[node] | ok),
             dist=dist,
-            converged_at=jnp.where(accept & (s.converged_at < 0), s.interactions, s.converged_at),
+            converged_at=jnp.where(conv & (s.converged_at < 0), s.interactions, s.converged_at),
             stuck=~ok,
         )
 
@@ -246,8 +269,11 @@ class DiRLRun(EdgeCurriculum):
 
     # -- what the experiment driver needs ----------------------------------------------------------
     def converged(self, s: DiRLState) -> jax.Array:
-        """bool: an accepting node was reached by learned edges."""
-        return s.teacher.done
+        """bool: an accepting node was popped and every edge of its path passed the LSTS test.
+
+        A run can be ``finished`` without having converged (the popped path has an edge that fails the test).
+        """
+        return s.converged_at >= 0
 
     def make_evaluate(self, episodes: int = 100):
         """``evaluate(state, key) -> success rate`` of the chosen path's policy chain from S0."""
