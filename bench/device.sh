@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
-# GPU measurements of session 3, run through the device tool from the repo root:
-#   bash bench/device_session3.sh p     # only the paper preset, 10 seeds
-#   bash bench/device_session3.sh a     # paper preset 10 seeds, training throughput, roofline, 1 seed, MJX rates
-#   bash bench/device_session3.sh b     # PandaPush learning, nav, the bf16 paper network
+# GPU measurements, run through the device tool from the repo root (each part fits one 10-minute call):
+#   bash bench/device.sh p     # only the paper preset, 10 seeds
+#   bash bench/device.sh a     # paper preset 10 seeds, training throughput, roofline, 1 seed, MJX rates
+#   bash bench/device.sh b     # PandaPush learning, nav, the bf16 paper network
+#   bash bench/device.sh d     # session 4's second call: paper preset bf16, Push learning, nav 10 seeds
+#   bash bench/device.sh e     # session 4: nav budget 8e7 beside a long Push run
+#   bash bench/device.sh f     # session 4: nav with 256 envs beside nav with T = 200
+#   bash bench/device.sh c     # session 4's first call: a + nav env rate + bf16, with tighter limits
 # Needs the stack's cp312 wheels in .whl/ (device README); writes logs and JSON under $W=/tmp/s and packs
 # them into $OUT/s.tgz after every step (the device tool returns at most 8 files, and what a killed command
 # left in $OUT). Every step has its own time limit.
@@ -44,6 +48,42 @@ elif [ "$part" = a ]; then  # issues 4 and 7: what must be measured first
     --json "$W/lsts_1seed.json"
   [ "${WITH_XLA:-0}" = 1 ] && step train_paper_xla 50 python3 bench/train_throughput.py --nets paper --num-envs 256 --seeds 10 --iters 2 \
     --learners ours --set ppo.network.conv_impl=xla --json "$W/train_paper_xla.json"
+elif [ "$part" = c ]; then  # issues 4, 7, 10 (and 5's rates) in one call
+  step lsts_paper10 150 python3 bench/lsts_runs.py --seeds 10 --presets paper --algos lsts --starts rollin \
+    --json "$W/lsts_paper10.json"
+  step train_paper 60 python3 bench/train_throughput.py --nets paper --num-envs 256 --seeds 10 --iters 2 \
+    --learners ours,anchor --json "$W/train_paper.json"
+  step roofline 40 python3 bench/roofline.py --train-json "$W/train_paper.json" --json "$W/roofline.json"
+  step lsts_1seed 35 python3 bench/lsts_runs.py --seeds 1 --presets quick --algos lsts --starts rollin \
+    --json "$W/lsts_1seed.json"
+  step nav_rate 40 python3 bench/nav_throughput.py --batch 1024 16384 65536 --steps 200
+  step panda_rates 140 python3 bench/panda_bench.py --stages physics,learner --sizes 1024,4096,16384 \
+    --deadline 135 --json "$W/panda_rates.json"
+  step train_paper_bf16 50 python3 bench/train_throughput.py --nets paper --num-envs 256 --seeds 10 --iters 2 \
+    --learners ours --set ppo.network.dtype=bfloat16 --json "$W/train_paper_bf16.json"
+elif [ "$part" = d ]; then  # session 4's second call: paper preset in bf16, Push learning, nav 10 seeds
+  step lsts_paper10_bf16 130 python3 bench/lsts_runs.py --seeds 10 --presets paper --algos lsts --starts rollin \
+    --set ppo.network.dtype=bfloat16 --json "$W/lsts_paper10_bf16.json"
+  step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \
+    --push-set num_envs=38 --push-set n_batches=40 --push-set batch_size=4864 --json "$W/push.json"
+  step nav 170 python3 -m lsts_jax.cli train --env nav --seeds 10 --budget 3e7 --set ppo.num_envs=64 \
+    --set ppo.num_minibatches=8 --set ppo.ent_coef=0.01 --no-progress --no-checkpoint --out "$W/nav"
+elif [ "$part" = e ]; then  # session 4's third call: nav with a larger budget beside a longer Push run (GPU shared)
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
+  step nav80 430 python3 -m lsts_jax.cli train --env nav --seeds 10 --budget 8e7 --set ppo.num_envs=64 \
+    --set ppo.num_minibatches=8 --set ppo.ent_coef=0.01 --no-progress --no-checkpoint --out "$W/nav80" &
+  step push_long 430 python3 bench/panda_bench.py --stages push --push-cap 400 --deadline 425 \
+    --push-set num_envs=38 --push-set n_batches=40 --push-set batch_size=4864 --json "$W/push_long.json"
+  wait
+  tar -czf "$OUT/s.tgz.tmp" -C /tmp s && mv "$OUT/s.tgz.tmp" "$OUT/s.tgz"
+elif [ "$part" = f ]; then  # session 4's last call: two nav variants side by side (GPU shared), 10 seeds each
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
+  step nav_envs256 255 python3 -m lsts_jax.cli train --env nav --seeds 10 --budget 4e7 --set ppo.num_envs=256 \
+    --no-progress --no-checkpoint --out "$W/nav_envs256" &
+  step nav_T200 255 python3 -m lsts_jax.cli train --env nav --seeds 10 --budget 4e7 --set task.edge_budget=200 \
+    --no-progress --no-checkpoint --out "$W/nav_T200"
+  wait
+  tar -czf "$OUT/s.tgz.tmp" -C /tmp s && mv "$OUT/s.tgz.tmp" "$OUT/s.tgz"
 else  # issues 5 and 10, and the bf16 variant
   step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \
     --push-set num_envs=38 --push-set n_batches=40 --push-set batch_size=4864 --json "$W/push.json"

@@ -57,3 +57,19 @@ def test_panda_bench_push_overrides_are_typed_and_checked():
         ddpg_overrides(PUSH, ["n_batch=40"])
     with pytest.raises(ValueError, match="ddpg.env_batch"):
         ddpg_overrides(PUSH, ["env_batch=pmap"])
+
+
+def test_nav_scripts_run_tiny():
+    """The nav env-rate and exploration diagnostics (not in ``bench.run all``) still run."""
+    sys.path.insert(0, str(ROOT))
+    from bench import nav_explore, nav_throughput
+
+    rows = nav_throughput.main(["--batch", "4", "--steps", "5", "--repeats", "1"])
+    assert rows and all(r["steps_per_s"] > 0 for r in rows)
+    rows = nav_explore.main(["--episodes", "256", "--horizons", "60", "--policies", "uniform"])
+    (row,) = rows
+    fractions = [row["key1_first"], row["key2_first"], row["lava_first"]]
+    assert all(0.0 <= f <= 1.0 for f in fractions) and sum(fractions) <= 1.0
+    assert row["key1_first"] > 0.0  # key 1 is 0.6 m straight ahead of the start: random walks reach it
+    with pytest.raises(SystemExit):
+        nav_explore.main(["--policies", "greedy"])
