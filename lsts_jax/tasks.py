@@ -114,6 +114,32 @@ def edge_satisfied(arrays: SpecArrays, labels: jax.Array) -> jax.Array:
     return pos & neg
 
 
+def step_outcome(
+    arrays: SpecArrays,
+    node_seen: jax.Array,
+    edge: jax.Array,
+    labels: jax.Array,
+    avoid_other_edges: bool = True,
+    hold_reached: bool = False,
+) -> tuple[jax.Array, jax.Array]:
+    """(success, failure) of executing ``edge`` = (q, p) in a state labelled ``labels`` (bool[P]).
+
+    Success: p's literals hold (and, with ``hold_reached``, so does every proposition reached on the way
+    to q, ``node_seen[q]``: a cube already placed must still be placed). Failure (reach-avoid): an avoided
+    proposition holds, or with ``avoid_other_edges`` another out-edge of q triggers, or with
+    ``hold_reached`` a reached proposition stopped holding. Success wins ties. Pure; vmap for a batch.
+    """
+    e = jnp.asarray(edge, jnp.int32)
+    q = arrays.edge_src[e]
+    sat = edge_satisfied(arrays, labels)
+    kept = jnp.all(~node_seen[q] | labels) if hold_reached else jnp.ones((), bool)
+    success = sat[e] & kept
+    other = jnp.any(sat & arrays.out_edges[q] & (jnp.arange(sat.shape[0]) != e))
+    violated = jnp.any(arrays.avoid & labels)
+    fail = ~success & (violated | (avoid_other_edges & other) | ~kept)
+    return success, fail
+
+
 class EdgeTaskEnv:
     """Wraps a gymnax-style labelled env into edge episodes (single env; vmap for a batch)."""
 

@@ -344,8 +344,22 @@ def learn(
     buf: EpisodeBuffer,
     key: jax.Array,
     reward_fn: Callable[[jax.Array, jax.Array], jax.Array],
+    focus: jax.Array | None = None,
 ) -> tuple[DDPGState, dict]:
-    """One cycle's learning: ``n_batches`` HER minibatch steps per edge with data, then polyak."""
+    """One cycle's learning: ``n_batches`` HER minibatch steps per edge with data, then polyak.
+
+    ``focus`` (int32[K] of distinct edge indices, optional) restricts the cycle to those edges, as
+    ``PPO.update``'s focus does: their learner state and replay rings are gathered into a K-stack, trained,
+    and scattered back, so every other edge stays bit-identical and the cost is K/E of the full cycle (LSTS
+    trains only the teacher's current edge). Metrics come back on the full edge axis (NaN outside the focus).
+    """
+    if focus is not None:
+        focus = jnp.asarray(focus, jnp.int32)
+        take = lambda tree: jax.tree.map(lambda x: x[focus], tree)
+        sub, metrics = learn(take(state), take(buf), key, reward_fn)
+        new = jax.tree.map(lambda full, part: full.at[focus].set(part), state, sub)
+        out = jax.tree.map(lambda v: jnp.full((state.num_edges,), jnp.nan, v.dtype).at[focus].set(v), metrics)
+        return new, out
     cfg = state.config
 
     def body(s, k):
@@ -391,6 +405,14 @@ class Trainer(NamedTuple):
     rollout: Callable[..., tuple[Episodes, dict]]
 
 
+def env_batched(f: Callable, mode: str) -> Callable:
+    """``f`` over a leading batch axis: ``jax.vmap`` (``mode="vmap"``, accelerators) or ``lax.map`` (``"map"``,
+    a loop over single envs: XLA:CPU runs vmapped MJX ~30x slower than such a loop)."""
+    if mode == "vmap":
+        return jax.vmap(f)
+    return lambda *xs: jax.lax.map(lambda x: f(*x), xs)
+
+
 def _build(env: Any, config: DDPGHERConfig):
     """DDPG + HER on one goal-conditioned brax-API env with ``goal_slices`` / ``compute_reward`` / ``dt``.
 
@@ -407,9 +429,7 @@ def _build(env: Any, config: DDPGHERConfig):
         return obs[..., sl["observation"]], obs[..., sl["achieved_goal"]], obs[..., sl["desired_goal"]]
 
     def batched(f):
-        if cfg.env_batch == "vmap":
-            return jax.vmap(f)
-        return lambda *xs: jax.lax.map(lambda x: f(*x), xs)
+        return env_batched(f, cfg.env_batch)
 
     def rollout(agent: DDPGState, key: jax.Array, n: int, explore: bool) -> tuple[Episodes, dict]:
         k_reset, k_steps = jax.random.split(key)

@@ -112,6 +112,82 @@ class RunState:
         return self.teacher.done | self.nan
 
 
+def init_log(capacity: int, num_edges: int) -> CurveLog:
+    """An empty curve log of ``capacity`` teacher steps."""
+    return CurveLog(
+        interactions=jnp.zeros(capacity, jnp.int32),
+        edge=jnp.full(capacity, -1, jnp.int32),
+        score=jnp.zeros(capacity, jnp.float32),
+        success=jnp.zeros((capacity, num_edges), jnp.float32),
+        status=jnp.zeros((capacity, num_edges), jnp.int32),
+        length=jnp.zeros((), jnp.int32),
+    )
+
+
+def maybe_end_teacher_step(
+    s: Any, key: jax.Array, arrays: Any, tcfg: teacher_lib.TeacherConfig, log_capacity: int,
+    continue_tasks: bool = False,
+) -> Any:
+    """End the teacher step if the current edge converged or had ``episodes_per_step`` episodes.
+
+    ``s`` is any run state with this module's teacher-step fields (``teacher, cur_edge, step_episodes,
+    step_successes, interactions, teacher_steps, converged_at, log``): the PPO ``RunState`` here and the
+    DDPG + HER one of ``lsts_her``. Convergence is tested after every rollout / cycle.
+    """
+    e = s.cur_edge
+    conv = teacher_lib.converged(s.teacher, e, tcfg)
+    step_end = conv | (s.step_episodes[e] >= tcfg.episodes_per_step)
+    return jax.lax.cond(
+        step_end,
+        lambda st: end_teacher_step(st, conv, key, arrays, tcfg, log_capacity, continue_tasks),
+        lambda st: st,
+        s,
+    )
+
+
+def end_teacher_step(
+    s: Any, conv: jax.Array, key: jax.Array, arrays: Any, tcfg: teacher_lib.TeacherConfig, log_capacity: int,
+    continue_tasks: bool = False,
+) -> Any:
+    """Update_Teacher, Convergence -> Learned/Discarded/Next_Tasks, log a curve row, sample anew."""
+    e = s.cur_edge
+    num_edges = s.step_episodes.shape[0]
+    has = s.step_episodes > 0
+    score = s.step_successes / jnp.maximum(s.step_episodes, 1.0)
+    teacher = teacher_lib.update(s.teacher, e, score[e], tcfg, apply=~conv)
+    if continue_tasks:
+        # LSTS^ct: continuation tasks played in this step update the teacher too (not the sampled e).
+        def upd(i, t):
+            return teacher_lib.update(t, i, score[i], tcfg, apply=has[i] & (i != e))
+
+        teacher = jax.lax.fori_loop(0, num_edges, upd, teacher)
+    teacher = jax.lax.cond(conv, lambda t: teacher_lib.on_learned(t, e, arrays, tcfg), lambda t: t, teacher)
+    done_now = teacher.done & ~s.teacher.done
+    row = jnp.minimum(s.log.length, log_capacity - 1)
+    write = s.log.length < log_capacity
+    log = s.log
+    log = CurveLog(
+        interactions=log.interactions.at[row].set(jnp.where(write, s.interactions, log.interactions[row])),
+        edge=log.edge.at[row].set(jnp.where(write, e, log.edge[row])),
+        score=log.score.at[row].set(jnp.where(write, score[e], log.score[row])),
+        success=log.success.at[row].set(
+            jnp.where(write, teacher_lib.success_rate(teacher, tcfg), log.success[row])
+        ),
+        status=log.status.at[row].set(jnp.where(write, teacher.status, log.status[row])),
+        length=log.length + write.astype(jnp.int32),
+    )
+    nxt = teacher_lib.sample(teacher, key, tcfg)
+    return s.replace(
+        teacher=teacher,
+        cur_edge=jnp.where(teacher.done, e, nxt),
+        step_episodes=jnp.zeros_like(s.step_episodes),
+        step_successes=jnp.zeros_like(s.step_successes),
+        teacher_steps=s.teacher_steps + 1,
+        converged_at=jnp.where(done_now, s.interactions, s.converged_at),
+        log=log,
+    )
+
+
 class LSTSRun(EdgeCurriculum):
     """The compiled pieces of one LSTS configuration on one env and spec (see module docstring)."""
 
@@ -129,15 +205,7 @@ class LSTSRun(EdgeCurriculum):
         cur = teacher_lib.sample(teacher, k_sample, cfg.teacher)
         envs = reset_batch(self.task_env, k_env, make_context(teacher, self.arrays, cur), cfg.ppo.num_envs)
         learner = self.learner.init(k_learner, envs.obs[0])
-        L = cfg.log_capacity
-        log = CurveLog(
-            interactions=jnp.zeros(L, jnp.int32),
-            edge=jnp.full(L, -1, jnp.int32),
-            score=jnp.zeros(L, jnp.float32),
-            success=jnp.zeros((L, E), jnp.float32),
-            status=jnp.zeros((L, E), jnp.int32),
-            length=jnp.zeros((), jnp.int32),
-        )
+        log = init_log(cfg.log_capacity, E)
         zero_e = jnp.zeros(E, jnp.float32)
         return RunState(
             key=key,
@@ -197,53 +265,24 @@ class LSTSRun(EdgeCurriculum):
             iteration=s.iteration + 1,
             nan=nan,
         )
-        e = s.cur_edge
-        conv = teacher_lib.converged(s.teacher, e, tcfg)
-        step_end = conv | (s.step_episodes[e] >= tcfg.episodes_per_step)
-        return jax.lax.cond(step_end, lambda st: self._end_teacher_step(st, conv, k_sample), lambda st: st, s)
-
-    def _end_teacher_step(self, s: RunState, conv: jax.Array, key: jax.Array) -> RunState:
-        """Update_Teacher, Convergence -> Learned/Discarded/Next_Tasks, log a curve row, sample anew."""
-        tcfg, e = self.config.teacher, s.cur_edge
-        has = s.step_episodes > 0
-        score = s.step_successes / jnp.maximum(s.step_episodes, 1.0)
-        teacher = teacher_lib.update(s.teacher, e, score[e], tcfg, apply=~conv)
-        if self.config.task.continue_tasks:
-            # LSTS^ct: continuation tasks played in this step update the teacher too (not the sampled e).
-            def upd(i, t):
-                return teacher_lib.update(t, i, score[i], tcfg, apply=has[i] & (i != e))
-
-            teacher = jax.lax.fori_loop(0, self.num_edges, upd, teacher)
-        teacher = jax.lax.cond(
-            conv, lambda t: teacher_lib.on_learned(t, e, self.arrays, tcfg), lambda t: t, teacher
-        )
-        done_now = teacher.done & ~s.teacher.done
-        row = jnp.minimum(s.log.length, self.config.log_capacity - 1)
-        write = s.log.length < self.config.log_capacity
-        log = s.log
-        log = CurveLog(
-            interactions=log.interactions.at[row].set(jnp.where(write, s.interactions, log.interactions[row])),
-            edge=log.edge.at[row].set(jnp.where(write, e, log.edge[row])),
-            score=log.score.at[row].set(jnp.where(write, score[e], log.score[row])),
-            success=log.success.at[row].set(
-                jnp.where(write, teacher_lib.success_rate(teacher, tcfg), log.success[row])
-            ),
-            status=log.status.at[row].set(jnp.where(write, teacher.status, log.status[row])),
-            length=log.length + write.astype(jnp.int32),
-        )
-        nxt = teacher_lib.sample(teacher, key, tcfg)
-        return s.replace(
-            teacher=teacher,
-            cur_edge=jnp.where(teacher.done, e, nxt),
-            step_episodes=jnp.zeros_like(s.step_episodes),
-            step_successes=jnp.zeros_like(s.step_successes),
-            teacher_steps=s.teacher_steps + 1,
-            converged_at=jnp.where(done_now, s.interactions, s.converged_at),
-            log=log,
+        return maybe_end_teacher_step(
+            s, k_sample, self.arrays, tcfg, cfg.log_capacity, continue_tasks=cfg.task.continue_tasks
         )
 
     def _run(self, key: jax.Array) -> RunState:
         return jax.lax.while_loop(self._running, self._iteration, self._init(key))
+
+    #: the policy modes ``lsts_jax.train`` evaluates: sampled (False) and greedy (True)
+    eval_modes = (False, True)
+
+    def evaluator(self, episodes: int = 100, greedy: bool = False):
+        """A jittable ``evaluate(state, key) -> EvalResult`` of the composed chain (``evaluate.make_evaluator``)."""
+        from lsts_jax.evaluate import make_evaluator
+
+        ev = make_evaluator(
+            self.env, self.env_params, self.arrays, self.config.task, self.learner, episodes=episodes, greedy=greedy
+        )
+        return lambda s, key: ev(s.learner.params, s.teacher, key)
 
     def _chunk(self, s: RunState) -> RunState:
         """At most ``chunk_iterations`` more iterations (the host checkpoints between chunks)."""
