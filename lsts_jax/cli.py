@@ -14,7 +14,8 @@ from collections.abc import Sequence
 from envs_jax.registry import _ENTRIES
 
 ENV_NAMES = tuple(e.cli_name for e in _ENTRIES)
-TRAIN_ENVS = ("doorkey", "search_rescue", "nav")
+TRAIN_ENVS = ("doorkey", "search_rescue", "nav", "panda_push2")
+TABLE_ENVS = ("doorkey", "search_rescue", "nav")
 
 
 class CLIError(Exception):
@@ -69,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-checkpoint", action="store_true", help="write summary/curves but no orbax checkpoints")
 
     tb = sub.add_parser("table", help="algorithms x seeds: the paper's comparison table, t-test, curves")
-    tb.add_argument("--env", default="doorkey", choices=TRAIN_ENVS)
+    tb.add_argument("--env", default="doorkey", choices=TABLE_ENVS)
     tb.add_argument("--algos", default="lsts,lsts_ct,dirl,dirl_c,tscl,qrm,gsrs,scratch",
                     help="comma-separated subset of lsts,lsts_ct,dirl,dirl_c,tscl,qrm,gsrs,scratch")
     tb.add_argument("--seeds", default=None, help="count, list or range (default: 2 quick, 10 otherwise)")
@@ -135,13 +136,17 @@ def cmd_table(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     """``lsts train``: validate the arguments, train, print the final table; returns the exit status."""
     from envs_jax.registry import make
-    from lsts_jax.config import apply_overrides, parse_set_args, preset
+    from lsts_jax.config import HER_ENVS, apply_overrides, parse_set_args, preset
     from lsts_jax.spec import SpecError, parse_spec
     from lsts_jax.train import TrainingError, train
 
     seeds = _parse_seeds(args.seeds)
     if args.eval_episodes < 1:
         raise CLIError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
+    if args.env in HER_ENVS and args.algo != "lsts":
+        raise CLIError(f"--algo {args.algo} is not supported on {args.env} (DDPG + HER edges); use --algo lsts")
+    if args.env in HER_ENVS and args.start == "reset":
+        raise CLIError(f"--start reset is not supported on {args.env} (no hand-built node starts); use rollin")
     env, env_params = make(args.env)
     text = args.spec if args.spec is not None else env.default_spec
     try:

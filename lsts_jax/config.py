@@ -10,9 +10,11 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
+from lsts_jax.agents.ddpg_her import DDPGHERConfig
 from lsts_jax.agents.networks import NetworkConfig
 from lsts_jax.agents.ppo import PPOConfig
 from lsts_jax.curricula.lsts import LSTSConfig
+from lsts_jax.curricula.lsts_her import LSTSHERConfig
 from lsts_jax.tasks import TaskConfig
 from lsts_jax.teacher import TeacherConfig
 
@@ -25,8 +27,39 @@ PRESETS = ("quick", "paper")
 NAV_QUICK = {"ppo.num_envs": 64, "ppo.num_minibatches": 8, "ppo.ent_coef": 0.01, "budget": 20_000_000}
 
 
-def preset(name: str, env: str = "doorkey") -> LSTSConfig:
-    """Named configurations.
+#: Envs whose edges are learned by DDPG + HER (``curricula.lsts_her``) instead of PPO.
+HER_ENVS = ("panda_push2",)
+
+
+def her_preset(name: str) -> LSTSHERConfig:
+    """LSTS + DDPG/HER presets (PandaPush2, spec ``(p1 ; p2) | (p2 ; p1)``).
+
+    * ``quick``: a CPU smoke run, it does not learn: 2 envs per cycle (``lax.map``, XLA:CPU runs vmapped
+      MJX ~30x slower), 2 x 64 MLPs, 4 updates of batch 64 per cycle, 200-episode rings, teacher steps of
+      10 episodes, budget 4000 interactions (~40 edge episodes), 4 cycles per chunk.
+    * ``paper``: baselines' HER settings for 19 MPI workers x 2 rollouts, on one GPU: 38 episodes per cycle
+      (vmapped), 3 x 256 MLPs, 40 updates of batch 4864 (19 x 256) per cycle, Adam 1e-3, polyak 0.95,
+      'future' k = 4, 20 000-episode (1e6-transition) ring per edge; the reference run's teacher (eps 0.5,
+      alpha 0.1, progress, x = 200 episodes, window 100, threshold 0.93); budget 2e7 per seed; 50 cycles
+      per chunk.
+    Both: 50-step edge episodes and roll-in segments (panda-gym), reach-avoid on (another out-edge of q
+    must not trigger, a placed cube must stay placed), roll-in starts from S0.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
+    task = TaskConfig(edge_budget=50)
+    if name == "quick":
+        ddpg = DDPGHERConfig(hidden=(64, 64), batch_size=64, n_batches=4, num_envs=2, buffer_episodes=200,
+                             env_batch="map")
+        return LSTSHERConfig(teacher=TeacherConfig(episodes_per_step=10), task=task, ddpg=ddpg, budget=4000,
+                             chunk_iterations=4)
+    ddpg = DDPGHERConfig(hidden=(256, 256, 256), batch_size=4864, n_batches=40, num_envs=38,
+                         buffer_episodes=20_000, env_batch="vmap")
+    return LSTSHERConfig(teacher=TeacherConfig(), task=task, ddpg=ddpg, budget=20_000_000, chunk_iterations=50)
+
+
+def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
+    """Named configurations (for the DDPG + HER envs in ``HER_ENVS`` see :func:`her_preset`).
 
     * ``quick``: a small MLP and 32 envs; converges on Door-Key on a 2-core CPU in about a minute.
     * ``paper``: the appendix-E network (2 conv [64, 64] + 2 dense) and a GPU-sized env batch.
@@ -37,6 +70,8 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig:
     Both keep the paper's/reference run's teacher (eps 0.5, alpha 0.1, progress signal, x = 200 episodes,
     window 100, threshold 0.93) and PPO table (gamma 0.99, lr 1e-3, clip 0.2, GAE 0.95, entropy 0.001).
     """
+    if env in HER_ENVS:
+        return her_preset(name)
     if name not in PRESETS:
         raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
     teacher = TeacherConfig()

@@ -22,8 +22,8 @@ import numpy as np
 
 from lsts_jax import results
 from lsts_jax.config import to_dict
+from lsts_jax.curricula import lsts_her
 from lsts_jax.curricula.lsts import LSTSConfig, make_run
-from lsts_jax.evaluate import make_evaluator
 from lsts_jax.spec import SpecGraph
 
 ALGOS = ("lsts", "lsts_ct")
@@ -127,7 +127,7 @@ def train(
     env_params: Any,
     env_name: str,
     spec: SpecGraph,
-    config: LSTSConfig,
+    config: LSTSConfig | lsts_her.LSTSHERConfig,
     algo: str = "lsts",
     seeds: list[int] | None = None,
     out: str | None = None,
@@ -154,10 +154,13 @@ def train(
         raise ValueError("need at least one seed")
     if resume and not checkpoint:
         raise ValueError("resume needs checkpoints; drop --no-checkpoint")
+    her = isinstance(config, lsts_her.LSTSHERConfig)
     if algo == "lsts_ct":
+        if her:
+            raise ValueError("--algo lsts_ct is not supported with DDPG + HER (panda envs); use --algo lsts")
         config = config.with_ct(True)
     t_start = time.time()
-    run = make_run(config, env, env_params, spec)
+    run = (lsts_her.make_run if her else make_run)(config, env, env_params, spec)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     sharding = seed_sharding(len(seeds), devices)
     if sharding is None:
@@ -212,7 +215,7 @@ def train(
             if bool(np.any(np.asarray(new_state.nan))):
                 bad = [s for s, n in zip(seeds, np.asarray(new_state.nan), strict=True) if n]
                 where = f"; last good checkpoint: {ckpt.directory} (step {chunks})" if ckpt else ""
-                raise TrainingError(f"NaN in the PPO losses for seed(s) {bad}: run stopped{where}")
+                raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
             state = new_state
             chunks += 1
             if ckpt is not None:
@@ -225,18 +228,17 @@ def train(
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + s) for s in seeds])
     if sharding is not None:
         eval_keys = jax.device_put(eval_keys, sharding)
-    evs = []
-    for greedy in (False, True):
-        evaluate = make_evaluator(
-            env, env_params, run.arrays, config.task, run.learner, episodes=eval_episodes, greedy=greedy
-        )
-        evs.append(jax.device_get(jax.jit(jax.vmap(evaluate))(state.learner.params, state.teacher, eval_keys)))
+    evs = {}
+    for greedy in run.eval_modes:  # DDPG + HER: only its deterministic policy
+        evaluate = run.evaluator(episodes=eval_episodes, greedy=greedy)
+        evs[greedy] = jax.device_get(jax.jit(jax.vmap(evaluate))(state, eval_keys))
+    ev_main, ev_greedy = evs.get(False, evs[True]), evs[True]
     host = jax.device_get(state)
 
     per_seed = []
     for i, s in enumerate(seeds):
-        entry = results.seed_summary(spec, s, host, evs[0], i)
-        entry["success_rate_greedy"] = float(evs[1].success_rate[i])
+        entry = results.seed_summary(spec, s, host, ev_main, i)
+        entry["success_rate_greedy"] = float(ev_greedy.success_rate[i])
         per_seed.append(entry)
     summary = {
         "env": env_name,

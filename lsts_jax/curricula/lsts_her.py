@@ -1,0 +1,379 @@
+"""LSTS with DDPG + HER edge learners (the paper's Panda setting) as one jitted, seed-vmappable program.
+
+Same outer shape as ``lsts.LSTSRun`` (``init(key) -> RunState``, ``chunk(state)``, ``run(key)``; the
+RunState has ``interactions``, ``rollin_interactions``, ``edge_interactions``, ``teacher``, ``log``, ...),
+so ``lsts_jax.train`` drives, checkpoints and summarises it like the PPO curriculum. One *iteration* is
+one DDPG + HER cycle for the teacher's current edge e = (q, p):
+
+1. ``ddpg.num_envs`` episodes start in S0 (``env.reset``) and roll in along the learned edges to q with
+   their deterministic policies (``drive``: each segment has ``task.edge_budget`` steps; these steps are
+   counted as roll-in interactions). A roll-in that fails (time-out or a reach-avoid failure of the
+   rolling edge) makes the episode a failure of e (``rollin_failures_count``, default: appendix B's
+   eq. 1 measures e's success from S0) and e's phase is skipped for it (no data, no steps).
+2. The rolled-in episodes run e's exploring policy for exactly ``task.edge_budget`` steps (whole episodes
+   for HER; all counted as e's interactions). The policy sees ``concat(observation, desired goal of p)``
+   where the 3-D goal view is ``env.edge_goal_from_goals(achieved, desired, i)`` for e's proposition i.
+   The outcome is the first decisive event (``tasks.step_outcome``): success = p holds and, with
+   ``hold_reached`` (default), every proposition reached on the way to q still holds (the cube placed
+   first is still at its target); failure = reach-avoid violated (another out-edge of q triggers, or a
+   reached proposition breaks) before that.
+3. The episodes go into e's HER ring (``agents.replay``; achieved/desired = e's goal view, so 'future'
+   relabelling uses cube i's positions), e's normalisers are updated, and ``ddpg_her.learn(focus=[e])``
+   takes ``ddpg.n_batches`` gradient steps for e only (every other edge stays bit-identical).
+4. The outcomes are recorded in the teacher; the teacher step ends as in ``lsts`` (converged, or
+   ``teacher.episodes_per_step`` episodes): ``lsts.maybe_end_teacher_step`` (update, learn/discard/next
+   tasks, curve row, new sample).
+
+The loop stops at an accepting node or at the interaction budget. The HER reward stays the goal-
+conditioned reward of cube i (relabellable); reach-avoid only enters the outcome the teacher sees.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents import ddpg_her
+from lsts_jax.agents.ddpg_her import DDPGHERConfig, DDPGState, env_batched
+from lsts_jax.agents.replay import EpisodeBuffer, Episodes, add_episodes, init_buffer
+from lsts_jax.curricula.common import run_iterations
+from lsts_jax.curricula.lsts import CurveLog, init_log, maybe_end_teacher_step
+from lsts_jax.evaluate import EvalResult
+from lsts_jax.spec import SpecGraph
+from lsts_jax.tasks import TaskConfig, node_seen_table, step_outcome
+from lsts_jax.validation import require_positive_ints
+
+
+@dataclass(frozen=True)
+class LSTSHERConfig:
+    """An LSTS run with DDPG + HER edge policies (validated on construction)."""
+
+    teacher: teacher_lib.TeacherConfig = field(default_factory=teacher_lib.TeacherConfig)
+    # edge_budget = steps of an edge episode (panda-gym: 50) and of each roll-in segment; only
+    # start="rollin" and continue_tasks=False are supported here.
+    task: TaskConfig = field(default_factory=lambda: TaskConfig(edge_budget=50))
+    ddpg: DDPGHERConfig = field(default_factory=DDPGHERConfig)
+    hold_reached: bool = True  # reach-avoid: propositions reached on the way to q must keep holding
+    rollin_failures_count: bool = True  # a failed roll-in is a failure of the target edge
+    budget: int = 20_000_000  # env interactions per seed, roll-ins included
+    log_capacity: int = 1024
+    chunk_iterations: int = 50  # DDPG cycles per host round-trip
+
+    def __post_init__(self) -> None:
+        require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
+        if self.task.start != "rollin":
+            raise ValueError(
+                f"task.start={self.task.start!r} is not supported with DDPG + HER (no hand-built node "
+                "starts); use start='rollin'"
+            )
+        if self.task.continue_tasks:
+            raise ValueError("task.continue_tasks (LSTS^ct) is not supported with DDPG + HER; use lsts")
+
+
+@struct.dataclass
+class RunState:
+    """The whole state of one LSTS + DDPG/HER run (one seed; ``vmap`` adds a leading seed axis)."""
+
+    key: jax.Array
+    teacher: teacher_lib.TeacherState
+    learner: DDPGState
+    buffer: EpisodeBuffer
+    cur_edge: jax.Array  # i32: the teacher's sampled edge
+    step_episodes: jax.Array  # f32[E]: episodes recorded in this teacher step
+    step_successes: jax.Array  # f32[E]
+    interactions: jax.Array  # i32: every env step (roll-ins, discarded edges, everything)
+    rollin_interactions: jax.Array  # i32: steps executed by learned policies on the way to an edge
+    edge_interactions: jax.Array  # i32[E]: learning steps per edge
+    edge_episodes: jax.Array  # i32[E]: episodes recorded per edge (failed roll-ins included)
+    iteration: jax.Array  # i32: DDPG cycles
+    teacher_steps: jax.Array  # i32
+    converged_at: jax.Array  # i32: interactions when the accepting node was learned (-1 if not)
+    nan: jax.Array  # bool: a loss became NaN; the run stopped
+    log: CurveLog
+
+    @property
+    def finished(self) -> jax.Array:
+        """The run stopped: spec learned or a NaN loss."""
+        return self.teacher.done | self.nan
+
+
+@struct.dataclass
+class Collected:
+    """One cycle's edge episodes of the current edge (leading axis M = ddpg.num_envs)."""
+
+    episodes: Episodes  # the edge phase, in e's goal view
+    rolled_in: jax.Array  # bool[M]: reached e's source node (e's phase ran)
+    success: jax.Array  # bool[M]: e succeeded (False where the roll-in failed)
+    rollin_steps: jax.Array  # i32: live roll-in steps of the batch
+
+
+def edge_goal_index(spec: SpecGraph, propositions: tuple[str, ...]) -> np.ndarray:
+    """int32[E]: the proposition whose goal view edge e's policy is conditioned on (its one positive literal)."""
+    out = []
+    for i, (s, d, props) in enumerate(spec.edges):
+        if len(props) != 1:
+            raise ValueError(
+                f"DDPG + HER edges need exactly one positive proposition (its goal view); edge {i} "
+                f"q{s}->q{d} has {sorted(props) or 'none'}"
+            )
+        out.append(propositions.index(next(iter(props))))
+    return np.asarray(out, np.int32)
+
+
+class LSTSHERRun:
+    """The compiled pieces of one LSTS + DDPG/HER configuration on one goal-conditioned env and spec.
+
+    The env follows the brax API (``reset(key)``, ``step(state, action)``) and adds ``labels``,
+    ``goal_slices``, ``obs_dim``, ``action_size``, ``compute_reward`` and
+    ``edge_goal_from_goals(achieved, desired, i)`` (envs_jax.panda.push2.PandaPush2 does).
+    """
+
+    #: train.py evaluates only the deterministic policy (DDPG has no stochastic one).
+    eval_modes = (True,)
+
+    def __init__(self, config: LSTSHERConfig, env: Any, env_params: Any, spec: SpecGraph):
+        spec.validate(env.propositions)
+        for name in ("edge_goal_from_goals", "goal_slices", "compute_reward", "obs_dim", "action_size"):
+            if not hasattr(env, name):
+                raise ValueError(f"LSTS with DDPG + HER needs a goal-conditioned env; {type(env).__name__} "
+                                 f"has no {name!r}")
+        self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
+        self.arrays = spec.arrays_for(env.propositions)
+        self.num_edges = spec.num_edges
+        self.num_nodes = int(self.arrays.accepting.shape[0])
+        self.goal_index = jnp.asarray(edge_goal_index(spec, tuple(env.propositions)))
+        self.T = config.task.edge_budget
+        self.obs_size, self.act_size = int(env.obs_dim), int(env.action_size)
+        sl = env.goal_slices
+        probe = jnp.zeros(sl["achieved_goal"].stop - sl["achieved_goal"].start)
+        self.goal_size = int(jax.eval_shape(lambda a: env.edge_goal_from_goals(a, a, 0)[0], probe).shape[-1])
+        self.learner = ddpg_her.DDPGHER(config.ddpg, self.obs_size, self.goal_size, self.act_size, self.num_edges)
+        batched = lambda f: env_batched(f, config.ddpg.env_batch)
+        self._reset = batched(env.reset)
+        self._step = batched(env.step)
+        self._labels = batched(lambda s: env.labels(s, env_params))
+        self.run = jax.jit(self._run)
+        self.chunk = jax.jit(self._chunk)
+        self.init = jax.jit(self._init)
+
+    # -- views of an env state ----------------------------------------------------------------------
+    def _views(self, states: Any, prop: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(observation, achieved, desired) of the batch, the goals in proposition ``prop``'s view."""
+        sl = self.env.goal_slices
+        obs = states.obs
+        ag, dg = self.env.edge_goal_from_goals(obs[..., sl["achieved_goal"]], obs[..., sl["desired_goal"]], prop)
+        return obs[..., sl["observation"]], ag, dg
+
+    def _outcome(self, seen: jax.Array, edge: jax.Array, labels: jax.Array) -> tuple[jax.Array, jax.Array]:
+        cfg = self.config
+        judge = lambda e, lab: step_outcome(
+            self.arrays, seen, e, lab, cfg.task.avoid_other_edges, cfg.hold_reached
+        )
+        return jax.vmap(judge)(edge, labels)
+
+    # -- roll-in / evaluation: follow the learned route ----------------------------------------------
+    def drive(
+        self, agent: DDPGState, teacher: teacher_lib.TeacherState, states: Any, goal: jax.Array, key: jax.Array
+    ) -> tuple[Any, jax.Array, jax.Array, jax.Array]:
+        """Run the learned edges' deterministic policies from every env's q0 towards node ``goal`` (i32).
+
+        Each segment has ``edge_budget`` steps; an env stops (frozen, no more steps counted) when it
+        reaches ``goal`` or fails (time-out, reach-avoid, no learned route). A ``lax.while_loop`` that
+        ends when every env has stopped. Returns (states, reached bool[M], node i32[M], live steps i32).
+        """
+        M = states.obs.shape[0]
+        route = teacher_lib.rollin_route(teacher, self.arrays)
+        seen = node_seen_table(teacher, self.arrays)
+        goal = jnp.broadcast_to(jnp.asarray(goal, jnp.int32), (M,))
+        max_steps = self.T * max(self.num_nodes - 1, 1)
+        node0 = jnp.zeros(M, jnp.int32)
+        status0 = jnp.where(node0 == goal, 1, 0).astype(jnp.int32)  # 0 moving, 1 arrived, 2 failed
+
+        def cond(c):
+            t, _, _, _, status, _, _ = c
+            return (t < max_steps) & jnp.any(status == 0)
+
+        def body(c):
+            t, st, node, seg_t, status, n, k = c
+            k, k_act = jax.random.split(k)
+            live = status == 0
+            x = route[node, goal]
+            xs = jnp.maximum(x, 0)
+            o, _, g = self._views(st, self.goal_index[xs])
+            a = ddpg_her.act(agent, jnp.concatenate([o, g], -1), xs, k_act, False)
+            st2 = self._step(st, a)
+            succ, fail = self._outcome(seen, xs, self._labels(st2))
+            seg_t = seg_t + live.astype(jnp.int32)
+            node2 = jnp.where(live & succ, self.arrays.edge_dst[xs], node)
+            stop_fail = (x < 0) | fail | (~succ & (seg_t >= self.T))
+            new_status = jnp.where(node2 == goal, 1, jnp.where(stop_fail, 2, 0))
+            st = jax.tree.map(
+                lambda new, old: jnp.where(live.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), st2, st
+            )
+            return (
+                t + 1,
+                st,
+                node2,
+                jnp.where(live & succ, 0, seg_t),
+                jnp.where(live, new_status, status).astype(jnp.int32),
+                n + jnp.sum(live).astype(jnp.int32),
+                k,
+            )
+
+        c0 = (jnp.zeros((), jnp.int32), states, node0, jnp.zeros(M, jnp.int32), status0,
+              jnp.zeros((), jnp.int32), key)
+        _, states, node, _, status, n, _ = jax.lax.while_loop(cond, body, c0)
+        return states, status == 1, node, n
+
+    # -- one cycle's episodes --------------------------------------------------------------------------
+    def collect(
+        self, agent: DDPGState, teacher: teacher_lib.TeacherState, edge: jax.Array, key: jax.Array
+    ) -> Collected:
+        """``ddpg.num_envs`` episodes of ``edge``: reset in S0, roll in to its source, explore for T steps."""
+        M, T = self.config.ddpg.num_envs, self.T
+        k_reset, k_rollin, k_edge = jax.random.split(key, 3)
+        edge = jnp.asarray(edge, jnp.int32)
+        states = self._reset(jax.random.split(k_reset, M))
+        states, rolled_in, _, rollin_steps = self.drive(agent, teacher, states, self.arrays.edge_src[edge], k_rollin)
+        seen = node_seen_table(teacher, self.arrays)
+        prop = self.goal_index[edge]
+        edges = jnp.full(M, edge)
+
+        def body(c, k):
+            st, status = c
+            o, ag, g = self._views(st, prop)
+            a = ddpg_her.act(agent, jnp.concatenate([o, g], -1), edges, k, True)
+            st2 = self._step(st, a)
+            succ, fail = self._outcome(seen, edges, self._labels(st2))
+            status = jnp.where(status == 0, jnp.where(succ, 1, jnp.where(fail, 2, 0)), status)
+            return (st2, status), (o, ag, a)
+
+        (final, status), (o, ag, a) = jax.lax.scan(
+            body, (states, jnp.zeros(M, jnp.int32)), jax.random.split(k_edge, T)
+        )
+        o_f, ag_f, _ = self._views(final, prop)
+        g0 = self._views(states, prop)[2]
+        eps = Episodes(
+            obs=jnp.concatenate([o, o_f[None]]).swapaxes(0, 1),
+            ag=jnp.concatenate([ag, ag_f[None]]).swapaxes(0, 1),
+            goal=g0,
+            act=a.swapaxes(0, 1),
+        )
+        return Collected(episodes=eps, rolled_in=rolled_in, success=rolled_in & (status == 1),
+                         rollin_steps=rollin_steps)
+
+    # -- construction ----------------------------------------------------------------------------
+    def _init(self, key: jax.Array) -> RunState:
+        cfg, E = self.config, self.num_edges
+        k_learner, k_sample, key = jax.random.split(key, 3)
+        teacher = teacher_lib.init(self.arrays, cfg.teacher)
+        zero_e = jnp.zeros(E, jnp.float32)
+        return RunState(
+            key=key,
+            teacher=teacher,
+            learner=self.learner.init(k_learner),
+            buffer=init_buffer(E, cfg.ddpg.buffer_episodes, self.T, self.obs_size, self.goal_size, self.act_size),
+            cur_edge=teacher_lib.sample(teacher, k_sample, cfg.teacher),
+            step_episodes=zero_e,
+            step_successes=zero_e,
+            interactions=jnp.zeros((), jnp.int32),
+            rollin_interactions=jnp.zeros((), jnp.int32),
+            edge_interactions=jnp.zeros(E, jnp.int32),
+            edge_episodes=jnp.zeros(E, jnp.int32),
+            iteration=jnp.zeros((), jnp.int32),
+            teacher_steps=jnp.zeros((), jnp.int32),
+            converged_at=jnp.full((), -1, jnp.int32),
+            nan=jnp.zeros((), bool),
+            log=init_log(cfg.log_capacity, E),
+        )
+
+    # -- the loop --------------------------------------------------------------------------------
+    def _running(self, s: RunState) -> jax.Array:
+        return ~s.finished & (s.interactions < self.config.budget)
+
+    def _iteration(self, s: RunState) -> RunState:
+        cfg, M = self.config, self.config.ddpg.num_envs
+        key, k_roll, k_learn, k_sample = jax.random.split(s.key, 4)
+        e = s.cur_edge
+        c = self.collect(s.learner, s.teacher, e, k_roll)
+        edges = jnp.full(M, e)
+        buffer = add_episodes(s.buffer, c.episodes, edges, c.rolled_in)
+        learner = ddpg_her.update_normalizers(s.learner, c.episodes, edges, c.rolled_in)
+        learner, metrics = ddpg_her.learn(learner, buffer, k_learn, self.env.compute_reward, focus=e[None])
+        nan = (jnp.isnan(metrics["critic_loss"][e]) | jnp.isnan(metrics["actor_loss"][e])) & (buffer.size[e] > 0)
+        learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), learner, s.learner)
+        counted = c.rolled_in | cfg.rollin_failures_count
+        teacher = teacher_lib.record(s.teacher, edges, c.success, counted)
+        n_ep = jnp.sum(counted).astype(jnp.int32)
+        n_succ = jnp.sum(c.success & counted).astype(jnp.int32)
+        edge_steps = self.T * jnp.sum(c.rolled_in).astype(jnp.int32)
+        s = s.replace(
+            key=key,
+            teacher=teacher,
+            learner=learner,
+            buffer=buffer,
+            step_episodes=s.step_episodes.at[e].add(n_ep.astype(jnp.float32)),
+            step_successes=s.step_successes.at[e].add(n_succ.astype(jnp.float32)),
+            interactions=s.interactions + c.rollin_steps + edge_steps,
+            rollin_interactions=s.rollin_interactions + c.rollin_steps,
+            edge_interactions=s.edge_interactions.at[e].add(edge_steps),
+            edge_episodes=s.edge_episodes.at[e].add(n_ep),
+            iteration=s.iteration + 1,
+            nan=s.nan | nan,
+        )
+        return maybe_end_teacher_step(s, k_sample, self.arrays, cfg.teacher, cfg.log_capacity)
+
+    def _run(self, key: jax.Array) -> RunState:
+        return jax.lax.while_loop(self._running, self._iteration, self._init(key))
+
+    def _chunk(self, s: RunState) -> RunState:
+        """At most ``chunk_iterations`` more cycles (the host checkpoints between chunks)."""
+        return run_iterations(self._running, self._iteration, s, self.config.chunk_iterations)
+
+    # -- composed evaluation -------------------------------------------------------------------------
+    def converged(self, s: RunState) -> jax.Array:
+        """bool: an accepting node was reached by learned edges (the experiment interface)."""
+        return s.teacher.done
+
+    def make_evaluate(self, episodes: int = 100):
+        """``evaluate(state, key) -> success rate`` (the experiment interface; see :meth:`evaluator`)."""
+        ev = self.evaluator(episodes)
+        return lambda s, key: ev(s, key).success_rate
+
+    def evaluator(self, episodes: int = 100, greedy: bool = True):
+        """A jittable ``evaluate(state, key) -> EvalResult``: the learned chain's deterministic policies
+        from S0 (``drive`` to the accepting node), success of the whole spec over ``episodes`` episodes.
+
+        With ``hold_reached`` an episode succeeds only if every proposition of the path holds at once at
+        the end (PandaPush2: both cubes at their targets). 0 until the spec is learned. ``greedy`` is
+        ignored: DDPG's policy is deterministic.
+        """
+        del greedy
+        if episodes < 1:
+            raise ValueError(f"eval episodes must be >= 1, got {episodes}")
+
+        def evaluate(s: RunState, key: jax.Array) -> EvalResult:
+            k_reset, k_run = jax.random.split(key)
+            states = self._reset(jax.random.split(k_reset, episodes))
+            goal = jnp.maximum(s.teacher.final_node, 0)
+            _, reached, _, n = self.drive(s.learner, s.teacher, states, goal, k_run)
+            ok = s.teacher.done
+            return EvalResult(
+                success_rate=jnp.where(ok, jnp.mean(reached.astype(jnp.float32)), 0.0),
+                episodes=jnp.int32(episodes),
+                path=teacher_lib.learned_path(s.teacher, self.arrays),
+                interactions=n,
+            )
+
+        return evaluate
+
+
+def make_run(config: LSTSHERConfig, env: Any, env_params: Any, spec: SpecGraph) -> LSTSHERRun:
+    """Build (and jit) the LSTS + DDPG/HER program for this configuration, env and specification."""
+    return LSTSHERRun(config, env, env_params, spec)

@@ -1,0 +1,262 @@
+"""LSTS with DDPG + HER edges (curricula.lsts_her): reach-avoid outcomes, counting, focus, CLI errors.
+
+The curriculum's program is exercised on ``TwoPoints``, a two-object goal-conditioned toy with PandaPush2's
+interface (fast to compile); MJX PandaPush2 is used for labels of hand-set states and in one slow smoke run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents.ddpg_her import DDPGHERConfig
+from lsts_jax.cli import main
+from lsts_jax.curricula import lsts_her
+from lsts_jax.spec import parse_spec
+from lsts_jax.tasks import TaskConfig, node_seen_table, step_outcome
+
+SPEC = "(p1 ; p2) | (p2 ; p1)"  # edges: 0 q0-p1->q1, 1 q0-p2->q3, 2 q1-p2->q2, 3 q3-p1->q4
+RADIUS = 0.1
+
+
+class TwoPoints:
+    """Two 2-D points and their targets; the action (dx, dy, s) moves point 1 if s > 0 else point 2 by
+    ``speed`` * (dx, dy). p_i: point i within 0.1 of target i. Reset: point 1 on its target (p1 holds
+    after any first step: speed is small), point 2 far from its target, so runs are deterministic enough
+    to count exactly. PandaPush2's goal-conditioned interface, 2-D goals per object."""
+
+    propositions = ("p1", "p2")
+    obs_dim, action_size, episode_length = 4, 3, 5
+    goal_slices = {"observation": slice(0, 4), "achieved_goal": slice(4, 8), "desired_goal": slice(8, 12)}
+    speed = 0.002
+
+    @staticmethod
+    def edge_goal_from_goals(achieved, desired, i):
+        a = achieved.reshape(achieved.shape[:-1] + (2, 2))
+        d = desired.reshape(desired.shape[:-1] + (2, 2))
+        i = jnp.broadcast_to(jnp.asarray(i, jnp.int32), a.shape[:-2])[..., None, None]
+        return jnp.take_along_axis(a, i, -2)[..., 0, :], jnp.take_along_axis(d, i, -2)[..., 0, :]
+
+    def compute_reward(self, achieved, desired):
+        return (jnp.linalg.norm(achieved - desired, axis=-1) < RADIUS).astype(jnp.float32) - 1.0
+
+    def state(self, points, targets):
+        p, g = points.reshape(-1), targets.reshape(-1)
+        return State(pipeline_state=None, obs=jnp.concatenate([p, p, g]), reward=jnp.zeros(()),
+                     done=jnp.zeros(()), info={})
+
+    def reset(self, key):
+        g = jax.random.uniform(key, (2, 2), minval=-0.5, maxval=0.5)
+        return self.state(jnp.stack([g[0], g[1] + 0.6]), g)
+
+    def step(self, s, a):
+        p = s.obs[:4].reshape(2, 2)
+        d = self.speed * jnp.clip(a[:2], -1.0, 1.0)
+        p = jnp.where((a[2] > 0) == jnp.array([True, False])[:, None], p + d, p)
+        return self.state(p, s.obs[8:12])
+
+    def labels(self, s, params=None):
+        p, g = s.obs[:4].reshape(2, 2), s.obs[8:12].reshape(2, 2)
+        return jnp.linalg.norm(p - g, axis=-1) < RADIUS
+
+
+TINY = lsts_her.LSTSHERConfig(
+    teacher=teacher_lib.TeacherConfig(episodes_per_step=4, window=4),
+    task=TaskConfig(edge_budget=5),
+    ddpg=DDPGHERConfig(hidden=(8,), batch_size=8, n_batches=2, num_envs=2, buffer_episodes=8, env_batch="vmap"),
+    budget=10_000,
+    chunk_iterations=1,
+)
+
+
+@pytest.fixture(scope="module")
+def run():
+    return lsts_her.make_run(TINY, TwoPoints(), None, parse_spec(SPEC))
+
+
+def _learned(t, edges, arrays, cfg=TINY.teacher):
+    for e in edges:
+        t = teacher_lib.on_learned(t, jnp.int32(e), arrays, cfg)
+    return t
+
+
+def _changed(a, b):
+    """bool[E]: which edges' learner leaves differ between learner states a and b."""
+    leaves = list(zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+    return np.array([[not np.array_equal(x[e], y[e]) for x, y in leaves] for e in range(4)]).any(1)
+
+
+# ---- (a) edge-episode outcomes: reach-avoid of the second edges -------------------------------------
+def test_second_edge_success_needs_the_first_cube_to_stay():
+    spec = parse_spec(SPEC)
+    arrays = spec.arrays_for(("p1", "p2"))
+    cfg = teacher_lib.TeacherConfig()
+    t = _learned(teacher_lib.init(arrays, cfg), [0], arrays)  # q0 -p1-> q1 learned
+    seen = node_seen_table(t, arrays)
+    np.testing.assert_array_equal(seen[1], [True, False])
+    judge = jax.jit(step_outcome, static_argnums=(4, 5))
+    cases = {  # labels (p1, p2) -> (success, failure) of edge 2 = q1 -p2-> q2, reach-avoid on
+        (True, True): (True, False),
+        (False, True): (False, True),  # p2 reached but cube 1 knocked off its target
+        (False, False): (False, True),
+        (True, False): (False, False),  # still going
+    }
+    for lab, want in cases.items():
+        got = judge(arrays, seen, jnp.int32(2), jnp.array(lab), True, True)
+        assert tuple(bool(x) for x in got) == want, lab
+    # without hold_reached the spec's plain "later p2" suffices
+    assert tuple(map(bool, judge(arrays, seen, jnp.int32(2), jnp.array([False, True]), True, False))) == (
+        True, False)
+    # first edges: the other out-edge of q0 triggering is a failure (reach-avoid), unless switched off
+    assert tuple(map(bool, judge(arrays, seen, jnp.int32(0), jnp.array([False, True]), True, True))) == (
+        False, True)
+    assert tuple(map(bool, judge(arrays, seen, jnp.int32(0), jnp.array([False, True]), False, True))) == (
+        False, False)
+    assert tuple(map(bool, judge(arrays, seen, jnp.int32(0), jnp.array([True, True]), True, True))) == (
+        True, False)
+
+
+def test_second_edge_outcomes_on_hand_set_push2_states():
+    """PandaPush2's own labels of hand-built states, judged for q3 -p1-> q4 (cube 2 placed first)."""
+    from envs_jax.panda.push2 import PandaPush2
+
+    env = PandaPush2()
+    spec = parse_spec(SPEC)
+    arrays = spec.arrays_for(env.propositions)
+    t = _learned(teacher_lib.init(arrays, TINY.teacher), [1], arrays)  # q0 -p2-> q3 learned
+    seen = node_seen_table(t, arrays)
+    targets = jnp.array([[0.1, 0.1, 0.02], [-0.1, -0.1, 0.02]])
+    cubes = jnp.array([
+        [[0.1, 0.12, 0.02], [-0.1, -0.1, 0.02]],  # both placed: success
+        [[0.1, 0.12, 0.02], [0.0, -0.1, 0.02]],  # cube 1 placed, cube 2 pushed off: failure
+        [[0.0, 0.1, 0.02], [-0.1, -0.11, 0.02]],  # cube 2 still placed, cube 1 on its way: neither
+    ])
+
+    @jax.jit
+    def outcomes(cubes):
+        def one(c):
+            lab = env.labels(env.reset_with(c, targets))
+            return lab, step_outcome(arrays, seen, jnp.int32(3), lab, True, True)
+
+        return jax.lax.map(one, cubes)
+
+    labels, (succ, fail) = outcomes(cubes)
+    np.testing.assert_array_equal(labels, [[True, True], [True, False], [False, True]])
+    np.testing.assert_array_equal(succ, [True, False, False])
+    np.testing.assert_array_equal(fail, [False, True, False])
+
+
+# ---- (b) the jitted program: counting, focus, roll-in, evaluation ------------------------------------
+def test_one_cycle_counts_and_trains_only_the_sampled_edge(run):
+    s0 = run.init(jax.random.PRNGKey(0))
+    e = int(s0.cur_edge)
+    assert e in (0, 1)
+    s1 = run.chunk(s0)
+    assert int(s1.iteration) == 1
+    T, M = TINY.task.edge_budget, TINY.ddpg.num_envs
+    assert int(s1.rollin_interactions) == 0  # q0 edges: no roll-in
+    assert int(s1.interactions) == M * T == int(s1.edge_interactions.sum()) + int(s1.rollin_interactions)
+    assert int(s1.edge_interactions[e]) == M * T and int(s1.edge_episodes[e]) == M
+    assert s1.buffer.size.tolist() == [M if i == e else 0 for i in range(4)]
+    np.testing.assert_array_equal(_changed(s0.learner, s1.learner), np.arange(4) == e)
+    assert s1.learner.updates.tolist() == [TINY.ddpg.n_batches if i == e else 0 for i in range(4)]
+    # e = q0 -p1-> q1 succeeds at once (cube 1 starts on target); q0 -p2-> q3 cannot within 5 steps
+    assert int(s1.teacher.hist_count[e]) == M
+    np.testing.assert_array_equal(s1.teacher.hist[e, :M], [1.0 if e == 0 else 0.0] * M)
+
+
+def test_second_edge_rolls_in_with_the_learned_edge(run):
+    arrays = run.arrays
+    s = run.init(jax.random.PRNGKey(1))
+    s = s.replace(teacher=_learned(s.teacher, [0], arrays), cur_edge=jnp.int32(2))
+    s2 = run.chunk(s)
+    T, M = TINY.task.edge_budget, TINY.ddpg.num_envs
+    # roll-in: e0's deterministic policy, p1 holds after one step; then T steps of e2 (p2 is out of reach)
+    assert int(s2.rollin_interactions) == M
+    assert int(s2.edge_interactions[2]) == M * T and int(s2.edge_interactions.sum()) == M * T
+    assert int(s2.interactions) == M * T + M
+    assert int(s2.edge_episodes[2]) == M and float(s2.step_episodes[2]) == M
+    np.testing.assert_array_equal(_changed(s.learner, s2.learner), np.arange(4) == 2)
+    # the composed chain q0 -> q1 -> q2: rolls e0 (1 step), then e2 times out (T steps); spec not met
+    t_done = _learned(s.teacher, [2], arrays)
+    ev = jax.jit(run.evaluator(episodes=3))(s2.replace(teacher=t_done), jax.random.PRNGKey(2))
+    assert float(ev.success_rate) == 0.0 and ev.path.tolist()[:2] == [0, 2]
+    assert int(ev.interactions) == 3 * (1 + T)
+
+
+def test_failed_rollin_is_a_failure_of_the_target_edge(run):
+    """q3 -p1-> q4 after q0 -p2-> q3: the roll-in fails at its first step (p1 holds there, so q0's other
+    out-edge triggers: reach-avoid); the episodes are failures of e3, e3's phase is skipped (no data, no
+    steps), and only the roll-in steps are counted."""
+    s = run.init(jax.random.PRNGKey(3))
+    s = s.replace(teacher=_learned(s.teacher, [1], run.arrays), cur_edge=jnp.int32(3))
+    s2 = run.chunk(s)
+    M = TINY.ddpg.num_envs
+    assert int(s2.rollin_interactions) == M and int(s2.interactions) == M
+    assert int(s2.edge_interactions.sum()) == 0 and int(s2.buffer.size[3]) == 0
+    assert int(s2.teacher.hist_count[3]) == M and float(s2.teacher.hist[3, :M].sum()) == 0.0
+    assert not _changed(s.learner, s2.learner).any()
+
+
+@pytest.mark.slow  # ~56 s cold on the 2-core CPU (the vmapped init / chunk / evaluator compiles)
+def test_train_driver_writes_the_summary(tmp_path):
+    from lsts_jax.train import train
+
+    summary = train(TwoPoints(), None, "two_points", parse_spec(SPEC), replace(TINY, chunk_iterations=2),
+                    seeds=[0, 1], out=str(tmp_path), eval_episodes=2, progress=False, max_chunks=2,
+                    checkpoint=False)
+    assert (tmp_path / "summary.json").exists() and (tmp_path / "curves.csv").exists()
+    for s in summary["seeds"]:
+        assert s["interactions"] == sum(s["edge_interactions"]) + s["rollin_interactions"] > 0
+        assert s["eval_episodes"] == 2 and s["success_rate"] == s["success_rate_greedy"]
+    with pytest.raises(ValueError, match="lsts_ct is not supported"):
+        train(TwoPoints(), None, "two_points", parse_spec(SPEC), TINY, algo="lsts_ct", progress=False)
+
+
+def test_config_and_spec_validation():
+    with pytest.raises(ValueError, match="start='rollin'"):
+        lsts_her.LSTSHERConfig(task=TaskConfig(start="reset"))
+    with pytest.raises(ValueError, match="continue_tasks"):
+        lsts_her.LSTSHERConfig(task=TaskConfig(continue_tasks=True))
+    with pytest.raises(ValueError, match="exactly one positive proposition"):
+        lsts_her.make_run(TINY, TwoPoints(), None, parse_spec("p1 & p2"))
+
+
+# ---- (c) the command line ------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--algo", "lsts_ct"], "not supported on panda_push2"),
+        (["--start", "reset"], "--start reset is not supported"),
+        (["--set", "ddpg.nope=1"], "unknown config field 'ddpg.nope'"),
+        (["--set", "ddpg.num_envs=0"], "ddpg.num_envs"),
+        (["--spec", "p1 ; p3"], "cannot label 'p3'"),
+        (["--spec", "p1 & p2"], "exactly one positive proposition"),
+    ],
+)
+def test_cli_panda_bad_input_is_one_line(args, needle, capsys, tmp_path):
+    code = main(["train", "--env", "panda_push2", "--out", str(tmp_path), "--no-progress", *args])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert needle in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+# ---- the real env, once (slow on CPU: two MJX step compiles in one program) -------------------------------
+@pytest.mark.slow  # ~190 s cold on the 2-core CPU
+def test_push2_program_smoke():
+    from envs_jax.panda.push2 import PandaPush2
+
+    cfg = replace(TINY, task=TaskConfig(edge_budget=3), ddpg=replace(TINY.ddpg, env_batch="map"))
+    r = lsts_her.make_run(cfg, PandaPush2(), None, parse_spec(SPEC))
+    s0 = r.init(jax.random.PRNGKey(0))
+    s1 = r.chunk(s0)
+    e = int(s0.cur_edge)
+    assert int(s1.interactions) == 2 * 3 == int(s1.edge_interactions[e])
+    np.testing.assert_array_equal(_changed(s0.learner, s1.learner), np.arange(4) == e)
