@@ -47,9 +47,10 @@ def draw_spec(spec: SpecGraph, ax: Any = None, title: str | None = None, status:
     """The spec's DAG: q0 left, accepting nodes green, each edge labelled with its literals and id.
 
     ``status`` (one teacher status per edge, e.g. ``state.teacher.status[seed]``) colours the edges: active
-    blue, learned green, discarded red dashed, inactive grey.
+    blue, learned green, discarded red dashed, inactive grey. Parallel edges of a minimised DAG (e.g.
+    q1 -c-> q3 and q1 -d-> q3) are drawn as one arrow with one label line per edge.
     """
-    g = spec.to_networkx()
+    g = nx.DiGraph(spec.to_networkx())  # a MultiDiGraph (parallel edges) collapses to one arrow per pair
     for layer, nodes in enumerate(nx.topological_generations(g)):
         for n in nodes:
             g.nodes[n]["layer"] = layer
@@ -74,7 +75,10 @@ def draw_spec(spec: SpecGraph, ax: Any = None, title: str | None = None, status:
         handles = [Line2D([], [], color=c, ls=ls, lw=2, label=name) for k, (c, ls, name) in _STATUS_STYLE.items()
                    if k in st]
         ax.legend(handles=handles, fontsize=7, loc="lower right", frameon=False)
-    labels = {(s, d): f"e{e}: {edge_text(spec, e)}" for e, (s, d, _) in enumerate(spec.edges)}
+    labels: dict[tuple[int, int], str] = {}
+    for e, (s, d, _) in enumerate(spec.edges):
+        line = f"e{e}: {edge_text(spec, e)}"
+        labels[(s, d)] = f"{labels[(s, d)]}\n{line}" if (s, d) in labels else line
     nx.draw_networkx_edge_labels(g, pos, ax=ax, edge_labels=labels, font_size=8)
     ax.set_title(spec.text if title is None else title, fontsize=9)
     ax.axis("off")

@@ -408,9 +408,19 @@ class SpecGraph:
             atoms |= neg
         return tuple(sorted(atoms))
 
+    @property
+    def has_parallel_edges(self) -> bool:
+        """Two edges with the same (src, dst) and different literals (only after merging, into a sink)."""
+        pairs = [(s, d) for s, d, _ in self.edges]
+        return len(set(pairs)) != len(pairs)
+
     def to_networkx(self) -> nx.DiGraph:
-        """The DAG as an ``nx.DiGraph`` (node attrs initial / accepting / props, edge attrs props / neg / id)."""
-        g = nx.DiGraph()
+        """The DAG as an ``nx.DiGraph`` (node attrs initial / accepting / props, edge attrs props / neg / id).
+
+        If the minimised DAG has parallel edges (``has_parallel_edges``, e.g. ``(a | b) ; (c | d)``: q1 -c-> F
+        and q1 -d-> F), an ``nx.MultiDiGraph`` whose edge keys are the edge ids, so no edge is lost.
+        """
+        g = nx.MultiDiGraph() if self.has_parallel_edges else nx.DiGraph()
         for n in range(self.num_nodes):
             neg = self.node_neg[n] if self.node_neg else frozenset()
             g.add_node(
@@ -421,18 +431,28 @@ class SpecGraph:
                 neg=neg,
             )
         for i, (s, d, props) in enumerate(self.edges):
-            g.add_edge(s, d, props=props, neg=self.edge_neg[i], id=i)
+            if isinstance(g, nx.MultiDiGraph):
+                g.add_edge(s, d, key=i, props=props, neg=self.edge_neg[i], id=i)
+            else:
+                g.add_edge(s, d, props=props, neg=self.edge_neg[i], id=i)
         return g
 
     def paths(self) -> list[list[int]]:
-        """Every q0 -> F path, as a list of edge ids (sorted)."""
-        g = self.to_networkx()
+        """Every q0 -> F path, as a list of edge ids (sorted); parallel edges give distinct paths."""
+        out_of: dict[int, list[int]] = {n: [] for n in range(self.num_nodes)}
+        for i, (s, _, _) in enumerate(self.edges):
+            out_of[s].append(i)
         out: list[list[int]] = []
-        for f in sorted(self.accepting):
-            if f == self.initial:
-                continue
-            for nodes in nx.all_simple_paths(g, self.initial, f):
-                out.append([g.edges[u, v]["id"] for u, v in zip(nodes[:-1], nodes[1:], strict=True)])
+
+        def walk(node: int, path: list[int]) -> None:  # a DAG: every walk is a simple path
+            if node in self.accepting and path:
+                out.append(list(path))
+            for i in out_of[node]:
+                path.append(i)
+                walk(self.edges[i][1], path)
+                path.pop()
+
+        walk(self.initial, [])
         return sorted(out)
 
     def describe(self) -> str:
@@ -549,9 +569,75 @@ class SpecGraph:
         )
 
 
+# ---------------------------------------------------------------------------------------- minimisation
+_Label = tuple[frozenset[str], frozenset[str]]  # (positive, negated) literals of an edge
+
+
+def _minimise(
+    num_nodes: int,
+    edges: Sequence[tuple[int, int, _Label]],
+    steps: Sequence[_Label],
+    accepting: set[int],
+) -> tuple[list[int], int]:
+    """Merge equivalent nodes of the position DAG bottom-up; returns (class of each node, number of classes).
+
+    ``edges`` must satisfy src < dst (position ids are a topological order), ``steps[n]`` is node n's own
+    step (q0: empty). Nodes are visited in reverse topological order (highest id first); a node's signature
+    is (accepting, its step if it has out-edges else None, the set of (edge label, successor class)) and
+    nodes with equal signatures share a class. The step is part of the signature of a node with out-edges
+    because its out-edges are sub-tasks that start where its step has just held (the teacher, the roll-in
+    and the hand-built ``reset`` starts all tell ``Key1 ; Door`` from ``Key2 ; Door``): merging such nodes
+    would merge distinct sub-tasks (the appendix DAG keeps q1 and q2 apart). A node without out-edges (every
+    one of them is accepting) starts nothing, so all accepting sinks merge whatever step entered them:
+    ``(p1 ; p2) | (p2 ; p1)`` gets one accepting node. q0 is never merged.
+    """
+    out: dict[int, list[tuple[int, _Label]]] = {n: [] for n in range(num_nodes)}
+    for s, d, lab in edges:
+        out[s].append((d, lab))
+    sig_class: dict[tuple, int] = {}
+    cls = [-1] * num_nodes
+    for n in range(num_nodes - 1, -1, -1):
+        succ = frozenset((lab, cls[d]) for d, lab in out[n])
+        sig = ("q0",) if n == 0 else (n in accepting, steps[n] if out[n] else None, succ)
+        cls[n] = sig_class.setdefault(sig, len(sig_class))
+    return cls, len(sig_class)
+
+
+def _renumber(cls: list[int], num_classes: int, edges: Sequence[tuple[int, int, _Label]]) -> list[int]:
+    """New id of each class: deterministic topological order of the merged DAG, smallest first position
+    first (Kahn's algorithm on a min-heap). Where nothing merged this is the identity, so such graphs keep
+    their position ids; q0 stays 0 and every edge still has src < dst."""
+    import heapq
+
+    first = [min(n for n, c in enumerate(cls) if c == k) for k in range(num_classes)]
+    succ: dict[int, set[int]] = {k: set() for k in range(num_classes)}
+    for s, d, _ in edges:
+        succ[cls[s]].add(cls[d])
+    indeg = [0] * num_classes
+    for k in range(num_classes):
+        for j in succ[k]:
+            indeg[j] += 1
+    heap = [(first[k], k) for k in range(num_classes) if indeg[k] == 0]
+    heapq.heapify(heap)
+    new_id = [-1] * num_classes
+    nxt = 0
+    while heap:
+        _, k = heapq.heappop(heap)
+        new_id[k] = nxt
+        nxt += 1
+        for j in succ[k]:
+            indeg[j] -= 1
+            if indeg[j] == 0:
+                heapq.heappush(heap, (first[j], j))
+    return new_id
+
+
 # ------------------------------------------------------------------------------------------------ entry
-def parse_spec(text: str) -> SpecGraph:
-    """Compile specification text to its position-automaton DAG; bad text raises SpecError."""
+def parse_spec(text: str, *, minimise: bool = True) -> SpecGraph:
+    """Compile specification text to its minimised position-automaton DAG; bad text raises SpecError.
+
+    ``minimise=False`` keeps the raw position (Glushkov) automaton: one node per step occurrence.
+    """
     if not isinstance(text, str):
         raise TypeError(f"spec must be a str, got {type(text).__name__}")
     parser = _Parser(text)
@@ -564,20 +650,34 @@ def parse_spec(text: str) -> SpecGraph:
                 s.offset, f"step requires {clash[0]!r}, which the spec avoids throughout (!{clash[0]})"
             )
     pairs = sorted({(0, p) for p in first} | {(p, q) for p, qs in follow.items() for q in qs})
-    node_props = (frozenset(),) + tuple(s.pos for s in steps)
-    node_neg = (frozenset(),) + tuple(s.neg for s in steps)
+    node_step: list[_Label] = [(frozenset(), frozenset())] + [(s.pos, s.neg) for s in steps]
+    edges = [(s, d, node_step[d]) for s, d in pairs]  # Glushkov: an edge carries its target's step
+    num_nodes = len(node_step)
+    accepting = set(last)
+    if minimise:
+        cls, k = _minimise(num_nodes, edges, node_step, accepting)
+        new_id = _renumber(cls, k, edges)
+        node_of = [new_id[c] for c in cls]
+        rep = [min(n for n in range(num_nodes) if node_of[n] == m) for m in range(k)]
+        merged: dict[tuple, int] = {}
+        for i, (s, d, lab) in enumerate(edges):  # identical edges (same src, dst, label) collapse
+            merged.setdefault((node_of[s], node_of[d], lab), i)
+        edges = sorted(merged, key=lambda e: (e[0], e[1], merged[e]))
+        node_step = [node_step[r] for r in rep]  # a merged sink: the step of its first position
+        accepting = {node_of[n] for n in accepting}
+        num_nodes = k
     offsets = dict(parser.atom_offsets)
     for a, off in avoid.items():
         offsets.setdefault(a, off)
     return SpecGraph(
         text=text,
-        num_nodes=len(steps) + 1,
-        edges=tuple((s, d, node_props[d]) for s, d in pairs),
-        edge_neg=tuple(node_neg[d] for _, d in pairs),
-        node_props=node_props,
+        num_nodes=num_nodes,
+        edges=tuple((s, d, lab[0]) for s, d, lab in edges),
+        edge_neg=tuple(lab[1] for _, _, lab in edges),
+        node_props=tuple(st[0] for st in node_step),
         avoid=frozenset(avoid),
-        accepting=frozenset(last),
+        accepting=frozenset(accepting),
         initial=0,
-        node_neg=node_neg,
+        node_neg=tuple(st[1] for st in node_step),
         atom_offsets=tuple(sorted(offsets.items(), key=lambda kv: kv[1])),
     )

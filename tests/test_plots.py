@@ -43,3 +43,10 @@ def test_figures_draw_the_spec_and_a_log():
     assert len([a for a in fig.axes if a.axison]) == E
     fig = plots.teacher_choices(spec, log, [0, 1])
     assert len(fig.axes[0].get_yticks()) == E
+
+
+def test_draw_spec_with_parallel_edges():
+    spec = parse_spec("(a | b) ; (c | d)")  # minimised: q1 -c-> q3 and q1 -d-> q3 share one arrow
+    fig = plots.draw_spec(spec, status=[teacher_lib.ACTIVE] * spec.num_edges)
+    texts = [t.get_text() for t in fig.axes[0].texts]
+    assert "e2: c\ne3: d" in texts and "e4: c\ne5: d" in texts

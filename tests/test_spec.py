@@ -56,8 +56,10 @@ def test_appendix_spec_gives_appendix_dag(text):
 def test_isomorphism_check_can_fail():
     wrong = parse_spec("(Key1 | Key2) ; Goal ; Door")
     assert not same_dag(wrong.to_networkx(), appendix_dag())
-    merged = parse_spec("Key1 ; Door ; Goal | Key2 ; Door ; Goal")  # two Door nodes: not the appendix DAG
-    assert not same_dag(merged.to_networkx(), appendix_dag())
+    raw = parse_spec("Key1 ; Door ; Goal | Key2 ; Door ; Goal", minimise=False)  # two Door nodes
+    assert not same_dag(raw.to_networkx(), appendix_dag())
+    # minimised, the two Door (and Goal) nodes merge: the appendix DAG again
+    assert same_dag(parse_spec("Key1 ; Door ; Goal | Key2 ; Door ; Goal").to_networkx(), appendix_dag())
 
 
 def test_to_networkx_attributes_and_ids():
@@ -124,9 +126,12 @@ def test_spec_graph_is_hashable_and_frozen():
 
 # ----------------------------------------------------------------------------- nested constructions
 def test_precedence_and_conjunction():
-    g = parse_spec("a | b ; c")  # = a | (b ; c)
+    g = parse_spec("a | b ; c", minimise=False)  # = a | (b ; c)
     assert g.num_nodes == 4 and g.accepting == {1, 3}
     assert [(s, d) for s, d, _ in g.edges] == [(0, 1), (0, 2), (2, 3)]
+    g = parse_spec("a | b ; c")  # the two accepting sinks merge (renumbered topologically: b's node is q1)
+    assert g.num_nodes == 3 and g.accepting == {2}
+    assert [(s, d, set(p)) for s, d, p in g.edges] == [(0, 1, {"b"}), (0, 2, {"a"}), (1, 2, {"c"})]
     g = parse_spec("a & !b & c ; d")  # & is one step
     assert g.edges[0] == (0, 1, frozenset({"a", "c"})) and g.edge_neg[0] == frozenset({"b"})
     assert g.num_nodes == 3
@@ -139,9 +144,14 @@ def test_nested_choices_and_sequences():
     assert [(s, d) for s, d, _ in g.edges] == [(0, 1), (1, 2), (1, 3), (2, 6), (3, 4), (3, 5), (4, 6), (5, 6)]
     assert g.accepting == {6}
     assert len(g.paths()) == 3
-    g = parse_spec("(a | b) ; (c | d)")
+    g = parse_spec("(a | b) ; (c | d)", minimise=False)
     assert [(s, d) for s, d, _ in g.edges] == [(0, 1), (0, 2), (1, 3), (1, 4), (2, 3), (2, 4)]
     assert g.accepting == {3, 4}
+    g = parse_spec("(a | b) ; (c | d)")  # sinks merge: parallel edges q1 -c-> q3, q1 -d-> q3 (a MultiDiGraph)
+    assert [(s, d, set(p)) for s, d, p in g.edges] == [
+        (0, 1, {"a"}), (0, 2, {"b"}), (1, 3, {"c"}), (1, 3, {"d"}), (2, 3, {"c"}), (2, 3, {"d"})]
+    assert g.accepting == {3} and g.has_parallel_edges and isinstance(g.to_networkx(), nx.MultiDiGraph)
+    assert g.paths() == [[0, 2], [0, 3], [1, 4], [1, 5]]
     g = parse_spec("((a | b) & X (c) | d) ; e")
     assert [(s, d) for s, d, _ in g.edges] == [(0, 1), (0, 2), (0, 4), (1, 3), (2, 3), (3, 5), (4, 5)]
 
@@ -227,6 +237,17 @@ def render(e, rnd: random.Random) -> str:
     return f"({s})" if rnd.random() < 0.2 else s
 
 
+def assert_minimal(g: SpecGraph) -> None:
+    """No two nodes of a minimised graph are equivalent (re-running the merge would change nothing)."""
+    cls: dict[int, int] = {}
+    seen: dict[tuple, int] = {}
+    for n in range(g.num_nodes - 1, -1, -1):
+        out = frozenset((p, g.edge_neg[i], cls[d]) for i, (s, d, p) in enumerate(g.edges) if s == n)
+        sig = ("q0",) if n == 0 else (n in g.accepting, (g.node_props[n], g.node_neg[n]) if out else None, out)
+        assert sig not in seen, (n, seen.get(sig), g.describe())
+        cls[n] = seen[sig] = n
+
+
 def path_words(g: SpecGraph) -> list[tuple]:
     return [tuple((g.edges[i][2], g.edge_neg[i]) for i in p) for p in g.paths()]
 
@@ -235,17 +256,24 @@ def path_words(g: SpecGraph) -> list[tuple]:
 @given(exprs, st.randoms(use_true_random=False))
 def test_random_specs_paths_spell_the_language(expr, rnd):
     text = render(expr, rnd)
+    raw = parse_spec(text, minimise=False)
+    assert raw.num_nodes == len(leaves(expr)) + 1
+    assert list(raw.node_props[1:]) == [s.pos for s in leaves(expr)]  # one node per occurrence, in order
+    assert all(props == raw.node_props[d] for _, d, props in raw.edges)  # an edge carries its target's step
+    for g in (raw, parse_spec(text)):
+        nxg = g.to_networkx()
+        assert nx.is_directed_acyclic_graph(nxg)
+        assert set(path_words(g)) == language(expr), text
+        assert {e for p in g.paths() for e in p} == set(range(g.num_edges))  # trim
+        assert all(nxg.out_degree(f) == 0 for f in g.accepting)
+        assert all(s < d for s, d, _ in g.edges)  # node ids are a topological order
+        assert g.accepting == {f for f in range(g.num_nodes) if nxg.out_degree(f) == 0}
     g = parse_spec(text)
-    nxg = g.to_networkx()
-    assert nx.is_directed_acyclic_graph(nxg)
-    assert g.num_nodes == len(leaves(expr)) + 1
-    assert list(g.node_props[1:]) == [s.pos for s in leaves(expr)]  # one node per occurrence, in order
-    words = path_words(g)
-    assert set(words) == language(expr), text
-    assert {e for p in g.paths() for e in p} == set(range(g.num_edges))  # trim
-    assert all(nxg.out_degree(f) == 0 for f in g.accepting)
-    # edge props are the target step's literals
-    assert all(props == g.node_props[d] for _, d, props in g.edges)
+    assert g.num_nodes <= raw.num_nodes and g.num_edges <= raw.num_edges and len(g.accepting) == 1
+    assert len(set(zip(g.edges, g.edge_neg, strict=True))) == g.num_edges  # no duplicate edges
+    # an edge into a node with out-edges carries that node's step (only merged sinks mix in-labels)
+    assert all(props == g.node_props[d] for _, d, props in g.edges if d not in g.accepting)
+    assert_minimal(g)
 
 
 @settings(max_examples=60, deadline=None)
