@@ -11,10 +11,28 @@ Grammar (precedence tightest first: ``&``, ``;``, ``|``)::
     literal  := atom | "!" atom                     atoms: [A-Za-z_][A-Za-z0-9_]*
 
 ``&`` joins literals into ONE step (all hold in one state); ``phi & X psi`` is the appendix (SPECTRL) form of
-``phi ; psi``. Any other ``&`` between non-atomic parts is an error. The star-free expression is compiled with
-the position (Glushkov) construction: node 0 = q0, one node per occurrence of a step in left-to-right order,
-edges q0 -> first positions and p -> follow(p), accepting = last positions. Such an automaton is acyclic and
-trim (every edge lies on a q0 -> F path), and each edge carries the literals of its target step.
+``phi ; psi``. Any other ``&`` between non-atomic parts is an error. The star-free expression is compiled in
+two steps:
+
+1. Position (Glushkov) construction: node 0 = q0, one node per occurrence of a step in left-to-right order,
+   edges q0 -> first positions and p -> follow(p), accepting = last positions. Such an automaton is acyclic
+   and trim (every edge lies on a q0 -> F path; accepting nodes are exactly its sinks), and each edge
+   carries the literals of its target step.
+2. Minimisation (``_minimise``, a bisimulation from the sinks backwards): in reverse topological order each
+   node gets the signature (accepting, own step if it has out-edges else None, set of (edge literals,
+   successor class)); equal signatures merge. So all accepting sinks become one node F (``(p1 ; p2) |
+   (p2 ; p1)`` is the paper's 4-node diamond) and a node with out-edges merges only with one of the same
+   step and the same future (``Key1 ; Door ; Goal | Key2 ; Door ; Goal`` becomes the appendix DAG, but
+   ``(Key1 | Key2) ; Door`` keeps q1 and q2 apart: their Door edges start from different states). Merged
+   classes are renumbered in a deterministic topological order (Kahn, smallest first position first), so
+   q0 stays 0, src < dst on every edge, and a graph where nothing merges keeps its position ids and edge
+   order exactly. Edges that become identical (same src, dst and literals) collapse to one (``a | a`` has one
+   edge). Every edge keeps its own literals: after merging, the in-edges of F may carry different ones (A -p2->
+   F, B -p1-> F), and two edges may share (src, dst) with different literals (``(a | b) ; (c | d)``: q1 -c->
+   F and q1 -d-> F; ``to_networkx`` is then a MultiDiGraph). Only merged sinks mix in-edge literals: an edge
+   into a node with out-edges still carries that node's step. ``parse_spec(text, minimise=False)`` skips
+   step 2.
+
 All graph logic (reachability, discard table, hop distances) runs here once with networkx; jitted code only
 indexes the resulting arrays.
 """
@@ -348,7 +366,7 @@ class SpecArrays:
 
     edge_src: jnp.ndarray  # i32[E]
     edge_dst: jnp.ndarray  # i32[E]
-    edge_props: jnp.ndarray  # bool[E, P]  positive literals of the edge (= of its target step)
+    edge_props: jnp.ndarray  # bool[E, P]  positive literals of the edge (its own; not a node property)
     edge_neg: jnp.ndarray  # bool[E, P]  negated literals of the edge
     avoid: jnp.ndarray  # bool[P]  must not hold at any time
     out_edges: jnp.ndarray  # bool[N, E]
@@ -356,8 +374,8 @@ class SpecArrays:
     discard_on_learn: jnp.ndarray  # bool[N, E]  edges to discard when an edge into n converges
     accepting: jnp.ndarray  # bool[N]
     hops_to_accept: jnp.ndarray  # i32[N]  min edges to an accepting node (NO_PATH if none)
-    node_props: jnp.ndarray  # bool[N, P]  positive literals of each node's step (q0: none)
-    node_neg: jnp.ndarray  # bool[N, P]  negated literals of each node's step (q0: none)
+    node_props: jnp.ndarray  # bool[N, P]  each node's step, positive (q0: none; merged sink: its first position's)
+    node_neg: jnp.ndarray  # bool[N, P]  each node's step, negated (as node_props)
 
     @property
     def num_nodes(self) -> int:
@@ -384,7 +402,10 @@ class SpecGraph:
     num_nodes: int
     edges: tuple[tuple[int, int, frozenset[str]], ...]  # (src, dst, positive props)
     edge_neg: tuple[frozenset[str], ...]  # negated literals per edge
-    node_props: tuple[frozenset[str], ...]  # positive literals of each node's step (q0: empty)
+    #: positive literals of each node's step (q0: empty). A node with out-edges was entered by exactly this
+    #: step; a merged accepting sink may be entered by other literals too (read ``edges``): this is the step
+    #: of its first position. Nothing in the training loop reads node labels, only edge labels.
+    node_props: tuple[frozenset[str], ...]
     avoid: frozenset[str]
     accepting: frozenset[int]
     initial: int = 0

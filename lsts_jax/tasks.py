@@ -260,7 +260,7 @@ class EdgeTaskEnv:
 class FullTaskState:
     """One env's full-task episode: env state, automaton node, step counter."""
     env: Any
-    node: jax.Array  # automaton node (position automaton of the spec) reached so far
+    node: jax.Array  # automaton node (the spec's minimised position automaton) reached so far
     t: jax.Array
 
 

@@ -313,7 +313,7 @@ def test_search_rescue_map_and_spec(sr):
     assert (grid == g.SURVIVOR).sum() == 2 and (grid == g.FIRE).sum() == 1 and (grid == g.KEY1).sum() == 1
     spec = parse_spec(env.default_spec)
     assert set(spec.propositions) <= set(env.propositions)
-    assert len(spec.edges) == 8 and len(spec.accepting) == 2
+    assert len(spec.edges) == 8 and len(spec.accepting) == 1  # the two orders' end nodes merge
 
 
 def test_extinguish_needs_the_extinguisher(sr):

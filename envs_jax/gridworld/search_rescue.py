@@ -43,8 +43,9 @@ Spec (an explicit choice between the two orders)::
 
     Key ; Door ; ((Rescued ; Extinguisher ; Fire) | (Extinguisher ; Fire ; Rescued)) ensuring !Lava
 
-DAG (position automaton): q0 -Key-> q1 -Door-> q2; good branch q2 -Rescued-> q3 -Extinguisher-> q4
--Fire-> q5; bad branch q2 -Extinguisher-> q6 -Fire-> q7 -Rescued-> q8; accepting {q5, q8}.
+DAG (minimised position automaton): q0 -Key-> q1 -Door-> q2; good branch q2 -Rescued-> q3 -Extinguisher->
+q4 -Fire-> q7; bad branch q2 -Extinguisher-> q5 -Fire-> q6 -Rescued-> q7; accepting {q7} (the two orders'
+end nodes merge; edge ids e0..e7 are in this order).
 
 Observations: ``"onehot"`` (default) uint8 [14, 14, 17]: 0 wall, 1 floor, 2 lava, 3 door locked, 4 door
 closed, 5 door open, 6 key, 7 extinguisher, 8 fire, 9 survivor, 10 agent, 11-14 heading east/south/
