@@ -270,6 +270,7 @@ def test_random_specs_paths_spell_the_language(expr, rnd):
         assert g.accepting == {f for f in range(g.num_nodes) if nxg.out_degree(f) == 0}
     g = parse_spec(text)
     assert g.num_nodes <= raw.num_nodes and g.num_edges <= raw.num_edges and len(g.accepting) == 1
+    assert g.propositions == raw.propositions and g.avoid == raw.avoid  # validates as before
     assert len(set(zip(g.edges, g.edge_neg, strict=True))) == g.num_edges  # no duplicate edges
     # an edge into a node with out-edges carries that node's step (only merged sinks mix in-labels)
     assert all(props == g.node_props[d] for _, d, props in g.edges if d not in g.accepting)
