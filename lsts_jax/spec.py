@@ -11,10 +11,28 @@ Grammar (precedence tightest first: ``&``, ``;``, ``|``)::
     literal  := atom | "!" atom                     atoms: [A-Za-z_][A-Za-z0-9_]*
 
 ``&`` joins literals into ONE step (all hold in one state); ``phi & X psi`` is the appendix (SPECTRL) form of
-``phi ; psi``. Any other ``&`` between non-atomic parts is an error. The star-free expression is compiled with
-the position (Glushkov) construction: node 0 = q0, one node per occurrence of a step in left-to-right order,
-edges q0 -> first positions and p -> follow(p), accepting = last positions. Such an automaton is acyclic and
-trim (every edge lies on a q0 -> F path), and each edge carries the literals of its target step.
+``phi ; psi``. Any other ``&`` between non-atomic parts is an error. The star-free expression is compiled in
+two steps:
+
+1. Position (Glushkov) construction: node 0 = q0, one node per occurrence of a step in left-to-right order,
+   edges q0 -> first positions and p -> follow(p), accepting = last positions. Such an automaton is acyclic
+   and trim (every edge lies on a q0 -> F path; accepting nodes are exactly its sinks), and each edge
+   carries the literals of its target step.
+2. Minimisation (``_minimise``, a bisimulation from the sinks backwards): in reverse topological order each
+   node gets the signature (accepting, own step if it has out-edges else None, set of (edge literals,
+   successor class)); equal signatures merge. So all accepting sinks become one node F (``(p1 ; p2) |
+   (p2 ; p1)`` is the paper's 4-node diamond) and a node with out-edges merges only with one of the same
+   step and the same future (``Key1 ; Door ; Goal | Key2 ; Door ; Goal`` becomes the appendix DAG, but
+   ``(Key1 | Key2) ; Door`` keeps q1 and q2 apart: their Door edges start from different states). Merged
+   classes are renumbered in a deterministic topological order (Kahn, smallest first position first), so
+   q0 stays 0, src < dst on every edge, and a graph where nothing merges keeps its position ids and edge
+   order exactly. Edges that become identical (same src, dst and literals) collapse to one (``a | a`` has one
+   edge). Every edge keeps its own literals: after merging, the in-edges of F may carry different ones (A -p2->
+   F, B -p1-> F), and two edges may share (src, dst) with different literals (``(a | b) ; (c | d)``: q1 -c->
+   F and q1 -d-> F; ``to_networkx`` is then a MultiDiGraph). Only merged sinks mix in-edge literals: an edge
+   into a node with out-edges still carries that node's step. ``parse_spec(text, minimise=False)`` skips
+   step 2.
+
 All graph logic (reachability, discard table, hop distances) runs here once with networkx; jitted code only
 indexes the resulting arrays.
 """
@@ -348,7 +366,7 @@ class SpecArrays:
 
     edge_src: jnp.ndarray  # i32[E]
     edge_dst: jnp.ndarray  # i32[E]
-    edge_props: jnp.ndarray  # bool[E, P]  positive literals of the edge (= of its target step)
+    edge_props: jnp.ndarray  # bool[E, P]  positive literals of the edge (its own; not a node property)
     edge_neg: jnp.ndarray  # bool[E, P]  negated literals of the edge
     avoid: jnp.ndarray  # bool[P]  must not hold at any time
     out_edges: jnp.ndarray  # bool[N, E]
@@ -356,8 +374,8 @@ class SpecArrays:
     discard_on_learn: jnp.ndarray  # bool[N, E]  edges to discard when an edge into n converges
     accepting: jnp.ndarray  # bool[N]
     hops_to_accept: jnp.ndarray  # i32[N]  min edges to an accepting node (NO_PATH if none)
-    node_props: jnp.ndarray  # bool[N, P]  positive literals of each node's step (q0: none)
-    node_neg: jnp.ndarray  # bool[N, P]  negated literals of each node's step (q0: none)
+    node_props: jnp.ndarray  # bool[N, P]  each node's step, positive (q0: none; merged sink: its first position's)
+    node_neg: jnp.ndarray  # bool[N, P]  each node's step, negated (as node_props)
 
     @property
     def num_nodes(self) -> int:
@@ -384,7 +402,10 @@ class SpecGraph:
     num_nodes: int
     edges: tuple[tuple[int, int, frozenset[str]], ...]  # (src, dst, positive props)
     edge_neg: tuple[frozenset[str], ...]  # negated literals per edge
-    node_props: tuple[frozenset[str], ...]  # positive literals of each node's step (q0: empty)
+    #: positive literals of each node's step (q0: empty). A node with out-edges was entered by exactly this
+    #: step; a merged accepting sink may be entered by other literals too (read ``edges``): this is the step
+    #: of its first position. Nothing in the training loop reads node labels, only edge labels.
+    node_props: tuple[frozenset[str], ...]
     avoid: frozenset[str]
     accepting: frozenset[int]
     initial: int = 0
@@ -408,9 +429,19 @@ class SpecGraph:
             atoms |= neg
         return tuple(sorted(atoms))
 
+    @property
+    def has_parallel_edges(self) -> bool:
+        """Two edges with the same (src, dst) and different literals (only after merging, into a sink)."""
+        pairs = [(s, d) for s, d, _ in self.edges]
+        return len(set(pairs)) != len(pairs)
+
     def to_networkx(self) -> nx.DiGraph:
-        """The DAG as an ``nx.DiGraph`` (node attrs initial / accepting / props, edge attrs props / neg / id)."""
-        g = nx.DiGraph()
+        """The DAG as an ``nx.DiGraph`` (node attrs initial / accepting / props, edge attrs props / neg / id).
+
+        If the minimised DAG has parallel edges (``has_parallel_edges``, e.g. ``(a | b) ; (c | d)``: q1 -c-> F
+        and q1 -d-> F), an ``nx.MultiDiGraph`` whose edge keys are the edge ids, so no edge is lost.
+        """
+        g = nx.MultiDiGraph() if self.has_parallel_edges else nx.DiGraph()
         for n in range(self.num_nodes):
             neg = self.node_neg[n] if self.node_neg else frozenset()
             g.add_node(
@@ -421,18 +452,28 @@ class SpecGraph:
                 neg=neg,
             )
         for i, (s, d, props) in enumerate(self.edges):
-            g.add_edge(s, d, props=props, neg=self.edge_neg[i], id=i)
+            if isinstance(g, nx.MultiDiGraph):
+                g.add_edge(s, d, key=i, props=props, neg=self.edge_neg[i], id=i)
+            else:
+                g.add_edge(s, d, props=props, neg=self.edge_neg[i], id=i)
         return g
 
     def paths(self) -> list[list[int]]:
-        """Every q0 -> F path, as a list of edge ids (sorted)."""
-        g = self.to_networkx()
+        """Every q0 -> F path, as a list of edge ids (sorted); parallel edges give distinct paths."""
+        out_of: dict[int, list[int]] = {n: [] for n in range(self.num_nodes)}
+        for i, (s, _, _) in enumerate(self.edges):
+            out_of[s].append(i)
         out: list[list[int]] = []
-        for f in sorted(self.accepting):
-            if f == self.initial:
-                continue
-            for nodes in nx.all_simple_paths(g, self.initial, f):
-                out.append([g.edges[u, v]["id"] for u, v in zip(nodes[:-1], nodes[1:], strict=True)])
+
+        def walk(node: int, path: list[int]) -> None:  # a DAG: every walk is a simple path
+            if node in self.accepting and path:
+                out.append(list(path))
+            for i in out_of[node]:
+                path.append(i)
+                walk(self.edges[i][1], path)
+                path.pop()
+
+        walk(self.initial, [])
         return sorted(out)
 
     def describe(self) -> str:
@@ -549,9 +590,75 @@ class SpecGraph:
         )
 
 
+# ---------------------------------------------------------------------------------------- minimisation
+_Label = tuple[frozenset[str], frozenset[str]]  # (positive, negated) literals of an edge
+
+
+def _minimise(
+    num_nodes: int,
+    edges: Sequence[tuple[int, int, _Label]],
+    steps: Sequence[_Label],
+    accepting: set[int],
+) -> tuple[list[int], int]:
+    """Merge equivalent nodes of the position DAG bottom-up; returns (class of each node, number of classes).
+
+    ``edges`` must satisfy src < dst (position ids are a topological order), ``steps[n]`` is node n's own
+    step (q0: empty). Nodes are visited in reverse topological order (highest id first); a node's signature
+    is (accepting, its step if it has out-edges else None, the set of (edge label, successor class)) and
+    nodes with equal signatures share a class. The step is part of the signature of a node with out-edges
+    because its out-edges are sub-tasks that start where its step has just held (the teacher, the roll-in
+    and the hand-built ``reset`` starts all tell ``Key1 ; Door`` from ``Key2 ; Door``): merging such nodes
+    would merge distinct sub-tasks (the appendix DAG keeps q1 and q2 apart). A node without out-edges (every
+    one of them is accepting) starts nothing, so all accepting sinks merge whatever step entered them:
+    ``(p1 ; p2) | (p2 ; p1)`` gets one accepting node. q0 is never merged.
+    """
+    out: dict[int, list[tuple[int, _Label]]] = {n: [] for n in range(num_nodes)}
+    for s, d, lab in edges:
+        out[s].append((d, lab))
+    sig_class: dict[tuple, int] = {}
+    cls = [-1] * num_nodes
+    for n in range(num_nodes - 1, -1, -1):
+        succ = frozenset((lab, cls[d]) for d, lab in out[n])
+        sig = ("q0",) if n == 0 else (n in accepting, steps[n] if out[n] else None, succ)
+        cls[n] = sig_class.setdefault(sig, len(sig_class))
+    return cls, len(sig_class)
+
+
+def _renumber(cls: list[int], num_classes: int, edges: Sequence[tuple[int, int, _Label]]) -> list[int]:
+    """New id of each class: deterministic topological order of the merged DAG, smallest first position
+    first (Kahn's algorithm on a min-heap). Where nothing merged this is the identity, so such graphs keep
+    their position ids; q0 stays 0 and every edge still has src < dst."""
+    import heapq
+
+    first = [min(n for n, c in enumerate(cls) if c == k) for k in range(num_classes)]
+    succ: dict[int, set[int]] = {k: set() for k in range(num_classes)}
+    for s, d, _ in edges:
+        succ[cls[s]].add(cls[d])
+    indeg = [0] * num_classes
+    for k in range(num_classes):
+        for j in succ[k]:
+            indeg[j] += 1
+    heap = [(first[k], k) for k in range(num_classes) if indeg[k] == 0]
+    heapq.heapify(heap)
+    new_id = [-1] * num_classes
+    nxt = 0
+    while heap:
+        _, k = heapq.heappop(heap)
+        new_id[k] = nxt
+        nxt += 1
+        for j in succ[k]:
+            indeg[j] -= 1
+            if indeg[j] == 0:
+                heapq.heappush(heap, (first[j], j))
+    return new_id
+
+
 # ------------------------------------------------------------------------------------------------ entry
-def parse_spec(text: str) -> SpecGraph:
-    """Compile specification text to its position-automaton DAG; bad text raises SpecError."""
+def parse_spec(text: str, *, minimise: bool = True) -> SpecGraph:
+    """Compile specification text to its minimised position-automaton DAG; bad text raises SpecError.
+
+    ``minimise=False`` keeps the raw position (Glushkov) automaton: one node per step occurrence.
+    """
     if not isinstance(text, str):
         raise TypeError(f"spec must be a str, got {type(text).__name__}")
     parser = _Parser(text)
@@ -564,20 +671,34 @@ def parse_spec(text: str) -> SpecGraph:
                 s.offset, f"step requires {clash[0]!r}, which the spec avoids throughout (!{clash[0]})"
             )
     pairs = sorted({(0, p) for p in first} | {(p, q) for p, qs in follow.items() for q in qs})
-    node_props = (frozenset(),) + tuple(s.pos for s in steps)
-    node_neg = (frozenset(),) + tuple(s.neg for s in steps)
+    node_step: list[_Label] = [(frozenset(), frozenset())] + [(s.pos, s.neg) for s in steps]
+    edges = [(s, d, node_step[d]) for s, d in pairs]  # Glushkov: an edge carries its target's step
+    num_nodes = len(node_step)
+    accepting = set(last)
+    if minimise:
+        cls, k = _minimise(num_nodes, edges, node_step, accepting)
+        new_id = _renumber(cls, k, edges)
+        node_of = [new_id[c] for c in cls]
+        rep = [min(n for n in range(num_nodes) if node_of[n] == m) for m in range(k)]
+        merged: dict[tuple, int] = {}
+        for i, (s, d, lab) in enumerate(edges):  # identical edges (same src, dst, label) collapse
+            merged.setdefault((node_of[s], node_of[d], lab), i)
+        edges = sorted(merged, key=lambda e: (e[0], e[1], merged[e]))
+        node_step = [node_step[r] for r in rep]  # a merged sink: the step of its first position
+        accepting = {node_of[n] for n in accepting}
+        num_nodes = k
     offsets = dict(parser.atom_offsets)
     for a, off in avoid.items():
         offsets.setdefault(a, off)
     return SpecGraph(
         text=text,
-        num_nodes=len(steps) + 1,
-        edges=tuple((s, d, node_props[d]) for s, d in pairs),
-        edge_neg=tuple(node_neg[d] for _, d in pairs),
-        node_props=node_props,
+        num_nodes=num_nodes,
+        edges=tuple((s, d, lab[0]) for s, d, lab in edges),
+        edge_neg=tuple(lab[1] for _, _, lab in edges),
+        node_props=tuple(st[0] for st in node_step),
         avoid=frozenset(avoid),
-        accepting=frozenset(last),
+        accepting=frozenset(accepting),
         initial=0,
-        node_neg=node_neg,
+        node_neg=tuple(st[1] for st in node_step),
         atom_offsets=tuple(sorted(offsets.items(), key=lambda kv: kv[1])),
     )
