@@ -87,20 +87,22 @@ class CurveLog:
 
 
 @struct.dataclass
-class RunState:
-    """The whole state of one LSTS run (one seed; ``vmap`` adds a leading seed axis)."""
+class TeacherStepState:
+    """What every LSTS program's state holds besides its learner: the teacher and its current step, the
+    interaction counters and the curve log (one seed; ``vmap`` adds a leading seed axis). The PPO run here
+    and the DDPG + HER run of ``lsts_her`` extend it; ``maybe_end_teacher_step`` and the train driver
+    read only these fields."""
+
     key: jax.Array
     teacher: teacher_lib.TeacherState
-    learner: PPOState
-    envs: EnvBatch
     cur_edge: jax.Array  # i32: the teacher's sampled edge
     step_episodes: jax.Array  # f32[E]: learning episodes recorded in this teacher step
     step_successes: jax.Array  # f32[E]
     interactions: jax.Array  # i32: every env step (roll-ins, discarded edges, everything)
     rollin_interactions: jax.Array  # i32: steps executed by learned policies on the way to an edge
     edge_interactions: jax.Array  # i32[E]: learning steps per edge
-    edge_episodes: jax.Array  # i32[E]
-    iteration: jax.Array  # i32: PPO iterations
+    edge_episodes: jax.Array  # i32[E]: episodes recorded per edge
+    iteration: jax.Array  # i32: learner iterations (PPO iterations, DDPG cycles)
     teacher_steps: jax.Array  # i32
     converged_at: jax.Array  # i32: interactions when the accepting node was learned (-1 if not)
     nan: jax.Array  # bool: a loss became NaN; the run stopped
@@ -110,6 +112,14 @@ class RunState:
     def finished(self) -> jax.Array:
         """The run stopped: spec learned or a NaN loss."""
         return self.teacher.done | self.nan
+
+
+@struct.dataclass
+class RunState(TeacherStepState):
+    """The whole state of one LSTS run: the shared teacher-step fields, the PPO learner and the env batch."""
+
+    learner: PPOState
+    envs: EnvBatch
 
 
 def init_log(capacity: int, num_edges: int) -> CurveLog:
@@ -125,14 +135,13 @@ def init_log(capacity: int, num_edges: int) -> CurveLog:
 
 
 def maybe_end_teacher_step(
-    s: Any, key: jax.Array, arrays: Any, tcfg: teacher_lib.TeacherConfig, log_capacity: int,
+    s: TeacherStepState, key: jax.Array, arrays: Any, tcfg: teacher_lib.TeacherConfig, log_capacity: int,
     continue_tasks: bool = False,
-) -> Any:
+) -> TeacherStepState:
     """End the teacher step if the current edge converged or had ``episodes_per_step`` episodes.
 
-    ``s`` is any run state with this module's teacher-step fields (``teacher, cur_edge, step_episodes,
-    step_successes, interactions, teacher_steps, converged_at, log``): the PPO ``RunState`` here and the
-    DDPG + HER one of ``lsts_her``. Convergence is tested after every rollout / cycle.
+    ``s`` is a ``TeacherStepState``: the PPO ``RunState`` here or the DDPG + HER one of ``lsts_her``.
+    Convergence is tested after every rollout / cycle.
     """
     e = s.cur_edge
     conv = teacher_lib.converged(s.teacher, e, tcfg)
@@ -146,9 +155,9 @@ def maybe_end_teacher_step(
 
 
 def end_teacher_step(
-    s: Any, conv: jax.Array, key: jax.Array, arrays: Any, tcfg: teacher_lib.TeacherConfig, log_capacity: int,
-    continue_tasks: bool = False,
-) -> Any:
+    s: TeacherStepState, conv: jax.Array, key: jax.Array, arrays: Any, tcfg: teacher_lib.TeacherConfig,
+    log_capacity: int, continue_tasks: bool = False,
+) -> TeacherStepState:
     """Update_Teacher, Convergence -> Learned/Discarded/Next_Tasks, log a curve row, sample anew."""
     e = s.cur_edge
     num_edges = s.step_episodes.shape[0]

@@ -43,7 +43,7 @@ from lsts_jax.agents import ddpg_her
 from lsts_jax.agents.ddpg_her import DDPGHERConfig, DDPGState, env_batched
 from lsts_jax.agents.replay import EpisodeBuffer, Episodes, add_episodes, init_buffer
 from lsts_jax.curricula.common import run_iterations
-from lsts_jax.curricula.lsts import CurveLog, init_log, maybe_end_teacher_step
+from lsts_jax.curricula.lsts import TeacherStepState, init_log, maybe_end_teacher_step
 from lsts_jax.evaluate import EvalResult
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import TaskConfig, node_seen_table, step_outcome
@@ -77,30 +77,12 @@ class LSTSHERConfig:
 
 
 @struct.dataclass
-class RunState:
-    """The whole state of one LSTS + DDPG/HER run (one seed; ``vmap`` adds a leading seed axis)."""
+class RunState(TeacherStepState):
+    """The whole state of one LSTS + DDPG/HER run: the shared teacher-step fields (failed roll-ins count
+    in ``edge_episodes``), the DDPG learner and the per-edge HER rings."""
 
-    key: jax.Array
-    teacher: teacher_lib.TeacherState
     learner: DDPGState
     buffer: EpisodeBuffer
-    cur_edge: jax.Array  # i32: the teacher's sampled edge
-    step_episodes: jax.Array  # f32[E]: episodes recorded in this teacher step
-    step_successes: jax.Array  # f32[E]
-    interactions: jax.Array  # i32: every env step (roll-ins, discarded edges, everything)
-    rollin_interactions: jax.Array  # i32: steps executed by learned policies on the way to an edge
-    edge_interactions: jax.Array  # i32[E]: learning steps per edge
-    edge_episodes: jax.Array  # i32[E]: episodes recorded per edge (failed roll-ins included)
-    iteration: jax.Array  # i32: DDPG cycles
-    teacher_steps: jax.Array  # i32
-    converged_at: jax.Array  # i32: interactions when the accepting node was learned (-1 if not)
-    nan: jax.Array  # bool: a loss became NaN; the run stopped
-    log: CurveLog
-
-    @property
-    def finished(self) -> jax.Array:
-        """The run stopped: spec learned or a NaN loss."""
-        return self.teacher.done | self.nan
 
 
 @struct.dataclass
