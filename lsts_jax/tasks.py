@@ -116,7 +116,7 @@ def edge_satisfied(arrays: SpecArrays, labels: jax.Array) -> jax.Array:
 
 def step_outcome(
     arrays: SpecArrays,
-    node_seen: jax.Array,
+    node_seen: jax.Array | None,
     edge: jax.Array,
     labels: jax.Array,
     avoid_other_edges: bool = True,
@@ -128,6 +128,7 @@ def step_outcome(
     to q, ``node_seen[q]``: a cube already placed must still be placed). Failure (reach-avoid): an avoided
     proposition holds, or with ``avoid_other_edges`` another out-edge of q triggers, or with
     ``hold_reached`` a reached proposition stopped holding. Success wins ties. Pure; vmap for a batch.
+    ``node_seen`` (bool[N, P], ``node_seen_table``) is read only with ``hold_reached``; else pass None.
     """
     e = jnp.asarray(edge, jnp.int32)
     q = arrays.edge_src[e]
@@ -200,11 +201,8 @@ class EdgeTaskEnv:
         labels = self.env.labels(env_state, self.params)
 
         e = state.exec_edge
-        sat = edge_satisfied(arr, labels)
-        success = sat[e]
-        other = jnp.any(sat & arr.out_edges[arr.edge_src[e]] & (jnp.arange(sat.shape[0]) != e))
-        violated = jnp.any(arr.avoid & labels)
-        fail = ~success & (violated | terminated | (cfg.avoid_other_edges & other))
+        success, fail = step_outcome(arr, None, e, labels, cfg.avoid_other_edges)
+        fail = fail | (~success & terminated)  # the env's own termination (e.g. lava) also fails the edge
         seg_t = state.seg_t + 1
         timeout = ~success & ~fail & (seg_t >= cfg.edge_budget)
         seg_done = success | fail | timeout
