@@ -2,8 +2,9 @@
 
 Every algorithm is a run object with ``_init(key)``, ``_chunk(state)`` (pure, vmapped over seeds here),
 ``converged(state)``, ``make_evaluate(episodes) -> evaluate(state, key) -> success`` and a state with
-``interactions`` (every env step) and ``nan``. ``run_algorithm`` drives any of them the same way: one
-compile for all seeds, chunks until every seed converged or spent the shared budget, then 100 evaluation
+``interactions`` (every env step), ``nan`` and ``finished`` (the run stopped: converged, NaN, or ended
+without converging). ``run_algorithm`` drives any of them the same way: one
+compile for all seeds, chunks until every seed stopped or spent the shared budget, then 100 evaluation
 episodes per seed. Converging algorithms stop at convergence, so "success at the budget" is their final
 policy's success; the t-test compares LSTS with the best baseline on those per-seed success rates.
 """
@@ -167,12 +168,9 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
     budget = settings.budget
 
     def running(st: Any) -> bool:
-        # A seed can stop without converging (DiRL: the popped accepting path has an edge that fails the
-        # LSTS test), so a state's ``finished`` (where it has one) stops it too.
-        none = np.zeros(len(seeds), bool)
-        stuck = np.asarray(getattr(st, "stuck", none))
-        finished = np.asarray(getattr(st, "finished", none))
-        act = ~np.asarray(conv_fn(st)) & ~np.asarray(st.nan) & ~stuck & ~finished
+        # Every run state's ``finished`` covers its NaN stop (and DiRL's ``stuck``); a seed can also stop
+        # without converging (DiRL: the popped accepting path has an edge that fails the LSTS test).
+        act = ~np.asarray(conv_fn(st)) & ~np.asarray(st.finished)
         return bool(np.any(act & (np.asarray(st.interactions) < budget)))
 
     t_run = time.time()

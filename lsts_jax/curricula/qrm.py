@@ -160,6 +160,11 @@ class QRMState:
     nan: jax.Array
     curve: SuccessCurve
 
+    @property
+    def finished(self) -> jax.Array:
+        """The run stopped: converged or a NaN loss."""
+        return self.done | self.nan
+
 
 class QRMRun:
     """The compiled pieces of QRM on one env and spec (one Q-head per automaton node)."""
