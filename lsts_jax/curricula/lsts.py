@@ -134,6 +134,24 @@ def init_log(capacity: int, num_edges: int) -> CurveLog:
     )
 
 
+def fresh_counters(num_edges: int, log_capacity: int) -> dict[str, jax.Array]:
+    """The zeroed fields of a new run's ``TeacherStepState`` (all but ``key``, ``teacher`` and ``cur_edge``)."""
+    zero_e = jnp.zeros(num_edges, jnp.float32)
+    return dict(
+        step_episodes=zero_e,
+        step_successes=zero_e,
+        interactions=jnp.zeros((), jnp.int32),
+        rollin_interactions=jnp.zeros((), jnp.int32),
+        edge_interactions=jnp.zeros(num_edges, jnp.int32),
+        edge_episodes=jnp.zeros(num_edges, jnp.int32),
+        iteration=jnp.zeros((), jnp.int32),
+        teacher_steps=jnp.zeros((), jnp.int32),
+        converged_at=jnp.full((), -1, jnp.int32),
+        nan=jnp.zeros((), bool),
+        log=init_log(log_capacity, num_edges),
+    )
+
+
 def maybe_end_teacher_step(
     s: TeacherStepState, key: jax.Array, arrays: Any, tcfg: teacher_lib.TeacherConfig, log_capacity: int,
     continue_tasks: bool = False,
@@ -214,25 +232,8 @@ class LSTSRun(EdgeCurriculum):
         cur = teacher_lib.sample(teacher, k_sample, cfg.teacher)
         envs = reset_batch(self.task_env, k_env, make_context(teacher, self.arrays, cur), cfg.ppo.num_envs)
         learner = self.learner.init(k_learner, envs.obs[0])
-        log = init_log(cfg.log_capacity, E)
-        zero_e = jnp.zeros(E, jnp.float32)
         return RunState(
-            key=key,
-            teacher=teacher,
-            learner=learner,
-            envs=envs,
-            cur_edge=cur,
-            step_episodes=zero_e,
-            step_successes=zero_e,
-            interactions=jnp.zeros((), jnp.int32),
-            rollin_interactions=jnp.zeros((), jnp.int32),
-            edge_interactions=jnp.zeros(E, jnp.int32),
-            edge_episodes=jnp.zeros(E, jnp.int32),
-            iteration=jnp.zeros((), jnp.int32),
-            teacher_steps=jnp.zeros((), jnp.int32),
-            converged_at=jnp.full((), -1, jnp.int32),
-            nan=jnp.zeros((), bool),
-            log=log,
+            key=key, teacher=teacher, learner=learner, envs=envs, cur_edge=cur, **fresh_counters(E, cfg.log_capacity)
         )
 
     # -- the loop --------------------------------------------------------------------------------

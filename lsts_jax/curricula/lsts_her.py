@@ -43,7 +43,7 @@ from lsts_jax.agents import ddpg_her
 from lsts_jax.agents.ddpg_her import DDPGHERConfig, DDPGState, env_batched
 from lsts_jax.agents.replay import EpisodeBuffer, Episodes, add_episodes, init_buffer
 from lsts_jax.curricula.common import run_iterations
-from lsts_jax.curricula.lsts import TeacherStepState, init_log, maybe_end_teacher_step
+from lsts_jax.curricula.lsts import TeacherStepState, fresh_counters, maybe_end_teacher_step
 from lsts_jax.evaluate import EvalResult
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import TaskConfig, node_seen_table, step_outcome
@@ -255,24 +255,13 @@ class LSTSHERRun:
         cfg, E = self.config, self.num_edges
         k_learner, k_sample, key = jax.random.split(key, 3)
         teacher = teacher_lib.init(self.arrays, cfg.teacher)
-        zero_e = jnp.zeros(E, jnp.float32)
         return RunState(
             key=key,
             teacher=teacher,
             learner=self.learner.init(k_learner),
             buffer=init_buffer(E, cfg.ddpg.buffer_episodes, self.T, self.obs_size, self.goal_size, self.act_size),
             cur_edge=teacher_lib.sample(teacher, k_sample, cfg.teacher),
-            step_episodes=zero_e,
-            step_successes=zero_e,
-            interactions=jnp.zeros((), jnp.int32),
-            rollin_interactions=jnp.zeros((), jnp.int32),
-            edge_interactions=jnp.zeros(E, jnp.int32),
-            edge_episodes=jnp.zeros(E, jnp.int32),
-            iteration=jnp.zeros((), jnp.int32),
-            teacher_steps=jnp.zeros((), jnp.int32),
-            converged_at=jnp.full((), -1, jnp.int32),
-            nan=jnp.zeros((), bool),
-            log=init_log(cfg.log_capacity, E),
+            **fresh_counters(E, cfg.log_capacity),
         )
 
     # -- the loop --------------------------------------------------------------------------------
