@@ -7,6 +7,9 @@
 #   bash bench/device.sh e     # session 4: nav budget 8e7 beside a long Push run
 #   bash bench/device.sh f     # session 4: nav with 256 envs beside nav with T = 200
 #   bash bench/device.sh c     # session 4's first call: a + nav env rate + bf16, with tighter limits
+#   bash bench/device.sh g     # session 5: the Door-Key table (10 seeds, paper budgets), then learner rates
+#   bash bench/device.sh h     # session 5: PandaPush at 4x / 8x the env batch (same updates per env step)
+#   bash bench/device.sh i     # session 5: LSTS with DDPG + HER on PandaPush2 (paper preset, wide batch)
 # Needs the stack's cp312 wheels in .whl/ (device README); writes logs and JSON under $W=/tmp/s and packs
 # them into $OUT/s.tgz after every step (the device tool returns at most 8 files, and what a killed command
 # left in $OUT). Every step has its own time limit.
@@ -84,6 +87,26 @@ elif [ "$part" = f ]; then  # session 4's last call: two nav variants side by si
     --no-progress --no-checkpoint --out "$W/nav_T200"
   wait
   tar -czf "$OUT/s.tgz.tmp" -C /tmp s && mv "$OUT/s.tgz.tmp" "$OUT/s.tgz"
+elif [ "$part" = g ]; then  # session 5: issue 6's table; TABLE_IN=dir with a results.json to resume
+  mkdir -p "$W/table"
+  [ -n "${TABLE_IN:-}" ] && cp "$TABLE_IN/results.json" "$W/table/"
+  step table "${TABLE_LIMIT:-440}" python3 -m lsts_jax.cli table --env doorkey --preset quick --seeds 10 \
+    --full-task-envs "${FULL_ENVS:-256}" --algos "${ALGOS:-lsts,lsts_ct,dirl_c,dirl,scratch,gsrs,tscl,qrm}" \
+    --resume --out "$W/table"
+  [ "${WITH_RATES:-1}" = 1 ] && step learner_rates 125 python3 bench/panda_bench.py --stages learner \
+    --sizes 4096,16384 --deadline 180 --json "$W/learner_rates.json"
+elif [ "$part" = h ]; then  # session 5: Push with 4x and 8x the baselines env batch, same updates per env step
+  step push152 "${PUSH_LIMIT:-250}" python3 bench/panda_bench.py --stages push --push-cap "${PUSH_CAP:-170}" \
+    --deadline 245 --push-set num_envs=152 --push-set n_batches=160 --push-set batch_size=4864 \
+    --json "$W/push152.json"
+  step push304 "${PUSH_LIMIT:-250}" python3 bench/panda_bench.py --stages push --push-cap "${PUSH_CAP:-170}" \
+    --deadline 245 --push-set num_envs=304 --push-set n_batches=320 --push-set batch_size=4864 \
+    --json "$W/push304.json"
+elif [ "$part" = i ]; then  # session 5: LSTS + DDPG/HER on PandaPush2, NENVS envs per cycle and seed
+  n=${NENVS:-152}
+  step push2 "${PUSH2_LIMIT:-520}" python3 -m lsts_jax.cli train --env panda_push2 --algo lsts --preset paper \
+    --seeds "${SEEDS:-2}" --set ddpg.num_envs="$n" --set ddpg.n_batches=$((n * 40 / 38)) \
+    --no-checkpoint --out "$W/push2"
 else  # issues 5 and 10, and the bf16 variant
   step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \
     --push-set num_envs=38 --push-set n_batches=40 --push-set batch_size=4864 --json "$W/push.json"

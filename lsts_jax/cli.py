@@ -82,6 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="network/PPO preset of every algorithm (default: quick with --quick, else paper)")
     tb.add_argument("--full-task-envs", type=int, default=None,
                     help="env batch of the full-task baselines (scratch, gsrs, tscl, qrm); default: preset's")
+    tb.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="override of the preset's LSTS config for every PPO algorithm, e.g. ppo.ent_coef=0.001")
     tb.add_argument("--eval-episodes", type=int, default=100)
     tb.add_argument("--out", default="runs/table")
     tb.add_argument("--no-progress", action="store_true")
@@ -95,6 +97,7 @@ def cmd_table(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from envs_jax.registry import make
+    from lsts_jax.config import parse_set_args
     from lsts_jax.experiment import ALGOS, PAPER_ROWS, Settings, format_ttest, run_table
     from lsts_jax.spec import parse_spec
 
@@ -114,6 +117,12 @@ def cmd_table(args: argparse.Namespace) -> int:
         if args.full_task_envs < 1:
             raise CLIError(f"--full-task-envs must be >= 1, got {args.full_task_envs}")
         settings = replace(settings, full_task_envs=args.full_task_envs)
+    if args.set:
+        try:
+            settings = replace(settings, overrides=tuple(parse_set_args(args.set).items()))
+            settings.base_config(args.env)  # a bad key or value is reported here, before any tracing
+        except ValueError as e:
+            raise CLIError(f"--set: {e}") from None
     env, env_params = make(args.env)
     spec = parse_spec(env.default_spec)
     try:

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lsts_jax.config import preset, to_dict
+from lsts_jax.config import apply_overrides, preset, to_dict
 from lsts_jax.curricula import dirl, gsrs, scratch, tscl
 from lsts_jax.curricula.lsts import LSTSConfig, LSTSRun
 from lsts_jax.evaluate import make_evaluator
@@ -71,6 +71,14 @@ class Settings:
     # whole 5e7 budget, so on a GPU a wide batch turns 1.5e5 small iterations into a few thousand large
     # ones (same interactions, counted the same way).
     full_task_envs: int | None = None
+    # Dotted overrides of the preset's LSTSConfig (``lsts table --set ppo.ent_coef=0.001``), applied before
+    # the shared budget; they reach every PPO algorithm (LSTS, DiRL, TSCL, GSRS, scratch). QRM is a DQN
+    # with its own config and ignores them.
+    overrides: tuple[tuple[str, str], ...] = ()
+
+    def base_config(self, env_name: str = "doorkey") -> LSTSConfig:
+        """The preset's LSTSConfig with ``overrides`` and the shared budget (ValueError names a bad field)."""
+        return replace(apply_overrides(preset(self.preset, env_name), dict(self.overrides)), budget=self.budget)
 
     @staticmethod
     def quick(budget: int | None = None) -> Settings:
@@ -88,7 +96,7 @@ def build(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGr
     """(run object, its config) for ``algo`` with the preset's PPO/teacher/task and the shared budget."""
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
-    base: LSTSConfig = replace(preset(settings.preset, env_name), budget=settings.budget)
+    base = settings.base_config(env_name)
     chunk = base.chunk_iterations
     full_ppo = base.ppo if settings.full_task_envs is None else replace(base.ppo, num_envs=settings.full_task_envs)
     if algo in LSTS_FAMILY:
@@ -331,6 +339,8 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             old = json.load(f)
         settings_json = json.loads(json.dumps(to_dict(settings)))
         want = {"env": env_name, "spec": spec.text, "seeds": seeds, "settings": settings_json}
+        if isinstance(old.get("settings"), dict):  # tables written before Settings.overrides existed
+            old["settings"] = {"overrides": [], **old["settings"]}
         for k, v in want.items():
             if old.get(k) != v:
                 raise ValueError(f"--resume: {path} has a different {k} ({old.get(k)!r} vs {v!r})")

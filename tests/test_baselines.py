@@ -342,3 +342,30 @@ def test_table_writes_after_each_algorithm_and_resumes(doorkey, tmp_path, monkey
     with pytest.raises(ValueError, match="different seeds"):
         experiment.run_table(env, params, "doorkey", spec, ["lsts"], [0, 1, 2], settings, out=out,
                              progress=False, resume=True)
+
+
+def test_table_overrides_reach_every_ppo_algorithm(doorkey):
+    """``lsts table --set``: Settings.overrides change the PPO of LSTS, DiRL and the full-task baselines, keep
+    the shared budget, and leave QRM's own config alone."""
+    from dataclasses import replace
+
+    from lsts_jax import experiment
+
+    env, params, spec = doorkey
+    s = replace(experiment.Settings.quick(12_345), overrides=(("ppo.ent_coef", "0.02"), ("ppo.gae_lambda", "1.0")))
+    assert s.base_config().budget == 12_345
+    for algo in ("lsts", "dirl_c", "scratch", "gsrs", "tscl"):
+        _, cfg = experiment.build(algo, s, env, params, spec)
+        assert cfg.ppo.ent_coef == 0.02 and cfg.ppo.gae_lambda == 1.0 and cfg.budget == 12_345, algo
+    _, plain = experiment.build("scratch", experiment.Settings.quick(12_345), env, params, spec)
+    assert plain.ppo.ent_coef != 0.02
+
+
+def test_table_cli_rejects_bad_override(capsys):
+    from lsts_jax.cli import main
+
+    assert main(["table", "--quick", "--set", "ppo.entropy=0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "--set" in err and "ppo.entropy" in err and "ent_coef" in err
+    assert main(["table", "--quick", "--set", "ppo.ent_coef"]) == 2
+    assert "key=value" in capsys.readouterr().err

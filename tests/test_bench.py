@@ -73,3 +73,15 @@ def test_nav_scripts_run_tiny():
     assert row["key1_first"] > 0.0  # key 1 is 0.6 m straight ahead of the start: random walks reach it
     with pytest.raises(SystemExit):
         nav_explore.main(["--policies", "greedy"])
+
+
+def test_doorkey_explore_tiny():
+    """The Door-Key chance-of-success diagnostic runs, and its fractions nest (goal => door => a key)."""
+    sys.path.insert(0, str(ROOT))
+    from bench import doorkey_explore
+
+    (row,) = doorkey_explore.main(["--episodes", "512", "--horizons", "300", "--policies", "nodrop"])
+    assert 0.0 <= row["goal"] <= row["door"] <= row["any_key"] <= 1.0
+    assert row["any_key"] > 0.0 and row["lava"] > 0.0  # both lie within a few steps of random walks
+    with pytest.raises(SystemExit):
+        doorkey_explore.main(["--policies", "greedy"])
