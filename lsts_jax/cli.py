@@ -82,6 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="network/PPO preset of every algorithm (default: quick with --quick, else paper)")
     tb.add_argument("--full-task-envs", type=int, default=None,
                     help="env batch of the full-task baselines (scratch, gsrs, tscl, qrm); default: preset's")
+    tb.add_argument("--dirl-envs", type=int, default=None,
+                    help="env batch of DiRL and DiRL^c; default: the preset's")
     tb.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="override of the preset's LSTS config for every PPO algorithm, e.g. ppo.ent_coef=0.001")
     tb.add_argument("--eval-episodes", type=int, default=100)
@@ -117,6 +119,10 @@ def cmd_table(args: argparse.Namespace) -> int:
         if args.full_task_envs < 1:
             raise CLIError(f"--full-task-envs must be >= 1, got {args.full_task_envs}")
         settings = replace(settings, full_task_envs=args.full_task_envs)
+    if args.dirl_envs is not None:
+        if args.dirl_envs < 1:
+            raise CLIError(f"--dirl-envs must be >= 1, got {args.dirl_envs}")
+        settings = replace(settings, dirl_envs=args.dirl_envs)
     if args.set:
         try:
             settings = replace(settings, overrides=tuple(parse_set_args(args.set).items()))

@@ -71,6 +71,10 @@ class Settings:
     # whole 5e7 budget, so on a GPU a wide batch turns 1.5e5 small iterations into a few thousand large
     # ones (same interactions, counted the same way).
     full_task_envs: int | None = None
+    # Env batch of DiRL and DiRL^c (None = the preset's). Fixed-budget DiRL spends K per edge plus the roll-in
+    # steps along the path (about 3.5e7 interactions per seed at K = 2e6 on Door-Key), which the preset's
+    # 32 envs make a latency-bound loop of ~1e5 iterations on a GPU.
+    dirl_envs: int | None = None
     # Dotted overrides of the preset's LSTSConfig (``lsts table --set ppo.ent_coef=0.001``), applied before
     # the shared budget; they reach every PPO algorithm (LSTS, DiRL, TSCL, GSRS, scratch). QRM is a DQN
     # with its own config and ignores them.
@@ -103,8 +107,9 @@ def build(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGr
         cfg = base.with_ct(algo == "lsts_ct")
         return _LSTSAdapter(LSTSRun(cfg, env, env_params, spec)), cfg
     if algo in ("dirl", "dirl_c"):
+        dirl_ppo = base.ppo if settings.dirl_envs is None else replace(base.ppo, num_envs=settings.dirl_envs)
         cfg = dirl.DiRLConfig(
-            teacher=base.teacher, task=base.task, ppo=base.ppo, edge_interactions=settings.dirl_edge_interactions,
+            teacher=base.teacher, task=base.task, ppo=dirl_ppo, edge_interactions=settings.dirl_edge_interactions,
             stop_on_converge=algo == "dirl_c", budget=settings.budget, chunk_iterations=chunk,
         )
         return dirl.make_run(cfg, env, env_params, spec), cfg
@@ -340,7 +345,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
         settings_json = json.loads(json.dumps(to_dict(settings)))
         want = {"env": env_name, "spec": spec.text, "seeds": seeds, "settings": settings_json}
         if isinstance(old.get("settings"), dict):  # tables written before Settings.overrides existed
-            old["settings"] = {"overrides": [], **old["settings"]}
+            old["settings"] = {"overrides": [], "dirl_envs": None, **old["settings"]}
         for k, v in want.items():
             if old.get(k) != v:
                 raise ValueError(f"--resume: {path} has a different {k} ({old.get(k)!r} vs {v!r})")

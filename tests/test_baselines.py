@@ -359,6 +359,11 @@ def test_table_overrides_reach_every_ppo_algorithm(doorkey):
         assert cfg.ppo.ent_coef == 0.02 and cfg.ppo.gae_lambda == 1.0 and cfg.budget == 12_345, algo
     _, plain = experiment.build("scratch", experiment.Settings.quick(12_345), env, params, spec)
     assert plain.ppo.ent_coef != 0.02
+    wide = replace(experiment.Settings.quick(12_345), dirl_envs=48, full_task_envs=40)
+    assert experiment.build("dirl", wide, env, params, spec)[1].ppo.num_envs == 48
+    assert experiment.build("dirl_c", wide, env, params, spec)[1].ppo.num_envs == 48
+    assert experiment.build("scratch", wide, env, params, spec)[1].ppo.num_envs == 40
+    assert experiment.build("lsts", wide, env, params, spec)[1].ppo.num_envs == plain.ppo.num_envs
 
 
 def test_table_cli_rejects_bad_override(capsys):
@@ -369,3 +374,5 @@ def test_table_cli_rejects_bad_override(capsys):
     assert "--set" in err and "ppo.entropy" in err and "ent_coef" in err
     assert main(["table", "--quick", "--set", "ppo.ent_coef"]) == 2
     assert "key=value" in capsys.readouterr().err
+    assert main(["table", "--quick", "--dirl-envs", "0"]) == 2
+    assert "--dirl-envs" in capsys.readouterr().err
