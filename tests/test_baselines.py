@@ -166,6 +166,24 @@ def test_dirl_expands_and_counts(doorkey):
     np.testing.assert_array_equal(np.asarray(ev), [0.0, 0.0])
 
 
+def test_dirl_focus_updates_match_full_updates(doorkey):
+    """Updating only the expanded node's out-edges (a K-stack, K = max out-degree = 2 on Door-Key) trains
+    exactly what the all-edge masked update trains: same teacher path, same parameters to float tolerance."""
+    from dataclasses import replace
+
+    env, params, spec = doorkey
+    cfg = dirl.DiRLConfig(ppo=TINY_PPO, edge_interactions=64, budget=10**6, chunk_iterations=4)
+    focused = dirl.make_run(cfg, env, params, spec)
+    assert focused.focus_size == 2
+    full = dirl.make_run(replace(cfg, focus_updates=False), env, params, spec)
+    assert full.focus_size is None
+    a, b = _run_chunks(focused, 3), _run_chunks(full, 3)
+    np.testing.assert_array_equal(a.teacher.status, b.teacher.status)
+    np.testing.assert_array_equal(a.edge_interactions, b.edge_interactions)
+    for x, y in zip(jax.tree.leaves(a.learner.params), jax.tree.leaves(b.learner.params), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=2e-4, atol=2e-5)
+
+
 def _outcomes(teacher, success, config):
     """``teacher`` with every edge's outcome window full of ``success[e]`` (0 or 1) and enough of them."""
     hist = jnp.tile(jnp.asarray(success, jnp.float32)[:, None], (1, config.history))

@@ -64,6 +64,8 @@ class DiRLConfig:
     edge_interactions: int = 2_000_000  # K: learning steps per edge (paper: 20000 episodes x 100 steps)
     stop_on_converge: bool = False  # DiRL^c
     min_success: float = 1e-3  # success floor inside -log (an untrained-to-0 edge keeps a finite cost)
+    # update only a stack of max-out-degree edges (the expanded node's out-edges); False = all E edges
+    focus_updates: bool = True
     budget: int = 10_000_000
     log_capacity: int = 1024
     chunk_iterations: int = 64
@@ -163,8 +165,20 @@ class DiRLRun(EdgeCurriculum):
     def __init__(self, config: DiRLConfig, env: Any, env_params: Any, spec: SpecGraph):
         super().__init__(config, env, env_params, spec)
         self.edge_order = jnp.asarray(topological_edge_order(spec))
+        # DiRL trains the out-edges of one expanded node at a time, so at most the largest out-degree K of
+        # the DAG is ACTIVE: the PPO update runs on a K-stack of edges (``_focus``) instead of all E (same
+        # result: edges without learning samples are left untouched by the masked update either way).
+        out_degree = np.asarray(spec.arrays_for(env.propositions).out_edges).sum(axis=1)
+        self.focus_size = int(max(1, out_degree.max())) if config.focus_updates else None
         self.init = jax.jit(self._init)
         self.chunk = jax.jit(self._chunk)
+
+    def _focus(self, s_teacher: teacher_lib.TeacherState) -> jax.Array | None:
+        """int32[K] distinct edges for the update: the ACTIVE ones first, padded with inactive edges."""
+        if self.focus_size is None:
+            return None
+        active = s_teacher.status == teacher_lib.ACTIVE
+        return jnp.argsort(~active, stable=True)[: self.focus_size].astype(jnp.int32)
 
     def _target(self, s_teacher: teacher_lib.TeacherState, edge_interactions: jax.Array) -> jax.Array:
         """The trained edge with the fewest learning steps (episodes that start now get it)."""
@@ -205,7 +219,8 @@ class DiRLRun(EdgeCurriculum):
         ctx = make_context(s.teacher, self.arrays, self._target(s.teacher, s.edge_interactions))
         trainable = s.teacher.status == teacher_lib.ACTIVE
         envs, teacher, learner, infos, nan = learn_iteration(
-            self.learner, self.task_env, s.learner, s.envs, s.teacher, ctx, k_roll, k_upd, cfg.ppo.num_steps, s.nan
+            self.learner, self.task_env, s.learner, s.envs, s.teacher, ctx, k_roll, k_upd, cfg.ppo.num_steps, s.nan,
+            focus=self._focus(s.teacher),
         )
         episodes, _ = per_edge_outcomes(infos, E)
         edge_inter = s.edge_interactions + per_edge_steps(infos, E)
