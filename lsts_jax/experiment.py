@@ -286,17 +286,21 @@ def markdown_table(results: dict[str, dict[str, Any]], budget: int, with_paper: 
     return "\n".join(lines)
 
 
-def plot_curves(path: str, results: dict[str, dict[str, Any]], budget: int, title: str = "") -> None:
+def plot_curves(path: str, results: dict[str, dict[str, Any]], budget: int, title: str = "",
+                log_x: bool | None = None) -> None:
     """Success vs interactions: mean over seeds and a min-max band, one line per algorithm.
 
-    Each seed's curve is held at its last value after it stopped (converged runs stop early).
+    Each seed's curve is held at its last value after it stopped (converged runs stop early). ``log_x``
+    (default: for budgets of 5e6 and more) puts interactions on a log axis: at the paper's 5e7 budget the
+    curricula converge within the first 1 % of a linear axis.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    grid = np.linspace(0, budget, 200)
+    log_x = budget >= 5_000_000 if log_x is None else log_x
+    grid = np.geomspace(min(1e4, budget / 100), budget, 200) if log_x else np.linspace(0, budget, 200)
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for algo, r in results.items():
         ys = []
@@ -309,6 +313,8 @@ def plot_curves(path: str, results: dict[str, dict[str, Any]], budget: int, titl
         ys = np.array(ys)
         line = ax.plot(grid, ys.mean(0), label=PAPER_ROWS.get(algo, (algo,))[0], lw=1.6)[0]
         ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.15)
+    if log_x:
+        ax.set_xscale("log")
     ax.set_xlabel("environment interactions (roll-ins included)")
     ax.set_ylabel("success (training estimate)")
     ax.set_ylim(-0.02, 1.02)

@@ -394,3 +394,24 @@ def test_table_cli_rejects_bad_override(capsys):
     assert "key=value" in capsys.readouterr().err
     assert main(["table", "--quick", "--dirl-envs", "0"]) == 2
     assert "--dirl-envs" in capsys.readouterr().err
+
+
+def test_plot_curves_log_axis_at_paper_budgets(tmp_path, monkeypatch):
+    """At the paper's 5e7 budget the curve figure uses a log interactions axis (a linear one squeezes every
+    curriculum's rise into its first percent); small budgets stay linear."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lsts_jax import experiment
+
+    res = {"lsts": _fake([0.9, 0.95], conv_at=200_000)}
+    for s in res["lsts"]["seeds"]:
+        s["curve"] = {"interactions": [100_000, 200_000], "success": [0.5, 0.93]}
+    scales = []
+    monkeypatch.setattr(plt.Figure, "savefig", lambda fig, *a, **k: scales.append(fig.axes[0].get_xscale()))
+    experiment.plot_curves(str(tmp_path / "a.png"), res, 50_000_000)
+    experiment.plot_curves(str(tmp_path / "b.png"), res, 400_000)
+    experiment.plot_curves(str(tmp_path / "c.png"), res, 400_000, log_x=True)
+    assert scales == ["log", "linear", "log"]
