@@ -121,3 +121,32 @@ def csv_ints(text: str) -> list[int]:
 
 def csv_strs(text: str) -> list[str]:
     return [s.strip() for s in str(text).split(",") if s.strip()]
+
+
+def random_policy_args(doc: str, policies: dict, episodes: int, horizons: list[int], argv: list[str] | None):
+    """The shared CLI of the random-policy exploration diagnostics (``nav_explore``, ``doorkey_explore``):
+    ``--episodes``, ``--horizons``, ``--policies`` (checked against ``policies``), ``--json``. Returns the
+    parsed arguments and the chosen policy names; bad input exits with argparse's usage error."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=episodes)
+    ap.add_argument("--horizons", type=int, nargs="+", default=horizons)
+    ap.add_argument("--policies", default=",".join(policies), help=f"comma list of {sorted(policies)}")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    names = [n for n in args.policies.split(",") if n]
+    bad = [n for n in names if n not in policies]
+    if bad or args.episodes < 1 or min(args.horizons) < 1:
+        ap.error(f"--policies must be from {sorted(policies)}; --episodes and --horizons must be positive")
+    return args, names
+
+
+def dump_rows(path: str | None, bench: str, rows: list[dict], **extra: Any) -> None:
+    """Write ``{"bench", "device", **extra, "rows"}`` to ``path`` (nothing if None): the diagnostics' JSON."""
+    if not path:
+        return
+    import jax
+
+    with open(path, "w") as f:
+        json.dump({"bench": bench, "device": jax.devices()[0].device_kind, **extra, "rows": rows}, f, indent=1)

@@ -14,13 +14,16 @@ dropped key can be picked up again, so this only removes wasted steps).
 
 from __future__ import annotations
 
-import argparse
-import json
+import os
+import sys
 
-import jax
-import jax.numpy as jnp
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from envs_jax.gridworld.doorkey import DoorKey
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from bench._common import dump_rows, random_policy_args  # noqa: E402
+from envs_jax.gridworld.doorkey import DoorKey  # noqa: E402
 
 POLICIES = {
     "uniform": (1 / 6,) * 6,
@@ -79,16 +82,7 @@ def _terminal_labels(lab: jax.Array, out: tuple, ix: dict, n: int) -> jax.Array:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=65536)
-    ap.add_argument("--horizons", type=int, nargs="+", default=[100, 500])
-    ap.add_argument("--policies", default="uniform,nodrop", help=f"comma list of {sorted(POLICIES)}")
-    ap.add_argument("--json", default=None)
-    args = ap.parse_args(argv)
-    names = [n for n in args.policies.split(",") if n]
-    bad = [n for n in names if n not in POLICIES]
-    if bad or args.episodes < 1 or min(args.horizons) < 1:
-        ap.error(f"--policies must be from {sorted(POLICIES)}; --episodes and --horizons must be positive")
+    args, names = random_policy_args(__doc__, POLICIES, 65536, [100, 500], argv)
     rows = []
     print("| policy | horizon | a key | key 1 | key 2 | door opened | goal (full task) | lava |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
@@ -99,9 +93,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             rows.append(row)
             print(f"| {name} | {h} | {row['any_key']:.4f} | {row['key1']:.4f} | {row['key2']:.4f} | "
                   f"{row['door']:.5f} | {row['goal']:.5f} | {row['lava']:.4f} |", flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"bench": "doorkey_explore", "device": jax.devices()[0].device_kind, "rows": rows}, f, indent=1)
+    dump_rows(args.json, "doorkey_explore", rows)
     return rows
 
 

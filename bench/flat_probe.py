@@ -18,16 +18,20 @@ Usage: ``python bench/flat_probe.py [--seeds 4] [--budget 4e5] [--variants ours,
 from __future__ import annotations
 
 import argparse
-import json
+import os
+import sys
 import time
 from dataclasses import replace
 
-import jax
-import numpy as np
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from envs_jax.gridworld.doorkey import DoorKey
-from lsts_jax.experiment import Settings, run_algorithm
-from lsts_jax.spec import parse_spec
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from bench._common import dump_rows  # noqa: E402
+from envs_jax.gridworld.doorkey import DoorKey  # noqa: E402
+from lsts_jax.experiment import Settings, run_algorithm  # noqa: E402
+from lsts_jax.spec import parse_spec  # noqa: E402
 
 #: variant -> (DoorKey constructor kwargs, LSTSConfig overrides)
 VARIANTS: dict[str, tuple[dict, dict]] = {
@@ -86,10 +90,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         med = f"{row['median_converged_at']:.3g}" if row["median_converged_at"] is not None else "-"
         print(f"| {v} | {row['converged']}/{row['seeds']} | {med} | {row['success_mean']:.2f} | "
               f"{row['per_seed_success']} | {row['wall_s']} |", flush=True)
-        if a.json:
-            with open(a.json, "w") as f:
-                json.dump({"bench": "flat_probe", "device": jax.devices()[0].device_kind, "budget": a.budget,
-                           "preset": a.preset, "rows": rows}, f, indent=1)
+        dump_rows(a.json, "flat_probe", rows, budget=a.budget, preset=a.preset)  # after every variant
     return rows
 
 

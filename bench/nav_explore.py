@@ -12,13 +12,16 @@ Policies: ``uniform`` (all 6 primitives equally likely) and ``forward`` (40 % fo
 
 from __future__ import annotations
 
-import argparse
-import json
+import os
+import sys
 
-import jax
-import jax.numpy as jnp
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from envs_jax.nav.nav import Nav
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from bench._common import dump_rows, random_policy_args  # noqa: E402
+from envs_jax.nav.nav import Nav  # noqa: E402
 
 POLICIES = {
     "uniform": (1 / 6,) * 6,
@@ -56,16 +59,7 @@ def first_events(env: Nav, episodes: int, horizon: int, probs: tuple[float, ...]
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=8192)
-    ap.add_argument("--horizons", type=int, nargs="+", default=[100, 200, 400])
-    ap.add_argument("--policies", default="uniform,forward", help=f"comma list of {sorted(POLICIES)}")
-    ap.add_argument("--json", default=None)
-    args = ap.parse_args(argv)
-    names = [n for n in args.policies.split(",") if n]
-    bad = [n for n in names if n not in POLICIES]
-    if bad or args.episodes < 1 or min(args.horizons) < 1:
-        ap.error(f"--policies must be from {sorted(POLICIES)}; --episodes and --horizons must be positive")
+    args, names = random_policy_args(__doc__, POLICIES, 8192, [100, 200, 400], argv)
     env = Nav()
     rows = []
     print("| policy | horizon | key 1 first | key 2 first (S->Key2 success) | lava first |")
@@ -76,9 +70,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             rows.append(row)
             print(f"| {name} | {h} | {row['key1_first']:.4f} | {row['key2_first']:.4f} | {row['lava_first']:.4f} |",
                   flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"bench": "nav_explore", "device": jax.devices()[0].device_kind, "rows": rows}, f, indent=1)
+    dump_rows(args.json, "nav_explore", rows)
     return rows
 
 
