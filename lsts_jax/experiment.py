@@ -350,8 +350,9 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             old = json.load(f)
         settings_json = json.loads(json.dumps(to_dict(settings)))
         want = {"env": env_name, "spec": spec.text, "seeds": seeds, "settings": settings_json}
-        if isinstance(old.get("settings"), dict):  # tables written before Settings.overrides existed
-            old["settings"] = {"overrides": [], "dirl_envs": None, **old["settings"]}
+        if isinstance(old.get("settings"), dict):  # a table written before a Settings field existed has its default
+            defaults = json.loads(json.dumps(to_dict(Settings())))
+            old["settings"] = {**defaults, **old["settings"]}
         for k, v in want.items():
             if old.get(k) != v:
                 raise ValueError(f"--resume: {path} has a different {k} ({old.get(k)!r} vs {v!r})")

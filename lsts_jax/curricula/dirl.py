@@ -168,7 +168,7 @@ class DiRLRun(EdgeCurriculum):
         # DiRL trains the out-edges of one expanded node at a time, so at most the largest out-degree K of
         # the DAG is ACTIVE: the PPO update runs on a K-stack of edges (``_focus``) instead of all E (same
         # result: edges without learning samples are left untouched by the masked update either way).
-        out_degree = np.asarray(spec.arrays_for(env.propositions).out_edges).sum(axis=1)
+        out_degree = np.asarray(self.arrays.out_edges).sum(axis=1)
         self.focus_size = int(max(1, out_degree.max())) if config.focus_updates else None
         self.init = jax.jit(self._init)
         self.chunk = jax.jit(self._chunk)
