@@ -220,6 +220,7 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
     return {
         "algo": algo,
         "config": to_dict(cfg),
+        "device": f"{jax.devices()[0].platform}:{getattr(jax.devices()[0], 'device_kind', '')}",
         "compile_seconds": compile_seconds,
         "run_seconds": run_seconds,
         "wall_seconds": time.time() - t_start,
@@ -327,14 +328,36 @@ def plot_curves(path: str, results: dict[str, dict[str, Any]], budget: int, titl
     plt.close(fig)
 
 
+def _jsonable(x: Any) -> Any:
+    return json.loads(json.dumps(x))
+
+
+def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings: Settings, env: Any,
+                  env_params: Any, spec: SpecGraph, env_name: str) -> list[str]:
+    """Why a stored row cannot be reused: the config fields in which the current settings differ ([] = reuse).
+
+    Comparing the row's own config (not the whole Settings) lets a resumed table change what only other
+    rows use, e.g. ``--full-task-envs`` for a table whose LSTS rows are done. Rows written without a config
+    compare the whole Settings (fields an old file lacks take their defaults).
+    """
+    if "config" in row:
+        want = _jsonable(to_dict(build(algo, settings, env, env_params, spec, env_name)[1]))
+        # A field the stored config lacks was added after it was written, with a default that keeps the old
+        # behaviour (e.g. DiRL's focus_updates, tested equal to the all-edge update): it is not a difference.
+        return sorted(k for k in row["config"] if want.get(k) != row["config"][k])
+    stored = {**_jsonable(to_dict(Settings())), **(old.get("settings") or {})}
+    now = _jsonable(to_dict(settings))
+    return sorted(k for k in now if stored.get(k) != now[k])
+
+
 def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: list[str], seeds: list[int],
               settings: Settings, out: str | None = None, eval_episodes: int = 100,
               progress: bool = True, resume: bool = False) -> dict[str, Any]:
     """Every algorithm x seeds; writes results.json, table.md and curves.png under ``out``.
 
     The files are rewritten after every algorithm, so an interrupted table keeps what it finished;
-    ``resume=True`` reuses the algorithms already in ``out/results.json`` (same env, spec, seeds and
-    settings; anything else is an error) and runs only the missing ones.
+    ``resume=True`` reuses the algorithms already in ``out/results.json`` (same env, spec and seeds, or an
+    error) whose stored config the current settings reproduce, and runs the missing and changed ones.
     """
     for a in algos:
         if a not in ALGOS:
@@ -348,16 +371,20 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
     if resume and path and os.path.exists(path):
         with open(path) as f:
             old = json.load(f)
-        settings_json = json.loads(json.dumps(to_dict(settings)))
-        want = {"env": env_name, "spec": spec.text, "seeds": seeds, "settings": settings_json}
-        if isinstance(old.get("settings"), dict):  # a table written before a Settings field existed has its default
-            defaults = json.loads(json.dumps(to_dict(Settings())))
-            old["settings"] = {**defaults, **old["settings"]}
-        for k, v in want.items():
+        for k, v in {"env": env_name, "spec": spec.text, "seeds": seeds}.items():
             if old.get(k) != v:
                 raise ValueError(f"--resume: {path} has a different {k} ({old.get(k)!r} vs {v!r})")
         results = {a: r for a, r in old["results"].items() if a in algos}
-        wall_before = float(old.get("wall_seconds", 0.0))
+        for a in list(results):
+            stale = _stale_fields(a, results[a], old, settings, env, env_params, spec, env_name)
+            if stale:  # run again under the current settings rather than mix two configs in one row
+                del results[a]
+                print(f"--resume: {a} in {path} ran with a different {', '.join(stale)}; running it again",
+                      file=sys.stderr, flush=True)
+            else:
+                results[a].setdefault("device", old.get("device"))
+        # Rows dropped from the table (not in ``algos``) take their wall time with them.
+        wall_before = sum(float(r.get("wall_seconds", 0.0)) for r in results.values())
         if progress and results:
             print(f"resumed {', '.join(results)} from {path}", file=sys.stderr, flush=True)
 
@@ -371,7 +398,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             "seeds": seeds,
             "device": f"{d.platform}:{getattr(d, 'device_kind', '')}",
             "jax_version": jax.__version__,
-            "wall_seconds": wall_before + time.time() - t0,
+            "wall_seconds": wall_before + time.time() - t0,  # this call's plus the resumed rows' own
             "load_average_before": list(load_before),
             "load_average_after": list(os.getloadavg()),
             "results": ordered,
