@@ -362,6 +362,40 @@ def test_table_writes_after_each_algorithm_and_resumes(doorkey, tmp_path, monkey
                              progress=False, resume=True)
 
 
+def test_table_resume_reruns_rows_whose_config_changed(doorkey, tmp_path, monkeypatch):
+    """--resume keeps a row whose stored config the new settings rebuild, and runs a changed row again:
+    --dirl-envs reaches DiRL's config only, so the LSTS row stays and the DiRL row is rerun."""
+    import json
+    from dataclasses import replace
+
+    from lsts_jax import experiment
+    from lsts_jax.config import to_dict
+
+    env, params, spec = doorkey
+    settings = experiment.Settings.quick(10_000)
+    ran = []
+
+    def fake_run(algo, s, *args, **kwargs):
+        ran.append(algo)
+        row = _fake([0.9, 0.95], conv_at=1000)
+        row["config"] = json.loads(json.dumps(to_dict(experiment.build(algo, s, env, params, spec)[1])))
+        row["config"].pop("budget")  # a field a stored config lacks (added later) is not a difference
+        return row
+
+    monkeypatch.setattr(experiment, "run_algorithm", fake_run)
+    monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
+    out = str(tmp_path / "t")
+    experiment.run_table(env, params, "doorkey", spec, ["lsts", "dirl"], [0, 1], settings, out=out, progress=False)
+    ran.clear()
+    experiment.run_table(env, params, "doorkey", spec, ["lsts", "dirl"], [0, 1], settings, out=out,
+                         progress=False, resume=True)
+    assert ran == []
+    s = experiment.run_table(env, params, "doorkey", spec, ["lsts", "dirl"], [0, 1],
+                             replace(settings, dirl_envs=8), out=out, progress=False, resume=True)
+    assert ran == ["dirl"] and list(s["results"]) == ["lsts", "dirl"]
+    assert s["results"]["lsts"]["device"]  # resumed rows keep (or inherit) the device they ran on
+
+
 def test_table_overrides_reach_every_ppo_algorithm(doorkey):
     """``lsts table --set``: Settings.overrides change the PPO of LSTS, DiRL and the full-task baselines, keep
     the shared budget, and leave QRM's own config alone."""
