@@ -98,12 +98,11 @@ elif [ "$part" = g ]; then  # session 5: issue 6's table; TABLE_IN=dir with a re
   [ "${WITH_RATES:-0}" = 1 ] && step learner_rates 125 python3 bench/panda_bench.py --stages learner \
     --sizes 4096,16384 --deadline 180 --json "$W/learner_rates.json"
 elif [ "$part" = h ]; then  # session 5: Push with 4x and 8x the baselines env batch, same updates per env step
-  step push152 "${PUSH_LIMIT:-250}" python3 bench/panda_bench.py --stages push --push-cap "${PUSH_CAP:-170}" \
-    --deadline 245 --push-set num_envs=152 --push-set n_batches=160 --push-set batch_size=4864 \
-    --json "$W/push152.json"
-  step push304 "${PUSH_LIMIT:-250}" python3 bench/panda_bench.py --stages push --push-cap "${PUSH_CAP:-170}" \
-    --deadline 245 --push-set num_envs=304 --push-set n_batches=320 --push-set batch_size=4864 \
-    --json "$W/push304.json"
+  for n in ${PUSH_SIZES:-152 304}; do  # envs per cycle; n_batches = n * 40 / 38 (baselines: 38 envs, 40 updates)
+    step "push$n" "${PUSH_LIMIT:-250}" python3 bench/panda_bench.py --stages push --push-cap "${PUSH_CAP:-170}" \
+      --deadline $(( ${PUSH_LIMIT:-250} - 5 )) --push-set num_envs="$n" --push-set n_batches=$((n * 40 / 38)) \
+      --push-set batch_size=4864 --json "$W/push$n.json"
+  done
 elif [ "$part" = i ]; then  # session 5: LSTS + DDPG/HER on PandaPush2, NENVS envs per cycle and seed
   n=${NENVS:-152}
   step push2 "${PUSH2_LIMIT:-520}" python3 -m lsts_jax.cli train --env panda_push2 --algo lsts --preset paper \
