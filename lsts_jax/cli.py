@@ -90,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--out", default="runs/table")
     tb.add_argument("--no-progress", action="store_true")
     tb.add_argument("--resume", action="store_true",
-                    help="reuse the algorithms already in --out/results.json (same env, seeds, settings)")
+                    help="reuse the rows already in --out/results.json (same env and seeds) whose config the "
+                         "current settings rebuild; run the missing and changed ones")
     return p
 
 
