@@ -284,7 +284,25 @@ def markdown_table(results: dict[str, dict[str, Any]], budget: int, with_paper: 
             p = PAPER_ROWS.get(algo, (algo, "-", "-"))
             row += f" {p[1]} | {p[2]} |"
         lines.append(row)
-    return "\n".join(lines)
+    return "\n".join(lines + _provenance(results))
+
+
+def _provenance(results: dict[str, dict[str, Any]]) -> list[str]:
+    """Footer: the table's wall time (sum of its rows) and, per device, the rows run there.
+
+    A resumed table can join rows from several calls, so neither figure is the last call's alone.
+    """
+    walls = [float(r["wall_seconds"]) for r in results.values() if "wall_seconds" in r]
+    by_device: dict[str, list[str]] = {}
+    for algo, r in results.items():
+        if r.get("device"):
+            by_device.setdefault(r["device"], []).append(PAPER_ROWS.get(algo, (algo,))[0])
+    out = []
+    if walls:
+        out.append(f"\nWall time: {sum(walls):.0f} s for the {len(walls)} rows (compile + run + evaluation).")
+    if by_device:
+        out.append("Rows ran on: " + "; ".join(f"{d} ({', '.join(n)})" for d, n in by_device.items()) + ".")
+    return out
 
 
 def plot_curves(path: str, results: dict[str, dict[str, Any]], budget: int, title: str = "",

@@ -266,6 +266,17 @@ def _fake(succ, conv_at=None):
                                           "converged_fraction": float(conv_at is not None)}}
 
 
+def test_table_footer_sums_row_walls_and_names_devices():
+    """A resumed table joins rows from several calls: the footer sums the rows' walls, groups by device."""
+    res = {"lsts": _fake([0.9], conv_at=1000), "dirl_c": _fake([0.9], conv_at=2000), "qrm": _fake([0.0])}
+    for algo, wall, dev in [("lsts", 30.0, "gpu:A"), ("dirl_c", 40.5, "gpu:A"), ("qrm", 100.0, "gpu:B")]:
+        res[algo].update(wall_seconds=wall, device=dev)
+    md = markdown_table(res, 1000)
+    assert "Wall time: 170 s for the 3 rows" in md
+    assert "Rows ran on: gpu:A (LSTS, DiRL^c); gpu:B (QRM)." in md
+    assert "Wall time" not in markdown_table({"lsts": _fake([0.9], conv_at=1000)}, 1000)
+
+
 def test_table_and_ttest():
     res = {"lsts": _fake([0.95, 0.97, 0.96], conv_at=6_000_000), "scratch": _fake([0.0, 0.01, 0.0]),
            "qrm": _fake([0.05, 0.1, 0.02])}
