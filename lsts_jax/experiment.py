@@ -220,7 +220,7 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
     return {
         "algo": algo,
         "config": to_dict(cfg),
-        "device": f"{jax.devices()[0].platform}:{getattr(jax.devices()[0], 'device_kind', '')}",
+        "device": _device_name(),
         "compile_seconds": compile_seconds,
         "run_seconds": run_seconds,
         "wall_seconds": time.time() - t_start,
@@ -346,6 +346,12 @@ def plot_curves(path: str, results: dict[str, dict[str, Any]], budget: int, titl
     plt.close(fig)
 
 
+def _device_name() -> str:
+    """'platform:kind' of the first device (e.g. 'gpu:NVIDIA H100 80GB HBM3'), as rows and tables record it."""
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', '')}"
+
+
 def _jsonable(x: Any) -> Any:
     return json.loads(json.dumps(x))
 
@@ -407,14 +413,13 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             print(f"resumed {', '.join(results)} from {path}", file=sys.stderr, flush=True)
 
     def summarise() -> dict[str, Any]:
-        d = jax.devices()[0]
         ordered = {a: results[a] for a in algos if a in results}
         return {
             "env": env_name,
             "spec": spec.text,
             "settings": to_dict(settings),
             "seeds": seeds,
-            "device": f"{d.platform}:{getattr(d, 'device_kind', '')}",
+            "device": _device_name(),
             "jax_version": jax.__version__,
             "wall_seconds": wall_before + time.time() - t0,  # this call's plus the resumed rows' own
             "load_average_before": list(load_before),
