@@ -80,9 +80,11 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
     block(m)
     compile_s = time.time() - t
     carry = block(tr.init(jax.random.PRNGKey(seed)))
-    curve, reached, run_s = [], None, 0.0
+    curve, run_s = [], 0.0
     config = {k: getattr(cfg, k) for k in ("num_envs", "n_batches", "batch_size", "eval_envs", "eval_every",
                                            "buffer_episodes", "hidden")}
+    res = {"config": config, "threshold": threshold, "compile_s": round(compile_s, 1), "reached": None,
+           "curve": curve, "final_eval": None}
     while run_s < cap_s:
         t = time.time()
         carry, m = tr.run(carry, chunk)
@@ -104,16 +106,14 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
             f"t {run_s:6.1f}s",
             flush=True,
         )
-        if ev >= threshold and reached is None:
-            reached = {"env_steps": steps, "wall_s": round(run_s, 2), "eval_success": ev}
-        res = {"config": config, "threshold": threshold, "compile_s": round(compile_s, 1), "reached": reached,
-               "curve": curve, "final_eval": ev}
+        res["final_eval"] = ev
+        if ev >= threshold:
+            res["reached"] = {"env_steps": steps, "wall_s": round(run_s, 2), "eval_success": ev}
         RESULTS[name] = res  # saved after every chunk: a run killed by its step limit keeps its curve
         save()
-        if reached:
+        if res["reached"]:
             break
-    return res if curve else {"config": config, "threshold": threshold, "compile_s": round(compile_s, 1),
-                              "reached": None, "curve": [], "final_eval": None}
+    return res
 
 
 def physics(sizes: list[int], steps: int, deadline: float, runs: int = 3, mode: str = "vmap") -> dict:

@@ -95,37 +95,35 @@ class Settings:
         return Settings("paper", budget or 50_000_000, 2_000_000)
 
 
-def build(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGraph,
-          env_name: str = "doorkey") -> tuple[Any, Any]:
-    """(run object, its config) for ``algo`` with the preset's PPO/teacher/task and the shared budget."""
+def algo_config(algo: str, settings: Settings, env_name: str = "doorkey") -> Any:
+    """The config ``algo`` runs with under ``settings``: the preset's PPO/teacher/task and the shared budget.
+
+    A function of the settings alone (no env, no run object), so ``--resume`` can compare it cheaply with a
+    stored row's config.
+    """
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
     base = settings.base_config(env_name)
     chunk = base.chunk_iterations
     full_ppo = base.ppo if settings.full_task_envs is None else replace(base.ppo, num_envs=settings.full_task_envs)
     if algo in LSTS_FAMILY:
-        cfg = base.with_ct(algo == "lsts_ct")
-        return _LSTSAdapter(LSTSRun(cfg, env, env_params, spec)), cfg
+        return base.with_ct(algo == "lsts_ct")
     if algo in ("dirl", "dirl_c"):
         dirl_ppo = base.ppo if settings.dirl_envs is None else replace(base.ppo, num_envs=settings.dirl_envs)
-        cfg = dirl.DiRLConfig(
+        return dirl.DiRLConfig(
             teacher=base.teacher, task=base.task, ppo=dirl_ppo, edge_interactions=settings.dirl_edge_interactions,
             stop_on_converge=algo == "dirl_c", budget=settings.budget, chunk_iterations=chunk,
         )
-        return dirl.make_run(cfg, env, env_params, spec), cfg
     if algo in ("scratch", "gsrs"):
-        cfg = scratch.FullTaskConfig(
+        return scratch.FullTaskConfig(
             ppo=full_ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
             threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk,
         )
-        mod = scratch if algo == "scratch" else gsrs
-        return mod.make_run(cfg, env, env_params, spec), cfg
     if algo == "tscl":
-        cfg = tscl.TSCLConfig(
+        return tscl.TSCLConfig(
             ppo=full_ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
             threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk,
         )
-        return tscl.make_run(cfg, env, env_params, spec), cfg
     from lsts_jax.curricula import qrm  # noqa: PLC0415  (optional: the last baseline written)
 
     cfg = qrm.QRMConfig.from_preset(settings.preset, budget=settings.budget,
@@ -136,6 +134,23 @@ def build(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGr
         ratio = cfg.updates_per_iteration * cfg.batch_size / cfg.steps_per_iteration
         cfg = replace(cfg, num_envs=n, batch_size=n, updates_per_iteration=max(1, round(ratio * cfg.num_steps)),
                       buffer_capacity=max(cfg.buffer_capacity, 64 * n))
+    return cfg
+
+
+def build(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGraph,
+          env_name: str = "doorkey") -> tuple[Any, Any]:
+    """(run object, its config) for ``algo``: ``algo_config`` turned into the algorithm's run."""
+    cfg = algo_config(algo, settings, env_name)
+    if algo in LSTS_FAMILY:
+        return _LSTSAdapter(LSTSRun(cfg, env, env_params, spec)), cfg
+    if algo in ("dirl", "dirl_c"):
+        return dirl.make_run(cfg, env, env_params, spec), cfg
+    if algo in ("scratch", "gsrs"):
+        return (scratch if algo == "scratch" else gsrs).make_run(cfg, env, env_params, spec), cfg
+    if algo == "tscl":
+        return tscl.make_run(cfg, env, env_params, spec), cfg
+    from lsts_jax.curricula import qrm  # noqa: PLC0415
+
     return qrm.make_run(cfg, env, env_params, spec), cfg
 
 
@@ -356,8 +371,8 @@ def _jsonable(x: Any) -> Any:
     return json.loads(json.dumps(x))
 
 
-def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings: Settings, env: Any,
-                  env_params: Any, spec: SpecGraph, env_name: str) -> list[str]:
+def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings: Settings,
+                  env_name: str) -> list[str]:
     """Why a stored row cannot be reused: the config fields in which the current settings differ ([] = reuse).
 
     Comparing the row's own config (not the whole Settings) lets a resumed table change what only other
@@ -365,7 +380,7 @@ def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings:
     compare the whole Settings (fields an old file lacks take their defaults).
     """
     if "config" in row:
-        want = _jsonable(to_dict(build(algo, settings, env, env_params, spec, env_name)[1]))
+        want = _jsonable(to_dict(algo_config(algo, settings, env_name)))
         # A field the stored config lacks was added after it was written, with a default that keeps the old
         # behaviour (e.g. DiRL's focus_updates, tested equal to the all-edge update): it is not a difference.
         return sorted(k for k in row["config"] if want.get(k) != row["config"][k])
@@ -400,7 +415,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
                 raise ValueError(f"--resume: {path} has a different {k} ({old.get(k)!r} vs {v!r})")
         results = {a: r for a, r in old["results"].items() if a in algos}
         for a in list(results):
-            stale = _stale_fields(a, results[a], old, settings, env, env_params, spec, env_name)
+            stale = _stale_fields(a, results[a], old, settings, env_name)
             if stale:  # run again under the current settings rather than mix two configs in one row
                 del results[a]
                 print(f"--resume: {a} in {path} ran with a different {', '.join(stale)}; running it again",
