@@ -7,7 +7,7 @@
 #   bash bench/device.sh e     # session 4: nav budget 8e7 beside a long Push run
 #   bash bench/device.sh f     # session 4: nav with 256 envs beside nav with T = 200
 #   bash bench/device.sh c     # session 4's first call: a + nav env rate + bf16, with tighter limits
-#   bash bench/device.sh g     # session 5: the Door-Key table (10 seeds, paper budgets); WITH_RATES=1: learner rates
+#   bash bench/device.sh g     # session 5: the Door-Key table (10 seeds, paper budgets) into $OUT/table; WITH_RATES=1: learner rates
 #                              # resume: TABLE_IN=bench/h100_session5/table (rows run with other configs rerun)
 #                              # TABLE_ARGS='--dirl-envs 128': extra lsts table arguments
 #   bash bench/device.sh h     # session 5: PandaPush at 4x / 8x the env batch (same updates per env step)
@@ -90,11 +90,12 @@ elif [ "$part" = f ]; then  # session 4's last call: two nav variants side by si
   wait
   tar -czf "$OUT/s.tgz.tmp" -C /tmp s && mv "$OUT/s.tgz.tmp" "$OUT/s.tgz"
 elif [ "$part" = g ]; then  # session 5: issue 6's table; TABLE_IN=dir with a results.json to resume
-  mkdir -p "$W/table"
-  [ -n "${TABLE_IN:-}" ] && cp "$TABLE_IN/results.json" "$W/table/"
+  T="$OUT/table"  # straight into $OUT: the table rewrites its files after every row, so a killed call keeps them
+  mkdir -p "$T"
+  [ -n "${TABLE_IN:-}" ] && cp "$TABLE_IN/results.json" "$T/"
   step table "${TABLE_LIMIT:-440}" python3 -m lsts_jax.cli table --env doorkey --preset quick --seeds 10 \
     --full-task-envs "${FULL_ENVS:-256}" --algos "${ALGOS:-lsts,lsts_ct,dirl_c,dirl,scratch,gsrs,tscl,qrm}" \
-    --resume --out "$W/table" ${TABLE_ARGS:-}
+    --resume --out "$T" ${TABLE_ARGS:-}
   [ "${WITH_RATES:-0}" = 1 ] && step learner_rates 125 python3 bench/panda_bench.py --stages learner \
     --sizes 4096,16384 --deadline 180 --json "$W/learner_rates.json"
 elif [ "$part" = h ]; then  # session 5: Push with 4x and 8x the baselines env batch, same updates per env step
