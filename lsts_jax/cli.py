@@ -89,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--eval-episodes", type=int, default=100)
     tb.add_argument("--out", default="runs/table")
     tb.add_argument("--no-progress", action="store_true")
+    tb.add_argument("--compact-seeds", default="auto", choices=("auto", "on", "off"),
+                    help="once half the seeds have stopped, step only the running ones (one recompile per "
+                         "halving; auto: on CPU backends only); results do not depend on it")
     tb.add_argument("--resume", action="store_true",
                     help="reuse the rows already in --out/results.json (same env and seeds) whose config the "
                          "current settings rebuild; run the missing and changed ones")
@@ -134,7 +137,8 @@ def cmd_table(args: argparse.Namespace) -> int:
     spec = parse_spec(env.default_spec)
     try:
         summary = run_table(env, env_params, args.env, spec, algos, seeds, settings, out=args.out,
-                            eval_episodes=args.eval_episodes, progress=not args.no_progress, resume=args.resume)
+                            eval_episodes=args.eval_episodes, progress=not args.no_progress, resume=args.resume,
+                            compact_seeds=args.compact_seeds)
     except ValueError as e:
         raise CLIError(str(e)) from None
     print(f"{args.env}: {spec.text}  seeds {seeds}  budget {settings.budget:.3g}  ({summary['device']}, "

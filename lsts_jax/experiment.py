@@ -183,34 +183,71 @@ def seed_extras(host: Any, i: int) -> dict[str, Any]:
     return extras
 
 
+COMPACT_SEEDS = ("auto", "on", "off")
+
+
+def _take(state: Any, idx: np.ndarray) -> Any:
+    return jax.tree.map(lambda x: x[idx], state)
+
+
+def _put(state: Any, idx: np.ndarray, sub: Any) -> Any:
+    return jax.tree.map(lambda x, y: x.at[idx].set(y), state, sub)
+
+
 def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGraph, seeds: list[int],
-                  env_name: str = "doorkey", eval_episodes: int = 100, progress: bool = True) -> dict[str, Any]:
-    """Run one algorithm for every seed (vmapped); returns its results entry."""
+                  env_name: str = "doorkey", eval_episodes: int = 100, progress: bool = True,
+                  compact_seeds: str = "auto") -> dict[str, Any]:
+    """Run one algorithm for every seed (vmapped); returns its results entry.
+
+    ``compact_seeds``: once at most half of the seeds in the batch still run, continue with only those (one
+    more compile per batch size, at most log2(seeds) of them). Under ``vmap`` a stopped seed still costs a
+    full share of every chunk, so on a CPU a table whose slowest seed needs 10x the median spends most of
+    its time on stopped seeds. ``auto`` compacts on CPU backends only: on a GPU the stopped seeds run in
+    parallel and a recompile costs more than it saves. Every seed's computation is independent of the
+    others', so the results do not depend on it (tested).
+    """
+    if compact_seeds not in COMPACT_SEEDS:
+        raise ValueError(f"compact_seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
+    compact = compact_seeds == "on" or (compact_seeds == "auto" and jax.default_backend() == "cpu")
     t_start = time.time()
     run, cfg = build(algo, settings, env, env_params, spec, env_name)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     state = jax.jit(jax.vmap(run._init))(keys)
-    chunk = jax.jit(jax.vmap(run._chunk)).lower(state).compile()
+    chunk_jit = jax.jit(jax.vmap(run._chunk))
+    chunks = {len(seeds): chunk_jit.lower(state).compile()}  # compiled chunk per batch size
     conv_fn = jax.jit(jax.vmap(run.converged))
     compile_seconds = time.time() - t_start
     budget = settings.budget
 
-    def running(st: Any) -> bool:
+    def active(st: Any) -> np.ndarray:
         # Every run state's ``finished`` covers its NaN stop (and DiRL's ``stuck``); a seed can also stop
         # without converging (DiRL: the popped accepting path has an edge that fails the LSTS test).
         act = ~np.asarray(conv_fn(st)) & ~np.asarray(st.finished)
-        return bool(np.any(act & (np.asarray(st.interactions) < budget)))
+        return act & (np.asarray(st.interactions) < budget)
 
+    batch = np.arange(len(seeds))  # the seeds each chunk steps (all of them unless compacted)
+    recompile_seconds = 0.0
     t_run = time.time()
-    while running(state):
-        state = chunk(state)
+    while (act := active(state)).any():
+        if compact and act.sum() <= len(batch) // 2:
+            batch = np.flatnonzero(act)
+            if len(batch) not in chunks:
+                t_c = time.time()
+                chunks[len(batch)] = chunk_jit.lower(_take(state, batch)).compile()
+                recompile_seconds += time.time() - t_c
+        if len(batch) == len(seeds):
+            state = chunks[len(batch)](state)
+        else:
+            state = _put(state, batch, chunks[len(batch)](_take(state, batch)))
         jax.block_until_ready(state)
         if progress:
             inter = np.asarray(state.interactions)
+            in_batch = f", {len(batch)} in the batch" if len(batch) < len(seeds) else ""
             print(f"  [{algo} {time.time() - t_start:6.0f}s] interactions {inter.mean():,.0f} "
                   f"({100 * min(inter.mean() / budget, 1):.0f}% of budget), converged "
-                  f"{int(np.asarray(conv_fn(state)).sum())}/{len(seeds)}", file=sys.stderr, flush=True)
-    run_seconds = time.time() - t_run
+                  f"{int(np.asarray(conv_fn(state)).sum())}/{len(seeds)}{in_batch}", file=sys.stderr, flush=True)
+    run_seconds = time.time() - t_run - recompile_seconds
+    compile_seconds += recompile_seconds
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + s) for s in seeds])
     success = np.asarray(jax.jit(jax.vmap(run.make_evaluate(eval_episodes)))(state, eval_keys))
     converged = np.asarray(conv_fn(state))
@@ -238,6 +275,7 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
         "device": _device_name(),
         "compile_seconds": compile_seconds,
         "run_seconds": run_seconds,
+        "batch_sizes": sorted(chunks, reverse=True),  # seeds per chunk: more than one size = compacted
         "wall_seconds": time.time() - t_start,
         "seeds": per_seed,
         "aggregate": {
@@ -391,13 +429,16 @@ def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings:
 
 def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: list[str], seeds: list[int],
               settings: Settings, out: str | None = None, eval_episodes: int = 100,
-              progress: bool = True, resume: bool = False) -> dict[str, Any]:
+              progress: bool = True, resume: bool = False, compact_seeds: str = "auto") -> dict[str, Any]:
     """Every algorithm x seeds; writes results.json, table.md and curves.png under ``out``.
 
     The files are rewritten after every algorithm, so an interrupted table keeps what it finished;
     ``resume=True`` reuses the algorithms already in ``out/results.json`` (same env, spec and seeds, or an
     error) whose stored config the current settings reproduce, and runs the missing and changed ones.
+    ``compact_seeds`` is :func:`run_algorithm`'s (results do not depend on it).
     """
+    if compact_seeds not in COMPACT_SEEDS:
+        raise ValueError(f"--compact-seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
     for a in algos:
         if a not in ALGOS:
             raise ValueError(f"--algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
@@ -465,7 +506,8 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             continue
         if progress:
             print(f"== {a}", file=sys.stderr, flush=True)
-        results[a] = run_algorithm(a, settings, env, env_params, spec, seeds, env_name, eval_episodes, progress)
+        results[a] = run_algorithm(a, settings, env, env_params, spec, seeds, env_name, eval_episodes, progress,
+                                   compact_seeds)
         write(summarise(), plot=False)
     summary = summarise()
     write(summary, plot=True)

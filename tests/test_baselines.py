@@ -460,3 +460,93 @@ def test_plot_curves_log_axis_at_paper_budgets(tmp_path, monkeypatch):
     experiment.plot_curves(str(tmp_path / "b.png"), res, 400_000)
     experiment.plot_curves(str(tmp_path / "c.png"), res, 400_000, log_x=True)
     assert scales == ["log", "linear", "log"]
+
+
+STOPS = (1, 2, 3, 4, 8, 10)  # chunks per seed; seeds 3-5 share an odd number (5) of compacted chunks
+
+
+def _staggered_run():
+    """A fake run whose seed s stops at 100 * STOPS[s] interactions and then stays put, as real runs do."""
+    from flax import struct
+
+    from lsts_jax.curricula.scratch import curve_append, curve_init
+
+    @struct.dataclass
+    class State:
+        interactions: jax.Array
+        target: jax.Array
+        acc: jax.Array  # seed-specific history: a mixed-up batch would show here
+        nan: jax.Array
+        converged_at: jax.Array
+        curve: object
+
+        @property
+        def finished(self):
+            return self.nan
+
+    class Run:
+        def _init(self, key):
+            z = jnp.zeros((), jnp.int32)
+            seed = jax.random.key_data(key)[-1].astype(jnp.int32) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) \
+                else key[-1].astype(jnp.int32)
+            return State(z, 100 * jnp.asarray(STOPS)[seed], seed, jnp.array(False), z - 1, curve_init(8))
+
+        def _chunk(self, s):
+            live = s.converged_at < 0
+            i = jnp.where(live, s.interactions + 100, s.interactions)
+            return s.replace(interactions=i, acc=jnp.where(live, 3 * s.acc + 1, s.acc),
+                             converged_at=jnp.where(live & (i >= s.target), i, s.converged_at),
+                             curve=curve_append(s.curve, i, jnp.float32(0.0)))
+
+        def converged(self, s):
+            return s.converged_at >= 0
+
+        def make_evaluate(self, episodes):
+            return lambda s, key: s.acc.astype(jnp.float32)
+
+    return Run()
+
+
+def test_run_algorithm_compacts_stopped_seeds_without_changing_results(doorkey, monkeypatch):
+    """``compact_seeds='on'`` steps only the running seeds once half have stopped (6 -> 3 -> 1 seeds per
+    chunk here), and every seed ends exactly where the uncompacted loop leaves it."""
+    from lsts_jax import experiment
+
+    monkeypatch.setattr(experiment, "build", lambda *a, **k: (_staggered_run(), experiment.Settings()))
+    env, params, spec = doorkey
+    seeds = [0, 1, 2, 3, 4, 5]
+    rows = {mode: experiment.run_algorithm("scratch", experiment.Settings.quick(10_000), env, params, spec, seeds,
+                                           progress=False, compact_seeds=mode) for mode in ("on", "off")}
+    assert rows["on"]["batch_sizes"] == [6, 3, 1] and rows["off"]["batch_sizes"] == [6]
+    for mode in ("on", "off"):
+        got = [(e["interactions"], e["converged_at"], e["success_rate"]) for e in rows[mode]["seeds"]]
+        want = []
+        for s in seeds:
+            acc = s
+            for _ in range(STOPS[s]):
+                acc = 3 * acc + 1
+            want.append((100 * STOPS[s], 100 * STOPS[s], float(acc)))
+        assert got == want, mode
+    with pytest.raises(ValueError, match="compact_seeds must be one of auto, on, off"):
+        experiment.run_algorithm("scratch", experiment.Settings.quick(), env, params, spec, seeds, compact_seeds="yes")
+
+
+def test_scratch_chunk_of_a_seed_subset_equals_the_full_batch(doorkey):
+    """What compaction relies on: a real algorithm's vmapped chunk gives each seed the same result whether it
+    runs with all seeds or a subset."""
+    from dataclasses import replace
+
+    from lsts_jax import experiment
+
+    env, params, spec = doorkey
+    s = experiment.Settings.quick(4_000)
+    tiny = (("ppo.num_envs", "4"), ("ppo.num_steps", "8"), ("ppo.num_minibatches", "1"), ("ppo.update_epochs", "1"),
+            ("chunk_iterations", "2"))
+    run, _ = experiment.build("scratch", replace(s, overrides=tiny), env, params, spec)
+    state = jax.jit(jax.vmap(run._init))(jnp.stack([jax.random.PRNGKey(i) for i in range(4)]))
+    step = jax.jit(jax.vmap(run._chunk))
+    full = step(step(state))
+    idx = np.array([1, 3])
+    sub = step(step(experiment._take(state, idx)))
+    for a, b in zip(jax.tree.leaves(experiment._take(full, idx)), jax.tree.leaves(sub), strict=True):
+        np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-5, atol=1e-6)
