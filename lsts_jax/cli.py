@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--no-progress", action="store_true")
     tb.add_argument("--compact-seeds", default="auto", choices=("auto", "on", "off"),
                     help="once half the seeds have stopped, step only the running ones (one recompile per "
-                         "halving; auto: on CPU backends only); results do not depend on it")
+                         "halving; auto: on CPU backends only); seeds stay independent, float round-off may differ")
     tb.add_argument("--resume", action="store_true",
                     help="reuse the rows already in --out/results.json (same env and seeds) whose config the "
                          "current settings rebuild; run the missing and changed ones")

@@ -204,7 +204,10 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
     full share of every chunk, so on a CPU a table whose slowest seed needs 10x the median spends most of
     its time on stopped seeds. ``auto`` compacts on CPU backends only: on a GPU the stopped seeds run in
     parallel and a recompile costs more than it saves. Every seed's computation is independent of the
-    others', so the results do not depend on it (tested).
+    others' (tested), but XLA may pick other kernels for another batch size, so a seed's float round-off,
+    and through it its trajectory, can differ from the uncompacted run's, as it already differs between a
+    4-seed and a 10-seed run of the same seed (measured: bench/RESULTS.md). Runs stay deterministic for a
+    given command; the row's ``batch_sizes`` records the sizes used.
     """
     if compact_seeds not in COMPACT_SEEDS:
         raise ValueError(f"compact_seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
@@ -435,7 +438,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
     The files are rewritten after every algorithm, so an interrupted table keeps what it finished;
     ``resume=True`` reuses the algorithms already in ``out/results.json`` (same env, spec and seeds, or an
     error) whose stored config the current settings reproduce, and runs the missing and changed ones.
-    ``compact_seeds`` is :func:`run_algorithm`'s (results do not depend on it).
+    ``compact_seeds`` is :func:`run_algorithm`'s (same statistics; per-seed round-off may differ).
     """
     if compact_seeds not in COMPACT_SEEDS:
         raise ValueError(f"--compact-seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")

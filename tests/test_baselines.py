@@ -533,7 +533,8 @@ def test_run_algorithm_compacts_stopped_seeds_without_changing_results(doorkey, 
 
 def test_scratch_chunk_of_a_seed_subset_equals_the_full_batch(doorkey):
     """What compaction relies on: a real algorithm's vmapped chunk gives each seed the same result whether it
-    runs with all seeds or a subset."""
+    runs with all seeds or a subset (bit-identical at these tiny shapes; at 512 envs XLA:CPU's kernels for
+    another batch size can change the round-off, hence the tolerance)."""
     from dataclasses import replace
 
     from lsts_jax import experiment
