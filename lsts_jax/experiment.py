@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lsts_jax.config import apply_overrides, preset, to_dict
-from lsts_jax.curricula import dirl, gsrs, scratch, tscl
+from lsts_jax.curricula import dirl, gsrs, qrm, scratch, tscl
 from lsts_jax.curricula.lsts import LSTSConfig, LSTSRun
 from lsts_jax.evaluate import make_evaluator
 from lsts_jax.spec import SpecGraph
@@ -124,8 +124,6 @@ def algo_config(algo: str, settings: Settings, env_name: str = "doorkey") -> Any
             ppo=full_ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
             threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk,
         )
-    from lsts_jax.curricula import qrm  # noqa: PLC0415  (optional: the last baseline written)
-
     cfg = qrm.QRMConfig.from_preset(settings.preset, budget=settings.budget,
                                     episode_budget=settings.full_episode_budget, chunk_iterations=chunk)
     if settings.full_task_envs is not None:
@@ -143,15 +141,12 @@ def build(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGr
     cfg = algo_config(algo, settings, env_name)
     if algo in LSTS_FAMILY:
         return _LSTSAdapter(LSTSRun(cfg, env, env_params, spec)), cfg
-    if algo in ("dirl", "dirl_c"):
-        return dirl.make_run(cfg, env, env_params, spec), cfg
-    if algo in ("scratch", "gsrs"):
-        return (scratch if algo == "scratch" else gsrs).make_run(cfg, env, env_params, spec), cfg
-    if algo == "tscl":
-        return tscl.make_run(cfg, env, env_params, spec), cfg
-    from lsts_jax.curricula import qrm  # noqa: PLC0415
+    return _MAKE_RUN[algo](cfg, env, env_params, spec), cfg
 
-    return qrm.make_run(cfg, env, env_params, spec), cfg
+
+#: The baselines' run constructors (``algo_config`` chose each one's config).
+_MAKE_RUN = {"dirl": dirl.make_run, "dirl_c": dirl.make_run, "scratch": scratch.make_run, "gsrs": gsrs.make_run,
+             "tscl": tscl.make_run, "qrm": qrm.make_run}
 
 
 def curve_of(algo: str, run: Any, host: Any, i: int) -> tuple[np.ndarray, np.ndarray]:
