@@ -171,10 +171,15 @@ def curve_of(algo: str, run: Any, host: Any, i: int) -> tuple[np.ndarray, np.nda
 
 def seed_extras(host: Any, i: int) -> dict[str, Any]:
     """Per-seed fields only some algorithms have: ``edge_interactions`` (learning steps per spec edge, like
-    ``lsts train``'s summary) where the state counts them (LSTS, LSTS^ct, DiRL, DiRL^c)."""
+    ``lsts train``'s summary) where the state counts them (LSTS, LSTS^ct, DiRL, DiRL^c), and
+    ``completion_passed_at`` (interactions at which a completion-ordered success window first passed the
+    test, None if never; the full-task baselines and TSCL, whose test reads start order: lsts_jax.cohorts)."""
     extras: dict[str, Any] = {}
     if hasattr(host, "edge_interactions"):
         extras["edge_interactions"] = [int(v) for v in np.asarray(host.edge_interactions[i])]
+    if hasattr(host, "completion_passed_at"):
+        at = int(host.completion_passed_at[i])
+        extras["completion_passed_at"] = at if at >= 0 else None
     return extras
 
 

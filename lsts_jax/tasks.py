@@ -79,6 +79,7 @@ class StepInfo:
     episode_done: jax.Array
     accepted: jax.Array  # the episode ended by reaching an accepting node (the whole spec holds)
     rollin: jax.Array  # this step was a roll-in step
+    seg_len: jax.Array  # steps of `edge`'s segment so far, this one included (its length where `done`)
 
 
 def node_seen_table(state: teacher_lib.TeacherState, arrays: SpecArrays) -> jax.Array:
@@ -237,6 +238,7 @@ class EdgeTaskEnv:
             episode_done=episode_done,
             accepted=success & at_accept,
             rollin=~state.learning,
+            seg_len=seg_t,
         )
 
         cont = EdgeEnvState(
@@ -285,7 +287,10 @@ class FullTaskEnv:
         return jnp.where(jnp.any(sat), self.arrays.edge_dst[jnp.argmax(sat)], node)
 
     def step(self, key: jax.Array, state: FullTaskState, action: jax.Array):
-        """(obs, state, reward, done, info) with info = {node, next_node, success, labels, obs, terminated}."""
+        """(obs, state, reward, done, info) with info = {node, next_node, success, labels, obs, terminated, t}.
+
+        ``t``: steps of the episode so far, this one included (its length where ``done``).
+        """
         k_env, k_reset = jax.random.split(key)
         obs, env_state, _, terminated, _ = self.env.step_env(k_env, state.env, action, self.params)
         labels = self.env.labels(env_state, self.params)
@@ -298,7 +303,7 @@ class FullTaskEnv:
         # "obs" / "terminated": the true next observation before the auto-reset and the env's own
         # termination (QRM stores counterfactual transitions, which continue where the real episode ended).
         info = {"node": state.node, "next_node": next_node, "success": success, "labels": labels,
-                "obs": obs, "terminated": terminated}
+                "obs": obs, "terminated": terminated, "t": t}
         obs_r, fresh = self.reset(k_reset)
         cont = FullTaskState(env=env_state, node=next_node, t=t)
         new = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, cont)

@@ -20,3 +20,11 @@ def require_unit_interval(obj: Any, names: Iterable[str], prefix: str = "") -> N
         v = getattr(obj, name)
         if not 0.0 <= v <= 1.0:
             raise ValueError(f"{prefix}{name} must be in [0, 1], got {v}")
+
+
+def require_choice(obj: Any, name: str, choices: Iterable[str], prefix: str = "") -> None:
+    """Raise ``ValueError`` naming the field and the allowed values unless ``obj.<name>`` is one of them."""
+    choices = tuple(choices)
+    v = getattr(obj, name)
+    if v not in choices:
+        raise ValueError(f"{prefix}{name} must be one of {', '.join(map(repr, choices))}, got {v!r}")

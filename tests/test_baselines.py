@@ -142,6 +142,12 @@ def test_full_task_runs_count_interactions(doorkey, mod):
     np.testing.assert_array_equal(s.curve.length, [2, 2])
     # every 20-step episode ended (time-outs at least): 4 envs x 48 steps / 20 >= 8 outcomes recorded
     assert (s.outcomes.hist_count[:, 0] >= 8).all()
+    # ... and each one was also filed under its start bucket (the ring is large enough to keep them all)
+    np.testing.assert_array_equal(s.cohorts.n.sum((1, 2)), s.outcomes.hist_count[:, 0])
+    np.testing.assert_array_equal(s.cohorts.s.sum((1, 2)), s.successes)
+    # the oldest running episode started at most 20 steps before the end (48 steps = 6 buckets of 8)
+    steps = TINY_PPO.num_steps
+    assert ((s.cohorts.oldest[:, 0] >= (6 * steps - 20) // steps) & (s.cohorts.oldest[:, 0] <= 6)).all()
 
 
 def test_dirl_expands_and_counts(doorkey):
@@ -251,10 +257,14 @@ def test_tscl_and_qrm_run(doorkey):
     assert int(s.interactions[0]) == 3 * TINY_PPO.num_envs * TINY_PPO.num_steps
     assert (s.teacher.status[0] == teacher_lib.ACTIVE).all()  # tasks are never learned or discarded
     assert spec.text != run.spec.text and run.spec.num_edges == 4
+    # every recorded learning episode is in the start-ordered cohorts too, under its own task
+    np.testing.assert_array_equal(s.cohorts.n[0].sum(1), s.edge_episodes[0])
     qcfg = qrm.QRMConfig(num_envs=4, num_steps=4, batch_size=8, buffer_capacity=64, learning_starts=16,
                          hidden=16, episode_budget=20, chunk_iterations=5, target_every=2)
     s = _run_chunks(qrm.make_run(qcfg, env, params, spec), 2, seeds=(0,))
     assert int(s.interactions[0]) == 10 * 16 and int(s.buffer.size[0]) == 64 and not bool(s.nan[0])
+    assert int(s.cohorts.n[0].sum()) == int(s.outcomes.hist_count[0, 0]) > 0
+    assert int(s.completion_passed_at[0]) == -1  # a random policy passes neither test
 
 
 # ------------------------------------------------------------------------------ table / t-test

@@ -275,9 +275,14 @@ class LSTSRun(EdgeCurriculum):
             iteration=s.iteration + 1,
             nan=nan,
         )
+        s = self._observe(s, infos)
         return maybe_end_teacher_step(
             s, k_sample, self.arrays, tcfg, cfg.log_capacity, continue_tasks=cfg.task.continue_tasks
         )
+
+    def _observe(self, s: RunState, infos: Any) -> RunState:
+        """Hook: see the iteration's step reports ([T, B]) before the teacher step may end (LSTS: nothing)."""
+        return s
 
     def _run(self, key: jax.Array) -> RunState:
         return jax.lax.while_loop(self._running, self._iteration, self._init(key))

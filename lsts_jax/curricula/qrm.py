@@ -20,11 +20,21 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
-from lsts_jax.curricula.scratch import Outcomes, SuccessCurve, curve_init, full_task_chunk, outcomes_init
+from lsts_jax.curricula.scratch import (
+    Outcomes,
+    SuccessCurve,
+    curve_init,
+    first_pass,
+    full_task_chunk,
+    full_task_cohorts,
+    full_task_observe,
+    outcomes_init,
+)
 from lsts_jax.spec import SpecArrays, SpecGraph
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
-from lsts_jax.validation import require_positive_ints, require_unit_interval
+from lsts_jax.validation import require_choice, require_positive_ints, require_unit_interval
 
 
 @dataclass(frozen=True)
@@ -48,6 +58,7 @@ class QRMConfig:
     episode_budget: int = 500
     window: int = 100
     threshold: float = 0.93
+    window_order: str = "start"  # the convergence window's episodes, as in FullTaskConfig
     budget: int = 50_000_000
     log_capacity: int = 1024
     chunk_iterations: int = 64
@@ -57,6 +68,7 @@ class QRMConfig:
                 "eps_decay", "hidden", "episode_budget", "window", "budget", "log_capacity", "chunk_iterations")
         require_positive_ints(self, ints, "qrm.")
         require_unit_interval(self, ("gamma", "eps_start", "eps_end", "eval_eps", "threshold"), "qrm.")
+        require_choice(self, "window_order", cohorts_lib.WINDOW_ORDERS, "qrm.")
 
     @property
     def steps_per_iteration(self) -> int:
@@ -153,12 +165,14 @@ class QRMState:
     obs: jax.Array
     env: FullTaskState
     outcomes: Outcomes
+    cohorts: cohorts_lib.Cohorts
     interactions: jax.Array
     iteration: jax.Array
     done: jax.Array
     converged_at: jax.Array
     nan: jax.Array
     curve: SuccessCurve
+    completion_passed_at: jax.Array  # i32: as in FullTaskRunState
 
     @property
     def finished(self) -> jax.Array:
@@ -190,9 +204,9 @@ class QRMRun:
         return QRMState(
             key=key, params=params, target_params=params, opt_state=self.tx.init(params),
             buffer=replay_init(cfg.buffer_capacity, obs[0], self.arrays.num_props), obs=obs, env=es,
-            outcomes=outcomes_init(1, cfg.outcome_config), interactions=z, iteration=z,
+            outcomes=outcomes_init(1, cfg.outcome_config), cohorts=full_task_cohorts(cfg), interactions=z, iteration=z,
             done=jnp.zeros((), bool), converged_at=jnp.full((), -1, jnp.int32), nan=jnp.zeros((), bool),
-            curve=curve_init(cfg.log_capacity),
+            curve=curve_init(cfg.log_capacity), completion_passed_at=jnp.full((), -1, jnp.int32),
         )
 
     def _act(self, params, obs, node, key, eps):
@@ -215,7 +229,7 @@ class QRMRun:
             action = self._act(params, obs, es.node, k_act, eps)
             obs2, es2, _, done, info = step(jax.random.split(k_env, n), es, action)
             fail = info["terminated"] | jnp.any(avoid[None, :] & info["labels"], axis=-1)
-            out = (obs, action, info["obs"], info["labels"], fail, done, info["success"])
+            out = (obs, action, info["obs"], info["labels"], fail, done, info["success"], info["t"])
             return (obs2, es2), out
 
         return jax.lax.scan(one, (obs, es), jax.random.split(key, num_steps))
@@ -240,7 +254,7 @@ class QRMRun:
         key, k_roll, k_upd = jax.random.split(s.key, 3)
         frac = jnp.minimum(s.interactions / cfg.eps_decay, 1.0)
         eps = cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
-        (obs, es), (o, a, o2, lab, fail, done, succ) = self.rollout(s.params, s.obs, s.env, k_roll,
+        (obs, es), (o, a, o2, lab, fail, done, succ, length) = self.rollout(s.params, s.obs, s.env, k_roll,
                                                                      cfg.num_steps, eps)
         flat = lambda x: x.reshape((-1,) + x.shape[2:])
         buf = replay_add(s.buffer, flat(o), flat(a), flat(o2), flat(lab), flat(fail))
@@ -263,14 +277,13 @@ class QRMRun:
         it = s.iteration + 1
         target_params = jax.tree.map(lambda p, t: jnp.where(it % cfg.target_every == 0, p, t),
                                      params, s.target_params)
-        d = done.reshape(-1)
-        outcomes = teacher_lib.record(s.outcomes, jnp.zeros(d.shape, jnp.int32), succ.reshape(-1), d)
+        outcomes, cohorts, conv, by_completion = full_task_observe(cfg, s, done, succ, length, es.t)
         interactions = s.interactions + cfg.steps_per_iteration
-        conv = teacher_lib.converged(outcomes, 0, cfg.outcome_config)
         return s.replace(
             key=key, params=params, target_params=target_params, opt_state=opt_state, buffer=buf, obs=obs,
-            env=es, outcomes=outcomes, interactions=interactions, iteration=it, done=s.done | conv,
+            env=es, outcomes=outcomes, cohorts=cohorts, interactions=interactions, iteration=it, done=s.done | conv,
             converged_at=jnp.where(conv & ~s.done, interactions, s.converged_at), nan=nan,
+            completion_passed_at=first_pass(s.completion_passed_at, by_completion, interactions),
         )
 
     def _chunk(self, s: QRMState) -> QRMState:

@@ -7,7 +7,8 @@ reward of a transition between automaton nodes); the reported success is always 
 
 Shared with the other baselines: ``SuccessCurve`` (one learning-curve row per chunk) and ``Outcomes`` (a
 ring buffer of episode outcomes per task that ``teacher.record`` / ``success_rate`` / ``converged`` operate
-on, duck-typed: they only touch ``hist`` and ``hist_count``).
+on, duck-typed: they only touch ``hist`` and ``hist_count``), beside the start-ordered ``cohorts`` that the
+convergence test reads by default (``window_order="start"``; see ``lsts_jax.cohorts`` for why).
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState, Transition
 from lsts_jax.curricula.common import run_iterations
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
-from lsts_jax.validation import require_positive_ints, require_unit_interval
+from lsts_jax.validation import require_choice, require_positive_ints, require_unit_interval
 
 
 # ------------------------------------------------------------------------------------ shared pieces
@@ -73,12 +75,58 @@ def outcomes_init(num_tasks: int, config: teacher_lib.TeacherConfig) -> Outcomes
     )
 
 
+def full_task_cohorts(config: Any) -> cohorts_lib.Cohorts:
+    """Empty start-bucket cohorts for a full-task config (``window``, ``episode_budget``, envs, steps)."""
+    num_envs, num_steps = full_task_batch(config)
+    return cohorts_lib.init(1, cohorts_lib.buckets_needed(config.window, config.episode_budget, num_envs, num_steps))
+
+
+def full_task_batch(config: Any) -> tuple[int, int]:
+    """(envs, steps per env) of one iteration of a full-task config (PPO's or QRM's layout)."""
+    if hasattr(config, "ppo"):
+        return config.ppo.num_envs, config.ppo.num_steps
+    return config.num_envs, config.num_steps
+
+
+def full_task_observe(config: Any, s: Any, done: jax.Array, success: jax.Array, length: jax.Array,
+                      elapsed: jax.Array) -> tuple[Outcomes, cohorts_lib.Cohorts, jax.Array, jax.Array]:
+    """(outcomes, cohorts, converged, completion test) after one rollout: both windows updated and tested;
+    ``converged`` is the configured order's test, the last the completion-ordered one (a diagnostic).
+
+    ``done / success / length`` are the rollout's [T, B] step reports, ``elapsed`` [B] the steps of the
+    episodes still running (``FullTaskState.t``); ``s`` carries ``outcomes``, ``cohorts`` and ``iteration``.
+    """
+    num_steps = done.shape[0]
+    flat_done = done.reshape(-1)
+    outcomes = teacher_lib.record(s.outcomes, jnp.zeros(flat_done.shape, jnp.int32), success.reshape(-1), flat_done)
+    zeros = jnp.zeros(elapsed.shape, jnp.int32)
+    cohorts = cohorts_lib.observe(s.cohorts, s.iteration, num_steps, jnp.zeros(done.shape, jnp.int32), success,
+                                  done, length, zeros, jnp.ones(elapsed.shape, bool), elapsed)
+    by_completion = teacher_lib.converged(outcomes, 0, config.outcome_config)
+    if config.window_order == "start":
+        conv = cohorts_lib.converged(cohorts, 0, config.window, config.threshold)
+    else:
+        conv = by_completion
+    return outcomes, cohorts, conv, by_completion
+
+
+def first_pass(at: jax.Array, passed: jax.Array, interactions: jax.Array) -> jax.Array:
+    """i32: ``at`` if already set (>= 0), else ``interactions`` where ``passed``, else -1."""
+    return jnp.where((at < 0) & passed, interactions, at)
+
+
+def full_task_success(config: Any, s: Any) -> jax.Array:
+    """f32: the full task's windowed training success, in the configured window order."""
+    if config.window_order == "start":
+        return cohorts_lib.window_rate(s.cohorts, config.window)[0][0]
+    return teacher_lib.success_rate(s.outcomes, config.outcome_config)[0]
+
+
 def full_task_chunk(run: Any, s: Any) -> Any:
     """``run._chunk`` of a full-task baseline (scratch, GSRS, QRM): at most ``chunk_iterations`` more
     iterations, then one learning-curve row with the full task's windowed success."""
     s = run_iterations(run._running, run._iteration, s, run.config.chunk_iterations)
-    sr = teacher_lib.success_rate(s.outcomes, run.config.outcome_config)[0]
-    return s.replace(curve=curve_append(s.curve, s.interactions, sr))
+    return s.replace(curve=curve_append(s.curve, s.interactions, full_task_success(run.config, s)))
 
 
 # ------------------------------------------------------------------------------------ full-task PPO
@@ -90,6 +138,9 @@ class FullTaskConfig:
     episode_budget: int = 500  # T of a full-task episode (paper)
     window: int = 100
     threshold: float = 0.93
+    # Which episodes the convergence window holds: the last ``window`` by "start" (complete start cohorts,
+    # as one sequential env sees them; default) or by "completion" (biased to quick episodes, see cohorts).
+    window_order: str = "start"
     shaping_scale: float = 1.0  # GSRS only: Phi(q) = -scale * hops_to_accept(q) / max finite hops
     budget: int = 50_000_000
     log_capacity: int = 1024
@@ -98,6 +149,7 @@ class FullTaskConfig:
     def __post_init__(self) -> None:
         require_positive_ints(self, ("episode_budget", "window", "budget", "log_capacity", "chunk_iterations"))
         require_unit_interval(self, ("threshold",))
+        require_choice(self, "window_order", cohorts_lib.WINDOW_ORDERS)
         if self.shaping_scale < 0:
             raise ValueError(f"shaping_scale must be >= 0, got {self.shaping_scale}")
 
@@ -119,7 +171,8 @@ class FullTaskRunState:
     learner: PPOState
     obs: jax.Array  # [B, ...]
     env: FullTaskState  # [B]
-    outcomes: Outcomes  # one task: the full spec, unshaped success
+    outcomes: Outcomes  # one task: the full spec, unshaped success (completion order)
+    cohorts: cohorts_lib.Cohorts  # the same outcomes by start bucket
     interactions: jax.Array
     episodes: jax.Array
     successes: jax.Array
@@ -128,6 +181,7 @@ class FullTaskRunState:
     converged_at: jax.Array
     nan: jax.Array
     curve: SuccessCurve
+    completion_passed_at: jax.Array  # i32: when a completion-ordered window would have passed (-1: never)
 
     @property
     def finished(self) -> jax.Array:
@@ -165,6 +219,7 @@ class FullTaskRun:
             obs=obs,
             env=env_state,
             outcomes=outcomes_init(1, cfg.outcome_config),
+            cohorts=full_task_cohorts(cfg),
             interactions=z,
             episodes=z,
             successes=z,
@@ -173,11 +228,13 @@ class FullTaskRun:
             converged_at=jnp.full((), -1, jnp.int32),
             nan=jnp.zeros((), bool),
             curve=curve_init(cfg.log_capacity),
+            completion_passed_at=jnp.full((), -1, jnp.int32),
         )
 
     def rollout(self, params: Any, obs: jax.Array, env_state: FullTaskState, key: jax.Array, num_steps: int,
                 greedy: bool = False):
-        """``num_steps`` steps of every env: ((obs, env_state), transitions [T, B], success [T, B])."""
+        """``num_steps`` steps of every env: ((obs, env_state), (transitions, success, episode length)), the
+        last two [T, B] (the length where an episode ended)."""
         num_envs = obs.shape[0]
         step = jax.vmap(self.task_env.step)
         edge = jnp.zeros(num_envs, jnp.int32)
@@ -191,7 +248,7 @@ class FullTaskRun:
                 obs=obs, edge=edge, learn=jnp.ones(num_envs, bool), action=action, logp=logp, value=value,
                 reward=reward + self.shaping(info["node"], info["next_node"]), done=done,
             )
-            return (obs2, es2), (tr, info["success"])
+            return (obs2, es2), (tr, info["success"], info["t"])
 
         return jax.lax.scan(one, (obs, env_state), jax.random.split(key, num_steps))
 
@@ -201,23 +258,22 @@ class FullTaskRun:
     def _iteration(self, s: FullTaskRunState) -> FullTaskRunState:
         cfg = self.config
         key, k_roll, k_upd = jax.random.split(s.key, 3)
-        (obs, env_state), (traj, success) = self.rollout(s.learner.params, s.obs, s.env, k_roll, cfg.ppo.num_steps)
+        (obs, env_state), (traj, success, length) = self.rollout(s.learner.params, s.obs, s.env, k_roll,
+                                                                 cfg.ppo.num_steps)
         _, last_value = self.learner.apply(s.learner.params, obs, jnp.zeros(obs.shape[0], jnp.int32))
         learner, metrics = self.learner.update(s.learner, traj, last_value, k_upd)
         nan = jnp.isnan(metrics["loss"]) | s.nan
         learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), learner, s.learner)
+        outcomes, cohorts, conv, by_completion = full_task_observe(cfg, s, traj.done, success, length, env_state.t)
         done = traj.done.reshape(-1)
-        outcomes = teacher_lib.record(
-            s.outcomes, jnp.zeros(done.shape, jnp.int32), success.reshape(-1), done
-        )
         interactions = s.interactions + cfg.steps_per_iteration
-        conv = teacher_lib.converged(outcomes, 0, cfg.outcome_config)
         return s.replace(
             key=key,
             learner=learner,
             obs=obs,
             env=env_state,
             outcomes=outcomes,
+            cohorts=cohorts,
             interactions=interactions,
             episodes=s.episodes + jnp.sum(done).astype(jnp.int32),
             successes=s.successes + jnp.sum(success).astype(jnp.int32),
@@ -225,6 +281,7 @@ class FullTaskRun:
             done=s.done | conv,
             converged_at=jnp.where(conv & ~s.done, interactions, s.converged_at),
             nan=nan,
+            completion_passed_at=first_pass(s.completion_passed_at, by_completion, interactions),
         )
 
     def _chunk(self, s: FullTaskRunState) -> FullTaskRunState:
@@ -242,7 +299,7 @@ class FullTaskRun:
         def evaluate(s: FullTaskRunState, key: jax.Array) -> jax.Array:
             k_reset, k_roll = jax.random.split(key)
             obs, es = self._reset(k_reset, episodes)
-            _, (traj, success) = self.rollout(s.learner.params, obs, es, k_roll, horizon)
+            _, (traj, success, _) = self.rollout(s.learner.params, obs, es, k_roll, horizon)
             first = traj.done & (jnp.cumsum(traj.done, axis=0) == 1)
             return jnp.mean(jnp.any(first & success, axis=0).astype(jnp.float32))
 

@@ -10,23 +10,30 @@ convergence threshold is set above 1 so no task is ever "learned" or discarded. 
 
 * one policy shared by every task (TSCL trains one student on a task mix; the task id is not observed, as
   in the original's single-network student), i.e. the edge-stacked PPO with E = 1;
-* the reported success is the Goal task's; the run stops when it passes the LSTS convergence test.
+* the reported success is the Goal task's; the run stops when it passes the LSTS convergence test, read
+  by default over the Goal episodes in start order (``window_order="start"``, ``lsts_jax.cohorts``): with
+  hundreds of envs, the first Goal episodes to finish are the quick successes, and a completion-ordered
+  window passed the test for policies that evaluate at 0.2.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
+from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOConfig
 from lsts_jax.curricula.lsts import LSTSConfig, LSTSRun, RunState
+from lsts_jax.curricula.scratch import first_pass
 from lsts_jax.evaluate import make_evaluator
 from lsts_jax.spec import SpecGraph, parse_spec
 from lsts_jax.tasks import TaskConfig
+from lsts_jax.validation import require_choice
 
 
 class SharedPPO(PPO):
@@ -54,6 +61,7 @@ class TSCLConfig:
     episode_budget: int = 500
     window: int = 100
     threshold: float = 0.93  # the Goal task's convergence test (reporting/stopping only)
+    window_order: str = "start"  # which Goal episodes that test reads: by "start" or by "completion"
     ppo: PPOConfig = field(default_factory=PPOConfig)
     budget: int = 50_000_000
     log_capacity: int = 1024
@@ -62,6 +70,7 @@ class TSCLConfig:
     def __post_init__(self) -> None:
         if len(self.tasks) < 1 or len(set(self.tasks)) != len(self.tasks):
             raise ValueError(f"tscl.tasks must be distinct proposition names, got {self.tasks!r}")
+        require_choice(self, "window_order", cohorts_lib.WINDOW_ORDERS, "tscl.")
 
     def lsts_config(self) -> LSTSConfig:
         """The LSTS loop that runs it: a teacher that can never mark a task learned (threshold > 1)."""
@@ -87,6 +96,14 @@ def task_spec(config: TSCLConfig, spec: SpecGraph) -> SpecGraph:
     return parse_spec(text)
 
 
+@struct.dataclass
+class TSCLState(RunState):
+    """LSTS's run state plus the Goal test's start-ordered cohorts (one row per task)."""
+
+    cohorts: cohorts_lib.Cohorts
+    completion_passed_at: jax.Array  # i32: when the completion-ordered Goal test would have passed (-1: never)
+
+
 class TSCLRun(LSTSRun):
     """TSCL on the LSTS machinery: independent tasks from S0, one shared policy, a bandit teacher."""
     def __init__(self, config: TSCLConfig, env: Any, env_params: Any, spec: SpecGraph):
@@ -95,13 +112,34 @@ class TSCLRun(LSTSRun):
         self.target = len(config.tasks) - 1
         self.learner = SharedPPO(self.config.ppo, self.task_env.num_actions)
 
+    def _init(self, key: jax.Array) -> TSCLState:
+        base = super()._init(key)
+        ppo, tscl = self.config.ppo, self.tscl
+        buckets = cohorts_lib.buckets_needed(tscl.window, tscl.episode_budget, ppo.num_envs, ppo.num_steps,
+                                             share=1.0 / len(tscl.tasks))
+        return TSCLState(**{f.name: getattr(base, f.name) for f in fields(base)},
+                         cohorts=cohorts_lib.init(self.num_edges, buckets),
+                         completion_passed_at=jnp.full((), -1, jnp.int32))
+
+    def _observe(self, s: TSCLState, infos) -> TSCLState:
+        st = s.envs.state
+        c = cohorts_lib.observe(s.cohorts, s.iteration - 1, self.config.ppo.num_steps, infos.edge, infos.success,
+                                infos.record, infos.seg_len, st.exec_edge, st.learning, st.seg_t)
+        return s.replace(cohorts=c)
+
     def _running(self, s: RunState) -> jax.Array:
         return ~s.nan & (s.converged_at < 0) & (s.interactions < self.config.budget)
 
-    def _iteration(self, s: RunState) -> RunState:
+    def _iteration(self, s: TSCLState) -> TSCLState:
         s = super()._iteration(s)
-        conv = teacher_lib.converged(s.teacher, self.target, self.tscl.target_config)
-        return s.replace(converged_at=jnp.where(conv & (s.converged_at < 0), s.interactions, s.converged_at))
+        tscl = self.tscl
+        by_completion = teacher_lib.converged(s.teacher, self.target, tscl.target_config)
+        if tscl.window_order == "start":
+            conv = cohorts_lib.converged(s.cohorts, self.target, tscl.window, tscl.threshold)
+        else:
+            conv = by_completion
+        return s.replace(converged_at=jnp.where(conv & (s.converged_at < 0), s.interactions, s.converged_at),
+                         completion_passed_at=first_pass(s.completion_passed_at, by_completion, s.interactions))
 
     # -- what the experiment driver needs ----------------------------------------------------------
     def converged(self, s: RunState) -> jax.Array:
