@@ -12,6 +12,7 @@
 #                              # TABLE_ARGS='--dirl-envs 128': extra lsts table arguments
 #   bash bench/device.sh h     # session 5: PandaPush at 4x / 8x the env batch (same updates per env step)
 #   bash bench/device.sh i     # session 5: LSTS with DDPG + HER on PandaPush2 (paper preset, wide batch)
+#   bash bench/device.sh k     # session 8: Push with NENVS=304 envs per cycle, then PandaPush2 until TOTAL s
 # Needs the stack's cp312 wheels in .whl/ (device README); writes logs and JSON under $W=/tmp/s and packs
 # them into $OUT/s.tgz after every step (the device tool returns at most 8 files, and what a killed command
 # left in $OUT). Every step has its own time limit.
@@ -108,6 +109,15 @@ elif [ "$part" = i ]; then  # session 5: LSTS + DDPG/HER on PandaPush2, NENVS en
   n=${NENVS:-152}
   step push2 "${PUSH2_LIMIT:-520}" python3 -m lsts_jax.cli train --env panda_push2 --algo lsts --preset paper \
     --seeds "${SEEDS:-2}" --set ddpg.num_envs="$n" --set ddpg.n_batches=$((n * 40 / 38)) \
+    --no-checkpoint --out "$W/push2"
+elif [ "$part" = k ]; then  # session 8: Push at 8x the baselines env batch, then LSTS on PandaPush2 in the time left
+  n=${NENVS:-304}
+  step "push$n" "${PUSH_LIMIT:-230}" python3 bench/panda_bench.py --stages push --push-cap "${PUSH_CAP:-180}" \
+    --deadline $(( ${PUSH_LIMIT:-230} - 5 )) --push-set num_envs="$n" --push-set n_batches=$((n * 40 / 38)) \
+    --push-set batch_size=4864 --json "$W/push$n.json"
+  m=${NENVS2:-152}
+  step push2 $(( ${TOTAL:-560} - SECONDS )) python3 -m lsts_jax.cli train --env panda_push2 --algo lsts --preset paper \
+    --seeds "${SEEDS:-2}" --set ddpg.num_envs="$m" --set ddpg.n_batches=$((m * 40 / 38)) \
     --no-checkpoint --out "$W/push2"
 else  # issues 5 and 10, and the bf16 variant
   step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \
