@@ -152,8 +152,9 @@ _MAKE_RUN = {"dirl": dirl.make_run, "dirl_c": dirl.make_run, "scratch": scratch.
 def curve_of(algo: str, run: Any, host: Any, i: int) -> tuple[np.ndarray, np.ndarray]:
     """(interactions, success) of seed ``i``: the algorithm's training-time success measure.
 
-    Baselines log one row per chunk (``state.curve``). LSTS logs per teacher step per-edge windowed success;
-    its curve is the best path's product of those (the same estimate DiRL logs). TSCL: the Goal task's.
+    Baselines log one row per chunk (``state.curve``; TSCL: the Goal task's, in its test's window order).
+    LSTS logs per teacher step per-edge windowed success; its curve is the best path's product of those (the
+    same estimate DiRL logs).
     """
     if hasattr(host, "curve"):
         n = int(host.curve.length[i])
@@ -161,8 +162,6 @@ def curve_of(algo: str, run: Any, host: Any, i: int) -> tuple[np.ndarray, np.nda
     n = int(host.log.length[i])
     x = np.asarray(host.log.interactions[i, :n])
     succ = np.asarray(host.log.success[i, :n])
-    if isinstance(run, tscl.TSCLRun):
-        return x, succ[:, run.target]
     r = run.run
     order = jnp.asarray(dirl.topological_edge_order(r.spec))
     est = jax.vmap(lambda sr: dirl.chain_success(sr, r.arrays, order))(jnp.asarray(succ)) if n else np.zeros(0)
@@ -521,6 +520,9 @@ def format_ttest(t: dict[str, Any] | None) -> str:
     """One line describing the t-test result (or why there is none)."""
     if t is None:
         return "t-test: needs lsts and at least one baseline"
+    if not np.isfinite(t["p"]):
+        return (f"t-test: undefined, LSTS {t['lsts_mean']:.3f} vs {t['baseline']} {t['baseline_mean']:.3f} "
+                "with no spread in either sample (every seed scored the same)")
     verdict = "significant" if t["significant_95"] else "not significant"
     return (f"t-test (unpaired, success over eval episodes at the budget): LSTS {t['lsts_mean']:.3f} vs "
             f"{t['baseline']} {t['baseline_mean']:.3f}: t = {t['t']:.3f}, p = {t['p']:.3g} ({verdict} at 95 %)")

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from envs_jax.registry import make
+from lsts_jax import cohorts
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.networks import NetworkConfig
 from lsts_jax.agents.ppo import PPOConfig
 from lsts_jax.curricula import dirl, gsrs, qrm, scratch, tscl
-from lsts_jax.experiment import markdown_table, ttest
+from lsts_jax.experiment import format_ttest, markdown_table, ttest
 from lsts_jax.spec import parse_spec
 from lsts_jax.tasks import FullTaskEnv
 
@@ -259,6 +260,10 @@ def test_tscl_and_qrm_run(doorkey):
     assert spec.text != run.spec.text and run.spec.num_edges == 4
     # every recorded learning episode is in the start-ordered cohorts too, under its own task
     np.testing.assert_array_equal(s.cohorts.n[0].sum(1), s.edge_episodes[0])
+    # one curve row per chunk: the Goal task's start-ordered windowed success
+    assert int(s.curve.length[0]) == 1 and int(s.curve.interactions[0, 0]) == int(s.interactions[0])
+    goal_rate = cohorts.window_rate(jax.tree.map(lambda x: x[0], s.cohorts), tcfg.window)[0][run.target]
+    assert float(s.curve.success[0, 0]) == float(goal_rate)
     qcfg = qrm.QRMConfig(num_envs=4, num_steps=4, batch_size=8, buffer_capacity=64, learning_starts=16,
                          hidden=16, episode_budget=20, chunk_iterations=5, target_every=2)
     s = _run_chunks(qrm.make_run(qcfg, env, params, spec), 2, seeds=(0,))
@@ -297,6 +302,11 @@ def test_table_and_ttest():
     assert "| QRM | 5e+07 budget |" in md
     bare = markdown_table(res, 50_000_000, with_paper=False)  # envs other than Door-Key: no paper columns
     assert "paper" not in bare and "| LSTS | (6.000 +- 0.000) e6 | 0.96 +- 0.01 | 100% |" in bare
+    # constant samples (e.g. every seed at 0 after a tiny budget): scipy gives nan, the line says why
+    flat = ttest({"lsts": _fake([0.0, 0.0]), "scratch": _fake([0.0, 0.0])})
+    assert not flat["significant_95"]
+    assert "undefined" in format_ttest(flat) and "p = nan" not in format_ttest(flat)
+    assert "significant at 95 %" in format_ttest(t)
 
 
 def test_table_cli_rejects_unknown_algo(capsys):

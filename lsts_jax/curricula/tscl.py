@@ -29,7 +29,7 @@ from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOConfig
 from lsts_jax.curricula.lsts import LSTSConfig, LSTSRun, RunState
-from lsts_jax.curricula.scratch import first_pass
+from lsts_jax.curricula.scratch import SuccessCurve, curve_append, curve_init, first_pass
 from lsts_jax.evaluate import make_evaluator
 from lsts_jax.spec import SpecGraph, parse_spec
 from lsts_jax.tasks import TaskConfig
@@ -98,9 +98,10 @@ def task_spec(config: TSCLConfig, spec: SpecGraph) -> SpecGraph:
 
 @struct.dataclass
 class TSCLState(RunState):
-    """LSTS's run state plus the Goal test's start-ordered cohorts (one row per task)."""
+    """LSTS's run state plus the Goal test's start-ordered cohorts (one row per task) and its curve."""
 
     cohorts: cohorts_lib.Cohorts
+    curve: SuccessCurve  # one row per chunk: the Goal task's windowed success, in the test's window order
     completion_passed_at: jax.Array  # i32: when the completion-ordered Goal test would have passed (-1: never)
 
 
@@ -119,7 +120,8 @@ class TSCLRun(LSTSRun):
                                              share=1.0 / len(tscl.tasks))
         return TSCLState(**{f.name: getattr(base, f.name) for f in fields(base)},
                          cohorts=cohorts_lib.init(self.num_edges, buckets),
-                         completion_passed_at=jnp.full((), -1, jnp.int32))
+                         completion_passed_at=jnp.full((), -1, jnp.int32),
+                         curve=curve_init(self.config.log_capacity))
 
     def _observe(self, s: TSCLState, infos) -> TSCLState:
         st = s.envs.state
@@ -140,6 +142,17 @@ class TSCLRun(LSTSRun):
             conv = by_completion
         return s.replace(converged_at=jnp.where(conv & (s.converged_at < 0), s.interactions, s.converged_at),
                          completion_passed_at=first_pass(s.completion_passed_at, by_completion, s.interactions))
+
+    def goal_success(self, s: TSCLState) -> jax.Array:
+        """f32: the Goal task's windowed training success, in the configured window order."""
+        tscl = self.tscl
+        if tscl.window_order == "start":
+            return cohorts_lib.window_rate(s.cohorts, tscl.window)[0][self.target]
+        return teacher_lib.success_rate(s.teacher, tscl.target_config)[self.target]
+
+    def _chunk(self, s: TSCLState) -> TSCLState:
+        s = super()._chunk(s)
+        return s.replace(curve=curve_append(s.curve, s.interactions, self.goal_success(s)))
 
     # -- what the experiment driver needs ----------------------------------------------------------
     def converged(self, s: RunState) -> jax.Array:
