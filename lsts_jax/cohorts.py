@@ -17,10 +17,13 @@ outcome of them can still arrive. The window is the newest complete buckets that
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 from flax import struct
+
+from lsts_jax import teacher as teacher_lib
 
 WINDOW_ORDERS = ("start", "completion")
 NO_RUNNING = jnp.iinfo(jnp.int32).max  # ``oldest`` when nothing of a task is running
@@ -110,6 +113,22 @@ def converged(c: Cohorts, task: int | jax.Array, window: int, threshold: float) 
     """bool: at least ``window`` episodes in complete start buckets and their success rate > threshold."""
     rate, count = window_rate(c, window)
     return (count[task] >= window) & (rate[task] > threshold)
+
+
+def ordered_test(
+    order: str, c: Cohorts, ring: Any, config: teacher_lib.TeacherConfig, task: int | jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(rate, passed, passed in completion order) of ``task``'s success window read in ``order``.
+
+    ``order="start"`` reads these cohorts, ``"completion"`` the completion-ordered ring ``ring`` (anything in
+    the teacher's layout, ``hist`` / ``hist_count``); ``config`` gives the window and threshold. The last
+    value is always the ring's test, which the runs keep as a diagnostic.
+    """
+    by_completion = teacher_lib.converged(ring, task, config)
+    if order == "start":
+        rate = window_rate(c, config.window)[0][task]
+        return rate, converged(c, task, config.window, config.threshold), by_completion
+    return teacher_lib.success_rate(ring, config)[task], by_completion, by_completion
 
 
 def observe(

@@ -35,6 +35,11 @@ def test_a_cohort_of_quick_successes_fools_the_completion_window_but_not_the_sta
             assert bool(teacher_lib.converged(ring, 0, cfg))
             assert not bool(cohorts.converged(c, 0, window, 0.93))
             assert float(cohorts.window_rate(c, window)[1][0]) == 0.0  # bucket 0 is still open
+            # the runs' shared entry point reads the same two windows
+            rate, passed, by_completion = cohorts.ordered_test("completion", c, ring, cfg, 0)
+            assert float(rate) == 1.0 and bool(passed) and bool(by_completion)
+            rate, passed, by_completion = cohorts.ordered_test("start", c, ring, cfg, 0)
+            assert float(rate) == 0.0 and not bool(passed) and bool(by_completion)
     rate, count = cohorts.window_rate(c, window)
     assert float(count[0]) == n_envs  # the whole cohort, once its last episode ended
     assert float(rate[0]) == pytest.approx(0.2, abs=0.01)

@@ -102,11 +102,7 @@ def full_task_observe(config: Any, s: Any, done: jax.Array, success: jax.Array, 
     zeros = jnp.zeros(elapsed.shape, jnp.int32)
     cohorts = cohorts_lib.observe(s.cohorts, s.iteration, num_steps, jnp.zeros(done.shape, jnp.int32), success,
                                   done, length, zeros, jnp.ones(elapsed.shape, bool), elapsed)
-    by_completion = teacher_lib.converged(outcomes, 0, config.outcome_config)
-    if config.window_order == "start":
-        conv = cohorts_lib.converged(cohorts, 0, config.window, config.threshold)
-    else:
-        conv = by_completion
+    _, conv, by_completion = cohorts_lib.ordered_test(config.window_order, cohorts, outcomes, config.outcome_config, 0)
     return outcomes, cohorts, conv, by_completion
 
 
@@ -117,9 +113,7 @@ def first_pass(at: jax.Array, passed: jax.Array, interactions: jax.Array) -> jax
 
 def full_task_success(config: Any, s: Any) -> jax.Array:
     """f32: the full task's windowed training success, in the configured window order."""
-    if config.window_order == "start":
-        return cohorts_lib.window_rate(s.cohorts, config.window)[0][0]
-    return teacher_lib.success_rate(s.outcomes, config.outcome_config)[0]
+    return cohorts_lib.ordered_test(config.window_order, s.cohorts, s.outcomes, config.outcome_config, 0)[0]
 
 
 def full_task_chunk(run: Any, s: Any) -> Any:

@@ -134,21 +134,18 @@ class TSCLRun(LSTSRun):
 
     def _iteration(self, s: TSCLState) -> TSCLState:
         s = super()._iteration(s)
-        tscl = self.tscl
-        by_completion = teacher_lib.converged(s.teacher, self.target, tscl.target_config)
-        if tscl.window_order == "start":
-            conv = cohorts_lib.converged(s.cohorts, self.target, tscl.window, tscl.threshold)
-        else:
-            conv = by_completion
+        _, conv, by_completion = self._goal_test(s)
         return s.replace(converged_at=jnp.where(conv & (s.converged_at < 0), s.interactions, s.converged_at),
                          completion_passed_at=first_pass(s.completion_passed_at, by_completion, s.interactions))
 
+    def _goal_test(self, s: TSCLState) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(rate, passed, passed in completion order) of the Goal task's window (``cohorts.ordered_test``)."""
+        tscl = self.tscl
+        return cohorts_lib.ordered_test(tscl.window_order, s.cohorts, s.teacher, tscl.target_config, self.target)
+
     def goal_success(self, s: TSCLState) -> jax.Array:
         """f32: the Goal task's windowed training success, in the configured window order."""
-        tscl = self.tscl
-        if tscl.window_order == "start":
-            return cohorts_lib.window_rate(s.cohorts, tscl.window)[0][self.target]
-        return teacher_lib.success_rate(s.teacher, tscl.target_config)[self.target]
+        return self._goal_test(s)[0]
 
     def _chunk(self, s: TSCLState) -> TSCLState:
         s = super()._chunk(s)
