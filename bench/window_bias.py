@@ -15,17 +15,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 import time
 from dataclasses import replace
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from envs_jax.registry import make
-from lsts_jax import cohorts, experiment
-from lsts_jax import teacher as teacher_lib
-from lsts_jax.curricula import tscl
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from bench._common import dump_rows  # noqa: E402
+from envs_jax.registry import make  # noqa: E402
+from lsts_jax import cohorts, experiment  # noqa: E402
+from lsts_jax import teacher as teacher_lib  # noqa: E402
+from lsts_jax.curricula import tscl  # noqa: E402
 from lsts_jax.spec import parse_spec
 
 
@@ -37,6 +42,9 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--chunk", type=int, default=2, help="PPO iterations between the tests")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
+    if a.budget < 1 or a.envs < 1 or a.chunk < 1 or len(set(a.seeds)) != len(a.seeds):
+        p.error(f"--budget, --envs and --chunk must be >= 1 and --seeds distinct, got budget={a.budget}, "
+                f"envs={a.envs}, chunk={a.chunk}, seeds={a.seeds}")
     env_name = "doorkey"
     env, params = make(env_name)
     spec = parse_spec(env.default_spec)
@@ -84,14 +92,12 @@ def main(argv: list[str] | None = None) -> dict:
     for i, s in enumerate(a.seeds):
         rows[s]["end"] = {"interactions": int(inter[i]), "eval_success": float(ev[i]),
                           "completion_window_rate": float(comp_rate[i]), "start_window_rate": float(start_rate[i])}
-    out = {"device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "envs": a.envs,
-           "budget": int(a.budget), "chunk_iterations": a.chunk, "wall_s": round(time.time() - t0, 1),
-           "rows": list(rows.values())}
-    print(json.dumps(out["rows"], indent=1))
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(out, f, indent=1)
-    return out
+    extra = {"jax": jax.__version__, "envs": a.envs, "budget": int(a.budget), "chunk_iterations": a.chunk,
+             "wall_s": round(time.time() - t0, 1)}
+    out = list(rows.values())
+    print(json.dumps(out, indent=1))
+    dump_rows(a.json, "window_bias", out, **extra)
+    return {**extra, "rows": out}
 
 
 if __name__ == "__main__":
