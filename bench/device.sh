@@ -13,6 +13,7 @@
 #   bash bench/device.sh h     # session 5: PandaPush at 4x / 8x the env batch (same updates per env step)
 #   bash bench/device.sh i     # session 5: LSTS with DDPG + HER on PandaPush2 (paper preset, wide batch)
 #   bash bench/device.sh k     # session 8: Push with NENVS=304 envs per cycle, then PandaPush2 until TOTAL s
+# Before a call, `python bench/preflight.py` here traces every program of parts g and k on the CPU (~1 min).
 # Needs the stack's cp312 wheels in .whl/ (device README); writes logs and JSON under $W=/tmp/s and packs
 # them into $OUT/s.tgz after every step (the device tool returns at most 8 files, and what a killed command
 # left in $OUT). Every step has its own time limit.

@@ -85,3 +85,25 @@ def test_doorkey_explore_tiny():
     assert row["any_key"] > 0.0 and row["lava"] > 0.0  # both lie within a few steps of random walks
     with pytest.raises(SystemExit):
         doorkey_explore.main(["--policies", "greedy"])
+
+
+def test_preflight_traces_the_table_rows_and_reports_a_failing_program():
+    sys.path.insert(0, str(ROOT))
+    import jax
+    import jax.numpy as jnp
+
+    from bench.preflight import main, state_bytes, trace
+
+    rows = main(["--parts", "table", "--algos", "scratch,dirl", "--seeds", "2", "--full-task-envs", "4",
+                 "--dirl-envs", "4"])
+    assert [r["program"] for r in rows] == ["table:scratch", "table:dirl"]
+    assert all(r["ok"] and r["state_MiB"] > 0 for r in rows), rows
+
+    def bad_chunk(x):
+        return jnp.zeros(3) + x  # (2,) + (3,): a shape error at trace time
+
+    row = trace("bad", lambda k: jnp.zeros(2), bad_chunk, jax.random.PRNGKey(0))
+    assert not row["ok"] and "TypeError" in row["error"]
+    assert state_bytes({"a": jax.ShapeDtypeStruct((4, 2), jnp.float32), "b": jnp.zeros(3, jnp.int8)}) == 35
+    with pytest.raises(SystemExit):
+        main(["--parts", "tabel"])
