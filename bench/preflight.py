@@ -36,16 +36,28 @@ def state_bytes(tree: Any) -> int:
 
 
 def trace(name: str, init: Callable, chunk: Callable, keys: jax.Array) -> dict[str, Any]:
-    """eval_shape of init(keys) and chunk(state); returns a row with the state size and trace time."""
+    """eval_shape of init(keys) and chunk(state); prints and returns a row with the state size and trace time."""
     t = time.time()
     try:
         state = jax.eval_shape(init, keys)
         jax.eval_shape(chunk, state)
+        row = {"program": name, "ok": True, "state_MiB": round(state_bytes(state) / 2**20, 1)}
     except Exception as e:  # noqa: BLE001 - reported as the row's result
-        return {"program": name, "ok": False, "error": f"{type(e).__name__}: {e}"[:300],
-                "trace_s": round(time.time() - t, 1)}
-    return {"program": name, "ok": True, "state_MiB": round(state_bytes(state) / 2**20, 1),
-            "trace_s": round(time.time() - t, 1)}
+        row = {"program": name, "ok": False, "error": f"{type(e).__name__}: {e}"[:300]}
+    row["trace_s"] = round(time.time() - t, 1)
+    print(row, flush=True)
+    return row
+
+
+def trace_seeds(name: str, run: Any, seeds: int) -> dict[str, Any]:
+    """``trace`` of a run object's seed-vmapped ``_init`` and ``_chunk``, as ``lsts train`` / ``table`` jit them."""
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(seeds)])
+    return trace(name, jax.vmap(run._init), jax.vmap(run._chunk), keys)
+
+
+def baselines_updates(num_envs: int) -> int:
+    """Updates per cycle at ``num_envs`` envs with baselines' ratio (38 envs, 40 updates): device.sh k's rule."""
+    return num_envs * 40 // 38
 
 
 def table_rows(algos: list[str], seeds: int, full_envs: int, dirl_envs: int) -> list[dict[str, Any]]:
@@ -59,13 +71,7 @@ def table_rows(algos: list[str], seeds: int, full_envs: int, dirl_envs: int) -> 
     env, params = make("doorkey")
     spec = parse_spec(env.default_spec)
     settings = replace(Settings.paper(), preset="quick", full_task_envs=full_envs, dirl_envs=dirl_envs)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(seeds)])
-    rows = []
-    for algo in algos:
-        run, _ = build(algo, settings, env, params, spec)
-        rows.append(trace(f"table:{algo}", jax.vmap(run._init), jax.vmap(run._chunk), keys))
-        print(rows[-1], flush=True)
-    return rows
+    return [trace_seeds(f"table:{algo}", build(algo, settings, env, params, spec)[0], seeds) for algo in algos]
 
 
 def push_row(num_envs: int) -> dict[str, Any]:
@@ -74,11 +80,10 @@ def push_row(num_envs: int) -> dict[str, Any]:
     from envs_jax.panda.push import PandaPush
     from lsts_jax.agents.ddpg_her import make_trainer
 
-    cfg = ddpg_overrides(PUSH, [f"num_envs={num_envs}", f"n_batches={num_envs * 40 // 38}", "batch_size=4864"])
+    cfg = ddpg_overrides(PUSH, [f"num_envs={num_envs}", f"n_batches={baselines_updates(num_envs)}",
+                                "batch_size=4864"])
     tr = make_trainer(PandaPush(), cfg)
-    row = trace(f"push:{num_envs}", tr.init, lambda c: tr.run(c, cfg.eval_every), jax.random.PRNGKey(0))
-    print(row, flush=True)
-    return row
+    return trace(f"push:{num_envs}", tr.init, lambda c: tr.run(c, cfg.eval_every), jax.random.PRNGKey(0))
 
 
 def push2_row(num_envs: int, seeds: int) -> dict[str, Any]:
@@ -91,13 +96,9 @@ def push2_row(num_envs: int, seeds: int) -> dict[str, Any]:
     env, params = make("panda_push2")
     spec = parse_spec(env.default_spec)
     spec.validate(env.propositions)
-    sets = [f"ddpg.num_envs={num_envs}", f"ddpg.n_batches={num_envs * 40 // 38}"]
+    sets = [f"ddpg.num_envs={num_envs}", f"ddpg.n_batches={baselines_updates(num_envs)}"]
     cfg = apply_overrides(preset("paper", "panda_push2"), parse_set_args(sets))
-    run = lsts_her.make_run(cfg, env, params, spec)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(seeds)])
-    row = trace(f"push2:{num_envs}x{seeds}", jax.vmap(run._init), jax.vmap(run._chunk), keys)
-    print(row, flush=True)
-    return row
+    return trace_seeds(f"push2:{num_envs}x{seeds}", lsts_her.make_run(cfg, env, params, spec), seeds)
 
 
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
@@ -116,12 +117,18 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     bad = [x for x in parts if x not in PARTS]
     if bad:
         p.error(f"--parts: unknown {', '.join(bad)}; allowed: {', '.join(PARTS)}")
+    from lsts_jax.experiment import ALGOS
+
+    algos = csv_strs(a.algos)
+    bad = [x for x in algos if x not in ALGOS]
+    if bad or not algos:
+        p.error(f"--algos: unknown {', '.join(bad) or '(empty)'}; allowed: {', '.join(ALGOS)}")
     for name in ("seeds", "full_task_envs", "dirl_envs", "push_envs", "push2_envs", "push2_seeds"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
     rows: list[dict[str, Any]] = []
     if "table" in parts:
-        rows += table_rows(csv_strs(a.algos), a.seeds, a.full_task_envs, a.dirl_envs)
+        rows += table_rows(algos, a.seeds, a.full_task_envs, a.dirl_envs)
     if "push" in parts:
         rows.append(push_row(a.push_envs))
     if "push2" in parts:

@@ -107,3 +107,5 @@ def test_preflight_traces_the_table_rows_and_reports_a_failing_program():
     assert state_bytes({"a": jax.ShapeDtypeStruct((4, 2), jnp.float32), "b": jnp.zeros(3, jnp.int8)}) == 35
     with pytest.raises(SystemExit):
         main(["--parts", "tabel"])
+    with pytest.raises(SystemExit):
+        main(["--parts", "table", "--algos", "lsts,dirll"])
