@@ -60,18 +60,27 @@ def baselines_updates(num_envs: int) -> int:
     return num_envs * 40 // 38
 
 
-def table_rows(algos: list[str], seeds: int, full_envs: int, dirl_envs: int) -> list[dict[str, Any]]:
-    """The `lsts table --env doorkey --preset quick --seeds N --full-task-envs F --dirl-envs D` rows."""
-    from dataclasses import replace
+def table_plan(algos: str, seeds: int, full_envs: int, dirl_envs: int) -> tuple[list[str], list[int], Any]:
+    """What `lsts table --env doorkey --preset quick --seeds N --full-task-envs F --dirl-envs D --algos A` runs
+    (device.sh g), built and validated by the table command's own ``cli.table_plan``."""
+    from lsts_jax.cli import build_parser
+    from lsts_jax.cli import table_plan as cli_table_plan
 
+    args = build_parser().parse_args(["table", "--env", "doorkey", "--preset", "quick", "--seeds", str(seeds),
+                                      "--full-task-envs", str(full_envs), "--dirl-envs", str(dirl_envs),
+                                      "--algos", algos])
+    return cli_table_plan(args)
+
+
+def table_rows(algos: list[str], seeds: list[int], settings: Any) -> list[dict[str, Any]]:
+    """A trace of every table row's seed-vmapped program."""
     from envs_jax.registry import make
-    from lsts_jax.experiment import Settings, build
+    from lsts_jax.experiment import build
     from lsts_jax.spec import parse_spec
 
     env, params = make("doorkey")
     spec = parse_spec(env.default_spec)
-    settings = replace(Settings.paper(), preset="quick", full_task_envs=full_envs, dirl_envs=dirl_envs)
-    return [trace_seeds(f"table:{algo}", build(algo, settings, env, params, spec)[0], seeds) for algo in algos]
+    return [trace_seeds(f"table:{algo}", build(algo, settings, env, params, spec)[0], len(seeds)) for algo in algos]
 
 
 def push_row(num_envs: int) -> dict[str, Any]:
@@ -117,18 +126,18 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     bad = [x for x in parts if x not in PARTS]
     if bad:
         p.error(f"--parts: unknown {', '.join(bad)}; allowed: {', '.join(PARTS)}")
-    from lsts_jax.experiment import ALGOS
+    from lsts_jax.cli import CLIError
 
-    algos = csv_strs(a.algos)
-    bad = [x for x in algos if x not in ALGOS]
-    if bad or not algos:
-        p.error(f"--algos: unknown {', '.join(bad) or '(empty)'}; allowed: {', '.join(ALGOS)}")
-    for name in ("seeds", "full_task_envs", "dirl_envs", "push_envs", "push2_envs", "push2_seeds"):
+    try:
+        plan = table_plan(a.algos, a.seeds, a.full_task_envs, a.dirl_envs)
+    except CLIError as e:
+        p.error(str(e))
+    for name in ("push_envs", "push2_envs", "push2_seeds"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
     rows: list[dict[str, Any]] = []
     if "table" in parts:
-        rows += table_rows(algos, a.seeds, a.full_task_envs, a.dirl_envs)
+        rows += table_rows(*plan)
     if "push" in parts:
         rows.append(push_row(a.push_envs))
     if "push2" in parts:

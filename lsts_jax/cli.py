@@ -10,8 +10,12 @@ import argparse
 import os
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from envs_jax.registry import _ENTRIES
+
+if TYPE_CHECKING:
+    from lsts_jax.experiment import Settings
 
 ENV_NAMES = tuple(e.cli_name for e in _ENTRIES)
 TRAIN_ENVS = ("doorkey", "search_rescue", "nav", "panda_push2")
@@ -98,14 +102,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def cmd_table(args: argparse.Namespace) -> int:
-    """``lsts table``: run the comparison table; returns the exit status."""
+def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], Settings]:
+    """The algorithms, seeds and ``experiment.Settings`` that ``lsts table`` runs for ``args``, validated.
+
+    Shared with ``bench/preflight.py`` so that the preflight traces exactly what the table command runs."""
     from dataclasses import replace
 
-    from envs_jax.registry import make
     from lsts_jax.config import parse_set_args
-    from lsts_jax.experiment import ALGOS, PAPER_ROWS, Settings, format_ttest, run_table
-    from lsts_jax.spec import parse_spec
+    from lsts_jax.experiment import ALGOS, Settings
 
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     bad = [a for a in algos if a not in ALGOS]
@@ -133,6 +137,16 @@ def cmd_table(args: argparse.Namespace) -> int:
             settings.base_config(args.env)  # a bad key or value is reported here, before any tracing
         except ValueError as e:
             raise CLIError(f"--set: {e}") from None
+    return algos, seeds, settings
+
+
+def cmd_table(args: argparse.Namespace) -> int:
+    """``lsts table``: run the comparison table; returns the exit status."""
+    from envs_jax.registry import make
+    from lsts_jax.experiment import PAPER_ROWS, format_ttest, run_table
+    from lsts_jax.spec import parse_spec
+
+    algos, seeds, settings = table_plan(args)
     env, env_params = make(args.env)
     spec = parse_spec(env.default_spec)
     try:
