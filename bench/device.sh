@@ -30,6 +30,10 @@ python3 -c "import jax, flax, optax, chex, brax, gymnax, mujoco; from mujoco imp
   || exit 1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$W/gpu.txt"
 
+updates() {  # updates N: DDPG updates per cycle for N envs at baselines' ratio (38 envs, 40 updates); bench/preflight.py's baselines_updates
+  echo $(($1 * 40 / 38))
+}
+
 step() {  # step NAME SECONDS CMD...: run with a limit, keep the log, print its tail
   local name=$1 limit=$2
   shift 2
@@ -101,24 +105,24 @@ elif [ "$part" = g ]; then  # session 5: issue 6's table; TABLE_IN=dir with a re
   [ "${WITH_RATES:-0}" = 1 ] && step learner_rates 125 python3 bench/panda_bench.py --stages learner \
     --sizes 4096,16384 --deadline 180 --json "$W/learner_rates.json"
 elif [ "$part" = h ]; then  # session 5: Push with 4x and 8x the baselines env batch, same updates per env step
-  for n in ${PUSH_SIZES:-152 304}; do  # envs per cycle; n_batches = n * 40 / 38 (baselines: 38 envs, 40 updates)
+  for n in ${PUSH_SIZES:-152 304}; do  # envs per cycle; n_batches from updates()
     step "push$n" "${PUSH_LIMIT:-250}" python3 bench/panda_bench.py --stages push --push-cap "${PUSH_CAP:-170}" \
-      --deadline $(( ${PUSH_LIMIT:-250} - 5 )) --push-set num_envs="$n" --push-set n_batches=$((n * 40 / 38)) \
+      --deadline $(( ${PUSH_LIMIT:-250} - 5 )) --push-set num_envs="$n" --push-set n_batches="$(updates "$n")" \
       --push-set batch_size=4864 --json "$W/push$n.json"
   done
 elif [ "$part" = i ]; then  # session 5: LSTS + DDPG/HER on PandaPush2, NENVS envs per cycle and seed
   n=${NENVS:-152}
   step push2 "${PUSH2_LIMIT:-520}" python3 -m lsts_jax.cli train --env panda_push2 --algo lsts --preset paper \
-    --seeds "${SEEDS:-2}" --set ddpg.num_envs="$n" --set ddpg.n_batches=$((n * 40 / 38)) \
+    --seeds "${SEEDS:-2}" --set ddpg.num_envs="$n" --set ddpg.n_batches="$(updates "$n")" \
     --no-checkpoint --out "$W/push2"
 elif [ "$part" = k ]; then  # session 8: Push at 8x the baselines env batch, then LSTS on PandaPush2 in the time left
   n=${NENVS:-304}
   step "push$n" "${PUSH_LIMIT:-230}" python3 bench/panda_bench.py --stages push --push-cap "${PUSH_CAP:-180}" \
-    --deadline $(( ${PUSH_LIMIT:-230} - 5 )) --push-set num_envs="$n" --push-set n_batches=$((n * 40 / 38)) \
+    --deadline $(( ${PUSH_LIMIT:-230} - 5 )) --push-set num_envs="$n" --push-set n_batches="$(updates "$n")" \
     --push-set batch_size=4864 --json "$W/push$n.json"
   m=${NENVS2:-152}
   step push2 $(( ${TOTAL:-560} - SECONDS )) python3 -m lsts_jax.cli train --env panda_push2 --algo lsts --preset paper \
-    --seeds "${SEEDS:-2}" --set ddpg.num_envs="$m" --set ddpg.n_batches=$((m * 40 / 38)) \
+    --seeds "${SEEDS:-2}" --set ddpg.num_envs="$m" --set ddpg.n_batches="$(updates "$m")" \
     --no-checkpoint --out "$W/push2"
 else  # issues 5 and 10, and the bf16 variant
   step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \
