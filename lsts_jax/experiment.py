@@ -411,6 +411,12 @@ def _jsonable(x: Any) -> Any:
     return json.loads(json.dumps(x))
 
 
+# What each config field that was added later did before it existed, where its default changed the
+# behaviour: a stored row without the field ran with this value. window_order (session 8): the full-task
+# baselines' and TSCL's convergence windows were completion-ordered until then (``lsts_jax.cohorts``).
+LEGACY_FIELD_VALUES: dict[str, Any] = {"window_order": "completion"}
+
+
 def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings: Settings,
                   env_name: str) -> list[str]:
     """Why a stored row cannot be reused: the config fields in which the current settings differ ([] = reuse).
@@ -421,9 +427,13 @@ def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings:
     """
     if "config" in row:
         want = _jsonable(to_dict(algo_config(algo, settings, env_name)))
-        # A field the stored config lacks was added after it was written, with a default that keeps the old
-        # behaviour (e.g. DiRL's focus_updates, tested equal to the all-edge update): it is not a difference.
-        return sorted(k for k in row["config"] if want.get(k) != row["config"][k])
+        have = row["config"]
+        # A field the stored config lacks was added after it was written: the row ran with that field's
+        # behaviour from before it existed, which is its LEGACY_FIELD_VALUES entry, or else the default
+        # (fields added with a default that keeps the old behaviour, e.g. DiRL's focus_updates, tested
+        # equal to the all-edge update).
+        missing = (k for k in want if k not in have and LEGACY_FIELD_VALUES.get(k, want[k]) != want[k])
+        return sorted({*missing, *(k for k in have if want.get(k) != have[k])})
     stored = {**_jsonable(to_dict(Settings())), **(old.get("settings") or {})}
     now = _jsonable(to_dict(settings))
     return sorted(k for k in now if stored.get(k) != now[k])

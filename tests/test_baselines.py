@@ -427,6 +427,57 @@ def test_table_resume_reruns_rows_whose_config_changed(doorkey, tmp_path, monkey
     assert s["results"]["lsts"]["device"]  # resumed rows keep (or inherit) the device they ran on
 
 
+def test_table_resume_reruns_rows_from_before_the_start_ordered_window(doorkey, tmp_path, monkeypatch):
+    """A stored TSCL row without ``window_order`` ran the completion-ordered window (before session 8), so
+    --resume runs it again; a missing field whose default keeps the old behaviour (``budget`` here, DiRL's
+    ``focus_updates`` in the real file) still reuses the row."""
+    import json
+
+    from lsts_jax import experiment
+    from lsts_jax.config import to_dict
+
+    env, params, spec = doorkey
+    settings = experiment.Settings.quick(10_000)
+    ran = []
+
+    def fake_run(algo, s, *args, **kwargs):
+        ran.append(algo)
+        row = _fake([0.9, 0.95], conv_at=1000)
+        row["config"] = json.loads(json.dumps(to_dict(experiment.build(algo, s, env, params, spec)[1])))
+        row["config"].pop("budget")
+        if algo == "tscl":
+            row["config"].pop("window_order")
+        return row
+
+    monkeypatch.setattr(experiment, "run_algorithm", fake_run)
+    monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
+    out = str(tmp_path / "t")
+    kw = dict(out=out, progress=False)
+    experiment.run_table(env, params, "doorkey", spec, ["lsts", "tscl"], [0, 1], settings, **kw)
+    ran.clear()
+    experiment.run_table(env, params, "doorkey", spec, ["lsts", "tscl"], [0, 1], settings, resume=True, **kw)
+    assert ran == ["tscl"]
+
+
+def test_stale_fields_of_the_session7_h100_table():
+    """The real resumed file: the LSTS rows are reused, DiRL^c is rerun for its env batch, and TSCL and GSRS
+    (completion-ordered windows, no ``window_order`` stored) are rerun at the prepared device call's settings."""
+    import json
+    import pathlib
+
+    from lsts_jax import cli, experiment
+
+    path = pathlib.Path(__file__).parents[1] / "bench/h100_session7/table/results.json"
+    old = json.loads(path.read_text())
+    args = cli.build_parser().parse_args(
+        "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --dirl-envs 128 --resume --out x"
+        " --algos lsts,lsts_ct,scratch,qrm,dirl_c,dirl,tscl,gsrs".split())
+    _, _, settings = cli.table_plan(args)
+    stale = {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
+    assert stale == {"lsts": [], "lsts_ct": [], "dirl_c": ["ppo"], "tscl": ["window_order"],
+                     "gsrs": ["window_order"]}
+
+
 def test_table_overrides_reach_every_ppo_algorithm(doorkey):
     """``lsts table --set``: Settings.overrides change the PPO of LSTS, DiRL and the full-task baselines, keep
     the shared budget, and leave QRM's own config alone."""
