@@ -393,28 +393,42 @@ def test_table_writes_after_each_algorithm_and_resumes(doorkey, tmp_path, monkey
                              progress=False, resume=True)
 
 
-def test_table_resume_reruns_rows_whose_config_changed(doorkey, tmp_path, monkeypatch):
-    """--resume keeps a row whose stored config the new settings rebuild, and runs a changed row again:
-    --dirl-envs reaches DiRL's config only, so the LSTS row stays and the DiRL row is rerun."""
+def _fake_table_runs(monkeypatch, doorkey, drop: dict[str, tuple[str, ...]]) -> list[str]:
+    """Replace ``run_algorithm`` by a fake whose rows store the config the settings build, less the fields
+    ``drop`` names per algorithm (``"*"``: every one), as a row written before those fields existed would;
+    returns the list of algorithms the fake is asked to run."""
     import json
-    from dataclasses import replace
 
     from lsts_jax import experiment
     from lsts_jax.config import to_dict
 
     env, params, spec = doorkey
-    settings = experiment.Settings.quick(10_000)
-    ran = []
+    ran: list[str] = []
 
     def fake_run(algo, s, *args, **kwargs):
         ran.append(algo)
         row = _fake([0.9, 0.95], conv_at=1000)
         row["config"] = json.loads(json.dumps(to_dict(experiment.build(algo, s, env, params, spec)[1])))
-        row["config"].pop("budget")  # a field a stored config lacks (added later) is not a difference
+        for field in (*drop.get("*", ()), *drop.get(algo, ())):
+            row["config"].pop(field)
         return row
 
     monkeypatch.setattr(experiment, "run_algorithm", fake_run)
     monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
+    return ran
+
+
+def test_table_resume_reruns_rows_whose_config_changed(doorkey, tmp_path, monkeypatch):
+    """--resume keeps a row whose stored config the new settings rebuild, and runs a changed row again:
+    --dirl-envs reaches DiRL's config only, so the LSTS row stays and the DiRL row is rerun."""
+    from dataclasses import replace
+
+    from lsts_jax import experiment
+
+    env, params, spec = doorkey
+    settings = experiment.Settings.quick(10_000)
+    # a field a stored config lacks (added later) is not a difference
+    ran = _fake_table_runs(monkeypatch, doorkey, {"*": ("budget",)})
     out = str(tmp_path / "t")
     experiment.run_table(env, params, "doorkey", spec, ["lsts", "dirl"], [0, 1], settings, out=out, progress=False)
     ran.clear()
@@ -431,26 +445,11 @@ def test_table_resume_reruns_rows_from_before_the_start_ordered_window(doorkey, 
     """A stored TSCL row without ``window_order`` ran the completion-ordered window (before session 8), so
     --resume runs it again; a missing field whose default keeps the old behaviour (``budget`` here, DiRL's
     ``focus_updates`` in the real file) still reuses the row."""
-    import json
-
     from lsts_jax import experiment
-    from lsts_jax.config import to_dict
 
     env, params, spec = doorkey
     settings = experiment.Settings.quick(10_000)
-    ran = []
-
-    def fake_run(algo, s, *args, **kwargs):
-        ran.append(algo)
-        row = _fake([0.9, 0.95], conv_at=1000)
-        row["config"] = json.loads(json.dumps(to_dict(experiment.build(algo, s, env, params, spec)[1])))
-        row["config"].pop("budget")
-        if algo == "tscl":
-            row["config"].pop("window_order")
-        return row
-
-    monkeypatch.setattr(experiment, "run_algorithm", fake_run)
-    monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
+    ran = _fake_table_runs(monkeypatch, doorkey, {"*": ("budget",), "tscl": ("window_order",)})
     out = str(tmp_path / "t")
     kw = dict(out=out, progress=False)
     experiment.run_table(env, params, "doorkey", spec, ["lsts", "tscl"], [0, 1], settings, **kw)
