@@ -228,7 +228,9 @@ def _print_final_table(summary: dict) -> None:
             " -> ".join(s["path"]) or "-",
             str(s["learned_edges"]), str(s["discarded_edges"]),
         )
-    Console().print(t)
+    # Piped or logged output has no terminal width; rich would then squeeze the table into 80 columns and
+    # cut every header ("conve…"), so off a terminal the table gets the width it needs.
+    Console(width=None if sys.stdout.isatty() else 200).print(t)
     a = summary["aggregate"]
     print(
         f"converged {a['converged_fraction'] * 100:.0f}%  interactions {a['interactions_mean']:,.0f} "

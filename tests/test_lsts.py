@@ -240,6 +240,24 @@ def test_cli_bad_input_is_one_line(args, needle):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
+def test_final_table_keeps_its_headers_when_piped(capsys):
+    """Off a terminal (CI logs, `| tee`) rich would squeeze the table into 80 columns and cut the headers."""
+    from lsts_jax.cli import _print_final_table
+
+    seed = {"seed": 0, "converged": True, "interactions": 174_080, "rollin_interactions": 28_197,
+            "success_rate": 0.92, "success_rate_greedy": 0.0, "path": ["Key2", "Door", "Goal"],
+            "learned_edges": [1, 3, 4], "discarded_edges": [0, 2]}
+    summary = {"algo": "lsts", "env": "doorkey", "spec": "(Key1 | Key2) ; Door ; Goal ensuring !Lava",
+               "seeds": [seed], "device": "cpu:cpu x1", "compile_seconds": 19.3, "wall_seconds": 65.4,
+               "aggregate": {"converged_fraction": 1.0, "interactions_mean": 174_080.0, "interactions_std": 0.0,
+                             "success_mean": 0.92, "success_std": 0.0, "success_greedy_mean": 0.0}}
+    _print_final_table(summary)
+    out = capsys.readouterr().out
+    for cell in ("converged", "interactions", "discarded", "174,080", "Key2 -> Door -> Goal", "[0, 2]"):
+        assert cell in out, cell
+    assert "\u2026" not in out  # no header or cell cut with an ellipsis
+
+
 def test_reset_start_mode_begins_at_the_source_node(doorkey):
     """start='reset' (reference run): an episode for Key2->Door starts at q2 carrying Key2, no roll-in."""
     env, params, spec = doorkey
