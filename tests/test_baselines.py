@@ -158,17 +158,23 @@ def test_dirl_expands_and_counts(doorkey):
     run = dirl.make_run(cfg, env, params, spec)
     s = _run_chunks(run, 3)
     np.testing.assert_array_equal(s.interactions, s.iteration * TINY_PPO.num_envs * TINY_PPO.num_steps)
-    assert (s.iteration == 12).all()
     k1, k2 = _edge(spec, 0, {"Key1"}), _edge(spec, 0, {"Key2"})
+    sr = jax.vmap(lambda t: teacher_lib.success_rate(t, cfg.teacher))(s.teacher)
     for i in range(2):
         st = s.teacher.status[i]
         # q0's two out-edges got their K learning steps (balanced: neither far beyond the other) and are
-        # trained; Dijkstra then popped one of their end nodes and started training its out-edge
+        # trained, with no learning steps anywhere else
         assert st[k1] == teacher_lib.LEARNED and st[k2] == teacher_lib.LEARNED
         assert (s.edge_interactions[i, [k1, k2]] >= K).all()
-        assert s.expanded[i].sum() >= 2 and (st == teacher_lib.ACTIVE).sum() + (st == teacher_lib.LEARNED).sum() >= 3
+        assert s.edge_interactions[i].sum() == s.edge_interactions[i, [k1, k2]].sum()
         assert s.edge_interactions[i].sum() + s.rollin_interactions[i] <= s.interactions[i]
-    # the evaluation of an unfinished DiRL run is 0 (no accepting node popped)
+        # the tiny random policies never pick up a key, so both Key nodes are dead ends: the run stops at the
+        # end of q0's expansion (stuck, not converged) instead of training edges that no roll-in reaches
+        # until the budget is spent (the expanding case: test_dirl_does_not_expand_a_node_behind_...)
+        assert float(sr[i, k1]) == 0.0 and float(sr[i, k2]) == 0.0
+        assert bool(s.stuck[i]) and bool(s.finished[i]) and int(s.converged_at[i]) == -1
+        assert int(s.iteration[i]) < 12 and int(s.expanded[i].sum()) == 1
+    # the evaluation of a DiRL run that popped no accepting node is 0
     ev = jax.jit(jax.vmap(run.make_evaluate(4)))(s, jnp.stack([jax.random.PRNGKey(0)] * 2))
     np.testing.assert_array_equal(np.asarray(ev), [0.0, 0.0])
 
@@ -248,6 +254,39 @@ def test_dirl_pop_on_a_failing_path_ends_but_does_not_converge(doorkey, stop_on_
         assert bool(s.teacher.done) and bool(s.finished) and bool(arr.accepting[int(s.teacher.final_node)])
         assert bool(run.converged(s)) == conv
         assert int(s.converged_at) == (1234 if conv else -1)
+
+
+@pytest.mark.parametrize("stop_on_converge", [False, True], ids=["dirl", "dirl_c"])
+def test_dirl_does_not_expand_a_node_behind_never_successful_edges(doorkey, stop_on_converge):
+    """Both Door edges trained and never successful: the Door node is a dead end (roll-ins cannot reach it, so
+    its Goal edge would get no learning steps and the run would burn its whole budget). The pop stops the run
+    (stuck, finished, not converged) instead of training the Goal edge; with successful Door edges it expands."""
+    env, params, spec = doorkey
+    cfg = dirl.DiRLConfig(ppo=TINY_PPO, edge_interactions=64, budget=10**6, chunk_iterations=4,
+                          stop_on_converge=stop_on_converge)
+    run = dirl.make_run(cfg, env, params, spec)
+    arr = spec.arrays
+    k1, k2 = _edge(spec, 0, {"Key1"}), _edge(spec, 0, {"Key2"})
+    q1, q2 = spec.edges[k1][1], spec.edges[k2][1]
+    into_door = [i for i, (src, _, _) in enumerate(spec.edges) if src in (q1, q2)]
+    door = spec.edges[into_door[0]][1]
+    goal_edges = [i for i, (src, _, _) in enumerate(spec.edges) if src == door]
+    assert len(into_door) == 2 and goal_edges and not bool(arr.accepting[door])
+    s0 = run.init(jax.random.PRNGKey(0))
+    status = np.full(spec.num_edges, teacher_lib.INACTIVE, np.int32)
+    status[[k1, k2, *into_door]] = teacher_lib.LEARNED
+    expanded = np.zeros(arr.num_nodes, bool)
+    expanded[[0, q1, q2]] = True
+    base = s0.replace(teacher=s0.teacher.replace(status=jnp.asarray(status)), expanded=jnp.asarray(expanded))
+    pop = jax.jit(run._pop)
+    for door_success, dead in ((0.0, True), (1.0, False)):
+        success = np.ones(spec.num_edges, np.float32)
+        success[into_door] = door_success
+        s = pop(base.replace(teacher=_outcomes(base.teacher, success, cfg.teacher)))
+        assert bool(s.stuck) == dead and bool(s.finished) == dead and not bool(s.teacher.done)
+        assert not bool(run.converged(s)) and bool(s.expanded[door]) == (not dead)
+        active = np.asarray(s.teacher.status) == teacher_lib.ACTIVE
+        assert active[goal_edges].all() == (not dead) and active.sum() == (0 if dead else len(goal_edges))
 
 
 def test_tscl_and_qrm_run(doorkey):

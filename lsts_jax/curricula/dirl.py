@@ -12,7 +12,10 @@ pops an accepting node AND every edge of the popped path (the predecessor tree f
 to q0) passes the LSTS convergence test ``teacher.converged`` (see ``path_converged``). Edge costs are capped
 at -log(min_success), so Dijkstra can pop an accepting node over an edge that never succeeded; such a run
 still ends there (its output path is fixed, DiRL cannot improve it, and it is evaluated like any other)
-but is NOT converged: ``converged_at`` stays -1 and ``converged(state)`` is False. ``DiRLState.finished``
+but is NOT converged: ``converged_at`` stays -1 and ``converged(state)`` is False. A NON-accepting node
+reached that way is not expanded: roll-ins would almost never reach it, so its out-edges would get no
+learning steps and the expansion would run to the budget; the run stops there instead (``stuck``, not
+converged, evaluated as 0 since no accepting node was popped). ``DiRLState.finished``
 (the run stopped) is the separate notion the drivers use to stop stepping a seed.
 
 The teacher machinery is reused for the bookkeeping: ``TeacherState.status`` ACTIVE = being trained now,
@@ -149,7 +152,8 @@ class DiRLState:
     iteration: jax.Array
     converged_at: jax.Array  # i32: interactions when an accepting node was popped with every path edge
     #   passing the LSTS test (``path_converged``); -1 if not (also when the run ended on a failing path)
-    stuck: jax.Array  # bool: no reachable node left to expand (cannot happen on a well-formed DAG)
+    stuck: jax.Array  # bool: nothing left worth expanding: no reachable node, or the next pop is a dead end
+    #   (a non-accepting node whose best path succeeds at most min_success of the time; see ``_pop``)
     nan: jax.Array
     curve: SuccessCurve  # one row per chunk: best path's product of windowed edge success rates
 
@@ -254,7 +258,11 @@ class DiRLRun(EdgeCurriculum):
         dist, pred = shortest_paths(cost, trained, arr, self.edge_order)
         cand = jnp.isfinite(dist) & ~s.expanded
         node = jnp.argmin(jnp.where(cand, dist, jnp.inf)).astype(jnp.int32)
-        ok = jnp.any(cand)
+        # A non-accepting node whose best path succeeds at most min_success of the time is a dead end: its
+        # out-edges would get (almost) no start states from roll-ins, so no learning steps, and the expansion
+        # would never reach its K and only burn the budget. The run stops there (``stuck``), not converged.
+        dead_end = ~arr.accepting[node] & (dist[node] >= -jnp.log(cfg.min_success) * (1.0 - 1e-6))
+        ok = jnp.any(cand) & ~dead_end
         accept = ok & arr.accepting[node]
         reached = jnp.isfinite(dist)
         status = jnp.where(ok & ~accept & arr.out_edges[node], teacher_lib.ACTIVE, s.teacher.status)
