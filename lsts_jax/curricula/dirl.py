@@ -254,14 +254,14 @@ class DiRLRun(EdgeCurriculum):
         cfg, arr = self.config, self.arrays
         trained = s.teacher.status == teacher_lib.LEARNED
         sr = teacher_lib.success_rate(s.teacher, cfg.teacher)
-        cost = -jnp.log(jnp.clip(sr, cfg.min_success, 1.0))
+        floor_cost = -jnp.log(jnp.float32(cfg.min_success))  # the cost of an edge that never succeeded
+        cost = jnp.minimum(-jnp.log(sr), floor_cost)
         dist, pred = shortest_paths(cost, trained, arr, self.edge_order)
         cand = jnp.isfinite(dist) & ~s.expanded
         node = jnp.argmin(jnp.where(cand, dist, jnp.inf)).astype(jnp.int32)
-        # A non-accepting node whose best path succeeds at most min_success of the time is a dead end: its
-        # out-edges would get (almost) no start states from roll-ins, so no learning steps, and the expansion
-        # would never reach its K and only burn the budget. The run stops there (``stuck``), not converged.
-        dead_end = ~arr.accepting[node] & (dist[node] >= -jnp.log(cfg.min_success) * (1.0 - 1e-6))
+        # A non-accepting node whose best path is at or over the floor cost is a dead end (module docstring):
+        # roll-ins (almost) never reach it, so its out-edges would get no learning steps until the budget ends.
+        dead_end = ~arr.accepting[node] & (dist[node] >= floor_cost * (1.0 - 1e-6))
         ok = jnp.any(cand) & ~dead_end
         accept = ok & arr.accepting[node]
         reached = jnp.isfinite(dist)
