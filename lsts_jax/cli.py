@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -98,7 +99,15 @@ def build_parser() -> argparse.ArgumentParser:
                          "halving; auto: on CPU backends only); seeds stay independent, float round-off may differ")
     tb.add_argument("--resume", action="store_true",
                     help="reuse the rows already in --out/results.json (same env and seeds) whose config the "
-                         "current settings rebuild; run the missing and changed ones")
+                         "current settings rebuild; run the missing and changed ones, continuing an interrupted "
+                         "row from its checkpoint in --out/checkpoints")
+    tb.add_argument("--checkpoint-every", type=float, default=300.0, metavar="SECONDS",
+                    help="save the running row's state every SECONDS (0: never); a row stopped by SIGTERM or "
+                         "--time-limit saves it too, and --resume continues it")
+    tb.add_argument("--checkpoint-dir", default=None, metavar="DIR",
+                    help="where the running row keeps its checkpoints (default: --out/checkpoints)")
+    tb.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                    help="stop between two chunks once SECONDS have passed, saving the running row (exit 3)")
     return p
 
 
@@ -147,12 +156,18 @@ def cmd_table(args: argparse.Namespace) -> int:
     from lsts_jax.spec import parse_spec
 
     algos, seeds, settings = table_plan(args)
+    if not args.checkpoint_every >= 0:
+        raise CLIError(f"--checkpoint-every must be >= 0 seconds, got {args.checkpoint_every}")
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise CLIError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
+    deadline = None if args.time_limit is None else time.time() + args.time_limit
     env, env_params = make(args.env)
     spec = parse_spec(env.default_spec)
     try:
         summary = run_table(env, env_params, args.env, spec, algos, seeds, settings, out=args.out,
                             eval_episodes=args.eval_episodes, progress=not args.no_progress, resume=args.resume,
-                            compact_seeds=args.compact_seeds)
+                            compact_seeds=args.compact_seeds, checkpoint_every=args.checkpoint_every,
+                            deadline=deadline, checkpoint_root=args.checkpoint_dir)
     except ValueError as e:
         raise CLIError(str(e)) from None
     print(f"{args.env}: {spec.text}  seeds {seeds}  budget {settings.budget:.3g}  ({summary['device']}, "
@@ -164,6 +179,12 @@ def cmd_table(args: argparse.Namespace) -> int:
     else:
         print("no paper columns: the paper's Table 1 is the Door-Key gridworld's")
     print(f"wrote {os.path.join(args.out, 'results.json')}, table.md, curves.png")
+    if summary["interrupted"]:
+        stopped = summary["interrupted"]
+        where = f"its state is in {stopped['checkpoint']}" if stopped["checkpoint"] else "it kept no checkpoint"
+        print(f"INCOMPLETE: {stopped['algo']} stopped at {stopped['interactions_mean']:,.0f} interactions per seed; "
+              f"{where}; the same command with --resume continues it")
+        return 3
     return 0
 
 

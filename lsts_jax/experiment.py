@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import signal
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -22,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lsts_jax.checkpoint import RunCheckpointer
 from lsts_jax.config import apply_overrides, preset, to_dict
 from lsts_jax.curricula import dirl, gsrs, qrm, scratch, tscl
 from lsts_jax.curricula.lsts import LSTSConfig, LSTSRun
@@ -193,9 +196,34 @@ def _put(state: Any, idx: np.ndarray, sub: Any) -> Any:
     return jax.tree.map(lambda x, y: x.at[idx].set(y), state, sub)
 
 
+class RowInterrupted(Exception):
+    """A row stopped before its end (deadline or SIGTERM) after saving its state; ``--resume`` continues it."""
+
+    def __init__(self, algo: str, interactions_mean: float, checkpoint_dir: str | None):
+        where = f"its state is in {checkpoint_dir}" if checkpoint_dir else "no checkpoint was kept"
+        super().__init__(f"{algo} stopped at {interactions_mean:,.0f} interactions per seed (mean); {where}")
+        self.algo, self.interactions_mean, self.checkpoint_dir = algo, interactions_mean, checkpoint_dir
+
+
+class StopRequest:
+    """Set by a SIGTERM handler (``timeout``, a batch scheduler) or a deadline; read between chunks."""
+
+    def __init__(self, deadline: float | None = None):
+        self.deadline = deadline  # time.time() after which no new chunk starts
+        self.signalled = False
+
+    def __call__(self) -> bool:
+        return self.signalled or (self.deadline is not None and time.time() >= self.deadline)
+
+
+def _row_meta(algo: str, cfg: Any, seeds: list[int]) -> dict[str, Any]:
+    return {"algo": algo, "config": _jsonable(to_dict(cfg)), "seeds": [int(s) for s in seeds]}
+
+
 def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec: SpecGraph, seeds: list[int],
                   env_name: str = "doorkey", eval_episodes: int = 100, progress: bool = True,
-                  compact_seeds: str = "auto") -> dict[str, Any]:
+                  compact_seeds: str = "auto", checkpoint_dir: str | None = None, checkpoint_every: float = 300.0,
+                  resume: bool = False, stop: StopRequest | None = None) -> dict[str, Any]:
     """Run one algorithm for every seed (vmapped); returns its results entry.
 
     ``compact_seeds``: once at most half of the seeds in the batch still run, continue with only those (one
@@ -207,6 +235,13 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
     and through it its trajectory, can differ from the uncompacted run's, as it already differs between a
     4-seed and a 10-seed run of the same seed (measured: bench/RESULTS.md). Runs stay deterministic for a
     given command; the row's ``batch_sizes`` records the sizes used.
+
+    ``checkpoint_dir``: the row saves its whole state (all seeds, the batch being stepped, its timings) there
+    every ``checkpoint_every`` seconds of running and when ``stop`` asks it to stop; it then raises
+    :class:`RowInterrupted`. ``resume=True`` continues from the latest checkpoint there if it was written for
+    the same algorithm, config and seeds (else the row starts over); the continued row is the one an
+    uninterrupted run gives (same chunk function, same batch sizes: tested). A finished row deletes its
+    checkpoints. A row of a long table on a CPU (hours per row) can so be run over several sessions.
     """
     if compact_seeds not in COMPACT_SEEDS:
         raise ValueError(f"compact_seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
@@ -220,6 +255,48 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
     conv_fn = jax.jit(jax.vmap(run.converged))
     compile_seconds = time.time() - t_start
     budget = settings.budget
+    meta = _row_meta(algo, cfg, seeds)
+    ckpt = None
+    batch = np.arange(len(seeds))  # the seeds each chunk steps (all of them unless compacted)
+    before = {"run_seconds": 0.0, "compile_seconds": 0.0, "wall_seconds": 0.0, "chunks": 0, "batch_sizes": []}
+    if checkpoint_dir:
+        if not resume and os.path.isdir(checkpoint_dir):
+            shutil.rmtree(checkpoint_dir)  # a fresh row: an old row's state must not be continued later
+        ckpt = RunCheckpointer(checkpoint_dir, max_to_keep=1)
+        restored = ckpt.restore(state) if resume else None
+        if restored is not None:
+            saved_state, saved_meta = restored
+            if {k: saved_meta.get(k) for k in meta} == meta:
+                state, batch = saved_state, np.asarray(saved_meta["batch"], int)
+                before = {k: saved_meta[k] for k in before}
+                if len(batch) not in chunks:
+                    t_c = time.time()
+                    chunks[len(batch)] = chunk_jit.lower(_take(state, batch)).compile()
+                    compile_seconds += time.time() - t_c
+                if progress:
+                    print(f"  [{algo}] resumed from {checkpoint_dir} at "
+                          f"{np.asarray(state.interactions).mean():,.0f} interactions per seed, "
+                          f"{len(batch)} seeds in the batch", file=sys.stderr, flush=True)
+            else:
+                if progress:
+                    print(f"  [{algo}] the checkpoint in {checkpoint_dir} is for another algorithm, config or "
+                          "seed list; starting the row over", file=sys.stderr, flush=True)
+                ckpt.close()
+                shutil.rmtree(checkpoint_dir)
+                ckpt = RunCheckpointer(checkpoint_dir, max_to_keep=1)
+    sizes_used = {len(seeds), len(batch), *before["batch_sizes"]}
+    n_chunks = int(before["chunks"])
+
+    saved = [ckpt.latest_step() if ckpt is not None else None]  # the chunk count of the newest checkpoint
+
+    def save(st: Any, run_seconds: float) -> None:
+        if saved[0] == n_chunks:  # already saved after this chunk (a periodic save, then a stop)
+            return
+        saved[0] = n_chunks
+        ckpt.save(n_chunks, st, {**meta, "batch": [int(b) for b in batch], "run_seconds": run_seconds,
+                                 "compile_seconds": before["compile_seconds"] + compile_seconds + recompile_seconds,
+                                 "wall_seconds": before["wall_seconds"] + time.time() - t_start,
+                                 "chunks": n_chunks, "batch_sizes": sorted(sizes_used)})
 
     def active(st: Any) -> np.ndarray:
         # Every run state's ``finished`` covers its NaN stop (and DiRL's ``stuck``); a seed can also stop
@@ -227,29 +304,46 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
         act = ~np.asarray(conv_fn(st)) & ~np.asarray(st.finished)
         return act & (np.asarray(st.interactions) < budget)
 
-    batch = np.arange(len(seeds))  # the seeds each chunk steps (all of them unless compacted)
     recompile_seconds = 0.0
     t_run = time.time()
+    last_save = time.time()
+
+    def run_so_far() -> float:
+        return before["run_seconds"] + time.time() - t_run - recompile_seconds
+
     while (act := active(state)).any():
+        if stop is not None and stop():
+            if ckpt is not None:
+                save(state, run_so_far())
+                ckpt.close()
+            raise RowInterrupted(algo, float(np.asarray(state.interactions).mean()), checkpoint_dir)
         if compact and act.sum() <= len(batch) // 2:
             batch = np.flatnonzero(act)
             if len(batch) not in chunks:
                 t_c = time.time()
                 chunks[len(batch)] = chunk_jit.lower(_take(state, batch)).compile()
                 recompile_seconds += time.time() - t_c
+            sizes_used.add(len(batch))
         if len(batch) == len(seeds):
             state = chunks[len(batch)](state)
         else:
             state = _put(state, batch, chunks[len(batch)](_take(state, batch)))
         jax.block_until_ready(state)
+        n_chunks += 1
+        if ckpt is not None and time.time() - last_save >= checkpoint_every:
+            save(state, run_so_far())
+            last_save = time.time()
         if progress:
             inter = np.asarray(state.interactions)
             in_batch = f", {len(batch)} in the batch" if len(batch) < len(seeds) else ""
             print(f"  [{algo} {time.time() - t_start:6.0f}s] interactions {inter.mean():,.0f} "
                   f"({100 * min(inter.mean() / budget, 1):.0f}% of budget), converged "
                   f"{int(np.asarray(conv_fn(state)).sum())}/{len(seeds)}{in_batch}", file=sys.stderr, flush=True)
-    run_seconds = time.time() - t_run - recompile_seconds
-    compile_seconds += recompile_seconds
+    run_seconds = run_so_far()
+    compile_seconds += recompile_seconds + before["compile_seconds"]
+    if ckpt is not None:
+        ckpt.close()
+        shutil.rmtree(checkpoint_dir, ignore_errors=True)
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + s) for s in seeds])
     success = np.asarray(jax.jit(jax.vmap(run.make_evaluate(eval_episodes)))(state, eval_keys))
     converged = np.asarray(conv_fn(state))
@@ -277,8 +371,10 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
         "device": _device_name(),
         "compile_seconds": compile_seconds,
         "run_seconds": run_seconds,
-        "batch_sizes": sorted(chunks, reverse=True),  # seeds per chunk: more than one size = compacted
-        "wall_seconds": time.time() - t_start,
+        "batch_sizes": sorted(sizes_used, reverse=True),  # seeds per chunk: more than one size = compacted
+        "wall_seconds": before["wall_seconds"] + time.time() - t_start,
+        "resumed_chunks": int(before["chunks"]),  # chunks run by earlier calls (0: one uninterrupted call)
+        "wall_seconds_before_resume": float(before["wall_seconds"]),  # the earlier calls' share of wall_seconds
         "seeds": per_seed,
         "aggregate": {
             "interactions_mean": float(inter.mean()),
@@ -441,16 +537,26 @@ def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings:
 
 def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: list[str], seeds: list[int],
               settings: Settings, out: str | None = None, eval_episodes: int = 100,
-              progress: bool = True, resume: bool = False, compact_seeds: str = "auto") -> dict[str, Any]:
+              progress: bool = True, resume: bool = False, compact_seeds: str = "auto",
+              checkpoint_every: float = 300.0, deadline: float | None = None,
+              checkpoint_root: str | None = None) -> dict[str, Any]:
     """Every algorithm x seeds; writes results.json, table.md and curves.png under ``out``.
 
     The files are rewritten after every algorithm, so an interrupted table keeps what it finished;
     ``resume=True`` reuses the algorithms already in ``out/results.json`` (same env, spec and seeds, or an
     error) whose stored config the current settings reproduce, and runs the missing and changed ones.
     ``compact_seeds`` is :func:`run_algorithm`'s (same statistics; per-seed round-off may differ).
+
+    A row being run checkpoints its state under ``<checkpoint_root>/<algo>`` (default root
+    ``out/checkpoints``) every ``checkpoint_every``
+    seconds (0: never). At ``deadline`` (a ``time.time()``) or on SIGTERM the row saves and stops between
+    two chunks; the table is written as it stands (``complete`` false, ``interrupted`` names the row) and
+    ``resume=True`` later continues that row where it stopped instead of starting it over.
     """
     if compact_seeds not in COMPACT_SEEDS:
         raise ValueError(f"--compact-seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
+    if not checkpoint_every >= 0:
+        raise ValueError(f"--checkpoint-every must be >= 0 seconds, got {checkpoint_every}")
     for a in algos:
         if a not in ALGOS:
             raise ValueError(f"--algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
@@ -494,6 +600,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             "load_average_after": list(os.getloadavg()),
             "results": ordered,
             "complete": all(a in results for a in algos),
+            "interrupted": interrupted,
             "ttest": ttest(ordered),
             "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()} if with_paper else {},
             "table_markdown": markdown_table(ordered, settings.budget, with_paper=with_paper),
@@ -513,17 +620,47 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             plot_curves(os.path.join(out, "curves.png"), summary["results"], settings.budget,
                         title=f"{env_name}: {spec.text} ({len(seeds)} seeds, {settings.preset})")
 
-    for a in algos:
-        if a in results:
-            continue
-        if progress:
-            print(f"== {a}", file=sys.stderr, flush=True)
-        results[a] = run_algorithm(a, settings, env, env_params, spec, seeds, env_name, eval_episodes, progress,
-                                   compact_seeds)
-        write(summarise(), plot=False)
+    interrupted: dict[str, Any] | None = None
+    stop = StopRequest(deadline)
+
+    def on_sigterm(signum: int, frame: Any) -> None:
+        stop.signalled = True
+        print(f"SIGTERM: the row stops after its current chunk{' and saves its state' if out else ''}",
+              file=sys.stderr, flush=True)
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm) if _in_main_thread() else None
+    try:
+        for a in algos:
+            if a in results:
+                continue
+            if progress:
+                print(f"== {a}", file=sys.stderr, flush=True)
+            root = checkpoint_root or (os.path.join(out, "checkpoints") if out else None)
+            ckpt_dir = os.path.join(root, a) if root and checkpoint_every > 0 else None
+            try:
+                results[a] = run_algorithm(a, settings, env, env_params, spec, seeds, env_name, eval_episodes,
+                                           progress, compact_seeds, checkpoint_dir=ckpt_dir,
+                                           checkpoint_every=checkpoint_every, resume=resume, stop=stop)
+                # the share of the row spent by the calls that began it
+                wall_before += results[a].get("wall_seconds_before_resume", 0.0)
+            except RowInterrupted as e:
+                interrupted = {"algo": a, "interactions_mean": e.interactions_mean, "checkpoint": ckpt_dir}
+                if progress:
+                    print(f"stopped: {e}; rerun with --resume to continue it", file=sys.stderr, flush=True)
+                break
+            write(summarise(), plot=False)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     summary = summarise()
     write(summary, plot=True)
     return summary
+
+
+def _in_main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 def format_ttest(t: dict[str, Any] | None) -> str:

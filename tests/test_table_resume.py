@@ -1,0 +1,192 @@
+"""A table row stopped mid-run (deadline, SIGTERM) saves its state and ``--resume`` continues it exactly."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs_jax.registry import make
+from lsts_jax import experiment
+from lsts_jax.checkpoint import RunCheckpointer
+from lsts_jax.spec import parse_spec
+from tests.test_baselines import STOPS, _staggered_run
+
+SEEDS = [0, 1, 2, 3, 4, 5]
+
+
+@pytest.fixture(scope="module")
+def doorkey():
+    env, params = make("doorkey")
+    return env, params, parse_spec(env.default_spec)
+
+
+@pytest.fixture
+def staggered(monkeypatch):
+    """``build`` returns the fake staggered run (seed s stops after STOPS[s] chunks); no real compile."""
+    monkeypatch.setattr(experiment, "build", lambda *a, **k: (_staggered_run(), experiment.Settings()))
+    monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
+
+
+class StopAfter(experiment.StopRequest):
+    """Asks the row to stop before its chunk number ``n`` (0-based)."""
+
+    def __init__(self, n: int):
+        super().__init__()
+        self.n, self.asked = n, 0
+
+    def __call__(self) -> bool:
+        self.asked += 1
+        return self.asked > self.n
+
+
+def _outcome(row):
+    return [(e["seed"], e["interactions"], e["converged_at"], e["success_rate"]) for e in row["seeds"]]
+
+
+@pytest.mark.parametrize("stop_at", [0, 2, 5, 9])
+def test_an_interrupted_row_resumes_to_the_uninterrupted_result(doorkey, staggered, tmp_path, stop_at):
+    """Stopped before chunk 0, 2 (6 seeds in the batch), 5 (compacted to 3) or 9 (to 1), the row saves, raises
+    RowInterrupted, and resuming gives exactly the uninterrupted row: same seeds' interactions, convergence
+    and the seed-specific history, same batch sizes; the finished row removes its checkpoint."""
+    env, params, spec = doorkey
+    settings = experiment.Settings.quick(10_000)
+    kw = dict(progress=False, compact_seeds="on")
+    whole = experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, **kw)
+    ckpt = str(tmp_path / "ckpt")
+    with pytest.raises(experiment.RowInterrupted, match="stopped at"):
+        experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, checkpoint_dir=ckpt,
+                                 checkpoint_every=1e9, stop=StopAfter(stop_at), **kw)
+    assert RunCheckpointer(ckpt).latest_step() == stop_at
+    resumed = experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, checkpoint_dir=ckpt,
+                                       resume=True, **kw)
+    assert _outcome(resumed) == _outcome(whole)
+    assert resumed["batch_sizes"] == whole["batch_sizes"] == [6, 3, 1]
+    assert resumed["resumed_chunks"] == stop_at and whole["resumed_chunks"] == 0
+    assert not os.path.exists(ckpt)
+
+
+def test_periodic_checkpoints_and_a_checkpoint_of_another_row_is_not_continued(doorkey, staggered, tmp_path):
+    """checkpoint_every=0 saves after every chunk (max_to_keep=1 keeps the latest); a checkpoint written for
+    another seed list is ignored on resume (the row starts over), and without resume it is deleted first."""
+    env, params, spec = doorkey
+    settings = experiment.Settings.quick(10_000)
+    ckpt = str(tmp_path / "ckpt")
+    with pytest.raises(experiment.RowInterrupted):
+        experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, progress=False, compact_seeds="off",
+                                 checkpoint_dir=ckpt, checkpoint_every=0.0, stop=StopAfter(4))
+    assert RunCheckpointer(ckpt).latest_step() == 4
+    other = list(reversed(SEEDS))
+    row = experiment.run_algorithm("scratch", settings, env, params, spec, other, progress=False,
+                                   compact_seeds="off", checkpoint_dir=ckpt, resume=True)
+    assert row["resumed_chunks"] == 0
+    assert [e["interactions"] for e in row["seeds"]] == [100 * STOPS[s] for s in other]
+    with pytest.raises(experiment.RowInterrupted):
+        experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, progress=False, compact_seeds="off",
+                                 checkpoint_dir=ckpt, checkpoint_every=1e9, stop=StopAfter(3))
+    row = experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, progress=False,
+                                   compact_seeds="off", checkpoint_dir=ckpt, resume=False)
+    assert row["resumed_chunks"] == 0
+
+
+def test_table_stops_at_its_deadline_and_resumes_the_row(doorkey, staggered, tmp_path):
+    """A deadline already past: the first row saves before its first chunk, the table is written with
+    ``complete`` false and ``interrupted`` naming the row; --resume finishes both rows, adding the row's earlier
+    wall time to its own and to the table's."""
+    env, params, spec = doorkey
+    settings = experiment.Settings.quick(10_000)
+    out = str(tmp_path / "t")
+    kw = dict(out=out, progress=False, compact_seeds="on")
+    s = experiment.run_table(env, params, "doorkey", spec, ["gsrs", "scratch"], SEEDS, settings, deadline=0.0, **kw)
+    assert not s["complete"] and s["results"] == {}
+    assert s["interrupted"]["algo"] == "gsrs" and s["interrupted"]["checkpoint"] == os.path.join(out, "checkpoints",
+                                                                                                   "gsrs")
+    on_disk = json.loads((tmp_path / "t" / "results.json").read_text())
+    assert on_disk["interrupted"]["algo"] == "gsrs" and not on_disk["complete"]
+    s = experiment.run_table(env, params, "doorkey", spec, ["gsrs", "scratch"], SEEDS, settings, resume=True, **kw)
+    assert s["complete"] and s["interrupted"] is None and list(s["results"]) == ["gsrs", "scratch"]
+    assert s["results"]["gsrs"]["resumed_chunks"] == 0  # stopped before its first chunk
+    assert _outcome(s["results"]["gsrs"]) == _outcome(s["results"]["scratch"])
+    assert not os.path.exists(os.path.join(out, "checkpoints", "gsrs"))
+    with pytest.raises(ValueError, match="checkpoint-every"):
+        experiment.run_table(env, params, "doorkey", spec, ["gsrs"], SEEDS, settings, checkpoint_every=-1, **kw)
+
+
+def test_sigterm_stops_the_row_after_its_chunk_and_resume_continues(doorkey, staggered, tmp_path, monkeypatch):
+    """SIGTERM (what ``timeout`` sends) during the third chunk: the row finishes that chunk, saves and stops;
+    the previous SIGTERM handler is restored; --resume gives the uninterrupted row."""
+    env, params, spec = doorkey
+    settings = experiment.Settings.quick(10_000)
+    out = str(tmp_path / "t")
+    kw = dict(out=out, progress=False, compact_seeds="on")
+    whole = experiment.run_table(env, params, "doorkey", spec, ["scratch"], SEEDS, settings,
+                                 out=str(tmp_path / "whole"), progress=False, compact_seeds="on")
+    calls = {"n": 0}
+    real = jax.block_until_ready
+
+    def block_and_signal(x):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(x)
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(jax, "block_until_ready", block_and_signal)
+    s = experiment.run_table(env, params, "doorkey", spec, ["scratch"], SEEDS, settings, **kw)
+    monkeypatch.setattr(jax, "block_until_ready", real)
+    assert signal.getsignal(signal.SIGTERM) == before
+    assert s["interrupted"]["algo"] == "scratch"
+    assert RunCheckpointer(s["interrupted"]["checkpoint"]).latest_step() == 3
+    s = experiment.run_table(env, params, "doorkey", spec, ["scratch"], SEEDS, settings, resume=True, **kw)
+    assert _outcome(s["results"]["scratch"]) == _outcome(whole["results"]["scratch"])
+    assert s["results"]["scratch"]["resumed_chunks"] == 3
+
+
+def test_table_cli_time_limit_exits_3_and_resume_finishes(doorkey, staggered, tmp_path, capsys):
+    from lsts_jax.cli import main
+
+    out = str(tmp_path / "t")
+    args = ["table", "--quick", "--algos", "scratch", "--seeds", "6", "--out", out, "--no-progress"]
+    assert main([*args, "--time-limit", "1e-6"]) == 3
+    assert "INCOMPLETE: scratch stopped" in capsys.readouterr().out
+    assert os.path.isdir(os.path.join(out, "checkpoints", "scratch"))
+    assert main([*args, "--resume"]) == 0
+    assert json.loads((tmp_path / "t" / "results.json").read_text())["complete"]
+    assert not os.path.exists(os.path.join(out, "checkpoints", "scratch"))
+    elsewhere = ["--algos", "gsrs", "--checkpoint-dir", str(tmp_path / "c")]  # device.sh keeps them out of $OUT
+    assert main([*args, *elsewhere, "--time-limit", "1e-6"]) == 3
+    assert os.path.isdir(tmp_path / "c" / "gsrs") and not os.path.exists(os.path.join(out, "checkpoints", "gsrs"))
+    assert main([*args, *elsewhere, "--resume"]) == 0 and not os.path.exists(tmp_path / "c" / "gsrs")
+    assert main([*args, "--time-limit", "0"]) == 2
+    assert "--time-limit" in capsys.readouterr().err
+    assert main([*args, "--checkpoint-every", "-5"]) == 2
+    assert "--checkpoint-every" in capsys.readouterr().err
+
+
+TINY = (("ppo.num_envs", "4"), ("ppo.num_steps", "8"), ("ppo.num_minibatches", "1"), ("ppo.update_epochs", "1"),
+        ("chunk_iterations", "2"))
+
+
+@pytest.mark.parametrize("algo", experiment.ALGOS)
+def test_every_algorithms_run_state_survives_a_checkpoint(doorkey, tmp_path, algo):
+    """The real run states (learners, teachers, replay buffers, cohort windows, PRNG keys) of every table
+    algorithm round-trip through the row checkpoint with their shapes, dtypes and values."""
+    env, params, spec = doorkey
+    s = replace(experiment.Settings.quick(4_000), overrides=TINY, full_task_envs=4, dirl_envs=4)
+    run, _ = experiment.build(algo, s, env, params, spec)
+    state = jax.jit(jax.vmap(run._init))(jnp.stack([jax.random.PRNGKey(i) for i in range(2)]))
+    ckpt = RunCheckpointer(tmp_path / algo)
+    ckpt.save(0, state, {"algo": algo})
+    back, meta = ckpt.restore(state)
+    ckpt.close()
+    assert meta == {"algo": algo}
+    assert jax.tree.structure(back) == jax.tree.structure(state)
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(back), strict=True):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
