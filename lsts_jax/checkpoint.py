@@ -41,6 +41,15 @@ class RunCheckpointer:
         )
         self.manager.wait_until_finished()
 
+    def meta(self, step: int | None = None) -> dict[str, Any] | None:
+        """The JSON metadata of ``step`` (default latest) alone, or None if none: read it to decide whether the
+        state is worth restoring (a state of another shape cannot be restored into ``like``)."""
+        step = self.latest_step() if step is None else step
+        if step is None:
+            return None
+        out = self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
+        return dict(out.meta)
+
     def restore(self, like: Any, step: int | None = None) -> tuple[Any, dict[str, Any]] | None:
         """The state (shaped like ``like``) and metadata of ``step`` (default latest), or None if none."""
         step = self.latest_step() if step is None else step

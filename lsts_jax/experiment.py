@@ -263,11 +263,11 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
         if not resume and os.path.isdir(checkpoint_dir):
             shutil.rmtree(checkpoint_dir)  # a fresh row: an old row's state must not be continued later
         ckpt = RunCheckpointer(checkpoint_dir, max_to_keep=1)
-        restored = ckpt.restore(state) if resume else None
-        if restored is not None:
-            saved_state, saved_meta = restored
+        saved_meta = ckpt.meta() if resume else None
+        if saved_meta is not None:
             if {k: saved_meta.get(k) for k in meta} == meta:
-                state, batch = saved_state, np.asarray(saved_meta["batch"], int)
+                state, _ = ckpt.restore(state)
+                batch = np.asarray(saved_meta["batch"], int)
                 before = {k: saved_meta[k] for k in before}
                 if len(batch) not in chunks:
                     t_c = time.time()

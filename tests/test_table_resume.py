@@ -82,6 +82,12 @@ def test_periodic_checkpoints_and_a_checkpoint_of_another_row_is_not_continued(d
         experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, progress=False, compact_seeds="off",
                                  checkpoint_dir=ckpt, checkpoint_every=0.0, stop=StopAfter(4))
     assert RunCheckpointer(ckpt).latest_step() == 4
+    row = experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS[:4], progress=False,
+                                   compact_seeds="off", checkpoint_dir=ckpt, resume=True)  # another state shape
+    assert row["resumed_chunks"] == 0 and [e["interactions"] for e in row["seeds"]] == [100, 200, 300, 400]
+    with pytest.raises(experiment.RowInterrupted):
+        experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, progress=False, compact_seeds="off",
+                                 checkpoint_dir=ckpt, checkpoint_every=0.0, stop=StopAfter(4))
     other = list(reversed(SEEDS))
     row = experiment.run_algorithm("scratch", settings, env, params, spec, other, progress=False,
                                    compact_seeds="off", checkpoint_dir=ckpt, resume=True)
