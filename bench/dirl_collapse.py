@@ -3,7 +3,7 @@
 Session 17 found DiRL edges that had passed the LSTS test end at 0.00 success after K = 2e6 learning steps
 (bench/RESULTS.md). This prints, per chunk, each key edge's learning steps, windowed success (the teacher's
 window) and the entropy of its policy at the start state, to show when and how an edge collapses.
-Usage: python bench/dirl_collapse.py --seed 1 --dirl-envs 128 [--chunks 32]
+Usage: python bench/dirl_collapse.py --seed 1 --dirl-envs 128 [--chunks 32] [--set ppo.ent_coef=0.01]
 """
 
 from __future__ import annotations
@@ -27,9 +27,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--dirl-envs", type=int, default=128)
     ap.add_argument("--chunks", type=int, default=32)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="lsts table --set override to try, e.g. ppo.ent_coef=0.01")
     a = ap.parse_args()
     targs = build_parser().parse_args(["table", "--env", "doorkey", "--preset", "quick", "--algos", "dirl",
-                                       "--dirl-envs", str(a.dirl_envs)])
+                                       "--dirl-envs", str(a.dirl_envs), *(f"--set={kv}" for kv in a.set)])
     _, _, settings = table_plan(targs)
     env, params = make("doorkey")
     spec = parse_spec(env.default_spec)
