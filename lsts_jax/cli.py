@@ -156,8 +156,6 @@ def cmd_table(args: argparse.Namespace) -> int:
     from lsts_jax.spec import parse_spec
 
     algos, seeds, settings = table_plan(args)
-    if not args.checkpoint_every >= 0:
-        raise CLIError(f"--checkpoint-every must be >= 0 seconds, got {args.checkpoint_every}")
     if args.time_limit is not None and not args.time_limit > 0:
         raise CLIError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
     deadline = None if args.time_limit is None else time.time() + args.time_limit

@@ -16,6 +16,7 @@ import os
 import shutil
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, replace
 from typing import Any
@@ -287,12 +288,13 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
     sizes_used = {len(seeds), len(batch), *before["batch_sizes"]}
     n_chunks = int(before["chunks"])
 
-    saved = [ckpt.latest_step() if ckpt is not None else None]  # the chunk count of the newest checkpoint
+    saved_chunks = ckpt.latest_step() if ckpt is not None else None  # the chunk count of the newest checkpoint
 
     def save(st: Any, run_seconds: float) -> None:
-        if saved[0] == n_chunks:  # already saved after this chunk (a periodic save, then a stop)
+        nonlocal saved_chunks
+        if saved_chunks == n_chunks:  # already saved after this chunk (a periodic save, then a stop)
             return
-        saved[0] = n_chunks
+        saved_chunks = n_chunks
         ckpt.save(n_chunks, st, {**meta, "batch": [int(b) for b in batch], "run_seconds": run_seconds,
                                  "compile_seconds": before["compile_seconds"] + compile_seconds + recompile_seconds,
                                  "wall_seconds": before["wall_seconds"] + time.time() - t_start,
@@ -622,21 +624,23 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
 
     interrupted: dict[str, Any] | None = None
     stop = StopRequest(deadline)
+    root = checkpoint_root or (os.path.join(out, "checkpoints") if out else None)
+    checkpointing = bool(root) and checkpoint_every > 0
 
     def on_sigterm(signum: int, frame: Any) -> None:
         stop.signalled = True
-        print(f"SIGTERM: the row stops after its current chunk{' and saves its state' if out else ''}",
+        print(f"SIGTERM: the row stops after its current chunk{' and saves its state' if checkpointing else ''}",
               file=sys.stderr, flush=True)
 
-    previous = signal.signal(signal.SIGTERM, on_sigterm) if _in_main_thread() else None
+    in_main_thread = threading.current_thread() is threading.main_thread()  # signal() works only there
+    previous = signal.signal(signal.SIGTERM, on_sigterm) if in_main_thread else None
     try:
         for a in algos:
             if a in results:
                 continue
             if progress:
                 print(f"== {a}", file=sys.stderr, flush=True)
-            root = checkpoint_root or (os.path.join(out, "checkpoints") if out else None)
-            ckpt_dir = os.path.join(root, a) if root and checkpoint_every > 0 else None
+            ckpt_dir = os.path.join(root, a) if checkpointing else None
             try:
                 results[a] = run_algorithm(a, settings, env, env_params, spec, seeds, env_name, eval_episodes,
                                            progress, compact_seeds, checkpoint_dir=ckpt_dir,
@@ -655,12 +659,6 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
     summary = summarise()
     write(summary, plot=True)
     return summary
-
-
-def _in_main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
 
 
 def format_ttest(t: dict[str, Any] | None) -> str:
