@@ -142,7 +142,7 @@ def piece_costs(learner: str, net: str, B: int, T: int, overrides: dict[str, str
         costs = _costs_parallel({
             "act": (L.act, s.learner.params, obs, edge, key),
             "env": (env_fn, keys, s, _sds((B,), jnp.int32)),
-            "minibatch": (L._minibatch_step, lstate, (mb, fb, fb)),
+            "minibatch": (L._minibatch_step, (lstate, _sds((1 if focus else E,), bool)), (mb, fb, fb)),
             "value": (L.apply, s.learner.params, obs, edge),
         })
         params = s.learner.params

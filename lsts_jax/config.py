@@ -116,8 +116,17 @@ def _coerce(value: Any, current: Any, path: str) -> Any:
                 raise ValueError(f"{path} must be a number, got {value!r}") from None
         if isinstance(current, tuple):
             return tuple(int(v) for v in value.split(",") if v)
-        if current is None:
-            return None if value.lower() == "none" else int(value)
+        if current is None:  # an optional number that is off now (e.g. ppo.target_kl)
+            if value.lower() == "none":
+                return None
+            try:
+                return int(value)
+            except ValueError:
+                pass
+            try:
+                return float(value)
+            except ValueError:
+                raise ValueError(f"{path} must be a number or none, got {value!r}") from None
     return value
 
 

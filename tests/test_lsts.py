@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -112,6 +113,69 @@ def test_masked_update_leaves_other_edges_bit_identical():
         assert np.array_equal(a, b)
 
 
+def _adam_count(state) -> np.ndarray:
+    """int[E]: Adam steps each edge has taken (optax.chain(clip, adam) -> ScaleByAdamState.count)."""
+    return np.asarray(state.opt_state[1][0].count)
+
+
+def test_kl_stop_and_rollback_act_only_on_the_edge_that_moved():
+    """ppo.target_kl stops an edge's update once its KL to the rollout policy exceeds 1.5 x target_kl.
+
+    Edge 0 gets large advantages (its policy moves: one step, then its KL is over the tiny target and it
+    stops); edge 1 gets zero rewards and values (zero advantages, no entropy bonus: its policy gets no
+    gradient, its KL stays 0, so it takes all its epochs x minibatches steps).
+    """
+    base = PPOConfig(num_envs=4, num_steps=4, update_epochs=3, num_minibatches=2, ent_coef=0.0,
+                     network=NetworkConfig(hidden=8))
+    T, B = 4, 4
+    k = jax.random.PRNGKey(4)
+    edge = jnp.broadcast_to(jnp.array([0, 1, 0, 1]), (T, B))
+    tr = Transition(
+        obs=jax.random.normal(k, (T, B, 5)),
+        edge=edge,
+        learn=jnp.ones((T, B), bool),
+        action=jax.random.randint(jax.random.PRNGKey(5), (T, B), 0, 3),
+        logp=jnp.zeros((T, B)),
+        value=jnp.zeros((T, B)),
+        reward=jnp.where(edge == 0, jax.random.normal(jax.random.PRNGKey(6), (T, B)) * 5.0, 0.0),
+        done=jnp.ones((T, B), bool),
+    )
+    counts, params = {}, {}
+    for name, target in (("off", None), ("tiny", 1e-12), ("huge", 1e9)):
+        learner = PPO(dataclasses.replace(base, target_kl=target), num_actions=3, num_edges=2)
+        state = learner.init(jax.random.PRNGKey(0), jnp.zeros((5,)))
+        logits, _ = learner.apply(state.params, tr.obs.reshape(T * B, 5), tr.edge.reshape(-1))
+        logp = jnp.take_along_axis(jax.nn.log_softmax(logits), tr.action.reshape(-1, 1), -1).reshape(T, B)
+        tr = tr.replace(logp=logp)  # on-policy: both edges' KL is exactly 0 before the first step
+        new, metrics = jax.jit(learner.update)(state, tr, jnp.zeros(B), jax.random.PRNGKey(7))
+        counts[name], params[name] = _adam_count(new), new.params
+        if name == "tiny":
+            assert np.asarray(metrics["kl_stopped"]).tolist() == [True, False]
+    steps = base.update_epochs * base.num_minibatches
+    assert counts["off"].tolist() == [steps, steps]
+    assert counts["tiny"].tolist() == [1, steps]
+    # a target the update never reaches changes nothing
+    for a, b in zip(jax.tree.leaves(params["off"]), jax.tree.leaves(params["huge"]), strict=True):
+        assert np.array_equal(a, b)
+    with pytest.raises(ValueError, match="ppo.target_kl must be > 0"):
+        PPOConfig(target_kl=0.0)
+
+    # ppo.rollback_kl: edge 0's update moved its policy (KL > 0 > the tiny bound), so edge 0 keeps its
+    # parameters and Adam state from before the update; edge 1's policy did not move, so its update (the
+    # critic's) is kept.
+    learner = PPO(dataclasses.replace(base, rollback_kl=1e-12), num_actions=3, num_edges=2)
+    state = learner.init(jax.random.PRNGKey(0), jnp.zeros((5,)))
+    new, metrics = jax.jit(learner.update)(state, tr, jnp.zeros(B), jax.random.PRNGKey(7))
+    assert np.asarray(metrics["rolled_back"]).tolist() == [True, False]
+    assert float(metrics["update_kl"][0]) > 0 and float(metrics["update_kl"][1]) == 0
+    for e, kept in ((0, True), (1, False)):
+        old_leaves = jax.tree.leaves(jax.tree.map(lambda x, e=e: x[e], (state.params, state.opt_state)))
+        new_leaves = jax.tree.leaves(jax.tree.map(lambda x, e=e: x[e], (new.params, new.opt_state)))
+        same = all(np.array_equal(a, b) for a, b in zip(old_leaves, new_leaves, strict=True))
+        assert same == kept, f"edge {e}: rolled back = {same}"
+    assert _adam_count(new).tolist() == [0, steps]
+
+
 # ------------------------------------------------------------------------------------- edge tasks
 def test_rollin_follows_learned_path_then_trains_target(doorkey):
     """With Key2 learned, an episode for Key2->Door first runs Key2's policy (roll-in), then trains e3."""
@@ -214,6 +278,11 @@ def test_overrides_and_validation():
         apply_overrides(cfg, {"task.start": "teleport"})
     with pytest.raises(ValueError, match="num_minibatches"):
         PPOConfig(num_envs=3, num_steps=3, num_minibatches=2)
+    # optional numbers that are off by default take a float, an int or "none"
+    assert apply_overrides(cfg, {"ppo.target_kl": "0.02"}).ppo.target_kl == 0.02
+    assert apply_overrides(cfg, {"ppo.target_kl": "none"}).ppo.target_kl is None
+    with pytest.raises(ValueError, match="ppo.target_kl must be a number or none"):
+        apply_overrides(cfg, {"ppo.target_kl": "low"})
 
 
 def _cli(*args):

@@ -40,18 +40,29 @@ class PPOConfig:
     ent_coef: float = 0.001
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
+    adam_eps: float = 1e-5  # PureJaxRL's; Adam's step is ~lr per coordinate for gradients much larger than this
     update_epochs: int = 4
     num_minibatches: int = 4
     norm_adv: bool = True
     adv_std_floor: float = 0.01
+    # Per-edge KL early stop (SB3's target_kl): an edge whose approximate KL to the rollout policy exceeds
+    # 1.5 x target_kl before a minibatch step takes no more steps in this update; None = off.
+    target_kl: float | None = None
+    # Per-edge update rollback: an edge whose policy moved by more than this approximate KL (measured on
+    # its own samples after the whole update) keeps its parameters and Adam state from before the update,
+    # as if the update had not happened; None = off. See bench/RESULTS.md (session 18) for why.
+    rollback_kl: float | None = None
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("num_envs", "num_steps", "update_epochs", "num_minibatches"), "ppo.")
         require_unit_interval(self, ("gamma", "gae_lambda"), "ppo.")
-        for name in ("lr", "clip_eps", "max_grad_norm"):
+        for name in ("lr", "clip_eps", "max_grad_norm", "adam_eps"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"ppo.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("target_kl", "rollback_kl"):
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
+                raise ValueError(f"ppo.{name} must be > 0 or None (off), got {getattr(self, name)}")
         for name in ("ent_coef", "vf_coef"):
             if getattr(self, name) < 0:
                 raise ValueError(f"ppo.{name} must be >= 0, got {getattr(self, name)}")
@@ -121,7 +132,9 @@ class PPO:
         self.num_actions = num_actions
         self.num_edges = num_edges
         self.network: nn.Module = make_network(config.network, num_actions)
-        self.tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.lr, eps=1e-5))
+        self.tx = optax.chain(
+            optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.lr, eps=config.adam_eps)
+        )
 
     def init(self, key: jax.Array, obs_example: jax.Array) -> PPOState:
         """Initial parameters for all E edges (independent draws) and their optimiser states."""
@@ -167,20 +180,29 @@ class PPO:
         entropy = -jnp.sum(jnp.exp(logp_all) * logp_all, -1)
         per_sample = pg + cfg.vf_coef * vf - cfg.ent_coef * entropy
         per_edge, count = _edge_mean(per_sample, mb.edge, w, E)
+        log_ratio = logp - mb.logp
         metrics = {
             "pg_loss": _edge_mean(pg, mb.edge, w, E)[0],
             "vf_loss": _edge_mean(vf, mb.edge, w, E)[0],
             "entropy": _edge_mean(entropy, mb.edge, w, E)[0],
+            # KL(rollout policy || current) per edge, the low-variance estimator (ratio - 1) - log ratio,
+            # measured before this minibatch's step
+            "approx_kl": jax.lax.stop_gradient(_edge_mean(jnp.expm1(log_ratio) - log_ratio, mb.edge, w, E)[0]),
             "samples": count,
         }
         return jnp.sum(per_edge), metrics
 
-    def _minibatch_step(self, state: PPOState, mb: tuple[Transition, jax.Array, jax.Array]):
+    def _minibatch_step(self, carry: tuple[PPOState, jax.Array], mb: tuple[Transition, jax.Array, jax.Array]):
+        """One minibatch step for every edge with data that has not hit its KL stop (``carry[1]``, bool[E])."""
+        state, stopped = carry
         traj, adv, ret = mb
         (loss, metrics), grads = jax.value_and_grad(self.loss, has_aux=True)(state.params, traj, adv, ret)
         updates, new_opt = jax.vmap(self.tx.update)(grads, state.opt_state, state.params)
         new_params = optax.apply_updates(state.params, updates)
-        has_data = metrics["samples"] > 0  # [E]
+        if self.config.target_kl is not None:
+            stopped = stopped | (metrics["approx_kl"] > 1.5 * self.config.target_kl)
+        metrics["kl_stopped"] = stopped
+        has_data = (metrics["samples"] > 0) & ~stopped  # [E]
 
         def keep(new, old):
             mask = has_data.reshape((-1,) + (1,) * (new.ndim - 1))
@@ -191,7 +213,7 @@ class PPO:
             opt_state=jax.tree.map(keep, new_opt, state.opt_state),
             updates=state.updates + 1,
         )
-        return state, (loss, metrics)
+        return (state, stopped), (loss, metrics)
 
     def update(
         self,
@@ -242,16 +264,40 @@ class PPO:
         n = adv.size
         any_learn = jnp.any(traj.learn)
 
-        def epoch(state, k):
+        def epoch(carry, k):
             perm = jax.random.permutation(k, n)
             mbs = jax.tree.map(
                 lambda x: x[perm].reshape((cfg.num_minibatches, n // cfg.num_minibatches) + x.shape[1:]), flat
             )
-            return jax.lax.scan(self._minibatch_step, state, mbs)
+            return jax.lax.scan(self._minibatch_step, carry, mbs)
 
-        new_state, (loss, metrics) = jax.lax.scan(epoch, state, jax.random.split(key, cfg.update_epochs))
+        stopped = jnp.zeros(jax.tree.leaves(state.params)[0].shape[:1], bool)
+        (new_state, _), (loss, metrics) = jax.lax.scan(
+            epoch, (state, stopped), jax.random.split(key, cfg.update_epochs)
+        )
         # A rollout with no training data at all (pure roll-ins) leaves the learner untouched.
         new_state = jax.tree.map(lambda a, b: jnp.where(any_learn, a, b), new_state, state)
         out = {k: v[-1, -1] for k, v in metrics.items()}
         out["loss"] = loss[-1, -1]
+        if cfg.rollback_kl is not None:  # one more forward pass over the batch, so only when asked for
+            out["update_kl"] = self._update_kl(new_state.params, flat[0])
+            back = out["rolled_back"] = out["update_kl"] > cfg.rollback_kl
+
+            def pick(new, old):
+                return jnp.where(back.reshape((-1,) + (1,) * (new.ndim - 1)), old, new)
+
+            new_state = PPOState(
+                params=jax.tree.map(pick, new_state.params, state.params),
+                opt_state=jax.tree.map(pick, new_state.opt_state, state.opt_state),
+                updates=new_state.updates,
+            )
         return new_state, out
+
+    def _update_kl(self, params: Any, flat: Transition) -> jax.Array:
+        """Approximate KL [E] of each edge's updated policy to the rollout policy, on the edge's own samples
+        (the rollout's log-probs are the old policy's, so one forward pass of the new one suffices)."""
+        E = jax.tree.leaves(params)[0].shape[0]
+        logits, _ = self.apply(params, flat.obs, flat.edge)
+        logp = jnp.take_along_axis(jax.nn.log_softmax(logits), flat.action[:, None], -1)[:, 0]
+        log_ratio = jax.lax.stop_gradient(logp - flat.logp)
+        return _edge_mean(jnp.expm1(log_ratio) - log_ratio, flat.edge, flat.learn, E)[0]
