@@ -515,6 +515,17 @@ def _jsonable(x: Any) -> Any:
 LEGACY_FIELD_VALUES: dict[str, Any] = {"window_order": "completion"}
 
 
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config dict as {dotted path: leaf value} (lists and tuples are leaves)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings: Settings,
                   env_name: str) -> list[str]:
     """Why a stored row cannot be reused: the config fields in which the current settings differ ([] = reuse).
@@ -524,13 +535,17 @@ def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings:
     compare the whole Settings (fields an old file lacks take their defaults).
     """
     if "config" in row:
-        want = _jsonable(to_dict(algo_config(algo, settings, env_name)))
-        have = row["config"]
+        cfg = algo_config(algo, settings, env_name)
+        want = _flat(_jsonable(to_dict(cfg)))
+        have = _flat(row["config"])
         # A field the stored config lacks was added after it was written: the row ran with that field's
-        # behaviour from before it existed, which is its LEGACY_FIELD_VALUES entry, or else the default
-        # (fields added with a default that keeps the old behaviour, e.g. DiRL's focus_updates, tested
-        # equal to the all-edge update).
-        missing = (k for k in want if k not in have and LEGACY_FIELD_VALUES.get(k, want[k]) != want[k])
+        # behaviour from before it existed, which is its LEGACY_FIELD_VALUES entry, or else the field's
+        # dataclass default (fields are added with a default that keeps the old behaviour, e.g. DiRL's
+        # focus_updates, tested equal to the all-edge update, or ppo.rollback_kl = None). Nested fields
+        # compare by dotted path.
+        defaults = _flat(_jsonable(to_dict(type(cfg)())))
+        missing = (k for k in want
+                   if k not in have and LEGACY_FIELD_VALUES.get(k, defaults.get(k, want[k])) != want[k])
         return sorted({*missing, *(k for k in have if want.get(k) != have[k])})
     stored = {**_jsonable(to_dict(Settings())), **(old.get("settings") or {})}
     now = _jsonable(to_dict(settings))

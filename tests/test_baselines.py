@@ -448,8 +448,12 @@ def _fake_table_runs(monkeypatch, doorkey, drop: dict[str, tuple[str, ...]]) -> 
         ran.append(algo)
         row = _fake([0.9, 0.95], conv_at=1000)
         row["config"] = json.loads(json.dumps(to_dict(experiment.build(algo, s, env, params, spec)[1])))
-        for field in (*drop.get("*", ()), *drop.get(algo, ())):
-            row["config"].pop(field)
+        for field in (*drop.get("*", ()), *drop.get(algo, ())):  # dotted paths reach nested fields
+            *parents, leaf = field.split(".")
+            node = row["config"]
+            for p in parents:
+                node = node[p]
+            node.pop(leaf)
         return row
 
     monkeypatch.setattr(experiment, "run_algorithm", fake_run)
@@ -466,8 +470,9 @@ def test_table_resume_reruns_rows_whose_config_changed(doorkey, tmp_path, monkey
 
     env, params, spec = doorkey
     settings = experiment.Settings.quick(10_000)
-    # a field a stored config lacks (added later) is not a difference
-    ran = _fake_table_runs(monkeypatch, doorkey, {"*": ("budget",)})
+    # a field a stored config lacks (added later with a default that keeps the old behaviour) is not a
+    # difference
+    ran = _fake_table_runs(monkeypatch, doorkey, {"*": ("ppo.rollback_kl",)})
     out = str(tmp_path / "t")
     experiment.run_table(env, params, "doorkey", spec, ["lsts", "dirl"], [0, 1], settings, out=out, progress=False)
     ran.clear()
@@ -482,19 +487,22 @@ def test_table_resume_reruns_rows_whose_config_changed(doorkey, tmp_path, monkey
 
 def test_table_resume_reruns_rows_from_before_the_start_ordered_window(doorkey, tmp_path, monkeypatch):
     """A stored TSCL row without ``window_order`` ran the completion-ordered window (before session 8), so
-    --resume runs it again; a missing field whose default keeps the old behaviour (``budget`` here, DiRL's
-    ``focus_updates`` in the real file) still reuses the row."""
+    --resume runs it again; a missing field whose default keeps the old behaviour (``ppo.target_kl`` here,
+    DiRL's ``focus_updates`` in the real file) still reuses the row, and one the settings set to another value
+    than its default does not (``budget``: the stored row counts as run at the default budget)."""
     from lsts_jax import experiment
 
     env, params, spec = doorkey
     settings = experiment.Settings.quick(10_000)
-    ran = _fake_table_runs(monkeypatch, doorkey, {"*": ("budget",), "tscl": ("window_order",)})
+    ran = _fake_table_runs(monkeypatch, doorkey, {"*": ("ppo.target_kl",), "tscl": ("window_order",),
+                                                  "dirl": ("budget",)})
     out = str(tmp_path / "t")
     kw = dict(out=out, progress=False)
-    experiment.run_table(env, params, "doorkey", spec, ["lsts", "tscl"], [0, 1], settings, **kw)
+    experiment.run_table(env, params, "doorkey", spec, ["lsts", "tscl", "dirl"], [0, 1], settings, **kw)
     ran.clear()
-    experiment.run_table(env, params, "doorkey", spec, ["lsts", "tscl"], [0, 1], settings, resume=True, **kw)
-    assert ran == ["tscl"]
+    experiment.run_table(env, params, "doorkey", spec, ["lsts", "tscl", "dirl"], [0, 1], settings, resume=True,
+                         **kw)
+    assert ran == ["tscl", "dirl"]
 
 
 def test_stale_fields_of_the_session7_h100_table():
@@ -512,8 +520,14 @@ def test_stale_fields_of_the_session7_h100_table():
         " --algos lsts,lsts_ct,scratch,qrm,dirl_c,dirl,tscl,gsrs".split())
     _, _, settings = cli.table_plan(args)
     stale = {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
-    assert stale == {"lsts": [], "lsts_ct": [], "dirl_c": ["ppo"], "tscl": ["window_order"],
+    assert stale == {"lsts": [], "lsts_ct": [], "dirl_c": ["ppo.num_envs"], "tscl": ["window_order"],
                      "gsrs": ["window_order"]}
+    # PPO fields added since (ppo.target_kl, ppo.rollback_kl, ppo.adam_eps) default to the old behaviour, so
+    # the stored rows, which lack them, stay reusable; setting one makes every PPO row stale by that path.
+    args = cli.build_parser().parse_args(
+        "table --env doorkey --preset quick --seeds 10 --resume --out x --set ppo.rollback_kl=0.3".split())
+    _, _, settings = cli.table_plan(args)
+    assert experiment._stale_fields("lsts", old["results"]["lsts"], old, settings, "doorkey") == ["ppo.rollback_kl"]
 
 
 def test_table_overrides_reach_every_ppo_algorithm(doorkey):
