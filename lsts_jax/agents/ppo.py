@@ -48,8 +48,8 @@ class PPOConfig:
     # Per-edge KL early stop (SB3's target_kl): an edge whose approximate KL to the rollout policy exceeds
     # 1.5 x target_kl before a minibatch step takes no more steps in this update; None = off.
     target_kl: float | None = None
-    # Per-edge update rollback: an edge whose policy moved by more than this approximate KL (measured on
-    # its own samples after the whole update) keeps its parameters and Adam state from before the update,
+    # Per-edge update rollback: an edge whose policy moved by more than this KL (old || new, averaged over
+    # its own samples, measured after the whole update) keeps its parameters and Adam state from before the update,
     # as if the update had not happened; None = off. See bench/RESULTS.md (session 18) for why.
     rollback_kl: float | None = None
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -279,8 +279,8 @@ class PPO:
         new_state = jax.tree.map(lambda a, b: jnp.where(any_learn, a, b), new_state, state)
         out = {k: v[-1, -1] for k, v in metrics.items()}
         out["loss"] = loss[-1, -1]
-        if cfg.rollback_kl is not None:  # one more forward pass over the batch, so only when asked for
-            out["update_kl"] = self._update_kl(new_state.params, flat[0])
+        if cfg.rollback_kl is not None:  # two more forward passes over the batch, so only when asked for
+            out["update_kl"] = self._update_kl(state.params, new_state.params, flat[0])
             back = out["rolled_back"] = out["update_kl"] > cfg.rollback_kl
 
             def pick(new, old):
@@ -293,11 +293,15 @@ class PPO:
             )
         return new_state, out
 
-    def _update_kl(self, params: Any, flat: Transition) -> jax.Array:
-        """Approximate KL [E] of each edge's updated policy to the rollout policy, on the edge's own samples
-        (the rollout's log-probs are the old policy's, so one forward pass of the new one suffices)."""
-        E = jax.tree.leaves(params)[0].shape[0]
-        logits, _ = self.apply(params, flat.obs, flat.edge)
-        logp = jnp.take_along_axis(jax.nn.log_softmax(logits), flat.action[:, None], -1)[:, 0]
-        log_ratio = jax.lax.stop_gradient(logp - flat.logp)
-        return _edge_mean(jnp.expm1(log_ratio) - log_ratio, flat.edge, flat.learn, E)[0]
+    def _update_kl(self, old_params: Any, new_params: Any, flat: Transition) -> jax.Array:
+        """KL(old || new) [E] of each edge's policy, averaged over the edge's own samples, exact over the actions.
+
+        Exact rather than the sampled estimator (ratio - 1) - log ratio: for a near-deterministic old policy
+        the sampled actions are (almost) always the same one, and that estimator then reads a fraction of
+        the true KL (0.19 instead of 0.69 when the action's probability drops from 1 to 0.5).
+        """
+        E = jax.tree.leaves(new_params)[0].shape[0]
+        lp_old = jax.nn.log_softmax(self.apply(old_params, flat.obs, flat.edge)[0])
+        lp_new = jax.nn.log_softmax(self.apply(new_params, flat.obs, flat.edge)[0])
+        kl = jax.lax.stop_gradient(jnp.sum(jnp.exp(lp_old) * (lp_old - lp_new), -1))
+        return _edge_mean(kl, flat.edge, flat.learn, E)[0]
