@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from lsts_jax.agents.networks import where_edges
 from lsts_jax.agents.replay import EpisodeBuffer, Episodes, HERBatch, add_episodes, init_buffer, sample_her
 from lsts_jax.validation import require_positive_ints, require_unit_interval
 
@@ -264,13 +265,6 @@ def update_normalizers(
     )
 
 
-def _masked(mask: jax.Array, new: Any, old: Any) -> Any:
-    def sel(n, o):
-        return jnp.where(mask.reshape((-1,) + (1,) * (n.ndim - 1)), n, o)
-
-    return jax.tree.map(sel, new, old)
-
-
 def update(state: DDPGState, batch: HERBatch, key: jax.Array | None = None) -> tuple[DDPGState, dict]:
     """One gradient step of actor and critic for every edge with ``batch.valid``; others stay identical.
 
@@ -317,10 +311,10 @@ def update(state: DDPGState, batch: HERBatch, key: jax.Array | None = None) -> t
     )
     m = batch.valid
     new = state.replace(
-        actor=_masked(m, actor, state.actor),
-        critic=_masked(m, critic, state.critic),
-        actor_opt=_masked(m, opt_a, state.actor_opt),
-        critic_opt=_masked(m, opt_c, state.critic_opt),
+        actor=where_edges(m, actor, state.actor),
+        critic=where_edges(m, critic, state.critic),
+        actor_opt=where_edges(m, opt_a, state.actor_opt),
+        critic_opt=where_edges(m, opt_c, state.critic_opt),
         updates=state.updates + m.astype(jnp.int32),
     )
     metrics = jax.tree.map(lambda v: jnp.where(m, v, jnp.nan), metrics)
@@ -332,8 +326,8 @@ def sync_targets(state: DDPGState, mask: jax.Array) -> DDPGState:
     p = state.config.polyak
     mix = lambda t, n: p * t + (1.0 - p) * n
     return state.replace(
-        actor_target=_masked(mask, jax.tree.map(mix, state.actor_target, state.actor), state.actor_target),
-        critic_target=_masked(
+        actor_target=where_edges(mask, jax.tree.map(mix, state.actor_target, state.actor), state.actor_target),
+        critic_target=where_edges(
             mask, jax.tree.map(mix, state.critic_target, state.critic), state.critic_target
         ),
     )

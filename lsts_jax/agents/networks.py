@@ -171,6 +171,18 @@ def init_stack(module: nn.Module, key: jax.Array, num_edges: int, obs_example: j
     return jax.vmap(lambda k: module.init(k, obs_example[None]))(keys)
 
 
+def where_edges(mask: jax.Array, new: Any, old: Any) -> Any:
+    """Pytrees with a leading edge (or env) axis: ``new``'s entries where ``mask`` (bool[E]) holds, else ``old``'s.
+
+    How the learners keep an edge bit-identical when it must not change (no data, a KL stop, a rollback).
+    """
+
+    def sel(n: jax.Array, o: jax.Array) -> jax.Array:
+        return jnp.where(mask.reshape((-1,) + (1,) * (n.ndim - 1)), n, o)
+
+    return jax.tree.map(sel, new, old)
+
+
 def apply_stack(
     module: nn.Module, params: Any, obs: jax.Array, edge: jax.Array, mode: str = "select"
 ) -> tuple[jax.Array, jax.Array]:

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from lsts_jax.agents.networks import NetworkConfig, apply_stack, init_stack, make_network
+from lsts_jax.agents.networks import NetworkConfig, apply_stack, init_stack, make_network, where_edges
 from lsts_jax.validation import require_positive_ints, require_unit_interval
 
 
@@ -203,14 +203,9 @@ class PPO:
             stopped = stopped | (metrics["approx_kl"] > 1.5 * self.config.target_kl)
         metrics["kl_stopped"] = stopped
         has_data = (metrics["samples"] > 0) & ~stopped  # [E]
-
-        def keep(new, old):
-            mask = has_data.reshape((-1,) + (1,) * (new.ndim - 1))
-            return jnp.where(mask, new, old)
-
         state = PPOState(
-            params=jax.tree.map(keep, new_params, state.params),
-            opt_state=jax.tree.map(keep, new_opt, state.opt_state),
+            params=where_edges(has_data, new_params, state.params),
+            opt_state=where_edges(has_data, new_opt, state.opt_state),
             updates=state.updates + 1,
         )
         return (state, stopped), (loss, metrics)
@@ -282,13 +277,9 @@ class PPO:
         if cfg.rollback_kl is not None:  # two more forward passes over the batch, so only when asked for
             out["update_kl"] = self._update_kl(state.params, new_state.params, flat[0])
             back = out["rolled_back"] = out["update_kl"] > cfg.rollback_kl
-
-            def pick(new, old):
-                return jnp.where(back.reshape((-1,) + (1,) * (new.ndim - 1)), old, new)
-
             new_state = PPOState(
-                params=jax.tree.map(pick, new_state.params, state.params),
-                opt_state=jax.tree.map(pick, new_state.opt_state, state.opt_state),
+                params=where_edges(back, state.params, new_state.params),
+                opt_state=where_edges(back, state.opt_state, new_state.opt_state),
                 updates=new_state.updates,
             )
         return new_state, out

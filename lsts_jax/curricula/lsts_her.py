@@ -41,6 +41,7 @@ from flax import struct
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents import ddpg_her
 from lsts_jax.agents.ddpg_her import DDPGHERConfig, DDPGState, env_batched
+from lsts_jax.agents.networks import where_edges
 from lsts_jax.agents.replay import EpisodeBuffer, Episodes, add_episodes, init_buffer
 from lsts_jax.curricula.common import run_iterations
 from lsts_jax.curricula.lsts import TeacherStepState, fresh_counters, maybe_end_teacher_step
@@ -195,9 +196,7 @@ class LSTSHERRun:
             node2 = jnp.where(live & succ, self.arrays.edge_dst[xs], node)
             stop_fail = (x < 0) | fail | (~succ & (seg_t >= self.T))
             new_status = jnp.where(node2 == goal, 1, jnp.where(stop_fail, 2, 0))
-            st = jax.tree.map(
-                lambda new, old: jnp.where(live.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), st2, st
-            )
+            st = where_edges(live, st2, st)
             return (
                 t + 1,
                 st,
