@@ -11,17 +11,18 @@ Usage: python bench/dirl_collapse.py --seed 1 --dirl-envs 128 [--chunks 32] [--s
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from envs_jax.registry import make
-from lsts_jax import experiment
-from lsts_jax import teacher as teacher_lib
-from lsts_jax.cli import build_parser, table_plan
-from lsts_jax.spec import parse_spec
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from bench._dirl import build_dirl  # noqa: E402
+from lsts_jax import teacher as teacher_lib  # noqa: E402
 
 
 def main() -> None:
@@ -32,12 +33,8 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="lsts table --set override to try, e.g. ppo.ent_coef=0.01")
     a = ap.parse_args()
-    targs = build_parser().parse_args(["table", "--env", "doorkey", "--preset", "quick", "--algos", "dirl",
-                                       "--dirl-envs", str(a.dirl_envs), *(f"--set={kv}" for kv in a.set)])
-    _, _, settings = table_plan(targs)
-    env, params = make("doorkey")
-    spec = parse_spec(env.default_spec)
-    run, cfg = experiment.build("dirl", settings, env, params, spec)
+    run, cfg = build_dirl(a.set, a.dirl_envs)
+    spec = run.spec
     state = jax.jit(run._init)(jax.random.PRNGKey(a.seed))
     chunk = jax.jit(run._chunk)
     obs0 = state.envs.obs[:16]

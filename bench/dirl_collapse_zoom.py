@@ -13,19 +13,18 @@ Usage: python bench/dirl_collapse_zoom.py --seed 1 --edge 1 --from-chunk 14 --it
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from envs_jax.registry import make
-from lsts_jax import experiment
-from lsts_jax import teacher as teacher_lib
-from lsts_jax.agents.ppo import gae
-from lsts_jax.cli import build_parser, table_plan
-from lsts_jax.curricula.common import rollout
-from lsts_jax.spec import parse_spec
-from lsts_jax.tasks import make_context
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from bench._dirl import build_dirl, edge_kl, replicate_update  # noqa: E402
+from lsts_jax import teacher as teacher_lib  # noqa: E402
+from lsts_jax.agents.ppo import gae  # noqa: E402
 
 
 def rms(tree) -> jax.Array:
@@ -42,12 +41,7 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=80)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     a = ap.parse_args()
-    targs = build_parser().parse_args(["table", "--env", "doorkey", "--preset", "quick", "--algos", "dirl",
-                                       "--dirl-envs", str(a.dirl_envs), *(f"--set={kv}" for kv in a.set)])
-    _, _, settings = table_plan(targs)
-    env, params = make("doorkey")
-    spec = parse_spec(env.default_spec)
-    run, cfg = experiment.build("dirl", settings, env, params, spec)
+    run, cfg = build_dirl(a.set, a.dirl_envs)
     learner, e = run.learner, a.edge
     state = jax.jit(run._init)(jax.random.PRNGKey(a.seed))
     chunk = jax.jit(run._chunk)
@@ -62,23 +56,13 @@ def main() -> None:
     @jax.jit
     def diag(s):
         """The iteration's rollout and update, replicated with the same keys, and what they show."""
-        _, k_roll, k_upd = jax.random.split(s.key, 3)
-        ctx = make_context(s.teacher, run.arrays, run._target(s.teacher, s.edge_interactions))
-        trainable = s.teacher.status == teacher_lib.ACTIVE
-        _, traj, _, last_value = rollout(learner, run.task_env, s.learner.params, s.envs, ctx, k_roll,
-                                         cfg.ppo.num_steps, trainable=trainable)
+        traj, last_value, new, metrics = replicate_update(run, cfg, s)
         adv, _ = gae(traj.reward, traj.value, traj.done, last_value, cfg.ppo.gamma, cfg.ppo.gae_lambda)
         w = (traj.learn & (traj.edge == e)).astype(jnp.float32)
         n = jnp.sum(w)
         mean = jnp.sum(adv * w) / jnp.maximum(n, 1)
         std = jnp.sqrt(jnp.sum(jnp.square(adv - mean) * w) / jnp.maximum(n, 1))
-        logits_old = learner.apply(s.learner.params, traj.obs.reshape((-1,) + traj.obs.shape[2:]),
-                                   traj.edge.reshape(-1))[0]
-        new, metrics = learner.update(s.learner, traj, last_value, k_upd, focus=run._focus(s.teacher))
-        logits_new = learner.apply(new.params, traj.obs.reshape((-1,) + traj.obs.shape[2:]), traj.edge.reshape(-1))[0]
-        lp_old, lp_new = jax.nn.log_softmax(logits_old), jax.nn.log_softmax(logits_new)
-        kl = jnp.sum(jnp.exp(lp_old) * (lp_old - lp_new), -1)
-        wf = w.reshape(-1)
+        kl, wf = edge_kl(run, s.learner.params, new.params, traj, e)
         kl_e = jnp.sum(kl * wf) / jnp.maximum(n, 1)
         kl_max = jnp.max(jnp.where(wf > 0, kl, 0.0))
         adam = new.opt_state[1][0]  # chain(clip, adam) -> ScaleByAdamState

@@ -14,46 +14,27 @@ Usage: python bench/dirl_spike_replay.py --seed 1 --edge 1 --from-chunk 14 \\
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from envs_jax.registry import make
-from lsts_jax import experiment
-from lsts_jax import teacher as teacher_lib
-from lsts_jax.cli import build_parser, table_plan
-from lsts_jax.curricula.common import rollout
-from lsts_jax.spec import parse_spec
-from lsts_jax.tasks import make_context
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
-
-def build(overrides: list[str], dirl_envs: int):
-    targs = build_parser().parse_args(["table", "--env", "doorkey", "--preset", "quick", "--algos", "dirl",
-                                       "--dirl-envs", str(dirl_envs), *(f"--set={kv}" for kv in overrides)])
-    _, _, settings = table_plan(targs)
-    env, params = make("doorkey")
-    return experiment.build("dirl", settings, env, params, parse_spec(env.default_spec))
+from bench._dirl import build_dirl, edge_kl, replicate_update  # noqa: E402
+from lsts_jax import teacher as teacher_lib  # noqa: E402
 
 
 def kl_probe(run, cfg, edge: int):
-    """jit(state -> approximate KL of this iteration's update on ``edge``'s samples), same keys as _iteration."""
+    """jit(state -> KL of this iteration's update on ``edge``'s samples), same keys as ``_iteration``."""
 
     @jax.jit
     def probe(s):
-        _, k_roll, k_upd = jax.random.split(s.key, 3)
-        ctx = make_context(s.teacher, run.arrays, run._target(s.teacher, s.edge_interactions))
-        trainable = s.teacher.status == teacher_lib.ACTIVE
-        _, traj, _, last_value = rollout(run.learner, run.task_env, s.learner.params, s.envs, ctx, k_roll,
-                                         cfg.ppo.num_steps, trainable=trainable)
-        new, _ = run.learner.update(s.learner, traj, last_value, k_upd, focus=run._focus(s.teacher))
-        obs = traj.obs.reshape((-1,) + traj.obs.shape[2:])
-        e = traj.edge.reshape(-1)
-        lp_old = jax.nn.log_softmax(run.learner.apply(s.learner.params, obs, e)[0])
-        lp_new = jax.nn.log_softmax(run.learner.apply(new.params, obs, e)[0])
-        w = (traj.learn & (traj.edge == edge)).reshape(-1).astype(jnp.float32)
-        kl = jnp.sum(jnp.exp(lp_old) * (lp_old - lp_new), -1)
+        traj, _, new, _ = replicate_update(run, cfg, s)
+        kl, w = edge_kl(run, s.learner.params, new.params, traj, edge)
         return jnp.sum(kl * w) / jnp.maximum(jnp.sum(w), 1.0)
 
     return probe
@@ -72,7 +53,7 @@ def main() -> None:
     ap.add_argument("--base", action="append", default=[], metavar="KEY=VALUE",
                     help="override of the run that is searched for the spike (variants add theirs to it)")
     a = ap.parse_args()
-    run, cfg = build(a.base, a.dirl_envs)
+    run, cfg = build_dirl(a.base, a.dirl_envs)
     state = jax.jit(run._init)(jax.random.PRNGKey(a.seed))
     chunk, it, probe = jax.jit(run._chunk), jax.jit(run._iteration), kl_probe(run, cfg, a.edge)
     for _ in range(a.from_chunk):
@@ -91,7 +72,7 @@ def main() -> None:
     spike_state = state
     for spec in a.variant or ["default:"]:
         name, _, kvs = spec.partition(":")
-        vrun, vcfg = build(a.base + [kv for kv in kvs.split(",") if kv], a.dirl_envs)
+        vrun, vcfg = build_dirl(a.base + [kv for kv in kvs.split(",") if kv], a.dirl_envs)
         vit, vprobe = jax.jit(vrun._iteration), kl_probe(vrun, vcfg, a.edge)
         s, kls, srs, t0 = spike_state, [], [], time.time()
         for _ in range(a.iterations):
