@@ -24,6 +24,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax.traverse_util import flatten_dict
 
 from lsts_jax.checkpoint import RunCheckpointer
 from lsts_jax.config import apply_overrides, preset, to_dict
@@ -515,17 +516,6 @@ def _jsonable(x: Any) -> Any:
 LEGACY_FIELD_VALUES: dict[str, Any] = {"window_order": "completion"}
 
 
-def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """A nested config dict as {dotted path: leaf value} (lists and tuples are leaves)."""
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings: Settings,
                   env_name: str) -> list[str]:
     """Why a stored row cannot be reused: the config fields in which the current settings differ ([] = reuse).
@@ -536,14 +526,14 @@ def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings:
     """
     if "config" in row:
         cfg = algo_config(algo, settings, env_name)
-        want = _flat(_jsonable(to_dict(cfg)))
-        have = _flat(row["config"])
+        want = flatten_dict(_jsonable(to_dict(cfg)), sep=".")
+        have = flatten_dict(row["config"], sep=".")
         # A field the stored config lacks was added after it was written: the row ran with that field's
         # behaviour from before it existed, which is its LEGACY_FIELD_VALUES entry, or else the field's
         # dataclass default (fields are added with a default that keeps the old behaviour, e.g. DiRL's
         # focus_updates, tested equal to the all-edge update, or ppo.rollback_kl = None). Nested fields
         # compare by dotted path.
-        defaults = _flat(_jsonable(to_dict(type(cfg)())))
+        defaults = flatten_dict(_jsonable(to_dict(type(cfg)())), sep=".")
         missing = (k for k in want
                    if k not in have and LEGACY_FIELD_VALUES.get(k, defaults.get(k, want[k])) != want[k])
         return sorted({*missing, *(k for k in have if want.get(k) != have[k])})
