@@ -1,5 +1,6 @@
-"""What the DiRL collapse scripts share (``dirl_collapse.py``, ``dirl_collapse_zoom.py``, ``dirl_spike_replay.py``):
-the DiRL row's program at the device call's settings, and a replica of one of its iterations' update."""
+"""What the DiRL collapse scripts share (``dirl_collapse.py``, ``dirl_collapse_zoom.py``, ``dirl_spike_replay.py``,
+the sessions' ``dirl_diag.py``): the DiRL row's program at the device call's settings, its state restored from a
+row checkpoint, and a replica of one of its iterations' update."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import jax.numpy as jnp
 from envs_jax.registry import make
 from lsts_jax import experiment
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.checkpoint import RunCheckpointer
 from lsts_jax.cli import build_parser, table_plan
 from lsts_jax.curricula.common import rollout
 from lsts_jax.spec import parse_spec
@@ -24,6 +26,15 @@ def build_dirl(overrides: list[str], dirl_envs: int) -> tuple[Any, Any]:
     _, _, settings = table_plan(targs)
     env, params = make("doorkey")
     return experiment.build("dirl", settings, env, params, parse_spec(env.default_spec))
+
+
+def restore_row(run: Any, seeds: list[int], checkpoint_dir: str) -> Any:
+    """The seed-stacked state of a DiRL row that ``lsts table`` checkpointed in ``checkpoint_dir``."""
+    state = jax.jit(jax.vmap(run._init))(jnp.stack([jax.random.PRNGKey(s) for s in seeds]))
+    restored = RunCheckpointer(checkpoint_dir).restore(state)
+    if restored is None:
+        raise SystemExit(f"no row checkpoint under {checkpoint_dir} (checkpoints are not committed)")
+    return restored[0]
 
 
 def replicate_update(run: Any, cfg: Any, s: Any) -> tuple[Any, jax.Array, Any, dict[str, jax.Array]]:

@@ -6,27 +6,25 @@ Reads the row checkpoint that `lsts table ... --out bench/cpu_session17/table` k
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+import os
+import sys
 
-from envs_jax.registry import make
-from lsts_jax import experiment
-from lsts_jax.checkpoint import RunCheckpointer
-from lsts_jax.cli import build_parser, table_plan
-from lsts_jax.spec import parse_spec
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
-ARGS = ("table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --algos dirl "
-        "--dirl-envs 128").split()
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from bench._dirl import build_dirl, restore_row  # noqa: E402
+from envs_jax.registry import make  # noqa: E402
+from lsts_jax.spec import parse_spec  # noqa: E402
 
 
 def main() -> None:
-    _, seeds, settings = table_plan(build_parser().parse_args(ARGS))
-    env, params = make("doorkey")
-    spec = parse_spec(env.default_spec)
-    run, _ = experiment.build("dirl", settings, env, params, spec)
-    state = jax.jit(jax.vmap(run._init))(jnp.stack([jax.random.PRNGKey(s) for s in seeds]))
-    state, _ = RunCheckpointer("bench/cpu_session17/table/checkpoints/dirl").restore(state)
+    seeds = list(range(10))
+    spec = parse_spec(make("doorkey")[0].default_spec)
+    run, _ = build_dirl([], dirl_envs=128)
+    state = restore_row(run, seeds, "bench/cpu_session17/table/checkpoints/dirl")
     print("edges", spec.edges)
     print("per seed: windowed success per edge, then (entropy, action probabilities) at S0 for edges 0-2")
     for s in range(len(seeds)):
