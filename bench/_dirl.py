@@ -53,7 +53,5 @@ def edge_kl(run: Any, old_params: Any, new_params: Any, traj: Any, edge: int) ->
     """(KL(old || new) per sample [T*B], exact over the actions; weights [T*B] of ``edge``'s learning samples)."""
     obs = traj.obs.reshape((-1,) + traj.obs.shape[2:])
     e = traj.edge.reshape(-1)
-    lp_old = jax.nn.log_softmax(run.learner.apply(old_params, obs, e)[0])
-    lp_new = jax.nn.log_softmax(run.learner.apply(new_params, obs, e)[0])
     w = (traj.learn & (traj.edge == edge)).reshape(-1).astype(jnp.float32)
-    return jnp.sum(jnp.exp(lp_old) * (lp_old - lp_new), -1), w
+    return run.learner.action_kl(old_params, new_params, obs, e), w

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.special
 
 from envs_jax import make
 from lsts_jax import teacher as teacher_lib
@@ -168,6 +169,17 @@ def test_kl_stop_and_rollback_act_only_on_the_edge_that_moved():
     new, metrics = jax.jit(learner.update)(state, tr, jnp.zeros(B), jax.random.PRNGKey(7))
     assert np.asarray(metrics["rolled_back"]).tolist() == [True, False]
     assert float(metrics["update_kl"][0]) > 0 and float(metrics["update_kl"][1]) == 0
+    # update_kl is the exact KL(old || new) over the 3 actions, averaged over each edge's samples (by hand
+    # here), with "new" the update that was rolled back: the same update without the rollback
+    moved, _ = jax.jit(PPO(base, num_actions=3, num_edges=2).update)(state, tr, jnp.zeros(B), jax.random.PRNGKey(7))
+    obs, e = tr.obs.reshape(T * B, 5), tr.edge.reshape(-1)
+    lp_old, lp_new = (scipy.special.log_softmax(np.asarray(learner.apply(p, obs, e)[0], np.float64), -1)
+                      for p in (state.params, moved.params))
+    by_hand = (np.exp(lp_old) * (lp_old - lp_new)).sum(-1)  # ~1e-4 here: float32 round-off is ~1e-7
+    np.testing.assert_allclose(np.asarray(learner.action_kl(state.params, moved.params, obs, e)), by_hand,
+                               rtol=1e-2, atol=5e-7)
+    np.testing.assert_allclose(float(metrics["update_kl"][0]), by_hand[np.asarray(e) == 0].mean(), rtol=1e-2)
+    assert by_hand[np.asarray(e) == 0].min() > 1e-6 and np.all(by_hand[np.asarray(e) == 1] == 0)
     for e, kept in ((0, True), (1, False)):
         old_leaves = jax.tree.leaves(jax.tree.map(lambda x, e=e: x[e], (state.params, state.opt_state)))
         new_leaves = jax.tree.leaves(jax.tree.map(lambda x, e=e: x[e], (new.params, new.opt_state)))

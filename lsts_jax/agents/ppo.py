@@ -292,7 +292,12 @@ class PPO:
         the true KL (0.19 instead of 0.69 when the action's probability drops from 1 to 0.5).
         """
         E = jax.tree.leaves(new_params)[0].shape[0]
-        lp_old = jax.nn.log_softmax(self.apply(old_params, flat.obs, flat.edge)[0])
-        lp_new = jax.nn.log_softmax(self.apply(new_params, flat.obs, flat.edge)[0])
-        kl = jax.lax.stop_gradient(jnp.sum(jnp.exp(lp_old) * (lp_old - lp_new), -1))
+        kl = jax.lax.stop_gradient(self.action_kl(old_params, new_params, flat.obs, flat.edge))
         return _edge_mean(kl, flat.edge, flat.learn, E)[0]
+
+    def action_kl(self, old_params: Any, new_params: Any, obs: jax.Array, edge: jax.Array) -> jax.Array:
+        """KL(old || new) [N] of the action distributions at each of N observations, each under its own edge's
+        policy, exact over the discrete actions (the rollback's measure; bench/_dirl's per-sample zooms)."""
+        lp_old = jax.nn.log_softmax(self.apply(old_params, obs, edge)[0])
+        lp_new = jax.nn.log_softmax(self.apply(new_params, obs, edge)[0])
+        return jnp.sum(jnp.exp(lp_old) * (lp_old - lp_new), -1)
