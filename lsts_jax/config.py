@@ -96,8 +96,10 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
     )
 
 
-def _coerce(value: Any, current: Any, path: str) -> Any:
+def _coerce(value: Any, current: Any, path: str, optional: bool = False) -> Any:
     if isinstance(value, str):
+        if optional and value.lower() == "none":  # an optional field (``float | None``) that is on now: off
+            return None
         if isinstance(current, bool):
             if value.lower() in ("1", "true", "yes", "on"):
                 return True
@@ -149,7 +151,8 @@ def _set(obj: Any, parts: list[str], value: Any, path: str) -> Any:
         return dataclasses.replace(obj, **{name: _set(current, parts[1:], value, path)})
     if dataclasses.is_dataclass(current):
         raise ValueError(f"config field {path!r} is a group; set one of its fields, e.g. {path}.<field>")
-    return dataclasses.replace(obj, **{name: _coerce(value, current, path)})
+    optional = "None" in str(fields[name].type)  # annotations are strings here (``from __future__``)
+    return dataclasses.replace(obj, **{name: _coerce(value, current, path, optional)})
 
 
 def parse_set_args(items: list[str] | None) -> dict[str, str]:

@@ -293,6 +293,11 @@ def test_overrides_and_validation():
     # optional numbers that are off by default take a float, an int or "none"
     assert apply_overrides(cfg, {"ppo.target_kl": "0.02"}).ppo.target_kl == 0.02
     assert apply_overrides(cfg, {"ppo.target_kl": "none"}).ppo.target_kl is None
+    # an optional number that is on can be switched off, and a number that is not optional cannot
+    on = apply_overrides(cfg, {"ppo.rollback_kl": "0.3"})
+    assert on.ppo.rollback_kl == 0.3 and apply_overrides(on, {"ppo.rollback_kl": "None"}).ppo.rollback_kl is None
+    with pytest.raises(ValueError, match="ppo.lr must be a number"):
+        apply_overrides(cfg, {"ppo.lr": "none"})
     with pytest.raises(ValueError, match="ppo.target_kl must be a number or none"):
         apply_overrides(cfg, {"ppo.target_kl": "low"})
 
