@@ -5,6 +5,8 @@ Session 17 found DiRL edges that had passed the LSTS test end at 0.00 success af
 window), the entropy of its policy at the start state and its P(FORWARD) there, and the health of its actor
 on the current env batch (fraction of saturated tanh units, weight norm, first-layer |pre-activation|), to
 show when and how an edge collapses. ``bench/dirl_collapse_zoom.py`` then zooms into one collapse.
+Since session 20 PPO's default has the update rollback on (ppo.rollback_kl = 0.3); the session 17-18
+runs had it off: add --set ppo.rollback_kl=none to reproduce them.
 Usage: python bench/dirl_collapse.py --seed 1 --dirl-envs 128 [--chunks 32] [--set ppo.ent_coef=0.01]
 """
 

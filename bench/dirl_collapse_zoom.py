@@ -7,6 +7,8 @@ same keys): the edge's learning samples, their raw advantage std (before the per
 floor), the update's entropy and KL (mean and max over the samples), Adam's gradient scale (RMS of
 sqrt(nu_hat)) and step size (RMS of the Adam direction), the parameter change, and the policy after the update
 on a fixed set of 16 observations (the first 16 envs' when the zoom starts: ``obs16``).
+Since session 20 PPO's default has the update rollback on (ppo.rollback_kl = 0.3); the session 17-18
+runs had it off: add --set ppo.rollback_kl=none to reproduce them.
 Usage: python bench/dirl_collapse_zoom.py --seed 1 --edge 1 --from-chunk 14 --iterations 80
 """
 

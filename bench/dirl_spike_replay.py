@@ -7,6 +7,8 @@ update has KL > ``--spike-kl`` on the watched edge), then continues the SAME sta
 iterations with each variant (``--variant NAME:KEY=VALUE,...``, lsts table --set overrides that keep the
 state's shapes) and prints the spike update's KL, the largest per-update KL after it and the edge's windowed
 success along the way.
+Since session 20 PPO's default has the update rollback on (ppo.rollback_kl = 0.3); the session 17-18
+runs had it off: add --base ppo.rollback_kl=none to reproduce them.
 Usage: python bench/dirl_spike_replay.py --seed 1 --edge 1 --from-chunk 14 \\
            --variant default: --variant kl:ppo.target_kl=0.02 --variant lr:ppo.lr=2.5e-4
 """

@@ -513,7 +513,8 @@ def _jsonable(x: Any) -> Any:
 # What each config field that was added later did before it existed, where its default changed the
 # behaviour: a stored row without the field ran with this value. window_order (session 8): the full-task
 # baselines' and TSCL's convergence windows were completion-ordered until then (``lsts_jax.cohorts``).
-LEGACY_FIELD_VALUES: dict[str, Any] = {"window_order": "completion"}
+# ppo.rollback_kl (session 18, on by default since session 20): PPO had no update rollback before it.
+LEGACY_FIELD_VALUES: dict[str, Any] = {"window_order": "completion", "ppo.rollback_kl": None}
 
 
 def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings: Settings,
@@ -531,7 +532,7 @@ def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings:
         # A field the stored config lacks was added after it was written: the row ran with that field's
         # behaviour from before it existed, which is its LEGACY_FIELD_VALUES entry, or else the field's
         # dataclass default (fields are added with a default that keeps the old behaviour, e.g. DiRL's
-        # focus_updates, tested equal to the all-edge update, or ppo.rollback_kl = None). Nested fields
+        # focus_updates, tested equal to the all-edge update, or ppo.target_kl = None). Nested fields
         # compare by dotted path.
         defaults = flatten_dict(_jsonable(to_dict(type(cfg)())), sep=".")
         missing = (k for k in want

@@ -472,7 +472,7 @@ def test_table_resume_reruns_rows_whose_config_changed(doorkey, tmp_path, monkey
     settings = experiment.Settings.quick(10_000)
     # a field a stored config lacks (added later with a default that keeps the old behaviour) is not a
     # difference
-    ran = _fake_table_runs(monkeypatch, doorkey, {"*": ("ppo.rollback_kl",)})
+    ran = _fake_table_runs(monkeypatch, doorkey, {"*": ("ppo.target_kl",)})
     out = str(tmp_path / "t")
     experiment.run_table(env, params, "doorkey", spec, ["lsts", "dirl"], [0, 1], settings, out=out, progress=False)
     ran.clear()
@@ -506,8 +506,10 @@ def test_table_resume_reruns_rows_from_before_the_start_ordered_window(doorkey, 
 
 
 def test_stale_fields_of_the_session7_h100_table():
-    """The real resumed file: the LSTS rows are reused, DiRL^c is rerun for its env batch, and TSCL and GSRS
-    (completion-ordered windows, no ``window_order`` stored) are rerun at the prepared device call's settings."""
+    """The real resumed file at the prepared device call's settings: every PPO row ran before the update
+    rollback (on by default since session 20) and is rerun for it; DiRL^c also for its env batch, and TSCL
+    and GSRS also for their completion-ordered windows (no ``window_order`` stored). With the rollback
+    switched off, the LSTS rows are reused as before."""
     import json
     import pathlib
 
@@ -520,14 +522,15 @@ def test_stale_fields_of_the_session7_h100_table():
         " --algos lsts,lsts_ct,scratch,qrm,dirl_c,dirl,tscl,gsrs".split())
     _, _, settings = cli.table_plan(args)
     stale = {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
-    assert stale == {"lsts": [], "lsts_ct": [], "dirl_c": ["ppo.num_envs"], "tscl": ["window_order"],
-                     "gsrs": ["window_order"]}
-    # PPO fields added since (ppo.target_kl, ppo.rollback_kl, ppo.adam_eps) default to the old behaviour, so
-    # the stored rows, which lack them, stay reusable; setting one makes every PPO row stale by that path.
-    args = cli.build_parser().parse_args(
-        "table --env doorkey --preset quick --seeds 10 --resume --out x --set ppo.rollback_kl=0.3".split())
-    _, _, settings = cli.table_plan(args)
-    assert experiment._stale_fields("lsts", old["results"]["lsts"], old, settings, "doorkey") == ["ppo.rollback_kl"]
+    rb = "ppo.rollback_kl"
+    assert stale == {"lsts": [rb], "lsts_ct": [rb], "dirl_c": ["ppo.num_envs", rb], "tscl": [rb, "window_order"],
+                     "gsrs": [rb, "window_order"]}
+    # The other PPO fields added since (ppo.target_kl, ppo.adam_eps) default to the old behaviour, so with the
+    # rollback off the stored LSTS rows, which lack all three, are reusable; setting one makes them stale.
+    base = "table --env doorkey --preset quick --seeds 10 --resume --out x --set ppo.rollback_kl=none"
+    for extra, want in (("", []), (" --set ppo.target_kl=0.02", ["ppo.target_kl"])):
+        _, _, settings = cli.table_plan(cli.build_parser().parse_args((base + extra).split()))
+        assert experiment._stale_fields("lsts", old["results"]["lsts"], old, settings, "doorkey") == want
 
 
 def test_table_overrides_reach_every_ppo_algorithm(doorkey):

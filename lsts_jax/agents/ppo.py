@@ -50,8 +50,10 @@ class PPOConfig:
     target_kl: float | None = None
     # Per-edge update rollback: an edge whose policy moved by more than this KL (old || new, averaged over
     # its own samples, measured after the whole update) keeps its parameters and Adam state from before the update,
-    # as if the update had not happened; None = off. See bench/RESULTS.md (session 18) for why.
-    rollback_kl: float | None = None
+    # as if the update had not happened; None = off. On by default since session 20: it costs LSTS nothing
+    # (10 of 10 Door-Key seeds identical) and turns DiRL's dead ends from 8 of 10 seeds into 1 of 10
+    # (bench/RESULTS.md, sessions 18-20).
+    rollback_kl: float | None = 0.3
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def __post_init__(self) -> None:
@@ -274,7 +276,7 @@ class PPO:
         new_state = jax.tree.map(lambda a, b: jnp.where(any_learn, a, b), new_state, state)
         out = {k: v[-1, -1] for k, v in metrics.items()}
         out["loss"] = loss[-1, -1]
-        if cfg.rollback_kl is not None:  # two more forward passes over the batch, so only when asked for
+        if cfg.rollback_kl is not None:  # two more forward passes over the batch (None skips them)
             out["update_kl"] = self._update_kl(state.params, new_state.params, flat[0])
             back = out["rolled_back"] = out["update_kl"] > cfg.rollback_kl
             new_state = PPOState(
