@@ -97,8 +97,9 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
 
 
 def _coerce(value: Any, current: Any, path: str, optional: bool = False) -> Any:
+    optional = optional or current is None  # a field that is None now is an optional one
     if isinstance(value, str):
-        if optional and value.lower() == "none":  # an optional field (``float | None``) that is on now: off
+        if optional and value.lower() == "none":  # an optional number (``float | None``), on or off now: off
             return None
         if isinstance(current, bool):
             if value.lower() in ("1", "true", "yes", "on"):
@@ -115,12 +116,11 @@ def _coerce(value: Any, current: Any, path: str, optional: bool = False) -> Any:
             try:
                 return float(value)
             except ValueError:
-                raise ValueError(f"{path} must be a number, got {value!r}") from None
+                kind = "a number or none" if optional else "a number"
+                raise ValueError(f"{path} must be {kind}, got {value!r}") from None
         if isinstance(current, tuple):
             return tuple(int(v) for v in value.split(",") if v)
         if current is None:  # an optional number that is off now (e.g. ppo.target_kl)
-            if value.lower() == "none":
-                return None
             try:
                 return int(value)
             except ValueError:

@@ -296,8 +296,10 @@ def test_overrides_and_validation():
     # an optional number that is on can be switched off, and a number that is not optional cannot
     on = apply_overrides(cfg, {"ppo.rollback_kl": "0.3"})
     assert on.ppo.rollback_kl == 0.3 and apply_overrides(on, {"ppo.rollback_kl": "None"}).ppo.rollback_kl is None
-    with pytest.raises(ValueError, match="ppo.lr must be a number"):
+    with pytest.raises(ValueError, match="ppo.lr must be a number, got 'none'"):
         apply_overrides(cfg, {"ppo.lr": "none"})
+    with pytest.raises(ValueError, match="ppo.rollback_kl must be a number or none, got 'low'"):
+        apply_overrides(cfg, {"ppo.rollback_kl": "low"})
     with pytest.raises(ValueError, match="ppo.target_kl must be a number or none"):
         apply_overrides(cfg, {"ppo.target_kl": "low"})
 
