@@ -514,7 +514,9 @@ def _jsonable(x: Any) -> Any:
 # behaviour: a stored row without the field ran with this value. window_order (session 8): the full-task
 # baselines' and TSCL's convergence windows were completion-ordered until then (``lsts_jax.cohorts``).
 # ppo.rollback_kl (session 18, on by default since session 20): PPO had no update rollback before it.
-LEGACY_FIELD_VALUES: dict[str, Any] = {"window_order": "completion", "ppo.rollback_kl": None}
+# ppo.network.value_init_gain (session 21, default 0.01): the value head was initialised with gain 1.0.
+LEGACY_FIELD_VALUES: dict[str, Any] = {"window_order": "completion", "ppo.rollback_kl": None,
+                                       "ppo.network.value_init_gain": 1.0}
 
 
 def _stale_fields(algo: str, row: dict[str, Any], old: dict[str, Any], settings: Settings,

@@ -507,9 +507,9 @@ def test_table_resume_reruns_rows_from_before_the_start_ordered_window(doorkey, 
 
 def test_stale_fields_of_the_session7_h100_table():
     """The real resumed file at the prepared device call's settings: every PPO row ran before the update
-    rollback (on by default since session 20) and is rerun for it; DiRL^c also for its env batch, and TSCL
-    and GSRS also for their completion-ordered windows (no ``window_order`` stored). With the rollback
-    switched off, the LSTS rows are reused as before."""
+    rollback (on by default since session 20) and with the value head at gain 1 (0.01 since session 21), and
+    is rerun for both; DiRL^c also for its env batch, and TSCL and GSRS also for their completion-ordered
+    windows (no ``window_order`` stored). With both set back, the LSTS rows are reused as before."""
     import json
     import pathlib
 
@@ -522,12 +522,14 @@ def test_stale_fields_of_the_session7_h100_table():
         " --algos lsts,lsts_ct,scratch,qrm,dirl_c,dirl,tscl,gsrs".split())
     _, _, settings = cli.table_plan(args)
     stale = {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
-    rb = "ppo.rollback_kl"
-    assert stale == {"lsts": [rb], "lsts_ct": [rb], "dirl_c": ["ppo.num_envs", rb], "tscl": [rb, "window_order"],
-                     "gsrs": [rb, "window_order"]}
+    rb, vi = "ppo.rollback_kl", "ppo.network.value_init_gain"
+    assert stale == {"lsts": [vi, rb], "lsts_ct": [vi, rb], "dirl_c": [vi, "ppo.num_envs", rb],
+                     "tscl": [vi, rb, "window_order"], "gsrs": [vi, rb, "window_order"]}
     # The other PPO fields added since (ppo.target_kl, ppo.adam_eps) default to the old behaviour, so with the
-    # rollback off the stored LSTS rows, which lack all three, are reusable; setting one makes them stale.
-    base = "table --env doorkey --preset quick --seeds 10 --resume --out x --set ppo.rollback_kl=none"
+    # rollback off and the old value init the stored LSTS rows, which lack all four, are reusable; setting one
+    # makes them stale.
+    base = ("table --env doorkey --preset quick --seeds 10 --resume --out x --set ppo.rollback_kl=none"
+            " --set ppo.network.value_init_gain=1.0")
     for extra, want in (("", []), (" --set ppo.target_kl=0.02", ["ppo.target_kl"])):
         _, _, settings = cli.table_plan(cli.build_parser().parse_args((base + extra).split()))
         assert experiment._stale_fields("lsts", old["results"]["lsts"], old, settings, "doorkey") == want

@@ -42,8 +42,14 @@ class NetworkConfig:
     # compute dtype of the paper network's convs and dense layers (parameters, heads' outputs and the
     # loss stay float32); bfloat16 doubles the matmul rate on tensor-core GPUs
     dtype: str = "float32"
+    # gain of the value head's init (PureJaxRL: 1.0, ours since session 21: 0.01 like the policy head); see
+    # ``_value_init`` for why it matters on sparse-reward edges
+    value_init_gain: float = 0.01
 
     def __post_init__(self) -> None:
+        if isinstance(self.value_init_gain, bool) or not isinstance(self.value_init_gain, int | float) \
+                or self.value_init_gain < 0:
+            raise ValueError(f"network.value_init_gain must be a number >= 0, got {self.value_init_gain!r}")
         if self.dtype not in DTYPES:
             raise ValueError(f"network.dtype must be one of {DTYPES}, got {self.dtype!r}")
         if self.conv_impl not in CONV_IMPLS:
@@ -66,6 +72,18 @@ def _init(gain: float) -> nn.initializers.Initializer:
     return nn.initializers.variance_scaling(gain**2, "fan_avg", "truncated_normal")
 
 
+def _value_init(gain: float) -> nn.initializers.Initializer:
+    """The value head's init; gain 0 gives exact zeros.
+
+    Why it matters on sparse-reward edges: before the first success every return is 0, so a critic that
+    starts at V(s) = +c makes every terminating step look like a loss of c. On Door-Key the only action that
+    terminates early is ``forward`` (into lava), so the normalised advantages push ``forward`` to ~0 % within
+    ~15 updates and the policy can no longer move to find a reward (bench/RESULTS.md, session 21). A critic
+    that starts near 0 predicts the reward-free return and leaves the untrained policy alone.
+    """
+    return nn.initializers.zeros_init() if gain == 0 else _init(gain)
+
+
 def _preprocess(obs: jax.Array) -> jax.Array:
     """Observations arrive compact (uint8 one-hot planes or floats); the network works in float32."""
     return obs.astype(jnp.float32)
@@ -76,6 +94,7 @@ class MLPActorCritic(nn.Module):
 
     num_actions: int
     hidden: int = 64
+    value_init_gain: float = 0.01
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -86,7 +105,7 @@ class MLPActorCritic(nn.Module):
         logits = nn.Dense(self.num_actions, kernel_init=_init(0.01))(a)
         c = nn.tanh(nn.Dense(self.hidden, kernel_init=init)(x))
         c = nn.tanh(nn.Dense(self.hidden, kernel_init=init)(c))
-        value = nn.Dense(1, kernel_init=_init(1.0))(c)
+        value = nn.Dense(1, kernel_init=_value_init(self.value_init_gain))(c)
         return logits, value[..., 0]
 
 
@@ -130,6 +149,7 @@ class PaperActorCritic(nn.Module):
     conv_channels: Sequence[int] = (64, 64)
     conv_impl: str = "matmul"
     dtype: str = "float32"
+    value_init_gain: float = 0.01
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -148,20 +168,21 @@ class PaperActorCritic(nn.Module):
         x = nn.relu(nn.Dense(self.hidden, kernel_init=init, dtype=dt)(x))
         x = nn.relu(nn.Dense(self.hidden, kernel_init=init, dtype=dt)(x))
         logits = nn.Dense(self.num_actions, kernel_init=_init(0.01))(x.astype(jnp.float32))
-        value = nn.Dense(1, kernel_init=_init(1.0))(x.astype(jnp.float32))
+        value = nn.Dense(1, kernel_init=_value_init(self.value_init_gain))(x.astype(jnp.float32))
         return logits, value[..., 0]
 
 
 def make_network(config: NetworkConfig, num_actions: int) -> nn.Module:
     """The flax module for one edge's policy."""
     if config.arch == "mlp":
-        return MLPActorCritic(num_actions=num_actions, hidden=config.hidden)
+        return MLPActorCritic(num_actions=num_actions, hidden=config.hidden, value_init_gain=config.value_init_gain)
     return PaperActorCritic(
         num_actions=num_actions,
         hidden=config.hidden,
         conv_channels=config.conv_channels,
         conv_impl=config.conv_impl,
         dtype=config.dtype,
+        value_init_gain=config.value_init_gain,
     )
 
 
