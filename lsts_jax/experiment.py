@@ -401,11 +401,16 @@ def ttest(results: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
     best = max(base, key=lambda a: results[a]["aggregate"]["success_mean"])
     a = np.array([s["success_rate"] for s in results["lsts"]["seeds"]])
     b = np.array([s["success_rate"] for s in results[best]["seeds"]])
-    res = stats.ttest_ind(a, b)
-    p = float(res.pvalue)
+    if np.ptp(a) == 0 and np.ptp(b) == 0:
+        # No spread within either sample: the t statistic is 0/0 (equal means) or +-inf (different means),
+        # and scipy would call two seeds at 0.91 vs two at 1.00 "p = 0". Neither is evidence; say so.
+        t_stat, p = float("nan"), float("nan")
+    else:
+        res = stats.ttest_ind(a, b)
+        t_stat, p = float(res.statistic), float(res.pvalue)
     return {
         "lsts_mean": float(a.mean()), "baseline": best, "baseline_mean": float(b.mean()),
-        "t": float(res.statistic), "p": p, "significant_95": bool(np.isfinite(p) and p < 0.05),
+        "t": t_stat, "p": p, "significant_95": bool(np.isfinite(p) and p < 0.05),
         "n": [len(a), len(b)],
     }
 
@@ -675,7 +680,7 @@ def format_ttest(t: dict[str, Any] | None) -> str:
         return "t-test: needs lsts and at least one baseline"
     if not np.isfinite(t["p"]):
         return (f"t-test: undefined, LSTS {t['lsts_mean']:.3f} vs {t['baseline']} {t['baseline_mean']:.3f} "
-                "with no spread in either sample (every seed scored the same)")
+                "with no spread within either sample (in each, every seed scored the same)")
     verdict = "significant" if t["significant_95"] else "not significant"
     return (f"t-test (unpaired, success over eval episodes at the budget): LSTS {t['lsts_mean']:.3f} vs "
             f"{t['baseline']} {t['baseline_mean']:.3f}: t = {t['t']:.3f}, p = {t['p']:.3g} ({verdict} at 95 %)")

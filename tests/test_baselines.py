@@ -346,6 +346,11 @@ def test_table_and_ttest():
     assert not flat["significant_95"]
     assert "undefined" in format_ttest(flat) and "p = nan" not in format_ttest(flat)
     assert "significant at 95 %" in format_ttest(t)
+    # each sample constant but the means differ (the quick table: 2 LSTS seeds at 0.91, 2 DiRL seeds at 1.00):
+    # scipy says t = -inf, p = 0; that is no evidence, so the test is undefined too
+    split = ttest({"lsts": _fake([0.91, 0.91]), "dirl": _fake([1.0, 1.0])})
+    assert not split["significant_95"] and not np.isfinite(split["p"])
+    assert "undefined" in format_ttest(split) and "significant" not in format_ttest(split)
 
 
 def test_table_cli_rejects_unknown_algo(capsys):
