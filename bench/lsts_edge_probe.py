@@ -27,6 +27,7 @@ from lsts_jax import teacher as teacher_lib  # noqa: E402
 from lsts_jax.config import apply_overrides, parse_set_args, preset  # noqa: E402
 from lsts_jax.curricula.common import reset_batch, rollout  # noqa: E402
 from lsts_jax.curricula.lsts import make_run  # noqa: E402
+from lsts_jax.results import edge_label  # noqa: E402
 from lsts_jax.spec import parse_spec  # noqa: E402
 from lsts_jax.tasks import make_context  # noqa: E402
 
@@ -58,7 +59,6 @@ def main() -> None:
     state = jax.jit(jax.vmap(run._init))(jnp.stack([jax.random.PRNGKey(s) for s in seeds]))
     chunk = jax.jit(jax.vmap(run._chunk))
     T = cfg.task.edge_budget
-    from lsts_jax.results import edge_label
     labels = [edge_label(spec, e).split(" ", 1)[-1].replace(" ", "") for e in range(spec.num_edges)]
 
     @jax.jit
@@ -93,18 +93,18 @@ def main() -> None:
         done = bool(host.teacher.done[idx]) or int(host.interactions[idx]) >= cfg.budget
         if n % args.every == 0 or done:
             s1 = jax.tree.map(lambda x: x[idx], state)
+            t1 = jax.tree.map(lambda x: x[idx], host.teacher)
             parts = []
-            status = np.asarray(host.teacher.status[idx])
-            win = np.asarray(teacher_lib.success_rate(jax.tree.map(lambda x: x[idx], host.teacher), cfg.teacher))
+            win = np.asarray(teacher_lib.success_rate(t1, cfg.teacher))
             for e in range(spec.num_edges):
-                if status[e] != teacher_lib.ACTIVE:
+                if t1.status[e] != teacher_lib.ACTIVE:
                     continue
                 key, k = jax.random.split(key)
                 ent0, ent, pmax, succ, probs = probe(s1, jnp.int32(e), k)
                 ent0, ent, pmax, succ = (float(x) for x in (ent0, ent, pmax, succ))
                 pr = "/".join(f"{100 * float(p):.0f}" for p in probs)
                 parts.append(f"{labels[e]} {ent0:.3f} {ent:.3f} {pmax:.3f} [{pr}] {succ:.2f} "
-                             f"{float(host.teacher.q[idx][e]):+.4f} {float(win[e]):.2f}")
+                             f"{float(t1.q[e]):+.4f} {float(win[e]):.2f}")
             print(f"{n:4d} {int(host.interactions[idx]):10d} {int(host.teacher.num_updates[idx]):4d} | "
                   + " || ".join(parts), flush=True)
         if done:

@@ -76,10 +76,10 @@ def _value_init(gain: float) -> nn.initializers.Initializer:
     """The value head's init; gain 0 gives exact zeros.
 
     Why it matters on sparse-reward edges: before the first success every return is 0, so a critic that
-    starts at V(s) = +c makes every terminating step look like a loss of c. On Door-Key the only action that
-    terminates early is ``forward`` (into lava), so the normalised advantages push ``forward`` to ~0 % within
-    ~15 updates and the policy can no longer move to find a reward (bench/RESULTS.md, session 21). A critic
-    that starts near 0 predicts the reward-free return and leaves the untrained policy alone.
+    starts at V(s) = +c makes every terminating step look like a loss of c. On Door-Key the step that ends an
+    edge episode early is almost always ``forward`` into lava, so the normalised advantages push ``forward`` to
+    ~0 % within ~15 updates and the policy can no longer move to find a reward (bench/RESULTS.md, session 21).
+    A critic that starts near 0 predicts the reward-free return and leaves the untrained policy alone.
     """
     return nn.initializers.zeros_init() if gain == 0 else _init(gain)
 
@@ -94,7 +94,7 @@ class MLPActorCritic(nn.Module):
 
     num_actions: int
     hidden: int = 64
-    value_init_gain: float = 0.01
+    value_init_gain: float = NetworkConfig.value_init_gain
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -149,7 +149,7 @@ class PaperActorCritic(nn.Module):
     conv_channels: Sequence[int] = (64, 64)
     conv_impl: str = "matmul"
     dtype: str = "float32"
-    value_init_gain: float = 0.01
+    value_init_gain: float = NetworkConfig.value_init_gain
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
