@@ -33,9 +33,13 @@ class EvalResult:
 
 def make_evaluator(
     env: Any, env_params: Any, arrays: SpecArrays, task: TaskConfig, learner: PPO, episodes: int = 100,
-    greedy: bool = False,
+    greedy: bool | jax.Array = False,
 ):
-    """A jittable ``evaluate(params, teacher_state, key) -> EvalResult`` over ``episodes`` episodes."""
+    """A jittable ``evaluate(params, teacher_state, key) -> EvalResult`` over ``episodes`` episodes.
+
+    ``greedy`` may be a traced bool (build the evaluator inside the traced function): ``lsts_jax.train``
+    compiles one evaluation for the sampled and the greedy policy instead of two.
+    """
     if episodes < 1:
         raise ValueError(f"eval episodes must be >= 1, got {episodes}")
     # Evaluation always starts in S0 and never continues past the chain: roll-in semantics, no LSTS^ct.

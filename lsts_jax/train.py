@@ -228,10 +228,13 @@ def train(
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + s) for s in seeds])
     if sharding is not None:
         eval_keys = jax.device_put(eval_keys, sharding)
-    evs = {}
-    for greedy in run.eval_modes:  # DDPG + HER: only its deterministic policy
-        evaluate = run.evaluator(episodes=eval_episodes, greedy=greedy)
-        evs[greedy] = jax.device_get(jax.jit(jax.vmap(evaluate))(state, eval_keys))
+    def evaluate(st: Any, key: jax.Array, greedy: jax.Array) -> Any:
+        return run.evaluator(episodes=eval_episodes, greedy=greedy)(st, key)
+
+    # One compile for every policy mode (greedy is traced): LSTS evaluates sampled and greedy, DDPG + HER
+    # only its deterministic policy.
+    evaluate_fn = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
+    evs = {greedy: jax.device_get(evaluate_fn(state, eval_keys, jnp.asarray(greedy))) for greedy in run.eval_modes}
     ev_main, ev_greedy = evs.get(False, evs[True]), evs[True]
     host = jax.device_get(state)
 

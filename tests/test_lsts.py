@@ -238,6 +238,24 @@ def test_run_counts_interactions_exactly(tiny_run):
     assert int(s.edge_interactions.sum()) > 0
 
 
+def test_one_compiled_evaluation_serves_both_policy_modes(tiny_run):
+    """``train`` traces ``greedy``: each mode's result equals the evaluator built for that mode alone."""
+    state = tiny_run.chunk(tiny_run.init(jax.random.PRNGKey(0)))
+    # A finished teacher, so that the success rate is measured, not masked to 0.
+    state = state.replace(teacher=state.teacher.replace(done=jnp.bool_(True)))
+    key = jax.random.PRNGKey(7)
+    traced = jax.jit(lambda s, k, g: tiny_run.evaluator(episodes=16, greedy=g)(s, k))
+    results = {}
+    for greedy in (False, True):
+        static = jax.device_get(jax.jit(tiny_run.evaluator(episodes=16, greedy=greedy))(state, key))
+        shared = jax.device_get(traced(state, key, jnp.asarray(greedy)))
+        for a, b in zip(jax.tree.leaves(static), jax.tree.leaves(shared), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        results[greedy] = shared
+    # The mode is not ignored: the argmax policy and the sampled one take different numbers of steps.
+    assert int(results[False].interactions) != int(results[True].interactions)
+
+
 def test_vmap_over_seeds_equals_single_runs(tiny_run):
     keys = jnp.stack([jax.random.PRNGKey(i) for i in range(4)])
     batched = jax.jit(jax.vmap(lambda k: tiny_run._run(k)))(keys)

@@ -149,11 +149,17 @@ class PPO:
         return apply_stack(self.network, params, obs, edge, self.config.network.edge_apply)
 
     def act(
-        self, params: Any, obs: jax.Array, edge: jax.Array, key: jax.Array, greedy: bool = False
+        self, params: Any, obs: jax.Array, edge: jax.Array, key: jax.Array, greedy: bool | jax.Array = False
     ) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """Sample (action, log-prob, value) for each env of the batch."""
+        """Sample (action, log-prob, value) for each env of the batch.
+
+        ``greedy`` may be a traced bool, so that one compiled evaluation serves both policy modes.
+        """
         logits, value = self.apply(params, obs, edge)
-        action = jnp.argmax(logits, -1) if greedy else jax.random.categorical(key, logits)
+        if isinstance(greedy, bool):
+            action = jnp.argmax(logits, -1) if greedy else jax.random.categorical(key, logits)
+        else:
+            action = jnp.where(greedy, jnp.argmax(logits, -1), jax.random.categorical(key, logits))
         logp = jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], -1)[:, 0]
         return action.astype(jnp.int32), logp, value
 

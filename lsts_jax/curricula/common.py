@@ -66,7 +66,7 @@ def rollout(
     ctx: TaskContext,
     key: jax.Array,
     num_steps: int,
-    greedy: bool = False,
+    greedy: bool | jax.Array = False,
     trainable: jax.Array | None = None,
 ) -> tuple[EnvBatch, Transition, StepInfo, jax.Array]:
     """``num_steps`` steps of every env; returns (batch, transitions [T, B], infos [T, B], last_value [B]).
