@@ -20,6 +20,7 @@ from lsts_jax.agents.ppo import PPO
 from lsts_jax.curricula.common import reset_batch, rollout
 from lsts_jax.spec import SpecArrays
 from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
+from lsts_jax.validation import require_positive_int
 
 
 @struct.dataclass
@@ -40,8 +41,7 @@ def make_evaluator(
     ``greedy`` may be a traced bool (build the evaluator inside the traced function): ``lsts_jax.train``
     compiles one evaluation for the sampled and the greedy policy instead of two.
     """
-    if episodes < 1:
-        raise ValueError(f"eval episodes must be >= 1, got {episodes}")
+    require_positive_int("eval_episodes", episodes)
     # Evaluation always starts in S0 and never continues past the chain: roll-in semantics, no LSTS^ct.
     eval_task = replace(task, start="rollin", continue_tasks=False)
     task_env = EdgeTaskEnv(env, env_params, arrays, eval_task)

@@ -32,6 +32,7 @@ from lsts_jax.curricula import dirl, gsrs, qrm, scratch, tscl
 from lsts_jax.curricula.lsts import LSTSConfig, LSTSRun
 from lsts_jax.evaluate import make_evaluator
 from lsts_jax.spec import SpecGraph
+from lsts_jax.validation import require_positive_int
 
 ALGOS = ("lsts", "lsts_ct", "dirl", "dirl_c", "tscl", "qrm", "gsrs", "scratch")
 LSTS_FAMILY = ("lsts", "lsts_ct")
@@ -572,6 +573,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
         raise ValueError(f"--compact-seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
     if not checkpoint_every >= 0:
         raise ValueError(f"--checkpoint-every must be >= 0 seconds, got {checkpoint_every}")
+    require_positive_int("eval_episodes", eval_episodes)
     for a in algos:
         if a not in ALGOS:
             raise ValueError(f"--algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")

@@ -25,6 +25,7 @@ from lsts_jax.config import to_dict
 from lsts_jax.curricula import lsts_her
 from lsts_jax.curricula.lsts import LSTSConfig, make_run
 from lsts_jax.spec import SpecGraph
+from lsts_jax.validation import require_positive_int
 
 ALGOS = ("lsts", "lsts_ct")
 
@@ -154,6 +155,7 @@ def train(
         raise ValueError("need at least one seed")
     if resume and not checkpoint:
         raise ValueError("resume needs checkpoints; drop --no-checkpoint")
+    require_positive_int("eval_episodes", eval_episodes)  # else it fails only after the whole training run
     her = isinstance(config, lsts_her.LSTSHERConfig)
     if algo == "lsts_ct":
         if her:

@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Iterable
 from typing import Any
+
+
+def require_positive_int(name: str, v: Any) -> None:
+    """Raise ``ValueError`` naming ``name`` unless ``v`` is an integer >= 1 (bools rejected)."""
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
 
 
 def require_positive_ints(obj: Any, names: Iterable[str], prefix: str = "") -> None:
     """Raise ``ValueError`` naming the field unless every ``obj.<name>`` is an int >= 1 (bools rejected)."""
     for name in names:
-        v = getattr(obj, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise ValueError(f"{prefix}{name} must be an integer >= 1, got {v!r}")
+        require_positive_int(prefix + name, getattr(obj, name))
 
 
 def require_unit_interval(obj: Any, names: Iterable[str], prefix: str = "") -> None:

@@ -322,6 +322,25 @@ def test_overrides_and_validation():
         apply_overrides(cfg, {"ppo.target_kl": "low"})
 
 
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True])
+def test_bad_eval_episodes_fails_before_training(doorkey, monkeypatch, bad):
+    """The Python API checks ``eval_episodes`` up front, not after a whole training run (as the CLI does)."""
+    import lsts_jax.experiment as experiment
+    import lsts_jax.train as train_mod
+
+    def no_build(*a, **k):
+        raise AssertionError("built a run before checking eval_episodes")
+
+    monkeypatch.setattr(train_mod, "make_run", no_build)
+    monkeypatch.setattr(experiment, "run_algorithm", no_build)
+    env, params, spec = doorkey
+    with pytest.raises(ValueError, match="eval_episodes must be an integer >= 1"):
+        train(env, params, "doorkey", spec, TINY, seeds=[0], eval_episodes=bad, progress=False)
+    with pytest.raises(ValueError, match="eval_episodes must be an integer >= 1"):
+        experiment.run_table(env, params, "doorkey", spec, ["lsts"], [0], experiment.Settings(), eval_episodes=bad,
+                             progress=False)
+
+
 def _cli(*args):
     return subprocess.run(
         [sys.executable, "-m", "lsts_jax.cli", *args], capture_output=True, text=True, timeout=120,

@@ -48,7 +48,7 @@ from lsts_jax.curricula.lsts import TeacherStepState, fresh_counters, maybe_end_
 from lsts_jax.evaluate import EvalResult
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import TaskConfig, node_seen_table, step_outcome
-from lsts_jax.validation import require_positive_ints
+from lsts_jax.validation import require_positive_int, require_positive_ints
 
 
 @dataclass(frozen=True)
@@ -325,8 +325,7 @@ class LSTSHERRun:
         ignored: DDPG's policy is deterministic.
         """
         del greedy
-        if episodes < 1:
-            raise ValueError(f"eval episodes must be >= 1, got {episodes}")
+        require_positive_int("eval_episodes", episodes)
 
         def evaluate(s: RunState, key: jax.Array) -> EvalResult:
             k_reset, k_run = jax.random.split(key)
