@@ -130,8 +130,10 @@ def algo_config(algo: str, settings: Settings, env_name: str = "doorkey") -> Any
             ppo=full_ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
             threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk,
         )
+    # The same full-task convergence test as the PPO baselines (``--set teacher.threshold=`` reaches QRM too).
     cfg = qrm.QRMConfig.from_preset(settings.preset, budget=settings.budget,
-                                    episode_budget=settings.full_episode_budget, chunk_iterations=chunk)
+                                    episode_budget=settings.full_episode_budget, chunk_iterations=chunk,
+                                    window=base.teacher.window, threshold=base.teacher.threshold)
     if settings.full_task_envs is not None:
         # Keep the replay ratio (sampled transitions per collected transition) of the default config.
         n = settings.full_task_envs

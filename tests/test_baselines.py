@@ -562,6 +562,20 @@ def test_table_overrides_reach_every_ppo_algorithm(doorkey):
     assert experiment.build("lsts", wide, env, params, spec)[1].ppo.num_envs == plain.ppo.num_envs
 
 
+def test_table_convergence_test_is_shared_by_every_algorithm():
+    """``--set teacher.threshold=`` / ``teacher.window=`` set the one convergence test of the whole table:
+    LSTS's edges, DiRL^c's edges and the full-task success test of every baseline, QRM included."""
+    from dataclasses import replace
+
+    from lsts_jax import experiment
+
+    s = replace(experiment.Settings.quick(12_345), overrides=(("teacher.threshold", "0.97"), ("teacher.window", "50")))
+    for algo in experiment.ALGOS:
+        cfg = experiment.algo_config(algo, s)
+        test = cfg.teacher if hasattr(cfg, "teacher") else cfg  # full-task baselines keep their own fields
+        assert (test.threshold, test.window) == (0.97, 50), algo
+
+
 def test_table_cli_rejects_bad_override(capsys):
     from lsts_jax.cli import main
 
