@@ -172,6 +172,8 @@ def cmd_table(args: argparse.Namespace) -> int:
           f"wall {summary['wall_seconds']:.0f}s)")
     print(summary["table_markdown"])
     print(format_ttest(summary["ttest"]))
+    if summary.get("ttest_interactions") is not None:
+        print(format_ttest(summary["ttest_interactions"]))
     if summary["paper_rows"]:
         print(f"paper rows: lsts_facts.md section 4 ({len(PAPER_ROWS)} approaches, 10 seeds, 5e7 budget)")
     else:

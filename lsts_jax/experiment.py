@@ -18,6 +18,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -392,30 +393,55 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
     }
 
 
-def ttest(results: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
-    """Unpaired t-test (scipy.stats.ttest_ind) of LSTS vs the baseline with the highest mean success."""
+def _seed_values(result: dict[str, Any], field: str) -> np.ndarray:
+    return np.array([float(s[field]) for s in result["seeds"]])
+
+
+def _unpaired(results: dict[str, dict[str, Any]], field: str, best: str) -> dict[str, Any]:
+    """scipy.stats.ttest_ind of LSTS vs ``best`` on the per-seed ``field``."""
     from scipy import stats
 
-    if "lsts" not in results:
-        return None
-    base = [a for a in results if a not in LSTS_FAMILY]
-    if not base:
-        return None
-    best = max(base, key=lambda a: results[a]["aggregate"]["success_mean"])
-    a = np.array([s["success_rate"] for s in results["lsts"]["seeds"]])
-    b = np.array([s["success_rate"] for s in results[best]["seeds"]])
+    a, b = _seed_values(results["lsts"], field), _seed_values(results[best], field)
     if np.ptp(a) == 0 and np.ptp(b) == 0:
         # No spread within either sample: the t statistic is 0/0 (equal means) or +-inf (different means),
         # and scipy would call two seeds at 0.91 vs two at 1.00 "p = 0". Neither is evidence; say so.
         t_stat, p = float("nan"), float("nan")
     else:
-        res = stats.ttest_ind(a, b)
+        with warnings.catch_warnings():  # one constant sample (every seed at 1.00) is fine; scipy warns anyway
+            warnings.simplefilter("ignore", RuntimeWarning)
+            res = stats.ttest_ind(a, b)
         t_stat, p = float(res.statistic), float(res.pvalue)
     return {
-        "lsts_mean": float(a.mean()), "baseline": best, "baseline_mean": float(b.mean()),
+        "field": field, "lsts_mean": float(a.mean()), "baseline": best, "baseline_mean": float(b.mean()),
         "t": t_stat, "p": p, "significant_95": bool(np.isfinite(p) and p < 0.05),
         "n": [len(a), len(b)],
     }
+
+
+def _baselines(results: dict[str, dict[str, Any]]) -> list[str]:
+    return [a for a in results if a not in LSTS_FAMILY] if "lsts" in results else []
+
+
+def ttest(results: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """Unpaired t-test (scipy.stats.ttest_ind) of LSTS vs the baseline with the highest mean success."""
+    base = _baselines(results)
+    if not base:
+        return None
+    return _unpaired(results, "success_rate", max(base, key=lambda a: results[a]["aggregate"]["success_mean"]))
+
+
+def ttest_interactions(results: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """The same test on interactions to converge, LSTS vs the baseline with the fewest on average.
+
+    A seed that did not converge counts the interactions it spent (the budget), a lower bound of its true
+    cost, so the test errs in the baseline's favour. The paper tests success only; where a flat baseline
+    also converges (Door-Key here), this is the half of the comparison that success alone does not show.
+    """
+    base = _baselines(results)
+    if not base:
+        return None
+    return _unpaired(results, "interactions",
+                     min(base, key=lambda a: float(_seed_values(results[a], "interactions").mean())))
 
 
 def _fmt_e6(mean: float, std: float) -> str:
@@ -621,6 +647,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             "complete": all(a in results for a in algos),
             "interrupted": interrupted,
             "ttest": ttest(ordered),
+            "ttest_interactions": ttest_interactions(ordered),
             "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()} if with_paper else {},
             "table_markdown": markdown_table(ordered, settings.budget, with_paper=with_paper),
         }
@@ -635,6 +662,8 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
         os.replace(tmp, path)
         with open(os.path.join(out, "table.md"), "w") as f:
             f.write(summary["table_markdown"] + "\n\n" + format_ttest(summary["ttest"]) + "\n")
+            if summary["ttest_interactions"] is not None:
+                f.write(format_ttest(summary["ttest_interactions"]) + "\n")
         if plot:
             plot_curves(os.path.join(out, "curves.png"), summary["results"], settings.budget,
                         title=f"{env_name}: {spec.text} ({len(seeds)} seeds, {settings.preset})")
@@ -679,12 +708,16 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
 
 
 def format_ttest(t: dict[str, Any] | None) -> str:
-    """One line describing the t-test result (or why there is none)."""
+    """One line describing a t-test result of :func:`ttest` / :func:`ttest_interactions` (or why there is none)."""
     if t is None:
         return "t-test: needs lsts and at least one baseline"
+    on_interactions = t.get("field") == "interactions"
+    fmt = "{:.3g}" if on_interactions else "{:.3f}"
+    means = f"LSTS {fmt.format(t['lsts_mean'])} vs {t['baseline']} {fmt.format(t['baseline_mean'])}"
+    what = ("interactions to converge (a seed that did not converge counts its budget)" if on_interactions
+            else "success over eval episodes at the budget")
     if not np.isfinite(t["p"]):
-        return (f"t-test: undefined, LSTS {t['lsts_mean']:.3f} vs {t['baseline']} {t['baseline_mean']:.3f} "
+        return (f"t-test on {what}: undefined, {means} "
                 "with no spread within either sample (in each, every seed scored the same)")
     verdict = "significant" if t["significant_95"] else "not significant"
-    return (f"t-test (unpaired, success over eval episodes at the budget): LSTS {t['lsts_mean']:.3f} vs "
-            f"{t['baseline']} {t['baseline_mean']:.3f}: t = {t['t']:.3f}, p = {t['p']:.3g} ({verdict} at 95 %)")
+    return f"t-test (unpaired, {what}): {means}: t = {t['t']:.3f}, p = {t['p']:.3g} ({verdict} at 95 %)"

@@ -353,6 +353,29 @@ def test_table_and_ttest():
     assert "undefined" in format_ttest(split) and "significant" not in format_ttest(split)
 
 
+def test_ttest_on_interactions_picks_the_cheapest_baseline():
+    """Session 24's Door-Key case: flat PPO ends at success 1.00 (best on success) but needs ~6x LSTS's
+    interactions; the second test compares LSTS with the baseline that needs the fewest interactions."""
+    from lsts_jax.experiment import ttest_interactions
+
+    def with_interactions(r, xs):
+        for seed, x in zip(r["seeds"], xs, strict=True):
+            seed["interactions"] = x
+        return r
+
+    res = {"lsts": with_interactions(_fake([0.92, 0.95, 0.90], conv_at=1), [1.5e5, 1.7e5, 1.6e5]),
+           "scratch": with_interactions(_fake([1.0, 1.0, 1.0], conv_at=1), [9e5, 6e5, 1.2e6]),
+           "dirl_c": with_interactions(_fake([0.93, 0.94, 0.95], conv_at=1), [2.0e6, 2.5e6, 1.8e6]),
+           "qrm": with_interactions(_fake([0.0, 0.0, 0.0]), [5e7, 5e7, 5e7])}
+    assert ttest(res)["baseline"] == "scratch"  # best on success
+    t = ttest_interactions(res)
+    assert t["baseline"] == "scratch" and t["field"] == "interactions" and t["t"] < 0 and t["significant_95"]
+    assert t["lsts_mean"] == pytest.approx(1.6e5) and t["baseline_mean"] == pytest.approx(9e5)
+    line = format_ttest(t)
+    assert line.startswith("t-test (unpaired, interactions to converge") and "LSTS 1.6e+05 vs scratch 9e+05" in line
+    assert ttest_interactions({"lsts": res["lsts"]}) is None
+
+
 def test_table_cli_rejects_unknown_algo(capsys):
     from lsts_jax.cli import main
 
