@@ -59,12 +59,13 @@ def main() -> None:
         steps_on_edge = jnp.sum((ep.edge == edge) & (jnp.arange(ep.edge.shape[0]) <= last))
         return ep.accepted, edge, in_lava, steps_on_edge
 
+    classify = jax.jit(jax.vmap(one, in_axes=(None, None, 0)))  # one compile for every seed
     for i, seed in enumerate(seeds):
         p, t = jax.tree.map(lambda x, i=i: x[i], (state.learner.params, state.teacher))
         learned = np.asarray(teacher_lib.learned_path(jax.tree.map(jnp.asarray, t), arrays))
         path = " -> ".join(edge_label(spec, int(e)) for e in learned if e >= 0)
         keys = jax.random.split(jax.random.PRNGKey(10_000 + seed), args.episodes)
-        acc, edge, in_lava, steps = (np.asarray(x) for x in jax.jit(jax.vmap(one, in_axes=(None, None, 0)))(p, t, keys))
+        acc, edge, in_lava, steps = (np.asarray(x) for x in classify(p, t, keys))
         s = summary["seeds"][i]
         print(f"\nseed {seed}: converged {s['converged']} at {s['interactions']:,} interactions, table success "
               f"{s['success_rate']:.2f}; path {path}; {args.episodes} more episodes: success {acc.mean():.3f}")

@@ -152,7 +152,7 @@ def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], Settings
 def cmd_table(args: argparse.Namespace) -> int:
     """``lsts table``: run the comparison table; returns the exit status."""
     from envs_jax.registry import make
-    from lsts_jax.experiment import PAPER_ROWS, format_ttest, run_table
+    from lsts_jax.experiment import PAPER_ROWS, format_ttests, run_table
     from lsts_jax.spec import parse_spec
 
     algos, seeds, settings = table_plan(args)
@@ -171,9 +171,7 @@ def cmd_table(args: argparse.Namespace) -> int:
     print(f"{args.env}: {spec.text}  seeds {seeds}  budget {settings.budget:.3g}  ({summary['device']}, "
           f"wall {summary['wall_seconds']:.0f}s)")
     print(summary["table_markdown"])
-    print(format_ttest(summary["ttest"]))
-    if summary.get("ttest_interactions") is not None:
-        print(format_ttest(summary["ttest_interactions"]))
+    print(format_ttests(summary))
     if summary["paper_rows"]:
         print(f"paper rows: lsts_facts.md section 4 ({len(PAPER_ROWS)} approaches, 10 seeds, 5e7 budget)")
     else:

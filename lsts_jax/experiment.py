@@ -602,6 +602,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
     if not checkpoint_every >= 0:
         raise ValueError(f"--checkpoint-every must be >= 0 seconds, got {checkpoint_every}")
     require_positive_int("eval_episodes", eval_episodes)
+    eval_episodes = int(eval_episodes)  # a numpy integer would stop json.dump of results.json
     for a in algos:
         if a not in ALGOS:
             raise ValueError(f"--algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
@@ -661,9 +662,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             json.dump(summary, f, indent=1)
         os.replace(tmp, path)
         with open(os.path.join(out, "table.md"), "w") as f:
-            f.write(summary["table_markdown"] + "\n\n" + format_ttest(summary["ttest"]) + "\n")
-            if summary["ttest_interactions"] is not None:
-                f.write(format_ttest(summary["ttest_interactions"]) + "\n")
+            f.write(summary["table_markdown"] + "\n\n" + format_ttests(summary) + "\n")
         if plot:
             plot_curves(os.path.join(out, "curves.png"), summary["results"], settings.budget,
                         title=f"{env_name}: {spec.text} ({len(seeds)} seeds, {settings.preset})")
@@ -705,6 +704,12 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
     summary = summarise()
     write(summary, plot=True)
     return summary
+
+
+def format_ttests(summary: dict[str, Any]) -> str:
+    """The table's t-test lines (success, then interactions where there is that test), for table.md and the CLI."""
+    tests = [summary["ttest"]] + ([summary["ttest_interactions"]] if summary.get("ttest_interactions") else [])
+    return "\n".join(format_ttest(t) for t in tests)
 
 
 def format_ttest(t: dict[str, Any] | None) -> str:

@@ -7,16 +7,22 @@ from collections.abc import Iterable
 from typing import Any
 
 
-def require_positive_int(name: str, v: Any) -> None:
-    """Raise ``ValueError`` naming ``name`` unless ``v`` is an integer >= 1 (bools rejected)."""
-    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1:
+def require_positive_int(name: str, v: Any, kinds: type | tuple[type, ...] = numbers.Integral) -> None:
+    """Raise ``ValueError`` naming ``name`` unless ``v`` is an integer >= 1 of ``kinds`` (bools rejected).
+
+    Arguments accept numpy integers too (``numbers.Integral``); config fields pass ``kinds=int``.
+    """
+    if isinstance(v, bool) or not isinstance(v, kinds) or v < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
 
 
 def require_positive_ints(obj: Any, names: Iterable[str], prefix: str = "") -> None:
-    """Raise ``ValueError`` naming the field unless every ``obj.<name>`` is an int >= 1 (bools rejected)."""
+    """Raise ``ValueError`` naming the field unless every ``obj.<name>`` is an int >= 1 (bools rejected).
+
+    Python ints only: configs go to JSON (summary.json, checkpoint metadata), which has no numpy integers.
+    """
     for name in names:
-        require_positive_int(prefix + name, getattr(obj, name))
+        require_positive_int(prefix + name, getattr(obj, name), kinds=int)
 
 
 def require_unit_interval(obj: Any, names: Iterable[str], prefix: str = "") -> None:

@@ -341,6 +341,17 @@ def test_bad_eval_episodes_fails_before_training(doorkey, monkeypatch, bad):
                              progress=False)
 
 
+def test_positive_int_checks_keep_configs_to_python_ints():
+    """Arguments such as ``eval_episodes`` take numpy integers; config fields stay Python ints (they go to JSON)."""
+    from types import SimpleNamespace
+
+    from lsts_jax.validation import require_positive_int, require_positive_ints
+
+    require_positive_int("eval_episodes", np.int64(3))
+    with pytest.raises(ValueError, match="ppo.num_envs must be an integer >= 1, got "):
+        require_positive_ints(SimpleNamespace(num_envs=np.int64(3)), ("num_envs",), "ppo.")
+
+
 def _cli(*args):
     return subprocess.run(
         [sys.executable, "-m", "lsts_jax.cli", *args], capture_output=True, text=True, timeout=120,
