@@ -81,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--seeds", default=None, help="count, list or range (default: 2 quick, 10 otherwise)")
     tb.add_argument("--budget", type=_budget, default=None,
                     help="shared interaction budget per seed (default: 4e5 quick, 5e7 otherwise)")
+    tb.add_argument("--eval-budget", type=_budget, default=None, metavar="N",
+                    help="evaluate every algorithm at N interactions (paper: 1e7): runs that converge earlier "
+                         "train on until N (LSTS: its learned path's edges); default: each where it stops")
     tb.add_argument("--dirl-k", type=_budget, default=None, help="DiRL's per-edge budget K (interactions)")
     tb.add_argument("--quick", action="store_true", help="CPU-sized: small MLP, small budgets")
     tb.add_argument("--preset", default=None, choices=("quick", "paper"),
@@ -136,6 +139,11 @@ def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], Settings
         if args.full_task_envs < 1:
             raise CLIError(f"--full-task-envs must be >= 1, got {args.full_task_envs}")
         settings = replace(settings, full_task_envs=args.full_task_envs)
+    if args.eval_budget is not None:
+        try:
+            settings = replace(settings, eval_budget=args.eval_budget)
+        except ValueError as e:
+            raise CLIError(f"--eval-budget: {e}") from None
     if args.dirl_envs is not None:
         if args.dirl_envs < 1:
             raise CLIError(f"--dirl-envs must be >= 1, got {args.dirl_envs}")

@@ -5,8 +5,11 @@ Every algorithm is a run object with ``_init(key)``, ``_chunk(state)`` (pure, vm
 ``interactions`` (every env step), ``nan`` and ``finished`` (the run stopped: converged, NaN, or ended
 without converging). ``run_algorithm`` drives any of them the same way: one
 compile for all seeds, chunks until every seed stopped or spent the shared budget, then 100 evaluation
-episodes per seed. Converging algorithms stop at convergence, so "success at the budget" is their final
-policy's success; the t-test compares LSTS with the best baseline on those per-seed success rates.
+episodes per seed. By default converging algorithms stop at convergence (Algorithm 1), so "success at the
+budget" is their final policy's success; with ``Settings.eval_budget`` (``lsts table --eval-budget 1e7``, the
+paper's protocol: success "after 1e7 interactions") every algorithm that converges earlier keeps training
+until that fixed budget and is evaluated there (DiRL, which ends when Dijkstra pops an accepting node, is
+evaluated where it ends). The t-test compares LSTS with the best baseline on those per-seed success rates.
 """
 
 from __future__ import annotations
@@ -55,7 +58,7 @@ class _LSTSAdapter:
     """LSTS / LSTS^ct seen through the experiment interface (the run itself is unchanged)."""
 
     def __init__(self, run: LSTSRun):
-        self.run, self._init, self._chunk = run, run._init, run._chunk
+        self.run, self._init, self._chunk, self._running = run, run._init, run._chunk, run._running
 
     def converged(self, s: Any) -> jax.Array:
         return s.teacher.done
@@ -86,6 +89,16 @@ class Settings:
     # the shared budget; they reach every PPO algorithm (LSTS, DiRL, TSCL, GSRS, scratch). QRM is a DQN
     # with its own config and ignores them.
     overrides: tuple[tuple[str, str], ...] = ()
+    # The fixed budget at which every algorithm is evaluated (None: each where it stops, at convergence or
+    # the budget). A run converging earlier trains on until then (the configs' ``train_until``); LSTS trains
+    # the learned path's edges, weakest first (``curricula.lsts.train_on_step``).
+    eval_budget: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.eval_budget is not None:
+            require_positive_int("eval_budget", self.eval_budget, kinds=int)
+            if self.eval_budget > self.budget:
+                raise ValueError(f"eval_budget ({self.eval_budget}) must not exceed the budget ({self.budget})")
 
     def base_config(self, env_name: str = "doorkey") -> LSTSConfig:
         """The preset's LSTSConfig with ``overrides`` and the shared budget (ValueError names a bad field)."""
@@ -112,9 +125,10 @@ def algo_config(algo: str, settings: Settings, env_name: str = "doorkey") -> Any
         raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
     base = settings.base_config(env_name)
     chunk = base.chunk_iterations
+    until = settings.eval_budget or 0  # train on to the evaluation budget (0: stop at convergence)
     full_ppo = base.ppo if settings.full_task_envs is None else replace(base.ppo, num_envs=settings.full_task_envs)
     if algo in LSTS_FAMILY:
-        return base.with_ct(algo == "lsts_ct")
+        return replace(base.with_ct(algo == "lsts_ct"), train_until=until)
     if algo in ("dirl", "dirl_c"):
         dirl_ppo = base.ppo if settings.dirl_envs is None else replace(base.ppo, num_envs=settings.dirl_envs)
         return dirl.DiRLConfig(
@@ -124,17 +138,18 @@ def algo_config(algo: str, settings: Settings, env_name: str = "doorkey") -> Any
     if algo in ("scratch", "gsrs"):
         return scratch.FullTaskConfig(
             ppo=full_ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
-            threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk,
+            threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk, train_until=until,
         )
     if algo == "tscl":
         return tscl.TSCLConfig(
             ppo=full_ppo, episode_budget=settings.full_episode_budget, window=base.teacher.window,
-            threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk,
+            threshold=base.teacher.threshold, budget=settings.budget, chunk_iterations=chunk, train_until=until,
         )
     # The same full-task convergence test as the PPO baselines (``--set teacher.threshold=`` reaches QRM too).
     cfg = qrm.QRMConfig.from_preset(settings.preset, budget=settings.budget,
                                     episode_budget=settings.full_episode_budget, chunk_iterations=chunk,
-                                    window=base.teacher.window, threshold=base.teacher.threshold)
+                                    window=base.teacher.window, threshold=base.teacher.threshold,
+                                    train_until=until)
     if settings.full_task_envs is not None:
         # Keep the replay ratio (sampled transitions per collected transition) of the default config.
         n = settings.full_task_envs
@@ -259,6 +274,9 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
     chunk_jit = jax.jit(jax.vmap(run._chunk))
     chunks = {len(seeds): chunk_jit.lower(state).compile()}  # compiled chunk per batch size
     conv_fn = jax.jit(jax.vmap(run.converged))
+    # Whether a seed still runs is the run's own loop condition (with ``train_until`` a converged seed
+    # trains on); a run object without one stops at convergence, a NaN or the budget.
+    running_fn = jax.jit(jax.vmap(run._running)) if hasattr(run, "_running") else None
     compile_seconds = time.time() - t_start
     budget = settings.budget
     meta = _row_meta(algo, cfg, seeds)
@@ -308,6 +326,8 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
     def active(st: Any) -> np.ndarray:
         # Every run state's ``finished`` covers its NaN stop (and DiRL's ``stuck``); a seed can also stop
         # without converging (DiRL: the popped accepting path has an edge that fails the LSTS test).
+        if running_fn is not None:
+            return np.asarray(running_fn(st))
         act = ~np.asarray(conv_fn(st)) & ~np.asarray(st.finished)
         return act & (np.asarray(st.interactions) < budget)
 
@@ -363,14 +383,17 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
             "seed": int(s),
             "converged": bool(converged[i]),
             "converged_at": conv_at,
-            "interactions": int(host.interactions[i]),
+            "interactions": int(host.interactions[i]),  # every env step spent (train-on included)
+            # what the table's "interactions to converge" reads: the spent steps where it did not converge
+            "interactions_to_converge": conv_at if conv_at is not None else int(host.interactions[i]),
             "success_rate": float(success[i]),
             "eval_episodes": eval_episodes,
             "nan": bool(host.nan[i]),
             "curve": {"interactions": [int(v) for v in x], "success": [round(float(v), 4) for v in y]},
             **seed_extras(host, i),
         })
-    inter = np.array([e["interactions"] for e in per_seed], float)
+    inter = np.array([e["interactions_to_converge"] for e in per_seed], float)
+    spent = np.array([e["interactions"] for e in per_seed], float)
     succ = np.array([e["success_rate"] for e in per_seed], float)
     return {
         "algo": algo,
@@ -384,8 +407,9 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
         "wall_seconds_before_resume": float(before["wall_seconds"]),  # the earlier calls' share of wall_seconds
         "seeds": per_seed,
         "aggregate": {
-            "interactions_mean": float(inter.mean()),
+            "interactions_mean": float(inter.mean()),  # to converge (the spent budget where it did not)
             "interactions_std": float(inter.std()),
+            "spent_interactions_mean": float(spent.mean()),  # > interactions_mean: it trained on (eval_budget)
             "success_mean": float(succ.mean()),
             "success_std": float(succ.std()),
             "converged_fraction": float(np.mean([e["converged"] for e in per_seed])),
@@ -394,7 +418,10 @@ def run_algorithm(algo: str, settings: Settings, env: Any, env_params: Any, spec
 
 
 def _seed_values(result: dict[str, Any], field: str) -> np.ndarray:
-    return np.array([float(s[field]) for s in result["seeds"]])
+    # Rows stored before ``interactions_to_converge`` existed stopped at convergence: there it equals
+    # ``interactions``.
+    fallback = {"interactions_to_converge": "interactions"}
+    return np.array([float(s[field] if field in s else s[fallback[field]]) for s in result["seeds"]])
 
 
 def _unpaired(results: dict[str, dict[str, Any]], field: str, best: str) -> dict[str, Any]:
@@ -422,12 +449,14 @@ def _baselines(results: dict[str, dict[str, Any]]) -> list[str]:
     return [a for a in results if a not in LSTS_FAMILY] if "lsts" in results else []
 
 
-def ttest(results: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
-    """Unpaired t-test (scipy.stats.ttest_ind) of LSTS vs the baseline with the highest mean success."""
+def ttest(results: dict[str, dict[str, Any]], eval_budget: int | None = None) -> dict[str, Any] | None:
+    """Unpaired t-test (scipy.stats.ttest_ind) of LSTS vs the baseline with the highest mean success
+    (evaluated at ``eval_budget`` interactions, recorded in the result; None: where each run stopped)."""
     base = _baselines(results)
     if not base:
         return None
-    return _unpaired(results, "success_rate", max(base, key=lambda a: results[a]["aggregate"]["success_mean"]))
+    best = max(base, key=lambda a: results[a]["aggregate"]["success_mean"])
+    return {**_unpaired(results, "success_rate", best), "eval_budget": eval_budget}
 
 
 def ttest_interactions(results: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
@@ -440,8 +469,8 @@ def ttest_interactions(results: dict[str, dict[str, Any]]) -> dict[str, Any] | N
     base = _baselines(results)
     if not base:
         return None
-    return _unpaired(results, "interactions",
-                     min(base, key=lambda a: float(_seed_values(results[a], "interactions").mean())))
+    field = "interactions_to_converge"
+    return _unpaired(results, field, min(base, key=lambda a: float(_seed_values(results[a], field).mean())))
 
 
 def _fmt_e6(mean: float, std: float) -> str:
@@ -486,11 +515,15 @@ def _provenance(results: dict[str, dict[str, Any]]) -> list[str]:
         if r.get("device"):
             by_device.setdefault(r["device"], []).append(PAPER_ROWS.get(algo, (algo,))[0])
     out = []
+    until = sorted({int((r.get("config") or {}).get("train_until") or 0) for r in results.values()} - {0})
+    if until:
+        out.append(f"Success evaluated at {', '.join(f'{u:.3g}' for u in until)} interactions: rows that converged "
+                   "earlier trained on until then (LSTS: the learned path's edges); DiRL rows where they stopped.")
     if walls:
-        out.append(f"\nWall time: {sum(walls):.0f} s for the {len(walls)} rows (compile + run + evaluation).")
+        out.append(f"Wall time: {sum(walls):.0f} s for the {len(walls)} rows (compile + run + evaluation).")
     if by_device:
         out.append("Rows ran on: " + "; ".join(f"{d} ({', '.join(n)})" for d, n in by_device.items()) + ".")
-    return out
+    return ["\n" + out[0], *out[1:]] if out else out
 
 
 def plot_curves(path: str, results: dict[str, dict[str, Any]], budget: int, title: str = "",
@@ -647,7 +680,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
             "results": ordered,
             "complete": all(a in results for a in algos),
             "interrupted": interrupted,
-            "ttest": ttest(ordered),
+            "ttest": ttest(ordered, settings.eval_budget),
             "ttest_interactions": ttest_interactions(ordered),
             "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()} if with_paper else {},
             "table_markdown": markdown_table(ordered, settings.budget, with_paper=with_paper),
@@ -716,11 +749,13 @@ def format_ttest(t: dict[str, Any] | None) -> str:
     """One line describing a t-test result of :func:`ttest` / :func:`ttest_interactions` (or why there is none)."""
     if t is None:
         return "t-test: needs lsts and at least one baseline"
-    on_interactions = t.get("field") == "interactions"
+    on_interactions = t.get("field") in ("interactions", "interactions_to_converge")
     fmt = "{:.3g}" if on_interactions else "{:.3f}"
     means = f"LSTS {fmt.format(t['lsts_mean'])} vs {t['baseline']} {fmt.format(t['baseline_mean'])}"
+    at = (f"at {t['eval_budget']:.3g} interactions (earlier converged runs trained on)" if t.get("eval_budget")
+          else "at the budget")
     what = ("interactions to converge (a seed that did not converge counts its budget)" if on_interactions
-            else "success over eval episodes at the budget")
+            else f"success over eval episodes {at}")
     if not np.isfinite(t["p"]):
         return (f"t-test on {what}: undefined, {means} "
                 "with no spread within either sample (in each, every seed scored the same)")

@@ -53,7 +53,8 @@ def aggregate(seeds: list[dict[str, Any]]) -> dict[str, Any]:
     succ = np.array([s["success_rate"] for s in seeds], float)
     greedy = np.array([s.get("success_rate_greedy", np.nan) for s in seeds], float)
     conv = np.array([s["converged"] for s in seeds], bool)
-    conv_inter = inter[conv]
+    # interactions when the spec was learned (a run with ``train_until`` spends more: ``interactions``)
+    conv_inter = np.array([s["converged_at"] for s in seeds if s["converged"]], float)
     return {
         "num_seeds": len(seeds),
         "converged_fraction": float(conv.mean()) if len(seeds) else 0.0,

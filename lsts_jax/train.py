@@ -202,9 +202,10 @@ def train(
         chunks = int(meta["chunks"])
         print(f"resumed from checkpoint step {chunks} in {ckpt.directory}", file=sys.stderr)
 
+    running_fn = jax.jit(jax.vmap(run._running))  # the run's own loop condition (``train_until`` included)
+
     def running(st: Any) -> bool:
-        active = ~np.asarray(st.teacher.done) & ~np.asarray(st.nan)
-        return bool(np.any(active & (np.asarray(st.interactions) < config.budget)))
+        return bool(np.any(np.asarray(running_fn(st))))
 
     bar = Progress(enabled=progress)
     t_run = time.time()

@@ -25,6 +25,19 @@ def require_positive_ints(obj: Any, names: Iterable[str], prefix: str = "") -> N
         require_positive_int(prefix + name, getattr(obj, name), kinds=int)
 
 
+def require_train_until(obj: Any) -> None:
+    """Raise ``ValueError`` unless ``obj.train_until`` is an int with 0 <= train_until <= ``obj.budget``.
+
+    ``train_until`` (0: off) is the interaction count to which a converged run keeps training: the fixed
+    budget at which the table evaluates every algorithm. It cannot exceed the run's own budget.
+    """
+    v = obj.train_until
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ValueError(f"train_until must be an integer >= 0 (0: stop at convergence), got {v!r}")
+    if v > obj.budget:
+        raise ValueError(f"train_until ({v}) must not exceed budget ({obj.budget}): raise the budget as well")
+
+
 def require_unit_interval(obj: Any, names: Iterable[str], prefix: str = "") -> None:
     """Raise ``ValueError`` naming the field unless every ``obj.<name>`` lies in [0, 1]."""
     for name in names:

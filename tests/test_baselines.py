@@ -369,11 +369,17 @@ def test_ttest_on_interactions_picks_the_cheapest_baseline():
            "qrm": with_interactions(_fake([0.0, 0.0, 0.0]), [5e7, 5e7, 5e7])}
     assert ttest(res)["baseline"] == "scratch"  # best on success
     t = ttest_interactions(res)
-    assert t["baseline"] == "scratch" and t["field"] == "interactions" and t["t"] < 0 and t["significant_95"]
+    assert t["baseline"] == "scratch" and t["field"] == "interactions_to_converge" and t["t"] < 0
+    assert t["significant_95"]
     assert t["lsts_mean"] == pytest.approx(1.6e5) and t["baseline_mean"] == pytest.approx(9e5)
     line = format_ttest(t)
     assert line.startswith("t-test (unpaired, interactions to converge") and "LSTS 1.6e+05 vs scratch 9e+05" in line
     assert ttest_interactions({"lsts": res["lsts"]}) is None
+    # Rows that trained on to an evaluation budget spent it all: the test reads when they converged.
+    for r in res.values():
+        for seed in r["seeds"]:
+            seed["interactions_to_converge"], seed["interactions"] = seed["interactions"], 5e7
+    assert ttest_interactions(res)["lsts_mean"] == pytest.approx(1.6e5)
 
 
 def test_table_cli_rejects_unknown_algo(capsys):

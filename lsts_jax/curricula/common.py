@@ -131,14 +131,17 @@ def learn_iteration(
     num_steps: int,
     nan: jax.Array,
     focus: jax.Array | None = None,
+    trainable: jax.Array | None = None,
 ) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array]:
     """One edge-learning iteration shared by the edge curricula (LSTS, DiRL).
 
-    Roll out with only ACTIVE edges trainable, record the finished learning segments in the teacher (time
+    Roll out with only ACTIVE edges trainable (or the given ``trainable`` bool[E]: LSTS's train-on phase
+    trains its LEARNED edges), record the finished learning segments in the teacher (time
     order), take the masked PPO update (restricted to the ``focus`` edges if given, see ``PPO.update``), and
     keep the old learner if a loss became NaN. Returns (envs, teacher, learner_state, infos [T, B], nan).
     """
-    trainable = teacher.status == teacher_lib.ACTIVE
+    if trainable is None:
+        trainable = teacher.status == teacher_lib.ACTIVE
     envs, traj, infos, last_value = rollout(
         learner, task_env, learner_state.params, envs, ctx, k_roll, num_steps, trainable=trainable
     )

@@ -7,8 +7,10 @@ the teacher, and takes a PPO update for every edge that has data. A *teacher ste
 edge has had ``episodes_per_step`` episodes, or earlier when it converges (the reference run tests
 convergence after every episode; here after every rollout): then the teacher is updated with the step's
 success rate, a converged edge is learned (discards, next tasks), and a new edge is sampled. The loop stops
-at an accepting node, at the interaction budget, or on a NaN. ``chunk`` runs at most ``K`` iterations so the
-host can checkpoint and report progress in between; ``jax.vmap`` over keys runs many seeds at once.
+at an accepting node, at the interaction budget, or on a NaN; with ``train_until`` it trains the learned
+path's edges on until that many interactions instead of stopping at the accepting node. ``chunk`` runs at
+most ``K`` iterations so the host can checkpoint and report progress in between; ``jax.vmap`` over keys
+runs many seeds at once.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from lsts_jax.curricula.common import (
 )
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import TaskConfig, make_context
-from lsts_jax.validation import require_positive_ints
+from lsts_jax.validation import require_positive_ints, require_train_until
 
 TRAIN_EDGES = ("all", "current")
 
@@ -52,9 +54,15 @@ class LSTSConfig:
     # teacher's "current" edge (Algorithm 1 trains the sampled edge; E x cheaper updates). Samples of an
     # edge's episodes still running when the teacher switched away are then recorded but not trained.
     train_edges: str = "all"
+    # Train on after the spec is learned (0: stop there, Algorithm 1): until this many interactions the
+    # learned path's edges keep training, each teacher step on one of them drawn with probability
+    # proportional to its windowed failure rate (``train_on_step``). The table's ``--eval-budget``: the
+    # paper's t-test compares success "after 1e7 interactions", not at each method's convergence.
+    train_until: int = 0
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
+        require_train_until(self)
         if self.train_edges not in TRAIN_EDGES:
             raise ValueError(f"train_edges must be one of {TRAIN_EDGES}, got {self.train_edges!r}")
         if self.train_edges == "current" and self.task.continue_tasks:
@@ -190,19 +198,7 @@ def end_teacher_step(
         teacher = jax.lax.fori_loop(0, num_edges, upd, teacher)
     teacher = jax.lax.cond(conv, lambda t: teacher_lib.on_learned(t, e, arrays, tcfg), lambda t: t, teacher)
     done_now = teacher.done & ~s.teacher.done
-    row = jnp.minimum(s.log.length, log_capacity - 1)
-    write = s.log.length < log_capacity
-    log = s.log
-    log = CurveLog(
-        interactions=log.interactions.at[row].set(jnp.where(write, s.interactions, log.interactions[row])),
-        edge=log.edge.at[row].set(jnp.where(write, e, log.edge[row])),
-        score=log.score.at[row].set(jnp.where(write, score[e], log.score[row])),
-        success=log.success.at[row].set(
-            jnp.where(write, teacher_lib.success_rate(teacher, tcfg), log.success[row])
-        ),
-        status=log.status.at[row].set(jnp.where(write, teacher.status, log.status[row])),
-        length=log.length + write.astype(jnp.int32),
-    )
+    log = log_row(s.log, s.interactions, e, score[e], teacher, tcfg, log_capacity)
     nxt = teacher_lib.sample(teacher, key, tcfg)
     return s.replace(
         teacher=teacher,
@@ -213,6 +209,70 @@ def end_teacher_step(
         converged_at=jnp.where(done_now, s.interactions, s.converged_at),
         log=log,
     )
+
+
+def log_row(log: CurveLog, interactions: jax.Array, edge: jax.Array, score: jax.Array,
+            teacher: teacher_lib.TeacherState, tcfg: teacher_lib.TeacherConfig, log_capacity: int) -> CurveLog:
+    """Append one teacher step's row (its edge and score, every edge's windowed success and status)."""
+    row = jnp.minimum(log.length, log_capacity - 1)
+    write = log.length < log_capacity
+    return CurveLog(
+        interactions=log.interactions.at[row].set(jnp.where(write, interactions, log.interactions[row])),
+        edge=log.edge.at[row].set(jnp.where(write, edge, log.edge[row])),
+        score=log.score.at[row].set(jnp.where(write, score, log.score[row])),
+        success=log.success.at[row].set(
+            jnp.where(write, teacher_lib.success_rate(teacher, tcfg), log.success[row])
+        ),
+        status=log.status.at[row].set(jnp.where(write, teacher.status, log.status[row])),
+        length=log.length + write.astype(jnp.int32),
+    )
+
+
+def learned_path_mask(teacher: teacher_lib.TeacherState, arrays: Any, num_edges: int) -> jax.Array:
+    """bool[E]: the edges of the learned path q0 -> F (all False before the spec is learned)."""
+    path = teacher_lib.learned_path(teacher, arrays)
+    return jnp.zeros(num_edges, bool).at[jnp.where(path >= 0, path, num_edges)].set(True, mode="drop")
+
+
+def train_on_edge(teacher: teacher_lib.TeacherState, arrays: Any, tcfg: teacher_lib.TeacherConfig,
+                  key: jax.Array) -> jax.Array:
+    """i32: an edge of the learned path, drawn with probability proportional to its windowed failure rate.
+
+    The composed policy succeeds with the product of its edges' success rates, so the weakest edge bounds
+    it; drawing (not taking the argmin of a noisy 100-episode window) keeps every edge of the path trained
+    (a floor of 1 % failure each) so that none drifts while another is polished.
+    """
+    path = teacher_lib.learned_path(teacher, arrays)
+    on_path = path >= 0
+    fail = 1.0 - teacher_lib.success_rate(teacher, tcfg)[jnp.maximum(path, 0)]
+    weight = jnp.where(on_path, jnp.maximum(fail, 0.01), 0.0)
+    return path[jax.random.categorical(key, jnp.log(weight))]
+
+
+def train_on_step(s: TeacherStepState, key: jax.Array, arrays: Any, tcfg: teacher_lib.TeacherConfig,
+                  log_capacity: int) -> TeacherStepState:
+    """The teacher step after the spec is learned (``train_until``): when the current edge has had its
+    ``episodes_per_step`` episodes, log the step and move on to ``train_on_edge``'s draw. The teacher's
+    statuses, Q values and ``converged_at`` stay as they were at convergence."""
+    e = s.cur_edge
+
+    def switch(st: TeacherStepState) -> TeacherStepState:
+        score = st.step_successes[e] / jnp.maximum(st.step_episodes[e], 1.0)
+        return st.replace(
+            cur_edge=train_on_edge(st.teacher, arrays, tcfg, key),
+            step_episodes=jnp.zeros_like(st.step_episodes),
+            step_successes=jnp.zeros_like(st.step_successes),
+            teacher_steps=st.teacher_steps + 1,
+            log=log_row(st.log, st.interactions, e, score, st.teacher, tcfg, log_capacity),
+        )
+
+    return jax.lax.cond(s.step_episodes[e] >= tcfg.episodes_per_step, switch, lambda st: st, s)
+
+
+def still_training(s: TeacherStepState, budget: int, train_until: int) -> jax.Array:
+    """bool: the run goes on: no NaN, budget left, and the spec not yet learned or ``train_until`` not reached."""
+    learning = ~s.teacher.done | (s.interactions < train_until)
+    return ~s.nan & (s.interactions < budget) & learning
 
 
 class LSTSRun(EdgeCurriculum):
@@ -238,13 +298,17 @@ class LSTSRun(EdgeCurriculum):
 
     # -- the loop --------------------------------------------------------------------------------
     def _running(self, s: RunState) -> jax.Array:
-        return ~s.finished & (s.interactions < self.config.budget)
+        return still_training(s, self.config.budget, self.config.train_until)
 
     def _iteration(self, s: RunState) -> RunState:
         cfg, tcfg, E = self.config, self.config.teacher, self.num_edges
         key, k_roll, k_upd, k_sample = jax.random.split(s.key, 4)
         ctx = make_context(s.teacher, self.arrays, s.cur_edge)
         focus = s.cur_edge[None] if cfg.train_edges == "current" else None
+        trainable = None  # Algorithm 1: the ACTIVE edges
+        if cfg.train_until:  # after the spec is learned, only the learned path trains on (``train_on_step``)
+            active = s.teacher.status == teacher_lib.ACTIVE
+            trainable = jnp.where(s.teacher.done, learned_path_mask(s.teacher, self.arrays, E), active)
         envs, teacher, learner, infos, nan = learn_iteration(
             self.learner,
             self.task_env,
@@ -257,6 +321,7 @@ class LSTSRun(EdgeCurriculum):
             cfg.ppo.num_steps,
             s.nan,
             focus=focus,
+            trainable=trainable,
         )
         episodes, successes = per_edge_outcomes(infos, E)
 
@@ -276,8 +341,17 @@ class LSTSRun(EdgeCurriculum):
             nan=nan,
         )
         s = self._observe(s, infos)
-        return maybe_end_teacher_step(
-            s, k_sample, self.arrays, tcfg, cfg.log_capacity, continue_tasks=cfg.task.continue_tasks
+
+        def teacher_step(st: RunState) -> RunState:
+            return maybe_end_teacher_step(
+                st, k_sample, self.arrays, tcfg, cfg.log_capacity, continue_tasks=cfg.task.continue_tasks
+            )
+
+        if not cfg.train_until:  # Algorithm 1 (the program is the one it was before train_until existed)
+            return teacher_step(s)
+        return jax.lax.cond(
+            s.teacher.done, lambda st: train_on_step(st, k_sample, self.arrays, tcfg, cfg.log_capacity),
+            teacher_step, s,
         )
 
     def _observe(self, s: RunState, infos: Any) -> RunState:

@@ -34,7 +34,7 @@ from lsts_jax.curricula.scratch import (
 )
 from lsts_jax.spec import SpecArrays, SpecGraph
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
-from lsts_jax.validation import require_choice, require_positive_ints, require_unit_interval
+from lsts_jax.validation import require_choice, require_positive_ints, require_train_until, require_unit_interval
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,9 @@ class QRMConfig:
     budget: int = 50_000_000
     log_capacity: int = 1024
     chunk_iterations: int = 64
+    # Keep training after convergence until this many interactions (0: stop at convergence): the table's
+    # --eval-budget, the fixed budget at which every algorithm is evaluated.
+    train_until: int = 0
 
     def __post_init__(self) -> None:
         ints = ("num_envs", "num_steps", "updates_per_iteration", "batch_size", "buffer_capacity", "target_every",
@@ -69,6 +72,7 @@ class QRMConfig:
         require_positive_ints(self, ints, "qrm.")
         require_unit_interval(self, ("gamma", "eps_start", "eps_end", "eval_eps", "threshold"), "qrm.")
         require_choice(self, "window_order", cohorts_lib.WINDOW_ORDERS, "qrm.")
+        require_train_until(self)
 
     @property
     def steps_per_iteration(self) -> int:
@@ -247,7 +251,8 @@ class QRMRun:
         return jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
 
     def _running(self, s: QRMState) -> jax.Array:
-        return ~s.done & ~s.nan & (s.interactions < self.config.budget)
+        learning = ~s.done | (s.interactions < self.config.train_until)
+        return learning & ~s.nan & (s.interactions < self.config.budget)
 
     def _iteration(self, s: QRMState) -> QRMState:
         cfg = self.config

@@ -26,7 +26,7 @@ from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState, Transition
 from lsts_jax.curricula.common import run_iterations
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
-from lsts_jax.validation import require_choice, require_positive_ints, require_unit_interval
+from lsts_jax.validation import require_choice, require_positive_ints, require_train_until, require_unit_interval
 
 
 # ------------------------------------------------------------------------------------ shared pieces
@@ -139,9 +139,13 @@ class FullTaskConfig:
     budget: int = 50_000_000
     log_capacity: int = 1024
     chunk_iterations: int = 64
+    # Keep training after convergence until this many interactions (0: stop at convergence): the table's
+    # --eval-budget, the fixed budget at which every algorithm is evaluated.
+    train_until: int = 0
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("episode_budget", "window", "budget", "log_capacity", "chunk_iterations"))
+        require_train_until(self)
         require_unit_interval(self, ("threshold",))
         require_choice(self, "window_order", cohorts_lib.WINDOW_ORDERS)
         if self.shaping_scale < 0:
@@ -247,7 +251,7 @@ class FullTaskRun:
         return jax.lax.scan(one, (obs, env_state), jax.random.split(key, num_steps))
 
     def _running(self, s: FullTaskRunState) -> jax.Array:
-        return ~s.finished & (s.interactions < self.config.budget)
+        return ~s.nan & (s.interactions < self.config.budget) & (~s.done | (s.interactions < self.config.train_until))
 
     def _iteration(self, s: FullTaskRunState) -> FullTaskRunState:
         cfg = self.config

@@ -33,7 +33,7 @@ from lsts_jax.curricula.scratch import SuccessCurve, curve_append, curve_init, f
 from lsts_jax.evaluate import make_evaluator
 from lsts_jax.spec import SpecGraph, parse_spec
 from lsts_jax.tasks import TaskConfig
-from lsts_jax.validation import require_choice
+from lsts_jax.validation import require_choice, require_train_until
 
 
 class SharedPPO(PPO):
@@ -66,8 +66,12 @@ class TSCLConfig:
     budget: int = 50_000_000
     log_capacity: int = 1024
     chunk_iterations: int = 64
+    # Keep training after convergence until this many interactions (0: stop at convergence): the table's
+    # --eval-budget, the fixed budget at which every algorithm is evaluated.
+    train_until: int = 0
 
     def __post_init__(self) -> None:
+        require_train_until(self)
         if len(self.tasks) < 1 or len(set(self.tasks)) != len(self.tasks):
             raise ValueError(f"tscl.tasks must be distinct proposition names, got {self.tasks!r}")
         require_choice(self, "window_order", cohorts_lib.WINDOW_ORDERS, "tscl.")
@@ -130,7 +134,8 @@ class TSCLRun(LSTSRun):
         return s.replace(cohorts=c)
 
     def _running(self, s: RunState) -> jax.Array:
-        return ~s.nan & (s.converged_at < 0) & (s.interactions < self.config.budget)
+        learning = (s.converged_at < 0) | (s.interactions < self.tscl.train_until)
+        return ~s.nan & learning & (s.interactions < self.config.budget)
 
     def _iteration(self, s: TSCLState) -> TSCLState:
         s = super()._iteration(s)
