@@ -8,8 +8,8 @@
 #   bash bench/device.sh f     # session 4: nav with 256 envs beside nav with T = 200
 #   bash bench/device.sh c     # session 4's first call: a + nav env rate + bf16, with tighter limits
 #   bash bench/device.sh g     # session 5: the Door-Key table (10 seeds, paper budgets) into $OUT/table; WITH_RATES=1: learner rates
-#                              # resume: TABLE_IN=bench/h100_session7/table (rows run with other configs rerun)
-#                              # TABLE_ARGS='--dirl-envs 128': extra lsts table arguments (the PPO rollback is on by default since session 20, the value head starts at gain 0.01 since session 21: every stored PPO row reruns)
+#                              # resume: TABLE_IN=bench/h100_session27/table (lsts, lsts_ct, scratch, tscl at the current defaults; rows run with other configs rerun)
+#                              # TABLE_ARGS='--dirl-envs 128': extra lsts table arguments (the device call's DiRL setting)
 #                              # TABLE_CKPT_IN=<a returned table_ckpt.tgz>: continue the row the last call cut
 #   bash bench/device.sh h     # session 5: PandaPush at 4x / 8x the env batch (same updates per env step)
 #   bash bench/device.sh i     # session 5: LSTS with DDPG + HER on PandaPush2 (paper preset, wide batch)

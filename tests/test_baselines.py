@@ -569,6 +569,29 @@ def test_stale_fields_of_the_session7_h100_table():
         assert experiment._stale_fields("lsts", old["results"]["lsts"], old, settings, "doorkey") == want
 
 
+def test_session27_h100_rows_are_reused_by_the_prepared_call():
+    """The next device call resumes from the session 27 H100 table: its four rows (run at the current
+    defaults) must be reused, so the call spends its time on the missing rows only."""
+    import json
+    import pathlib
+
+    from lsts_jax import cli, experiment
+
+    path = pathlib.Path(__file__).parents[1] / "bench/h100_session27/table/results.json"
+    old = json.loads(path.read_text())
+    args = cli.build_parser().parse_args(
+        "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --dirl-envs 128 --resume --out x"
+        " --algos lsts,lsts_ct,scratch,qrm,dirl_c,dirl,tscl,gsrs".split())
+    _, _, settings = cli.table_plan(args)
+    stale = {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
+    assert stale == {"lsts": [], "lsts_ct": [], "scratch": [], "tscl": []}
+    # A changed setting still makes a row stale.
+    _, _, settings = cli.table_plan(cli.build_parser().parse_args(
+        "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --resume --out x --set ppo.lr=3e-4"
+        .split()))
+    assert experiment._stale_fields("lsts", old["results"]["lsts"], old, settings, "doorkey") == ["ppo.lr"]
+
+
 def test_table_overrides_reach_every_ppo_algorithm(doorkey):
     """``lsts table --set``: Settings.overrides change the PPO of LSTS, DiRL and the full-task baselines, keep
     the shared budget, and leave QRM's own config alone."""
