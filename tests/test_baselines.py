@@ -539,23 +539,30 @@ def test_table_resume_reruns_rows_from_before_the_start_ordered_window(doorkey, 
     assert ran == ["tscl", "dirl"]
 
 
-def test_stale_fields_of_the_session7_h100_table():
-    """The real resumed file at the prepared device call's settings: every PPO row ran before the update
-    rollback (on by default since session 20) and with the value head at gain 1 (0.01 since session 21), and
-    is rerun for both; DiRL^c also for its env batch, and TSCL and GSRS also for their completion-ordered
-    windows (no ``window_order`` stored). With both set back, the LSTS rows are reused as before."""
+def _stale_rows_at_the_device_call(table_dir: str) -> tuple[dict, dict[str, list[str]]]:
+    """A stored table (``table_dir`` in the repo) and, per row, the config fields in which the prepared
+    device call's settings (``bench/device.sh g``) differ from it ([]: the call reuses the row)."""
     import json
     import pathlib
 
     from lsts_jax import cli, experiment
 
-    path = pathlib.Path(__file__).parents[1] / "bench/h100_session7/table/results.json"
-    old = json.loads(path.read_text())
+    old = json.loads((pathlib.Path(__file__).parents[1] / table_dir / "results.json").read_text())
     args = cli.build_parser().parse_args(
         "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --dirl-envs 128 --resume --out x"
         " --algos lsts,lsts_ct,scratch,qrm,dirl_c,dirl,tscl,gsrs".split())
     _, _, settings = cli.table_plan(args)
-    stale = {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
+    return old, {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
+
+
+def test_stale_fields_of_the_session7_h100_table():
+    """The real resumed file at the prepared device call's settings: every PPO row ran before the update
+    rollback (on by default since session 20) and with the value head at gain 1 (0.01 since session 21), and
+    is rerun for both; DiRL^c also for its env batch, and TSCL and GSRS also for their completion-ordered
+    windows (no ``window_order`` stored). With both set back, the LSTS rows are reused as before."""
+    from lsts_jax import cli, experiment
+
+    old, stale = _stale_rows_at_the_device_call("bench/h100_session7/table")
     rb, vi = "ppo.rollback_kl", "ppo.network.value_init_gain"
     assert stale == {"lsts": [vi, rb], "lsts_ct": [vi, rb], "dirl_c": [vi, "ppo.num_envs", rb],
                      "tscl": [vi, rb, "window_order"], "gsrs": [vi, rb, "window_order"]}
@@ -572,18 +579,9 @@ def test_stale_fields_of_the_session7_h100_table():
 def test_session27_h100_rows_are_reused_by_the_prepared_call():
     """The next device call resumes from the session 27 H100 table: its four rows (run at the current
     defaults) must be reused, so the call spends its time on the missing rows only."""
-    import json
-    import pathlib
-
     from lsts_jax import cli, experiment
 
-    path = pathlib.Path(__file__).parents[1] / "bench/h100_session27/table/results.json"
-    old = json.loads(path.read_text())
-    args = cli.build_parser().parse_args(
-        "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --dirl-envs 128 --resume --out x"
-        " --algos lsts,lsts_ct,scratch,qrm,dirl_c,dirl,tscl,gsrs".split())
-    _, _, settings = cli.table_plan(args)
-    stale = {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
+    old, stale = _stale_rows_at_the_device_call("bench/h100_session27/table")
     assert stale == {"lsts": [], "lsts_ct": [], "scratch": [], "tscl": []}
     # A changed setting still makes a row stale.
     _, _, settings = cli.table_plan(cli.build_parser().parse_args(
