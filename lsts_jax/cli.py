@@ -73,6 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--devices", default="1", help="'all' or N: shard the seeds over N devices (jax.sharding)")
     t.add_argument("--no-progress", action="store_true")
     t.add_argument("--no-checkpoint", action="store_true", help="write summary/curves but no orbax checkpoints")
+    t.add_argument("--checkpoint-every", type=float, default=0.0, metavar="SECONDS",
+                   help="seconds of running between checkpoints (default 0: after every chunk); the last chunk "
+                        "and a run stopped by --time-limit or SIGTERM are always saved")
+    t.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="start no new chunk after this many seconds: the run saves, evaluates, writes its "
+                        "summary (finished: false) and exits 3; --resume continues it. SIGTERM does the same")
 
     tb = sub.add_parser("table", help="algorithms x seeds: the paper's comparison table, t-test, curves")
     tb.add_argument("--env", default="doorkey", choices=TABLE_ENVS)
@@ -204,6 +210,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     seeds = _parse_seeds(args.seeds)
     if args.eval_episodes < 1:
         raise CLIError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
+    if not args.checkpoint_every >= 0:
+        raise CLIError(f"--checkpoint-every must be >= 0 seconds, got {args.checkpoint_every}")
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise CLIError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
     if args.env in HER_ENVS and args.algo != "lsts":
         raise CLIError(f"--algo {args.algo} is not supported on {args.env} (DDPG + HER edges); use --algo lsts")
     if args.env in HER_ENVS and args.start == "reset":
@@ -227,16 +237,24 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise CLIError(str(e)) from None
     if args.resume and not os.path.isdir(os.path.join(args.out, "checkpoints")):
         raise CLIError(f"--resume: no checkpoint under {args.out}/checkpoints")
+    deadline = None if args.time_limit is None else time.time() + args.time_limit
     try:
         summary = train(
             env, env_params, args.env, spec, config, algo=args.algo, seeds=seeds, out=args.out,
             resume=args.resume, eval_episodes=args.eval_episodes, progress=not args.no_progress,
-            devices=args.devices, checkpoint=not args.no_checkpoint,
+            devices=args.devices, checkpoint=not args.no_checkpoint, checkpoint_every=args.checkpoint_every,
+            deadline=deadline,
         )
     except (TrainingError, ValueError) as e:
         raise CLIError(str(e)) from None
     _print_final_table(summary)
     print(f"wrote {os.path.join(args.out, 'summary.json')}, curves.csv, curves.png")
+    if not summary["finished"]:
+        mean = sum(s["interactions"] for s in summary["seeds"]) / len(summary["seeds"])
+        where = ("the same command with --resume continues it" if not args.no_checkpoint
+                 else "it kept no checkpoint (--no-checkpoint)")
+        print(f"INCOMPLETE: stopped after {summary['chunks']} chunks at {mean:,.0f} interactions per seed; {where}")
+        return 3
     return 0
 
 

@@ -17,9 +17,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import sys
-import threading
 import time
 import warnings
 from dataclasses import dataclass, replace
@@ -36,6 +34,7 @@ from lsts_jax.curricula import dirl, gsrs, qrm, scratch, tscl
 from lsts_jax.curricula.lsts import LSTSConfig, LSTSRun
 from lsts_jax.evaluate import make_evaluator
 from lsts_jax.spec import SpecGraph
+from lsts_jax.stopping import StopRequest, sigterm_sets
 from lsts_jax.validation import require_positive_int
 
 ALGOS = ("lsts", "lsts_ct", "dirl", "dirl_c", "tscl", "qrm", "gsrs", "scratch")
@@ -224,17 +223,6 @@ class RowInterrupted(Exception):
         where = f"its state is in {checkpoint_dir}" if checkpoint_dir else "no checkpoint was kept"
         super().__init__(f"{algo} stopped at {interactions_mean:,.0f} interactions per seed (mean); {where}")
         self.algo, self.interactions_mean, self.checkpoint_dir = algo, interactions_mean, checkpoint_dir
-
-
-class StopRequest:
-    """Set by a SIGTERM handler (``timeout``, a batch scheduler) or a deadline; read between chunks."""
-
-    def __init__(self, deadline: float | None = None):
-        self.deadline = deadline  # time.time() after which no new chunk starts
-        self.signalled = False
-
-    def __call__(self) -> bool:
-        return self.signalled or (self.deadline is not None and time.time() >= self.deadline)
 
 
 def _row_meta(algo: str, cfg: Any, seeds: list[int]) -> dict[str, Any]:
@@ -705,14 +693,8 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
     root = checkpoint_root or (os.path.join(out, "checkpoints") if out else None)
     checkpointing = bool(root) and checkpoint_every > 0
 
-    def on_sigterm(signum: int, frame: Any) -> None:
-        stop.signalled = True
-        print(f"SIGTERM: the row stops after its current chunk{' and saves its state' if checkpointing else ''}",
-              file=sys.stderr, flush=True)
-
-    in_main_thread = threading.current_thread() is threading.main_thread()  # signal() works only there
-    previous = signal.signal(signal.SIGTERM, on_sigterm) if in_main_thread else None
-    try:
+    message = f"SIGTERM: the row stops after its current chunk{' and saves its state' if checkpointing else ''}"
+    with sigterm_sets(stop, message):
         for a in algos:
             if a in results:
                 continue
@@ -731,9 +713,6 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, algos: 
                     print(f"stopped: {e}; rerun with --resume to continue it", file=sys.stderr, flush=True)
                 break
             write(summarise(), plot=False)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
     summary = summarise()
     write(summary, plot=True)
     return summary

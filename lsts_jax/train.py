@@ -9,10 +9,12 @@ is identical to an uninterrupted run with the same seeds on the same device.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,10 +23,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from lsts_jax import results
+from lsts_jax import teacher as teacher_lib
 from lsts_jax.config import to_dict
 from lsts_jax.curricula import lsts_her
 from lsts_jax.curricula.lsts import LSTSConfig, make_run
 from lsts_jax.spec import SpecGraph
+from lsts_jax.stopping import StopRequest, sigterm_sets
 from lsts_jax.validation import require_positive_int
 
 ALGOS = ("lsts", "lsts_ct")
@@ -36,13 +40,23 @@ class TrainingError(RuntimeError):
 
 @dataclass
 class Progress:
-    """Minimal progress reporting: a rich live table when attached to a terminal, lines otherwise."""
+    """Minimal progress reporting: a rich live table when attached to a terminal, lines otherwise.
+
+    With ``edge_labels`` and ``teacher`` (the run's TeacherConfig) a line also shows each edge's windowed
+    success (the teacher's convergence statistic, mean over seeds) and on how many seeds it is learned (L) or
+    discarded (D): on a long run (PandaPush2) that says which sub-task is being learned.
+    """
 
     enabled: bool = True
+    edge_labels: list[str] | None = None
+    teacher: teacher_lib.TeacherConfig | None = None
 
     def __post_init__(self) -> None:
         self._live = None
         self._t0 = time.time()
+        self._success = None
+        if self.teacher is not None:
+            self._success = jax.jit(jax.vmap(lambda t: teacher_lib.success_rate(t, self.teacher)))
         if self.enabled and sys.stderr.isatty():
             from rich.console import Console
             from rich.live import Live
@@ -61,7 +75,8 @@ class Progress:
         rows = []
         for i, s in enumerate(seeds):
             rows.append(
-                (s, int(steps[i]), int(inter[i]), int((status[i] == 2).sum()), int((status[i] == 3).sum()),
+                (s, int(steps[i]), int(inter[i]), int((status[i] == teacher_lib.LEARNED).sum()),
+                 int((status[i] == teacher_lib.DISCARDED).sum()),
                  "converged" if done[i] else ("budget" if inter[i] >= budget else "running"))
             )
         elapsed = time.time() - self._t0
@@ -79,10 +94,21 @@ class Progress:
             n_done = int(done.sum())
             print(
                 f"[{elapsed:7.1f}s] {n_done}/{len(seeds)} seeds converged, mean interactions "
-                f"{inter.mean():,.0f} ({100 * frac:.1f}% of budget), teacher steps {steps.min()}-{steps.max()}",
+                f"{inter.mean():,.0f} ({100 * frac:.1f}% of budget), teacher steps {steps.min()}-{steps.max()}"
+                + self.edge_text(state),
                 file=sys.stderr,
                 flush=True,
             )
+
+    def edge_text(self, state: Any) -> str:
+        """``; edges: <label> <success> L<n> D<n>, ...`` (empty without edge labels or a teacher config)."""
+        if self._success is None or not self.edge_labels:
+            return ""
+        success = np.asarray(self._success(state.teacher)).mean(0)
+        status = np.asarray(state.teacher.status)
+        parts = [f"{label} {success[e]:.2f} L{int((status[:, e] == teacher_lib.LEARNED).sum())}"
+                 f" D{int((status[:, e] == teacher_lib.DISCARDED).sum())}" for e, label in enumerate(self.edge_labels)]
+        return "; edges: " + ", ".join(parts)
 
     def close(self) -> None:
         """Stop the live display (if any)."""
@@ -139,6 +165,9 @@ def train(
     devices: int | str | None = None,
     return_state: bool = False,
     checkpoint: bool = True,
+    checkpoint_every: float = 0.0,
+    deadline: float | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> dict[str, Any] | tuple[dict[str, Any], Any]:
     """Run ``algo`` for every seed in one vmapped program; returns the summary dict (see DESIGN.md).
 
@@ -147,6 +176,11 @@ def train(
     (leading seed axis; ``state.log`` holds the learning curves, ``state.learner.params`` / ``state.teacher``
     the policies and the teacher, e.g. for :func:`lsts_jax.evaluate.chain_episode`).
     ``checkpoint=False`` writes the summary and curves under ``out`` but no orbax checkpoints (no resume).
+    ``checkpoint_every``: seconds of running between checkpoints (0: after every chunk; a run whose state is
+    large, e.g. DDPG + HER's replay buffers, saves less often). The last chunk is always saved.
+    ``deadline`` (a ``time.time()``) or SIGTERM (``timeout``, a scheduler) stop the run after its current
+    chunk; ``stop`` replaces both with the caller's own test. A stopped run saves its state, evaluates and
+    writes its summary with ``finished: false``, and ``resume=True`` continues it.
     """
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
@@ -155,6 +189,8 @@ def train(
         raise ValueError("need at least one seed")
     if resume and not checkpoint:
         raise ValueError("resume needs checkpoints; drop --no-checkpoint")
+    if not checkpoint_every >= 0:  # also catches NaN
+        raise ValueError(f"checkpoint_every must be >= 0 seconds, got {checkpoint_every}")
     require_positive_int("eval_episodes", eval_episodes)  # else it fails only after the whole training run
     her = isinstance(config, lsts_her.LSTSHERConfig)
     if algo == "lsts_ct":
@@ -207,25 +243,34 @@ def train(
     def running(st: Any) -> bool:
         return bool(np.any(np.asarray(running_fn(st))))
 
-    bar = Progress(enabled=progress)
-    t_run = time.time()
-    try:
-        while running(state):
-            if max_chunks is not None and chunks >= max_chunks:
-                break
-            new_state = compiled_chunk(state)
-            jax.block_until_ready(new_state)
-            if bool(np.any(np.asarray(new_state.nan))):
-                bad = [s for s, n in zip(seeds, np.asarray(new_state.nan), strict=True) if n]
-                where = f"; last good checkpoint: {ckpt.directory} (step {chunks})" if ckpt else ""
-                raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
-            state = new_state
-            chunks += 1
-            if ckpt is not None:
-                ckpt.save(chunks, state, meta_expected | {"chunks": chunks})
-            bar.update(seeds, state, config.budget)
-    finally:
-        bar.close()
+    bar = Progress(enabled=progress, edge_labels=[results.edge_label(spec, e) for e in range(spec.num_edges)],
+                   teacher=config.teacher)
+    stop_request = stop if stop is not None else StopRequest(deadline)
+    on_sigterm = contextlib.nullcontext() if stop is not None else sigterm_sets(
+        stop_request, "SIGTERM: training stops after its current chunk" + (" and saves it" if ckpt else ""))
+    t_run = last_save = time.time()
+    saved = chunks
+    with on_sigterm:
+        try:
+            while running(state):
+                if (max_chunks is not None and chunks >= max_chunks) or stop_request():
+                    break
+                new_state = compiled_chunk(state)
+                jax.block_until_ready(new_state)
+                if bool(np.any(np.asarray(new_state.nan))):
+                    bad = [s for s, n in zip(seeds, np.asarray(new_state.nan), strict=True) if n]
+                    where = f"; last good checkpoint: {ckpt.directory} (step {saved})" if ckpt and saved else ""
+                    raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
+                state = new_state
+                chunks += 1
+                last = (not running(state) or stop_request()
+                        or (max_chunks is not None and chunks >= max_chunks))
+                if ckpt is not None and (last or time.time() - last_save >= checkpoint_every):
+                    ckpt.save(chunks, state, meta_expected | {"chunks": chunks})
+                    saved, last_save = chunks, time.time()
+                bar.update(seeds, state, config.budget)
+        finally:
+            bar.close()
     run_seconds = time.time() - t_run
 
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + s) for s in seeds])

@@ -298,6 +298,49 @@ def test_resume_reproduces_uninterrupted_run(doorkey, tmp_path):
     assert (tmp_path / "cut" / "curves.png").stat().st_size > 0
 
 
+def test_sigterm_stops_training_after_the_chunk_and_resume_finishes_it(doorkey, tmp_path, monkeypatch):
+    """SIGTERM (``timeout``, a scheduler) during a chunk: the run finishes that chunk, saves it even when
+    ``checkpoint_every`` has not elapsed, writes a summary with ``finished: false`` and restores the old
+    handler; ``resume=True`` then ends where the uninterrupted run ends."""
+    import signal
+
+    from lsts_jax.checkpoint import RunCheckpointer
+
+    env, params, spec = doorkey
+    kw = dict(seeds=[0, 1], eval_episodes=8, progress=False)
+    full = train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "full"), **kw)
+    real, calls = jax.block_until_ready, {"n": 0}
+
+    def block_and_signal(x):
+        calls["n"] += 1
+        if calls["n"] == 1:  # the first chunk's: the signal arrives while it runs
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(x)
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(jax, "block_until_ready", block_and_signal)
+    cut = str(tmp_path / "cut")
+    part = train(env, params, "doorkey", spec, TINY, out=cut, checkpoint_every=1e9, **kw)
+    monkeypatch.setattr(jax, "block_until_ready", real)
+    assert signal.getsignal(signal.SIGTERM) == before
+    assert part["chunks"] == 1 and not part["finished"]
+    assert RunCheckpointer(os.path.join(cut, "checkpoints")).latest_step() == 1
+    assert json.loads((tmp_path / "cut" / "summary.json").read_text())["finished"] is False
+    resumed = train(env, params, "doorkey", spec, TINY, out=cut, resume=True, checkpoint_every=1e9, **kw)
+    assert _strip_timing(resumed) == _strip_timing(full)
+    # with checkpoint_every the chunks in between are not saved, the last one is
+    assert RunCheckpointer(os.path.join(cut, "checkpoints")).latest_step() == full["chunks"]
+
+
+def test_train_deadline_stops_before_a_new_chunk(doorkey):
+    """``deadline`` in the past: no chunk runs, and the summary says the run is not finished."""
+    env, params, spec = doorkey
+    s = train(env, params, "doorkey", spec, TINY, seeds=[0], eval_episodes=4, progress=False, deadline=0.0)
+    assert s["chunks"] == 0 and not s["finished"]
+    with pytest.raises(ValueError, match="checkpoint_every must be >= 0 seconds"):
+        train(env, params, "doorkey", spec, TINY, seeds=[0], progress=False, checkpoint_every=-1.0)
+
+
 # ------------------------------------------------------------------------------------------ config
 def test_overrides_and_validation():
     cfg = apply_overrides(preset("quick"), {"ppo.lr": "3e-4", "teacher.eps": "0.3", "task.start": "reset"})
@@ -366,6 +409,8 @@ def _cli(*args):
         (["train", "--spec", "Key3 ; Door"], "cannot label 'Key3'"),
         (["train", "--seeds", "zero"], "--seeds expects"),
         (["train", "--set", "ppo.nope=1"], "unknown config field"),
+        (["train", "--time-limit", "0"], "--time-limit must be > 0 seconds"),
+        (["train", "--checkpoint-every", "-1"], "--checkpoint-every must be >= 0 seconds"),
     ],
 )
 def test_cli_bad_input_is_one_line(args, needle):
@@ -374,6 +419,32 @@ def test_cli_bad_input_is_one_line(args, needle):
     assert needle in r.stderr
     assert "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_cli_train_stopped_early_exits_3_and_says_how_to_continue(monkeypatch, tmp_path, capsys):
+    """A run stopped by --time-limit or SIGTERM (``finished: false``) exits 3 with the --resume hint; the
+    deadline reaches ``train``."""
+    import lsts_jax.cli as cli
+
+    seen = {}
+
+    def fake_train(*a, **k):
+        seen.update(k)
+        seed = {"seed": 0, "converged": False, "interactions": 65_536, "rollin_interactions": 0,
+                "success_rate": 0.0, "success_rate_greedy": 0.0, "path": [], "learned_edges": [],
+                "discarded_edges": []}
+        return {"algo": "lsts", "env": "doorkey", "spec": "Key1", "seeds": [seed], "device": "cpu", "chunks": 2,
+                "finished": False, "compile_seconds": 1.0, "wall_seconds": 2.0,
+                "aggregate": {"converged_fraction": 0.0, "interactions_mean": 65_536.0, "interactions_std": 0.0,
+                              "success_mean": 0.0, "success_std": 0.0, "success_greedy_mean": 0.0}}
+
+    monkeypatch.setattr("lsts_jax.train.train", fake_train)
+    rc = cli.main(["train", "--seeds", "1", "--time-limit", "30", "--checkpoint-every", "60",
+                   "--out", str(tmp_path / "r")])
+    out = capsys.readouterr().out
+    assert rc == 3
+    assert "INCOMPLETE: stopped after 2 chunks at 65,536 interactions per seed" in out and "--resume" in out
+    assert seen["checkpoint_every"] == 60.0 and seen["deadline"] > 0
 
 
 def test_final_table_keeps_its_headers_when_piped(capsys):

@@ -365,3 +365,31 @@ def test_scripted_run_vmapped_over_64_seeds(runs):
     one = run(jax.random.split(jax.random.key(1), 64)[5])
     np.testing.assert_array_equal(one[1], n[5])
     np.testing.assert_array_equal(one[0].q, s.q[5])
+
+
+def test_progress_line_shows_each_edges_window_success_and_status(arrays, capsys):
+    """``lsts train``'s line-mode progress: per edge the teacher's windowed success (mean over seeds) and the
+    number of seeds on which it is learned (L) / discarded (D)."""
+    from types import SimpleNamespace
+
+    from lsts_jax.results import edge_label
+    from lsts_jax.train import Progress
+
+    spec = parse_spec(APPENDIX)
+    cfg = T.TeacherConfig()
+    one = T.init(arrays, cfg)
+    # seed 0: Key1 won 3 of 4 episodes and is learned; seed 1: Key1 won 1 of 4, Key2 is discarded
+    s0 = T.record(one, jnp.full(4, K1), jnp.array([1.0, 1.0, 0.0, 1.0]), jnp.ones(4, bool))
+    s0 = s0.replace(status=s0.status.at[K1].set(T.LEARNED))
+    s1 = T.record(one, jnp.full(4, K1), jnp.array([0.0, 0.0, 1.0, 0.0]), jnp.ones(4, bool))
+    s1 = s1.replace(status=s1.status.at[K2].set(T.DISCARDED))
+    teacher = jax.tree.map(lambda a, b: jnp.stack([a, b]), s0, s1)
+    state = SimpleNamespace(teacher=teacher, interactions=np.array([100, 200]), teacher_steps=np.array([3, 4]))
+    labels = [edge_label(spec, e) for e in range(spec.num_edges)]
+    bar = Progress(enabled=True, edge_labels=labels, teacher=cfg)
+    bar.update([0, 1], state, budget=1000)
+    err = capsys.readouterr().err
+    assert "0/2 seeds converged" in err
+    assert f"{labels[K1]} 0.50 L1 D0" in err  # (0.75 + 0.25) / 2
+    assert f"{labels[K2]} 0.00 L0 D1" in err
+    assert Progress(enabled=True).edge_text(state) == ""  # no labels / teacher: the old line
