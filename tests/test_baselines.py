@@ -82,6 +82,41 @@ def test_gsrs_potentials_and_shaping(doorkey):
     goal = int(np.flatnonzero(np.asarray(arr.accepting))[0])
     r = gsrs.shaping_reward(jnp.asarray(phi), jnp.array([q3, 0, goal]), jnp.array([goal, 0, goal]), 0.9)
     np.testing.assert_allclose(np.asarray(r), [1.0 / 3.0, 0.1, 0.0], rtol=1e-5)
+    # terminal Phi = 0 ("zero"): dying in q0 pays -Phi(q0) = 1 at once; a step that does not end is unchanged
+    done = jnp.array([True, True, False])
+    r = gsrs.shaping_reward(jnp.asarray(phi), jnp.array([q3, 0, 0]), jnp.array([goal, 0, 0]), 0.9, done)
+    np.testing.assert_allclose(np.asarray(r), [1.0 / 3.0, 1.0, 0.1], rtol=1e-5)
+
+
+def test_gsrs_zero_terminal_shaping_return_is_the_same_for_every_episode(doorkey):
+    """With ``shaping_terminal="zero"`` the discounted shaping return of any episode is -Phi(q0): a short
+    episode that dies in q0, a long one that times out and one that progresses before dying. With "keep"
+    it is gamma^T Phi(q_T) - Phi(q0), which pays for living long (the lazy optimum gsrs_probe.py shows)."""
+    env, _, spec = doorkey
+    arr = spec.arrays_for(env.propositions)
+    phi = gsrs.potential(arr, scale=1.0)
+    gamma = 0.99
+    q_key = spec.edges[_edge(spec, 0, {"Key2"})][1]
+
+    def shaped_return(nodes, zero):
+        nodes = jnp.asarray(nodes)
+        done = jnp.zeros(len(nodes) - 1, bool).at[-1].set(True)
+        r = gsrs.shaping_reward(phi, nodes[:-1], nodes[1:], gamma, done if zero else None)
+        return float(jnp.sum(gamma ** jnp.arange(len(r)) * r))
+
+    episodes = [[0, 0, 0], [0] * 501, [0, q_key, q_key, q_key]]
+    zero = [shaped_return(e, True) for e in episodes]
+    np.testing.assert_allclose(zero, [1.0] * 3, rtol=1e-5)
+    keep = [shaped_return(e, False) for e in episodes]
+    assert keep[1] > keep[0] and keep[1] == pytest.approx(1 - gamma ** 500, rel=1e-4)
+
+
+def test_gsrs_shaping_terminal_is_validated():
+    from lsts_jax.curricula.scratch import FullTaskConfig
+
+    assert FullTaskConfig().shaping_terminal == "keep"
+    with pytest.raises(ValueError, match="shaping_terminal must be one of 'keep', 'zero'"):
+        FullTaskConfig(shaping_terminal="none")
 
 
 # ------------------------------------------------------------------------------------------ QRM

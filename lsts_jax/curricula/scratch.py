@@ -124,6 +124,8 @@ def full_task_chunk(run: Any, s: Any) -> Any:
 
 
 # ------------------------------------------------------------------------------------ full-task PPO
+SHAPING_TERMINALS = ("keep", "zero")
+
 @dataclass(frozen=True)
 class FullTaskConfig:
     """PPO on the whole spec. Convergence = the LSTS test on the full task's episodes (window/threshold)."""
@@ -136,6 +138,9 @@ class FullTaskConfig:
     # as one sequential env sees them; default) or by "completion" (biased to quick episodes, see cohorts).
     window_order: str = "start"
     shaping_scale: float = 1.0  # GSRS only: Phi(q) = -scale * hops_to_accept(q) / max finite hops
+    # GSRS only: Phi(q') at the step that ends an episode: "keep" (the appendix's F as written) or "zero"
+    # (Ng et al.'s terminal Phi = 0, which makes the shaping's return the same for every episode).
+    shaping_terminal: str = "keep"
     budget: int = 50_000_000
     log_capacity: int = 1024
     chunk_iterations: int = 64
@@ -150,6 +155,7 @@ class FullTaskConfig:
         require_choice(self, "window_order", cohorts_lib.WINDOW_ORDERS)
         if self.shaping_scale < 0:
             raise ValueError(f"shaping_scale must be >= 0, got {self.shaping_scale}")
+        require_choice(self, "shaping_terminal", SHAPING_TERMINALS)
 
     @property
     def steps_per_iteration(self) -> int:
@@ -199,8 +205,9 @@ class FullTaskRun:
         self.init = jax.jit(self._init)
         self.chunk = jax.jit(self._chunk)
 
-    def shaping(self, node: jax.Array, next_node: jax.Array) -> jax.Array:
-        """Extra reward of the automaton transition node -> next_node (from scratch: none)."""
+    def shaping(self, node: jax.Array, next_node: jax.Array, done: jax.Array) -> jax.Array:
+        """Extra reward of the automaton transition node -> next_node, ``done`` where the step ends the
+        episode (from scratch: none)."""
         return jnp.zeros(node.shape, jnp.float32)
 
     def _reset(self, key: jax.Array, n: int) -> tuple[jax.Array, FullTaskState]:
@@ -244,7 +251,7 @@ class FullTaskRun:
             obs2, es2, reward, done, info = step(jax.random.split(k_env, num_envs), es, action)
             tr = Transition(
                 obs=obs, edge=edge, learn=jnp.ones(num_envs, bool), action=action, logp=logp, value=value,
-                reward=reward + self.shaping(info["node"], info["next_node"]), done=done,
+                reward=reward + self.shaping(info["node"], info["next_node"], done), done=done,
             )
             return (obs2, es2), (tr, info["success"], info["t"])
 
