@@ -85,14 +85,14 @@ def make_diagnose(run: gsrs.GSRSRun, episodes: int):
 
 
 def probe(scale: float, terminal: str, seeds: list[int], budget: int, chunk_iterations: int,
-          episodes: int) -> list[dict]:
+          episodes: int, envs: int = 512) -> list[dict]:
     """Train GSRS at ``scale`` with ``shaping_terminal=terminal`` on all seeds (vmapped); one row per chunk
     with the diagnostics (seed means)."""
     from envs_jax.gridworld.doorkey import DoorKey
     from lsts_jax.spec import parse_spec
 
     args = cli.build_parser().parse_args(
-        f"table --env doorkey --preset quick --full-task-envs 512 --budget {budget} --out x".split())
+        f"table --env doorkey --preset quick --full-task-envs {envs} --budget {budget} --out x".split())
     _, _, settings = cli.table_plan(args)
     cfg = replace(algo_config("gsrs", settings), shaping_scale=scale, shaping_terminal=terminal,
                   chunk_iterations=chunk_iterations)
@@ -100,6 +100,7 @@ def probe(scale: float, terminal: str, seeds: list[int], budget: int, chunk_iter
     run = gsrs.GSRSRun(cfg, env, env.default_params, parse_spec(env.default_spec))
     init = jax.jit(jax.vmap(run._init))
     chunk = jax.jit(jax.vmap(run._chunk))
+    running = jax.jit(jax.vmap(run._running))
     diag = jax.jit(jax.vmap(make_diagnose(run, episodes)))
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     t0 = time.time()
@@ -116,7 +117,7 @@ def probe(scale: float, terminal: str, seeds: list[int], budget: int, chunk_iter
         row["success_per_seed"] = " ".join(f"{v:.2f}" for v in d["success"])
         print(row, flush=True)
         rows.append(row)
-        if inter.min() >= budget or bool(np.asarray(s.done).all()):
+        if not bool(np.asarray(running(s)).any()):  # every seed converged, spent its budget or hit a NaN
             return rows
 
 
@@ -128,12 +129,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--terminals", default="keep", help="comma list of shaping_terminal values (keep, zero)")
     p.add_argument("--chunk-iterations", type=int, default=8, help="PPO iterations between diagnostics")
     p.add_argument("--episodes", type=int, default=256, help="diagnostic episodes per seed and chunk")
+    p.add_argument("--envs", type=int, default=512, help="envs per seed (the device table call's 512)")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     rows = []
     for terminal in a.terminals.split(","):
         for scale in (float(x) for x in a.scales.split(",")):
-            rows += probe(scale, terminal, list(range(a.seeds)), int(a.budget), a.chunk_iterations, a.episodes)
+            rows += probe(scale, terminal, list(range(a.seeds)), int(a.budget), a.chunk_iterations, a.episodes,
+                          a.envs)
     cols = ["scale", "terminal", "interactions", "converged", "success", "lava", "timeout", "key", "door", "len",
             "entropy", "shaped", "wall_s"]
     print_table(rows, [(c, c) for c in cols])

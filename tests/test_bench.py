@@ -109,3 +109,17 @@ def test_preflight_traces_the_table_rows_and_reports_a_failing_program():
         main(["--parts", "tabel"])
     with pytest.raises(SystemExit):
         main(["--parts", "table", "--algos", "lsts,dirll"])
+
+
+@pytest.mark.slow
+def test_gsrs_probe_tiny():
+    """The GSRS diagnostic runs both shaping variants and reports episode fractions that add up."""
+    sys.path.insert(0, str(ROOT))
+    from bench import gsrs_probe
+
+    rows = gsrs_probe.main(["--seeds", "1", "--budget", "2e3", "--envs", "8", "--episodes", "4",
+                            "--chunk-iterations", "1", "--terminals", "keep,zero", "--scales", "1.0"])
+    assert {r["terminal"] for r in rows} == {"keep", "zero"}
+    for r in rows:
+        assert r["success"] + r["lava"] + r["timeout"] == pytest.approx(1.0)  # every first episode ends
+        assert 0.0 <= r["door"] <= r["key"] <= 1.0 and r["len"] > 0
