@@ -8,12 +8,13 @@
 #   bash bench/device.sh f     # session 4: nav with 256 envs beside nav with T = 200
 #   bash bench/device.sh c     # session 4's first call: a + nav env rate + bf16, with tighter limits
 #   bash bench/device.sh g     # session 5: the Door-Key table (10 seeds, paper budgets) into $OUT/table; WITH_RATES=1: learner rates
-#                              # resume: TABLE_IN=bench/h100_session27/table (lsts, lsts_ct, scratch, tscl at the current defaults; rows run with other configs rerun)
+#                              # resume: TABLE_IN=bench/h100_session28/table (all eight rows, current defaults: a rerun reuses them; rows run with other configs rerun)
 #                              # TABLE_ARGS='--dirl-envs 128': extra lsts table arguments (the device call's DiRL setting)
 #                              # TABLE_CKPT_IN=<a returned table_ckpt.tgz>: continue the row the last call cut
 #   bash bench/device.sh h     # session 5: PandaPush at 4x / 8x the env batch (same updates per env step)
 #   bash bench/device.sh i     # session 5: LSTS with DDPG + HER on PandaPush2 (paper preset, wide batch)
 #   bash bench/device.sh k     # session 8: Push with NENVS=304 envs per cycle, then PandaPush2 until TOTAL s
+#   bash bench/device.sh m     # session 28: LSTS on PandaPush2 over several calls (the same command again resumes)
 # Before a call, `python bench/preflight.py` here traces every program of parts g and k on the CPU (~1 min).
 # Needs the stack's cp312 wheels in .whl/ (device README); writes logs and JSON under $W=/tmp/s and packs
 # them into $OUT/s.tgz after every step (the device tool returns at most 8 files, and what a killed command
@@ -146,6 +147,19 @@ elif [ "$part" = k ]; then  # session 8: Push at 8x the baselines env batch, the
   step push2 $(( ${TOTAL:-560} - SECONDS )) python3 -m lsts_jax.cli train --env panda_push2 --algo lsts --preset paper \
     --seeds "${SEEDS:-2}" --set ddpg.num_envs="$m" --set ddpg.n_batches="$(updates "$m")" \
     --no-checkpoint --out "$W/push2"
+elif [ "$part" = m ]; then  # session 28: LSTS on PandaPush2 continued over several calls of one warm machine
+  # The run lives in /tmp, which a warm machine keeps between calls: each call continues it (--resume),
+  # stops before PUSH2_LIMIT s (--time-limit: it saves, evaluates and writes summary.json with finished:
+  # false) and copies the summary and curves into $OUT. A fresh machine starts the run over.
+  m=${NENVS2:-152}
+  P=/tmp/push2_run
+  R=""
+  [ -d "$P/checkpoints" ] && R=--resume
+  step push2 $(( ${PUSH2_LIMIT:-420} + 130 )) python3 -m lsts_jax.cli train --env panda_push2 --algo lsts \
+    --preset "${PRESET:-paper}" --seeds "${SEEDS:-2}" --set ddpg.num_envs="$m" --set ddpg.n_batches="$(updates "$m")" \
+    --time-limit "${PUSH2_LIMIT:-420}" --checkpoint-every 120 --out "$P" $R
+  cp "$P"/summary.json "$P"/curves.csv "$P"/curves.png "$OUT/" 2>/dev/null
+  true
 else  # issues 5 and 10, and the bf16 variant
   step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \
     --push-set num_envs=38 --push-set n_batches=40 --push-set batch_size=4864 --json "$W/push.json"

@@ -611,13 +611,16 @@ def test_stale_fields_of_the_session7_h100_table():
         assert experiment._stale_fields("lsts", old["results"]["lsts"], old, settings, "doorkey") == want
 
 
-def test_session27_h100_rows_are_reused_by_the_prepared_call():
-    """The next device call resumes from the session 27 H100 table: its four rows (run at the current
-    defaults) must be reused, so the call spends its time on the missing rows only."""
+def test_session28_h100_table_is_complete_and_current():
+    """The session 28 H100 table (README and bench/RESULTS.md quote it) has all eight rows, and each was run at
+    the current defaults: ``lsts table --resume`` at the device call's settings reuses every row. A default
+    changed since makes its rows stale here, which says the stored table no longer shows what the code does."""
     from lsts_jax import cli, experiment
 
-    old, stale = _stale_rows_at_the_device_call("bench/h100_session27/table")
-    assert stale == {"lsts": [], "lsts_ct": [], "scratch": [], "tscl": []}
+    old, stale = _stale_rows_at_the_device_call("bench/h100_session28/table")
+    assert old["complete"] and old["interrupted"] is None
+    assert stale == {a: [] for a in experiment.ALGOS}
+    assert all(len(row["seeds"]) == 10 for row in old["results"].values())
     # A changed setting still makes a row stale.
     _, _, settings = cli.table_plan(cli.build_parser().parse_args(
         "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --resume --out x --set ppo.lr=3e-4"
