@@ -276,10 +276,20 @@ def _strip_timing(summary):
     return {k: v for k, v in summary.items() if k not in drop}
 
 
-def test_resume_reproduces_uninterrupted_run(doorkey, tmp_path):
+RESUME_KW = dict(seeds=[0, 1], eval_episodes=8, progress=False)
+
+
+@pytest.fixture(scope="module")
+def full_tiny_run(doorkey, tmp_path_factory):
+    """The uninterrupted TINY run that the interrupted-and-resumed runs must reproduce."""
     env, params, spec = doorkey
-    kw = dict(seeds=[0, 1], eval_episodes=8, progress=False)
-    full = train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "full"), **kw)
+    return train(env, params, "doorkey", spec, TINY, out=str(tmp_path_factory.mktemp("full")), **RESUME_KW)
+
+
+def test_resume_reproduces_uninterrupted_run(doorkey, full_tiny_run, tmp_path):
+    env, params, spec = doorkey
+    kw = RESUME_KW
+    full = full_tiny_run
     part = train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "cut"), max_chunks=2, **kw)
     assert part["chunks"] == 2 and not part["finished"]
     resumed = train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "cut"), resume=True, **kw)
@@ -298,7 +308,8 @@ def test_resume_reproduces_uninterrupted_run(doorkey, tmp_path):
     assert (tmp_path / "cut" / "curves.png").stat().st_size > 0
 
 
-def test_sigterm_stops_training_after_the_chunk_and_resume_finishes_it(doorkey, tmp_path, monkeypatch):
+def test_sigterm_stops_training_after_the_chunk_and_resume_finishes_it(doorkey, full_tiny_run, tmp_path,
+                                                                       monkeypatch):
     """SIGTERM (``timeout``, a scheduler) during a chunk: the run finishes that chunk, saves it even when
     ``checkpoint_every`` has not elapsed, writes a summary with ``finished: false`` and restores the old
     handler; ``resume=True`` then ends where the uninterrupted run ends."""
@@ -307,8 +318,7 @@ def test_sigterm_stops_training_after_the_chunk_and_resume_finishes_it(doorkey, 
     from lsts_jax.checkpoint import RunCheckpointer
 
     env, params, spec = doorkey
-    kw = dict(seeds=[0, 1], eval_episodes=8, progress=False)
-    full = train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "full"), **kw)
+    kw, full = RESUME_KW, full_tiny_run
     real, calls = jax.block_until_ready, {"n": 0}
 
     def block_and_signal(x):
