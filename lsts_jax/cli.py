@@ -99,7 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--dirl-envs", type=int, default=None,
                     help="env batch of DiRL and DiRL^c; default: the preset's")
     tb.add_argument("--set", action="append", metavar="KEY=VALUE",
-                    help="override of the preset's LSTS config for every PPO algorithm, e.g. ppo.ent_coef=0.001")
+                    help="override of the preset's LSTS config for every PPO algorithm, e.g. ppo.ent_coef=0.001; "
+                         "a key starting with an algorithm's name sets only that one's config, e.g. "
+                         "gsrs.shaping_terminal=zero or qrm.lr=1e-4")
     tb.add_argument("--eval-episodes", type=int, default=100)
     tb.add_argument("--out", default="runs/table")
     tb.add_argument("--no-progress", action="store_true")
@@ -127,7 +129,7 @@ def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], Settings
     from dataclasses import replace
 
     from lsts_jax.config import parse_set_args
-    from lsts_jax.experiment import ALGOS, Settings
+    from lsts_jax.experiment import ALGOS, Settings, algo_config
 
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     bad = [a for a in algos if a not in ALGOS]
@@ -158,6 +160,9 @@ def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], Settings
         try:
             settings = replace(settings, overrides=tuple(parse_set_args(args.set).items()))
             settings.base_config(args.env)  # a bad key or value is reported here, before any tracing
+            for a in dict.fromkeys(algos + [k.split(".", 1)[0] for k, _ in settings.overrides]):
+                if a in ALGOS:  # the algorithm-scoped overrides (gsrs.shaping_terminal=zero), also checked now
+                    algo_config(a, settings, args.env)
         except ValueError as e:
             raise CLIError(f"--set: {e}") from None
     return algos, seeds, settings

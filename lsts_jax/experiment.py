@@ -86,7 +86,8 @@ class Settings:
     dirl_envs: int | None = None
     # Dotted overrides of the preset's LSTSConfig (``lsts table --set ppo.ent_coef=0.001``), applied before
     # the shared budget; they reach every PPO algorithm (LSTS, DiRL, TSCL, GSRS, scratch). QRM is a DQN
-    # with its own config and ignores them.
+    # with its own config and ignores them. A key that starts with an algorithm's name
+    # (``gsrs.shaping_terminal=zero``, ``qrm.lr=1e-4``) sets that field of that algorithm's own config only.
     overrides: tuple[tuple[str, str], ...] = ()
     # The fixed budget at which every algorithm is evaluated (None: each where it stops, at convergence or
     # the budget). A run converging earlier trains on until then (the configs' ``train_until``); LSTS trains
@@ -100,8 +101,13 @@ class Settings:
                 raise ValueError(f"eval_budget ({self.eval_budget}) must not exceed the budget ({self.budget})")
 
     def base_config(self, env_name: str = "doorkey") -> LSTSConfig:
-        """The preset's LSTSConfig with ``overrides`` and the shared budget (ValueError names a bad field)."""
-        return replace(apply_overrides(preset(self.preset, env_name), dict(self.overrides)), budget=self.budget)
+        """The preset's LSTSConfig with the shared ``overrides`` and budget (ValueError names a bad field)."""
+        shared = {k: v for k, v in self.overrides if _algo_scope(k) is None}
+        return replace(apply_overrides(preset(self.preset, env_name), shared), budget=self.budget)
+
+    def algo_overrides(self, algo: str) -> dict[str, str]:
+        """The overrides scoped to ``algo`` (``<algo>.<field>=...``), keys without the prefix."""
+        return {k.split(".", 1)[1]: v for k, v in self.overrides if _algo_scope(k) == algo}
 
     @staticmethod
     def quick(budget: int | None = None) -> Settings:
@@ -114,12 +120,30 @@ class Settings:
         return Settings("paper", budget or 50_000_000, 2_000_000)
 
 
+def _algo_scope(key: str) -> str | None:
+    """The algorithm an override key is scoped to (its first dotted part, if that names one), else None."""
+    head, dot, _ = key.partition(".")
+    return head if dot and head in ALGOS else None
+
+
 def algo_config(algo: str, settings: Settings, env_name: str = "doorkey") -> Any:
-    """The config ``algo`` runs with under ``settings``: the preset's PPO/teacher/task and the shared budget.
+    """The config ``algo`` runs with under ``settings``: the preset's PPO/teacher/task and the shared budget,
+    then the overrides scoped to ``algo`` (``Settings.overrides``).
 
     A function of the settings alone (no env, no run object), so ``--resume`` can compare it cheaply with a
     stored row's config.
     """
+    own = settings.algo_overrides(algo)
+    cfg = _algo_config(algo, settings, env_name)
+    if not own:
+        return cfg
+    try:
+        return apply_overrides(cfg, own)
+    except ValueError as e:  # e.g. "gsrs: unknown config field 'shaping_terminl'; allowed at this level: ..."
+        raise ValueError(f"{algo}: {e}") from None
+
+
+def _algo_config(algo: str, settings: Settings, env_name: str) -> Any:
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
     base = settings.base_config(env_name)

@@ -650,6 +650,38 @@ def test_table_overrides_reach_every_ppo_algorithm(doorkey):
     assert experiment.build("lsts", wide, env, params, spec)[1].ppo.num_envs == plain.ppo.num_envs
 
 
+def test_table_overrides_scoped_to_one_algorithm(capsys):
+    """``--set gsrs.shaping_terminal=zero`` / ``--set qrm.lr=...``: a key that starts with an algorithm's name
+    sets that algorithm's own config only; it makes a stored row of that algorithm stale and no other; a bad
+    scoped key is a one-line error that names the algorithm, before anything is traced."""
+    import json
+    import pathlib
+    from dataclasses import replace
+
+    from lsts_jax import cli, experiment
+
+    s = replace(experiment.Settings.quick(12_345),
+                overrides=(("gsrs.shaping_terminal", "zero"), ("qrm.lr", "0.0002"), ("ppo.ent_coef", "0.02")))
+    gsrs_cfg, scratch_cfg = experiment.algo_config("gsrs", s), experiment.algo_config("scratch", s)
+    assert gsrs_cfg.shaping_terminal == "zero" and scratch_cfg.shaping_terminal == "keep"
+    assert gsrs_cfg.ppo.ent_coef == scratch_cfg.ppo.ent_coef == 0.02  # the shared key still reaches both
+    assert experiment.algo_config("qrm", s).lr == 0.0002
+    assert experiment.algo_config("qrm", experiment.Settings.quick(12_345)).lr != 0.0002
+    assert s.base_config().budget == 12_345  # scoped keys never reach the shared LSTSConfig
+    # the stored H100 table at the device call's settings plus a scoped key: only GSRS reruns
+    old = json.loads((pathlib.Path(__file__).parents[1] / "bench/h100_session28/table/results.json").read_text())
+    _, _, settings = cli.table_plan(cli.build_parser().parse_args(
+        "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --dirl-envs 128 --resume --out x"
+        " --set gsrs.shaping_terminal=zero".split()))
+    stale = {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
+    assert stale["gsrs"] == ["shaping_terminal"] and all(v == [] for a, v in stale.items() if a != "gsrs")
+    for bad, needle in (("gsrs.shaping_terminl=zero", "gsrs: unknown config field 'shaping_terminl'"),
+                        ("gsrs.shaping_terminal=none", "gsrs: shaping_terminal must be one of 'keep', 'zero'")):
+        assert cli.main(["table", "--quick", "--algos", "lsts", "--out", "x", "--set", bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert needle in err and len(err.splitlines()) == 1
+
+
 def test_table_convergence_test_is_shared_by_every_algorithm():
     """``--set teacher.threshold=`` / ``teacher.window=`` set the one convergence test of the whole table:
     LSTS's edges, DiRL^c's edges and the full-task success test of every baseline, QRM included."""
