@@ -250,11 +250,13 @@ def train(
         stop_request, "SIGTERM: training stops after its current chunk" + (" and saves it" if ckpt else ""))
     t_run = last_save = time.time()
     saved = chunks
+
+    def stopping() -> bool:
+        return (max_chunks is not None and chunks >= max_chunks) or stop_request()
+
     with on_sigterm:
         try:
-            while running(state):
-                if (max_chunks is not None and chunks >= max_chunks) or stop_request():
-                    break
+            while running(state) and not stopping():
                 new_state = compiled_chunk(state)
                 jax.block_until_ready(new_state)
                 if bool(np.any(np.asarray(new_state.nan))):
@@ -263,14 +265,14 @@ def train(
                     raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
                 state = new_state
                 chunks += 1
-                last = (not running(state) or stop_request()
-                        or (max_chunks is not None and chunks >= max_chunks))
-                if ckpt is not None and (last or time.time() - last_save >= checkpoint_every):
+                if ckpt is not None and time.time() - last_save >= checkpoint_every:
                     ckpt.save(chunks, state, meta_expected | {"chunks": chunks})
                     saved, last_save = chunks, time.time()
                 bar.update(seeds, state, config.budget)
         finally:
             bar.close()
+    if ckpt is not None and saved != chunks:  # the last chunk, whatever ended the loop (done, limit, SIGTERM)
+        ckpt.save(chunks, state, meta_expected | {"chunks": chunks})
     run_seconds = time.time() - t_run
 
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + s) for s in seeds])
