@@ -160,9 +160,8 @@ def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], Settings
         try:
             settings = replace(settings, overrides=tuple(parse_set_args(args.set).items()))
             settings.base_config(args.env)  # a bad key or value is reported here, before any tracing
-            for a in dict.fromkeys(algos + [k.split(".", 1)[0] for k, _ in settings.overrides]):
-                if a in ALGOS:  # the algorithm-scoped overrides (gsrs.shaping_terminal=zero), also checked now
-                    algo_config(a, settings, args.env)
+            for a in ALGOS:  # the algorithm-scoped overrides (gsrs.shaping_terminal=zero), also checked now
+                algo_config(a, settings, args.env)
         except ValueError as e:
             raise CLIError(f"--set: {e}") from None
     return algos, seeds, settings
