@@ -43,18 +43,17 @@ def make_diagnose(run: gsrs.GSRSRun, episodes: int):
     """``diagnose(params, key) -> dict`` of per-episode statistics of the first episode of ``episodes`` envs."""
     horizon = run.config.episode_budget
     step = jax.vmap(run.task_env.step)
-    phi = run.phi
-    gamma = run.config.ppo.gamma
+    hops = run.arrays.hops_to_accept
 
     def diagnose(params: Any, key: jax.Array) -> dict[str, jax.Array]:
         k_reset, k_roll = jax.random.split(key)
         obs, es = run._reset(k_reset, episodes)
         edge = jnp.zeros(episodes, jnp.int32)
         z = jnp.zeros(episodes)
-        carry0 = (obs, es, jnp.ones(episodes, bool), jnp.zeros(episodes, jnp.int32), z, z, z, z, z, z)
+        carry0 = (obs, es, jnp.ones(episodes, bool), jnp.full(episodes, hops[0]), z, z, z, z, z, z)
 
         def one(carry, k):
-            obs, es, alive, max_node, length, ent, shaped, succ, lava, timeout = carry
+            obs, es, alive, closest, length, ent, shaped, succ, lava, timeout = carry
             k_act, k_env = jax.random.split(k)
             logits, _ = run.learner.apply(params, obs, edge)
             logp = jax.nn.log_softmax(logits)
@@ -62,22 +61,21 @@ def make_diagnose(run: gsrs.GSRSRun, episodes: int):
             action = jax.random.categorical(k_act, logits).astype(jnp.int32)
             obs2, es2, _, done, info = step(jax.random.split(k_env, episodes), es, action)
             a = alive.astype(jnp.float32)
-            f = gamma * phi[info["next_node"]] - phi[info["node"]]
-            max_node = jnp.where(alive, jnp.maximum(max_node, info["next_node"]), max_node)
+            f = run.shaping(info["node"], info["next_node"], done)  # the run's own reward term
+            closest = jnp.where(alive, jnp.minimum(closest, hops[info["next_node"]]), closest)
             ended = alive & done
             s = info["success"]
-            out = (obs2, es2, alive & ~done, max_node, length + a, ent + a * h, shaped + a * f,
+            out = (obs2, es2, alive & ~done, closest, length + a, ent + a * h, shaped + a * f,
                    succ + (ended & s), lava + (ended & ~s & (info["t"] < horizon)),
                    timeout + (ended & ~s & (info["t"] >= horizon)))
             return out, None
 
-        (_, _, _, max_node, length, ent, shaped, succ, lava, timeout), _ = jax.lax.scan(
+        (_, _, _, closest, length, ent, shaped, succ, lava, timeout), _ = jax.lax.scan(
             one, carry0, jax.random.split(k_roll, horizon))
-        hops = run.arrays.hops_to_accept
         return {
             "success": succ.mean(), "lava": lava.mean(), "timeout": timeout.mean(),
-            # node ids are the automaton's: a node at <= 2 hops from F has a key, at 1 hop the door is open
-            "key": (hops[max_node] <= hops[0] - 1).mean(), "door": (hops[max_node] <= 1).mean(),
+            # closest = the fewest hops to F reached: one hop nearer than q0 has a key, 1 hop the door open
+            "key": (closest <= hops[0] - 1).mean(), "door": (closest <= 1).mean(),
             "len": length.mean(), "entropy": ent.sum() / jnp.maximum(length.sum(), 1.0), "shaped": shaped.mean(),
         }
 
