@@ -15,6 +15,8 @@
 #   bash bench/device.sh i     # session 5: LSTS with DDPG + HER on PandaPush2 (paper preset, wide batch)
 #   bash bench/device.sh k     # session 8: Push with NENVS=304 envs per cycle, then PandaPush2 until TOTAL s
 #   bash bench/device.sh m     # session 28: LSTS on PandaPush2 over several calls (the same command again resumes)
+#                              # PUSH2_SETS='--set ddpg.target_every=40': extra lsts train arguments
+#   bash bench/device.sh n     # session 29: Push runs one after another, PUSH_RUNS='name:cap_s:seeds:k=v,k=v;...'
 # Before a call, `python bench/preflight.py` here traces every program of parts g and k on the CPU (~1 min).
 # Needs the stack's cp312 wheels in .whl/ (device README); writes logs and JSON under $W=/tmp/s and packs
 # them into $OUT/s.tgz after every step (the device tool returns at most 8 files, and what a killed command
@@ -157,9 +159,19 @@ elif [ "$part" = m ]; then  # session 28: LSTS on PandaPush2 continued over seve
   [ -d "$P/checkpoints" ] && R=--resume
   step push2 $(( ${PUSH2_LIMIT:-420} + 130 )) python3 -m lsts_jax.cli train --env panda_push2 --algo lsts \
     --preset "${PRESET:-paper}" --seeds "${SEEDS:-2}" --set ddpg.num_envs="$m" --set ddpg.n_batches="$(updates "$m")" \
-    --time-limit "${PUSH2_LIMIT:-420}" --checkpoint-every 120 --out "$P" $R
+    --time-limit "${PUSH2_LIMIT:-420}" --checkpoint-every 120 --out "$P" $R ${PUSH2_SETS:-}
   cp "$P"/summary.json "$P"/curves.csv "$P"/curves.png "$OUT/" 2>/dev/null
   true
+elif [ "$part" = n ]; then  # session 29: Push configs one after another, each with its own cap and seeds
+  IFS=';' read -ra runs <<< "${PUSH_RUNS:?set PUSH_RUNS=name:cap_s:seeds:k=v,k=v;...}"
+  for r in "${runs[@]}"; do
+    IFS=':' read -r name cap seeds sets <<< "$r"
+    args=()
+    IFS=',' read -ra kv <<< "$sets"
+    for x in "${kv[@]}"; do args+=(--push-set "$x"); done
+    step "push_$name" $((cap + 135)) python3 bench/panda_bench.py --stages push --push-cap "$cap" \
+      --deadline $((cap + 130)) --push-seeds "$seeds" "${args[@]}" --json "$W/push_$name.json"
+  done
 else  # issues 5 and 10, and the bf16 variant
   step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \
     --push-set num_envs=38 --push-set n_batches=40 --push-set batch_size=4864 --json "$W/push.json"

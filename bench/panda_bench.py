@@ -20,6 +20,7 @@ slower than a loop over single envs; on GPU it is ``vmap``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -70,9 +71,14 @@ def block(x):
     return jax.block_until_ready(x)
 
 
-def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float, seed: int = 0) -> dict:
-    """Run chunks of ``eval_every`` cycles until eval success >= threshold or ``cap_s`` of run time."""
-    tr = make_trainer(env, cfg)
+def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float, seed: int = 0,
+             seeds: int = 1) -> dict:
+    """Run chunks of ``eval_every`` cycles until eval success >= threshold or ``cap_s`` of run time.
+
+    ``seeds`` > 1 runs that many independent seeds vmapped in one program; each seed's first evaluation at
+    or above the threshold is recorded, and the run stops when every seed has one (or at the cap).
+    """
+    tr = make_trainer(env, cfg, seeds if seeds > 1 else 0)
     t = time.time()
     carry = block(tr.init(jax.random.PRNGKey(seed)))
     chunk = cfg.eval_every
@@ -81,34 +87,46 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
     compile_s = time.time() - t
     carry = block(tr.init(jax.random.PRNGKey(seed)))
     curve, run_s = [], 0.0
-    config = {k: getattr(cfg, k) for k in ("num_envs", "n_batches", "batch_size", "eval_envs", "eval_every",
-                                           "buffer_episodes", "hidden")}
-    res = {"config": config, "threshold": threshold, "compile_s": round(compile_s, 1), "reached": None,
-           "curve": curve, "final_eval": None}
+    config = dataclasses.asdict(cfg)
+    res = {"config": config, "seeds": seeds, "threshold": threshold, "compile_s": round(compile_s, 1),
+           "reached": None, "curve": curve, "final_eval": None}
+    per_seed: list[dict | None] = [None] * seeds
     while run_s < cap_s:
         t = time.time()
         carry, m = tr.run(carry, chunk)
-        m = jax.tree.map(np.asarray, block(m))
+        m = jax.tree.map(lambda x: np.asarray(x).reshape(seeds, -1), block(m))
         run_s += time.time() - t
-        ev = float(m["eval_success"][-1])
-        steps = int(m["env_steps"][-1])
+        ev = [float(v) for v in m["eval_success"][:, -1]]
+        steps = int(m["env_steps"][0, -1])
         curve.append(
             {
                 "env_steps": steps,
-                "eval_success": ev,
+                "eval_success": ev[0] if seeds == 1 else ev,
                 "train_success": float(m["train_success"].mean()),
                 "wall_s": round(run_s, 2),
-                "q_mean": float(m["q_mean"][-1]),
+                "q_mean": float(m["q_mean"][:, -1].mean()),
             }
         )
+        evs = " ".join(f"{v:.3f}" for v in ev)
         print(
-            f"  {name}: steps {steps:>8d}  eval {ev:.3f}  train {curve[-1]['train_success']:.3f}  "
+            f"  {name}: steps {steps:>8d}  eval {evs}  train {curve[-1]['train_success']:.3f}  "
             f"t {run_s:6.1f}s",
             flush=True,
         )
-        res["final_eval"] = ev
-        if ev >= threshold:
-            res["reached"] = {"env_steps": steps, "wall_s": round(run_s, 2), "eval_success": ev}
+        res["final_eval"] = ev[0] if seeds == 1 else ev
+        for i, v in enumerate(ev):
+            if per_seed[i] is None and v >= threshold:
+                per_seed[i] = {"env_steps": steps, "wall_s": round(run_s, 2), "eval_success": v}
+        if seeds == 1:
+            res["reached"] = per_seed[0]
+        else:
+            res["reached_per_seed"] = per_seed
+            if all(per_seed):
+                res["reached"] = {
+                    "env_steps_median": float(np.median([r["env_steps"] for r in per_seed])),
+                    "env_steps_max": max(r["env_steps"] for r in per_seed),
+                    "wall_s": round(run_s, 2),
+                }
         RESULTS[name] = res  # saved after every chunk: a run killed by its step limit keeps its curve
         save()
         if res["reached"]:
@@ -285,6 +303,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--ci", action="store_true", help="CPU smoke: physics at 2 envs, 3 steps; PyBullet anchor")
     p.add_argument("--push-set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a DDPGHERConfig field of the push stage, e.g. --push-set n_batches=40")
+    p.add_argument("--push-seeds", type=int, default=1, help="independent Push seeds vmapped in one program")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     global REACH, PUSH, T0, RESULTS, JSON_PATH
@@ -294,6 +313,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                "config": vars(a)}
     if a.runs < 3:
         p.error("--runs must be >= 3")
+    if a.push_seeds < 1:
+        p.error("--push-seeds must be >= 1")
     if a.ci:
         a.stages, a.sizes, a.physics_steps, a.pybullet_steps, a.tiny = "physics,pybullet", "2", 3, 200, True
     mode = a.batch_mode if a.batch_mode != "auto" else ("map" if jax.default_backend() == "cpu" else "vmap")
@@ -323,7 +344,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         save()
     if "push" in stages:
         cap = min(a.push_cap, left(a.deadline) - 60)
-        RESULTS["push"] = train_to("push", PandaPush(), PUSH, 0.9, cap) if cap > 20 else "skipped (deadline)"
+        RESULTS["push"] = (
+            train_to("push", PandaPush(), PUSH, 0.9, cap, seeds=a.push_seeds) if cap > 20 else "skipped (deadline)"
+        )
         save()
     if "physics" in stages:
         physics(sizes, a.physics_steps, a.deadline, a.runs, mode)

@@ -6,6 +6,8 @@ batch of 2), and every test reuses those functions.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -373,3 +375,32 @@ def test_update_leaves_edges_without_data_identical():
     assert not np.allclose(a[0], a[1])
     ax = act(new, jnp.ones((256, 5)), jnp.zeros(256, jnp.int32), jax.random.PRNGKey(4), True)
     assert np.all(np.abs(ax) <= 1.0) and np.std(np.asarray(ax)) > 0.1
+
+
+def test_target_every_syncs_inside_the_cycle():
+    """target_every = n_batches is the per-cycle sync (bit-identical); a smaller one syncs more often."""
+    base = ddpg_her.DDPGHERConfig(hidden=(16,), batch_size=8, n_batches=4)
+    st = ddpg_her.init(jax.random.PRNGKey(0), 3, 2, 2, 1, base)
+    buf = init_buffer(1, 4, 5, 3, 2, 2)
+    eps = _episodes(jax.random.PRNGKey(1), 2)
+    buf = add_episodes(buf, eps, jnp.zeros(2, jnp.int32))
+    st = ddpg_her.update_normalizers(st, eps, jnp.zeros(2, jnp.int32))
+    reward = PointGoal().compute_reward
+    runs = {}
+    for every in (0, 4, 2, 1):
+        cfg = dataclasses.replace(base, target_every=every)
+        runs[every], _ = ddpg_her.learn(st.replace(config=cfg), buf, jax.random.PRNGKey(2), reward)
+    leaves = lambda s: jax.tree.leaves((s.actor, s.critic, s.actor_target, s.critic_target))
+    assert all(np.array_equal(a, b) for a, b in zip(leaves(runs[0]), leaves(runs[4]), strict=True))
+    # more syncs move the targets further towards the (trained) main networks
+    gap = lambda s: sum(float(jnp.sum(jnp.square(t - m))) for t, m in zip(
+        jax.tree.leaves(s.critic_target), jax.tree.leaves(s.critic), strict=True))
+    moved = lambda s: sum(float(jnp.sum(jnp.square(t - o))) for t, o in zip(
+        jax.tree.leaves(s.critic_target), jax.tree.leaves(st.critic_target), strict=True))
+    assert moved(runs[1]) > moved(runs[2]) > moved(runs[4]) > 0.0
+    assert gap(runs[1]) < gap(runs[4])
+    assert runs[1].updates.tolist() == [4]
+    with pytest.raises(ValueError, match="ddpg.target_every"):
+        ddpg_her.DDPGHERConfig(n_batches=40, target_every=7)
+    with pytest.raises(ValueError, match="ddpg.target_every"):
+        ddpg_her.DDPGHERConfig(target_every=-1)

@@ -42,6 +42,10 @@ class DDPGHERConfig:
     batch_size: int = 256
     gamma: float = 0.98
     polyak: float = 0.95
+    # gradient steps between polyak syncs of the targets; 0 = once per cycle after all n_batches steps
+    # (baselines). With many steps per cycle a per-cycle sync makes the targets lag by cycles, so the
+    # Bellman backups propagate once per cycle however much data and compute the cycle has.
+    target_every: int = 0
     action_l2: float = 1.0
     clip_return: bool = True
     noise_eps: float = 0.2
@@ -67,6 +71,13 @@ class DDPGHERConfig:
         require_positive_ints(
             self, ("batch_size", "buffer_episodes", "num_envs", "n_batches", "num_cycles", "eval_every"), "ddpg."
         )
+        if not isinstance(self.target_every, int) or self.target_every < 0:
+            raise ValueError(f"ddpg.target_every must be an integer >= 0, got {self.target_every!r}")
+        if self.target_every and self.n_batches % self.target_every:
+            raise ValueError(
+                f"ddpg.target_every ({self.target_every}) must divide ddpg.n_batches ({self.n_batches}), "
+                "or be 0 (one sync per cycle)"
+            )
         if self.env_batch not in ("vmap", "map"):
             raise ValueError(f"ddpg.env_batch must be 'vmap' or 'map', got {self.env_batch!r}")
         if not isinstance(self.eval_envs, int) or self.eval_envs < 0:
@@ -340,7 +351,9 @@ def learn(
     reward_fn: Callable[[jax.Array, jax.Array], jax.Array],
     focus: jax.Array | None = None,
 ) -> tuple[DDPGState, dict]:
-    """One cycle's learning: ``n_batches`` HER minibatch steps per edge with data, then polyak.
+    """One cycle's learning: ``n_batches`` HER minibatch steps per edge with data, and polyak syncs.
+
+    The targets are synced after every ``target_every`` steps (``0``: once, after the last step).
 
     ``focus`` (int32[K] of distinct edge indices, optional) restricts the cycle to those edges, as
     ``PPO.update``'s focus does: their learner state and replay rings are gathered into a K-stack, trained,
@@ -360,8 +373,16 @@ def learn(
         k_s, k_u = jax.random.split(k)
         return update(s, sample_her(buf, k_s, cfg.batch_size, cfg.future_p, reward_fn), k_u)
 
-    state, metrics = jax.lax.scan(body, state, jax.random.split(key, cfg.n_batches))
-    state = sync_targets(state, buf.size > 0)
+    every = cfg.target_every or cfg.n_batches
+    has_data = buf.size > 0
+
+    def block(s, keys):
+        s, m = jax.lax.scan(body, s, keys)
+        return sync_targets(s, has_data), jax.tree.map(lambda v: v[-1], m)
+
+    keys = jax.random.split(key, cfg.n_batches)
+    keys = keys.reshape((cfg.n_batches // every, every) + keys.shape[1:])
+    state, metrics = jax.lax.scan(block, state, keys)
     return state, jax.tree.map(lambda v: v[-1], metrics)
 
 
@@ -488,9 +509,22 @@ def _build(env: Any, config: DDPGHERConfig):
     return init_carry, run, rollout
 
 
-def make_trainer(env: Any, config: DDPGHERConfig) -> Trainer:
-    """Jitted pieces of the single-task driver, for runs in chunks (stop at a success threshold)."""
+def make_trainer(env: Any, config: DDPGHERConfig, seeds: int = 0) -> Trainer:
+    """Jitted pieces of the single-task driver, for runs in chunks (stop at a success threshold).
+
+    ``seeds`` > 0 vmaps the driver over that many independent runs: ``init(key)`` splits ``key`` into a
+    stacked carry and ``run`` advances all of them in one program (metrics get a leading seed axis). At
+    the small env batches of a sample-efficient setting the GPU is latency-bound, so S seeds cost about
+    as much wall time as one.
+    """
+    if not isinstance(seeds, int) or seeds < 0:
+        raise ValueError(f"make_trainer: seeds must be an integer >= 0, got {seeds!r}")
     init_carry, run, rollout = _build(env, config)
+    if seeds:
+        one_init = init_carry
+        init_carry = lambda key: jax.vmap(one_init)(jax.random.split(key, seeds))
+        one_run = run
+        run = lambda carry, num_cycles: jax.vmap(lambda c: one_run(c, num_cycles))(carry)
     return Trainer(
         init=jax.jit(init_carry),
         run=jax.jit(run, static_argnums=1),
