@@ -41,7 +41,11 @@ def her_preset(name: str) -> LSTSHERConfig:
       (vmapped), 3 x 256 MLPs, 40 updates of batch 4864 (19 x 256) per cycle, Adam 1e-3, polyak 0.95,
       'future' k = 4, 20 000-episode (1e6-transition) ring per edge; the reference run's teacher (eps 0.5,
       alpha 0.1, progress, x = 200 episodes, window 100, threshold 0.93); budget 2e7 per seed; 50 cycles
-      per chunk.
+      per chunk; polyak syncs every 40 updates (``ddpg.target_every``: one per cycle here, and still one
+      per 40 updates when ``num_envs`` / ``n_batches`` are scaled up: session 29 measured PandaPush at 0.90
+      after 1.29e6 steps with it, 6.16e6 with one sync per 320-update cycle); a quarter of each cycle's
+      episodes (``greedy_fraction``) run the deterministic policy and are the teacher's signal (exploring
+      episodes saturate below the 0.93 threshold).
     Both: 50-step edge episodes and roll-in segments (panda-gym), reach-avoid on (another out-edge of q
     must not trigger, a placed cube must stay placed), roll-in starts from S0.
     """
@@ -54,8 +58,9 @@ def her_preset(name: str) -> LSTSHERConfig:
         return LSTSHERConfig(teacher=TeacherConfig(episodes_per_step=10), task=task, ddpg=ddpg, budget=4000,
                              chunk_iterations=4)
     ddpg = DDPGHERConfig(hidden=(256, 256, 256), batch_size=4864, n_batches=40, num_envs=38,
-                         buffer_episodes=20_000, env_batch="vmap")
-    return LSTSHERConfig(teacher=TeacherConfig(), task=task, ddpg=ddpg, budget=20_000_000, chunk_iterations=50)
+                         buffer_episodes=20_000, env_batch="vmap", target_every=40)
+    return LSTSHERConfig(teacher=TeacherConfig(), task=task, ddpg=ddpg, budget=20_000_000, chunk_iterations=50,
+                         greedy_fraction=0.25)
 
 
 def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:

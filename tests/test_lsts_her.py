@@ -204,6 +204,31 @@ def test_failed_rollin_is_a_failure_of_the_target_edge(run):
     assert not _changed(s.learner, s2.learner).any()
 
 
+def test_greedy_fraction_gives_the_teacher_only_deterministic_episodes():
+    """greedy_fraction = 0.5 of 4 envs: the last 2 act deterministically and are the teacher's outcomes;
+    all 4 are stored and counted."""
+    from lsts_jax.agents import ddpg_her
+
+    cfg = replace(TINY, greedy_fraction=0.5, ddpg=replace(TINY.ddpg, num_envs=4, random_eps=1.0))
+    r = lsts_her.make_run(cfg, TwoPoints(), None, parse_spec(SPEC))
+    assert r.greedy_envs == 2
+    s0 = r.init(jax.random.PRNGKey(0))
+    e = int(s0.cur_edge)
+    s1 = r.chunk(s0)
+    T = TINY.task.edge_budget
+    assert int(s1.edge_interactions[e]) == 4 * T and int(s1.buffer.size[e]) == 4
+    assert int(s1.teacher.hist_count[e]) == 2 and float(s1.step_episodes[e]) == 2.0
+    # the stored actions: deterministic for envs 2, 3; random (random_eps = 1) for envs 0, 1
+    b = s1.buffer
+    x = jnp.concatenate([b.obs[e, :4, :T], jnp.broadcast_to(b.goal[e, :4, None], (4, T, 2))], -1)
+    pi = ddpg_her.policy(s0.learner, x.reshape(4 * T, -1), jnp.full(4 * T, e)).reshape(4, T, -1)
+    np.testing.assert_allclose(b.act[e, 2:4], pi[2:4], atol=1e-6)
+    assert not np.allclose(b.act[e, :2], pi[:2], atol=1e-3)
+    with pytest.raises(ValueError, match="greedy_fraction"):
+        lsts_her.LSTSHERConfig(greedy_fraction=1.5)
+    assert lsts_her.make_run(replace(TINY, greedy_fraction=0.01), TwoPoints(), None, parse_spec(SPEC)).greedy_envs == 1
+
+
 @pytest.mark.slow  # ~56 s cold on the 2-core CPU (the vmapped init / chunk / evaluator compiles)
 def test_train_driver_writes_the_summary(tmp_path):
     from lsts_jax.train import train

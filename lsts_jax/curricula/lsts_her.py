@@ -62,12 +62,20 @@ class LSTSHERConfig:
     ddpg: DDPGHERConfig = field(default_factory=DDPGHERConfig)
     hold_reached: bool = True  # reach-avoid: propositions reached on the way to q must keep holding
     rollin_failures_count: bool = True  # a failed roll-in is a failure of the target edge
+    # The teacher's signal. 0: every edge episode, all of them exploring (Gaussian noise + random actions),
+    # whose success saturates well below the policy's (PandaPush: 0.68 exploring at 0.90 deterministic),
+    # so a 0.93 threshold may never be met. > 0: that fraction of each cycle's episodes (at least one) runs
+    # the deterministic policy, and only those are the teacher's outcomes; every episode is still stored,
+    # learned from and counted.
+    greedy_fraction: float = 0.0
     budget: int = 20_000_000  # env interactions per seed, roll-ins included
     log_capacity: int = 1024
     chunk_iterations: int = 50  # DDPG cycles per host round-trip
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
+        if not 0.0 <= self.greedy_fraction <= 1.0:
+            raise ValueError(f"greedy_fraction must be in [0, 1], got {self.greedy_fraction!r}")
         if self.task.start != "rollin":
             raise ValueError(
                 f"task.start={self.task.start!r} is not supported with DDPG + HER (no hand-built node "
@@ -94,6 +102,7 @@ class Collected:
     rolled_in: jax.Array  # bool[M]: reached e's source node (e's phase ran)
     success: jax.Array  # bool[M]: e succeeded (False where the roll-in failed)
     rollin_steps: jax.Array  # i32: live roll-in steps of the batch
+    signal: jax.Array  # bool[M]: the teacher records this episode's outcome (see greedy_fraction)
 
 
 def edge_goal_index(spec: SpecGraph, propositions: tuple[str, ...]) -> np.ndarray:
@@ -132,6 +141,9 @@ class LSTSHERRun:
         self.num_nodes = int(self.arrays.accepting.shape[0])
         self.goal_index = jnp.asarray(edge_goal_index(spec, tuple(env.propositions)))
         self.T = config.task.edge_budget
+        M = config.ddpg.num_envs
+        #: deterministic signal episodes per cycle (0: the teacher sees every, exploring, episode)
+        self.greedy_envs = 0 if config.greedy_fraction == 0 else min(M, max(1, round(config.greedy_fraction * M)))
         self.obs_size, self.act_size = int(env.obs_dim), int(env.action_size)
         sl = env.goal_slices
         probe = jnp.zeros(sl["achieved_goal"].stop - sl["achieved_goal"].start)
@@ -225,11 +237,13 @@ class LSTSHERRun:
         seen = node_seen_table(teacher, self.arrays)
         prop = self.goal_index[edge]
         edges = jnp.full(M, edge)
+        greedy = self.greedy_envs
+        explore = (jnp.arange(M) < M - greedy)[:, None]  # the last ``greedy`` envs act deterministically
 
         def body(c, k):
             st, status = c
             o, ag, g = self._views(st, prop)
-            a = ddpg_her.act(agent, jnp.concatenate([o, g], -1), edges, k, True)
+            a = ddpg_her.act(agent, jnp.concatenate([o, g], -1), edges, k, explore)
             st2 = self._step(st, a)
             succ, fail = self._outcome(seen, edges, self._labels(st2))
             status = jnp.where(status == 0, jnp.where(succ, 1, jnp.where(fail, 2, 0)), status)
@@ -246,8 +260,9 @@ class LSTSHERRun:
             goal=g0,
             act=a.swapaxes(0, 1),
         )
+        signal = jnp.arange(M) >= M - greedy if greedy else jnp.ones(M, bool)
         return Collected(episodes=eps, rolled_in=rolled_in, success=rolled_in & (status == 1),
-                         rollin_steps=rollin_steps)
+                         rollin_steps=rollin_steps, signal=signal)
 
     # -- construction ----------------------------------------------------------------------------
     def _init(self, key: jax.Array) -> RunState:
@@ -278,7 +293,7 @@ class LSTSHERRun:
         learner, metrics = ddpg_her.learn(learner, buffer, k_learn, self.env.compute_reward, focus=e[None])
         nan = (jnp.isnan(metrics["critic_loss"][e]) | jnp.isnan(metrics["actor_loss"][e])) & (buffer.size[e] > 0)
         learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), learner, s.learner)
-        counted = c.rolled_in | cfg.rollin_failures_count
+        counted = (c.rolled_in | cfg.rollin_failures_count) & c.signal
         teacher = teacher_lib.record(s.teacher, edges, c.success, counted)
         n_ep = jnp.sum(counted).astype(jnp.int32)
         n_succ = jnp.sum(c.success & counted).astype(jnp.int32)
