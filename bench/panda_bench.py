@@ -41,7 +41,8 @@ T0 = time.time()
 RESULTS: dict = {"device": str(jax.devices()[0].device_kind), "jax": jax.__version__}
 
 REACH = DDPGHERConfig(num_envs=64, n_batches=50, batch_size=256, eval_envs=256, eval_every=2)
-PUSH = DDPGHERConfig(num_envs=64, n_batches=200, batch_size=512, eval_envs=256, eval_every=5)
+# session 29's run a: 0.90 after 1.29e6 env steps, 42.6 s of training (bench/RESULTS.md, Panda)
+PUSH = DDPGHERConfig(num_envs=304, n_batches=320, batch_size=4864, target_every=40, eval_envs=256, eval_every=5)
 
 
 JSON_PATH: str | None = None

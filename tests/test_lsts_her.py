@@ -263,6 +263,8 @@ def test_config_and_spec_validation():
         (["--set", "ddpg.num_envs=0"], "ddpg.num_envs"),
         (["--spec", "p1 ; p3"], "cannot label 'p3'"),
         (["--spec", "p1 & p2"], "exactly one positive proposition"),
+        (["--set", "greedy_fraction=2"], "greedy_fraction must be in [0, 1]"),
+        (["--set", "ddpg.target_every=3"], "ddpg.target_every (3) must divide ddpg.n_batches"),
     ],
 )
 def test_cli_panda_bad_input_is_one_line(args, needle, capsys, tmp_path):
