@@ -515,7 +515,8 @@ def make_trainer(env: Any, config: DDPGHERConfig, seeds: int = 0) -> Trainer:
     ``seeds`` > 0 vmaps the driver over that many independent runs: ``init(key)`` splits ``key`` into a
     stacked carry and ``run`` advances all of them in one program (metrics get a leading seed axis). At
     the small env batches of a sample-efficient setting the GPU is latency-bound, so S seeds cost about
-    as much wall time as one.
+    as much wall time as one. ``rollout`` stays a one-run function: give it one seed's agent
+    (``jax.tree.map(lambda x: x[i], carry.agent)``).
     """
     if not isinstance(seeds, int) or seeds < 0:
         raise ValueError(f"make_trainer: seeds must be an integer >= 0, got {seeds!r}")

@@ -11,8 +11,10 @@ one DDPG + HER cycle for the teacher's current edge e = (q, p):
    rolling edge) makes the episode a failure of e (``rollin_failures_count``, default: appendix B's
    eq. 1 measures e's success from S0) and e's phase is skipped for it (no data, no steps).
 2. The rolled-in episodes run e's exploring policy for exactly ``task.edge_budget`` steps (whole episodes
-   for HER; all counted as e's interactions). The policy sees ``concat(observation, desired goal of p)``
-   where the 3-D goal view is ``env.edge_goal_from_goals(achieved, desired, i)`` for e's proposition i.
+   for HER; all counted as e's interactions); with ``greedy_fraction`` > 0 that fraction of them runs e's
+   deterministic policy instead, and only those outcomes go to the teacher (step 4). The policy sees
+   ``concat(observation, desired goal of p)``, where the 3-D goal view is
+   ``env.edge_goal_from_goals(achieved, desired, i)`` for e's proposition i.
    The outcome is the first decisive event (``tasks.step_outcome``): success = p holds and, with
    ``hold_reached`` (default), every proposition reached on the way to q still holds (the cube placed
    first is still at its target); failure = reach-avoid violated (another out-edge of q triggers, or a
@@ -20,8 +22,9 @@ one DDPG + HER cycle for the teacher's current edge e = (q, p):
 3. The episodes go into e's HER ring (``agents.replay``; achieved/desired = e's goal view, so 'future'
    relabelling uses cube i's positions), e's normalisers are updated, and ``ddpg_her.learn(focus=[e])``
    takes ``ddpg.n_batches`` gradient steps for e only (every other edge stays bit-identical).
-4. The outcomes are recorded in the teacher; the teacher step ends as in ``lsts`` (converged, or
-   ``teacher.episodes_per_step`` episodes): ``lsts.maybe_end_teacher_step`` (update, learn/discard/next
+4. The outcomes (of the deterministic episodes only, with ``greedy_fraction``) are recorded in the
+   teacher; the teacher step ends as in ``lsts`` (converged, or ``teacher.episodes_per_step``
+   episodes): ``lsts.maybe_end_teacher_step`` (update, learn/discard/next
    tasks, curve row, new sample).
 
 The loop stops at an accepting node or at the interaction budget. The HER reward stays the goal-
