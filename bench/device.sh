@@ -17,6 +17,10 @@
 #   bash bench/device.sh m     # session 28: LSTS on PandaPush2 over several calls (the same command again resumes)
 #                              # PUSH2_SETS='--set ddpg.target_every=40': extra lsts train arguments
 #   bash bench/device.sh n     # session 29: Push runs one after another, PUSH_RUNS='name:cap_s:seeds:k=v,k=v;...'
+# Next (issue 5): `PUSH2_LIMIT=440 bash bench/device.sh m` twice back to back on one warm machine (the second
+# call resumes from /tmp/push2_run; session 29's first call learned every first edge by 4.3e6 interactions),
+# then, if time is left, fewer steps than SB3 on Push: PUSH_RUNS='c:90:2:num_envs=304,n_batches=640,
+# batch_size=4864,target_every=40;d:70:2:num_envs=304,n_batches=320,batch_size=4864,target_every=10'
 # Before a call, `python bench/preflight.py` here traces every program of parts g and k on the CPU (~1 min).
 # Needs the stack's cp312 wheels in .whl/ (device README); writes logs and JSON under $W=/tmp/s and packs
 # them into $OUT/s.tgz after every step (the device tool returns at most 8 files, and what a killed command
