@@ -287,3 +287,14 @@ def test_push2_program_smoke():
     e = int(s0.cur_edge)
     assert int(s1.interactions) == 2 * 3 == int(s1.edge_interactions[e])
     np.testing.assert_array_equal(_changed(s0.learner, s1.learner), np.arange(4) == e)
+
+
+def test_paper_preset_syncs_per_40_updates_and_gives_the_teacher_greedy_episodes():
+    from lsts_jax.config import preset
+
+    cfg = preset("paper", "panda_push2")
+    assert cfg.greedy_fraction == 0.25 and cfg.ddpg.target_every == 40
+    assert cfg.ddpg.n_batches % cfg.ddpg.target_every == 0
+    # the device calls scale envs and updates together (bench/device.sh updates()): still one sync per 40
+    for n in (38, 152, 304):
+        DDPGHERConfig(num_envs=n, n_batches=n * 40 // 38, target_every=cfg.ddpg.target_every)
