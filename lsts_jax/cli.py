@@ -287,6 +287,11 @@ def _print_final_table(summary: dict) -> None:
         f"(greedy {a['success_greedy_mean']:.3f})  "
         f"compile {summary['compile_seconds']:.1f}s  wall {summary['wall_seconds']:.1f}s  ({summary['device']})"
     )
+    if summary.get("calls", 1) > 1:  # continued with --resume: the whole run's time as well
+        print(
+            f"over {summary['calls']} calls: run {summary['run_seconds_total']:.1f}s  "
+            f"compile {summary['compile_seconds_total']:.1f}s  wall {summary['wall_seconds_total']:.1f}s"
+        )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

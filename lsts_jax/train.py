@@ -223,6 +223,8 @@ def train(
         {"env": env_name, "algo": algo, "spec": spec.text, "seeds": seeds, "config": to_dict(config)}
     ))
     chunks = 0
+    # the earlier calls of a resumed run (their shares of the *_total fields of the summary)
+    before = {"run_seconds": 0.0, "compile_seconds": 0.0, "wall_seconds": 0.0, "calls": 0, "chunks": 0}
     if resume and ckpt is not None and ckpt.latest_step() is not None:
         restored = ckpt.restore(state)
         assert restored is not None
@@ -236,6 +238,11 @@ def train(
                     f"({meta.get(k)!r} vs {meta_expected[k]!r}); use a new --out or drop --resume"
                 )
         chunks = int(meta["chunks"])
+        # checkpoints written before these fields existed count as one call of unknown time
+        before = {"run_seconds": float(meta.get("run_seconds_total", 0.0)),
+                  "compile_seconds": float(meta.get("compile_seconds_total", 0.0)),
+                  "wall_seconds": float(meta.get("wall_seconds_total", 0.0)),
+                  "calls": int(meta.get("calls", 1)), "chunks": chunks}
         print(f"resumed from checkpoint step {chunks} in {ckpt.directory}", file=sys.stderr)
 
     running_fn = jax.jit(jax.vmap(run._running))  # the run's own loop condition (``train_until`` included)
@@ -250,6 +257,15 @@ def train(
         stop_request, "SIGTERM: training stops after its current chunk" + (" and saves it" if ckpt else ""))
     t_run = last_save = time.time()
     saved = chunks
+
+    def save_meta() -> dict:
+        return meta_expected | {
+            "chunks": chunks,
+            "run_seconds_total": before["run_seconds"] + time.time() - t_run,
+            "compile_seconds_total": before["compile_seconds"] + compile_seconds,
+            "wall_seconds_total": before["wall_seconds"] + time.time() - t_start,
+            "calls": before["calls"] + 1,
+        }
 
     def stopping() -> bool:
         return (max_chunks is not None and chunks >= max_chunks) or stop_request()
@@ -266,13 +282,13 @@ def train(
                 state = new_state
                 chunks += 1
                 if ckpt is not None and time.time() - last_save >= checkpoint_every:
-                    ckpt.save(chunks, state, meta_expected | {"chunks": chunks})
+                    ckpt.save(chunks, state, save_meta())
                     saved, last_save = chunks, time.time()
                 bar.update(seeds, state, config.budget)
         finally:
             bar.close()
     if ckpt is not None and saved != chunks:  # the last chunk, whatever ended the loop (done, limit, SIGTERM)
-        ckpt.save(chunks, state, meta_expected | {"chunks": chunks})
+        ckpt.save(chunks, state, save_meta())
     run_seconds = time.time() - t_run
 
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + s) for s in seeds])
@@ -306,6 +322,13 @@ def train(
         "run_seconds": run_seconds,
         "wall_seconds": time.time() - t_start,
         "chunks": chunks,
+        # a run continued with --resume: the *_seconds above are this call's; these add the earlier calls'
+        # (their wall time as measured up to each call's last checkpoint)
+        "calls": before["calls"] + 1,
+        "resumed_chunks": before["chunks"],
+        "run_seconds_total": before["run_seconds"] + run_seconds,
+        "compile_seconds_total": before["compile_seconds"] + compile_seconds,
+        "wall_seconds_total": before["wall_seconds"] + time.time() - t_start,
         "finished": not running(state),
         "seeds": per_seed,
         "aggregate": results.aggregate(per_seed),

@@ -272,7 +272,8 @@ def test_vmap_over_seeds_equals_single_runs(tiny_run):
 
 
 def _strip_timing(summary):
-    drop = {"compile_seconds", "wall_seconds", "run_seconds", "chunks", "finished"}
+    drop = {"compile_seconds", "wall_seconds", "run_seconds", "chunks", "finished", "calls", "resumed_chunks",
+            "run_seconds_total", "compile_seconds_total", "wall_seconds_total"}
     return {k: v for k, v in summary.items() if k not in drop}
 
 
@@ -295,6 +296,15 @@ def test_resume_reproduces_uninterrupted_run(doorkey, full_tiny_run, tmp_path):
     resumed = train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "cut"), resume=True, **kw)
     assert resumed["chunks"] == full["chunks"]
     assert _strip_timing(resumed) == _strip_timing(full)
+    # timing over both calls: the *_total fields add the first call's share
+    assert full["calls"] == 1 and full["resumed_chunks"] == 0 and full["run_seconds_total"] == full["run_seconds"]
+    assert resumed["calls"] == 2 and resumed["resumed_chunks"] == 2
+    # the first call's share is its run time up to its last checkpoint (<= its run_seconds, which also
+    # counts that save)
+    assert resumed["run_seconds"] < resumed["run_seconds_total"] <= part["run_seconds"] + resumed["run_seconds"]
+    assert resumed["compile_seconds_total"] == pytest.approx(
+        part["compile_seconds"] + resumed["compile_seconds"], rel=1e-6)
+    assert resumed["wall_seconds_total"] > resumed["wall_seconds"] + part["compile_seconds"]
     on_disk = json.loads((tmp_path / "cut" / "summary.json").read_text())
     for key in ("env", "algo", "spec", "config", "device", "jax_version", "compile_seconds", "wall_seconds",
                 "seeds", "aggregate"):
@@ -444,7 +454,8 @@ def test_cli_train_stopped_early_exits_3_and_says_how_to_continue(monkeypatch, t
                 "success_rate": 0.0, "success_rate_greedy": 0.0, "path": [], "learned_edges": [],
                 "discarded_edges": []}
         return {"algo": "lsts", "env": "doorkey", "spec": "Key1", "seeds": [seed], "device": "cpu", "chunks": 2,
-                "finished": False, "compile_seconds": 1.0, "wall_seconds": 2.0,
+                "finished": False, "compile_seconds": 1.0, "wall_seconds": 2.0, "calls": 2,
+                "run_seconds_total": 10.0, "compile_seconds_total": 3.0, "wall_seconds_total": 14.0,
                 "aggregate": {"converged_fraction": 0.0, "interactions_mean": 65_536.0, "interactions_std": 0.0,
                               "success_mean": 0.0, "success_std": 0.0, "success_greedy_mean": 0.0}}
 
@@ -454,6 +465,7 @@ def test_cli_train_stopped_early_exits_3_and_says_how_to_continue(monkeypatch, t
     out = capsys.readouterr().out
     assert rc == 3
     assert "INCOMPLETE: stopped after 2 chunks at 65,536 interactions per seed" in out and "--resume" in out
+    assert "over 2 calls: run 10.0s  compile 3.0s  wall 14.0s" in out
     assert seen["checkpoint_every"] == 60.0 and seen["deadline"] > 0
 
 
