@@ -21,6 +21,8 @@
 # call resumes from /tmp/push2_run; session 29's first call learned every first edge by 4.3e6 interactions),
 # then, if time is left, fewer steps than SB3 on Push: PUSH_RUNS='c:90:2:num_envs=304,n_batches=640,
 # batch_size=4864,target_every=40;d:70:2:num_envs=304,n_batches=320,batch_size=4864,target_every=10'
+# Parts b-k ran before session 29 with one polyak sync per cycle: add --push-set target_every=0 (or --set
+# ddpg.target_every=0) to rerun them as they were; the default is now a sync every 40 updates.
 # Before a call, `python bench/preflight.py` here traces every program of parts g and k on the CPU (~1 min).
 # Needs the stack's cp312 wheels in .whl/ (device README); writes logs and JSON under $W=/tmp/s and packs
 # them into $OUT/s.tgz after every step (the device tool returns at most 8 files, and what a killed command

@@ -40,7 +40,8 @@ from lsts_jax.config import apply_overrides, parse_set_args  # noqa: E402
 T0 = time.time()
 RESULTS: dict = {"device": str(jax.devices()[0].device_kind), "jax": jax.__version__}
 
-REACH = DDPGHERConfig(num_envs=64, n_batches=50, batch_size=256, eval_envs=256, eval_every=2)
+# the measured Reach run (0.957 at 115,200 steps) synced once per cycle (target_every=0)
+REACH = DDPGHERConfig(num_envs=64, n_batches=50, batch_size=256, eval_envs=256, eval_every=2, target_every=0)
 # session 29's run a: 0.90 after 1.29e6 env steps, 42.6 s of training (bench/RESULTS.md, Panda)
 PUSH = DDPGHERConfig(num_envs=304, n_batches=320, batch_size=4864, target_every=40, eval_envs=256, eval_every=5)
 

@@ -264,7 +264,7 @@ def test_config_and_spec_validation():
         (["--spec", "p1 ; p3"], "cannot label 'p3'"),
         (["--spec", "p1 & p2"], "exactly one positive proposition"),
         (["--set", "greedy_fraction=2"], "greedy_fraction must be in [0, 1]"),
-        (["--set", "ddpg.target_every=3"], "ddpg.target_every (3) must divide ddpg.n_batches"),
+        (["--set", "ddpg.target_every=-1"], "ddpg.target_every must be an integer >= 0"),
     ],
 )
 def test_cli_panda_bad_input_is_one_line(args, needle, capsys, tmp_path):
@@ -289,12 +289,8 @@ def test_push2_program_smoke():
     np.testing.assert_array_equal(_changed(s0.learner, s1.learner), np.arange(4) == e)
 
 
-def test_paper_preset_syncs_per_40_updates_and_gives_the_teacher_greedy_episodes():
+def test_paper_preset_syncs_every_40_updates_and_gives_the_teacher_greedy_episodes():
     from lsts_jax.config import preset
 
     cfg = preset("paper", "panda_push2")
-    assert cfg.greedy_fraction == 0.25 and cfg.ddpg.target_every == 40
-    assert cfg.ddpg.n_batches % cfg.ddpg.target_every == 0
-    # the device calls scale envs and updates together (bench/device.sh updates()): still one sync per 40
-    for n in (38, 152, 304):
-        DDPGHERConfig(num_envs=n, n_batches=n * 40 // 38, target_every=cfg.ddpg.target_every)
+    assert cfg.greedy_fraction == 0.25 and cfg.ddpg.target_every == 40 == cfg.ddpg.n_batches

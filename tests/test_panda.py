@@ -378,7 +378,8 @@ def test_update_leaves_edges_without_data_identical():
 
 
 def test_target_every_syncs_inside_the_cycle():
-    """target_every = n_batches is the per-cycle sync (bit-identical); a smaller one syncs more often."""
+    """target_every >= n_batches is the per-cycle sync (bit-identical to 0); a smaller one syncs more often,
+    and a remainder gets the cycle's last sync."""
     base = ddpg_her.DDPGHERConfig(hidden=(16,), batch_size=8, n_batches=4)
     st = ddpg_her.init(jax.random.PRNGKey(0), 3, 2, 2, 1, base)
     buf = init_buffer(1, 4, 5, 3, 2, 2)
@@ -386,12 +387,16 @@ def test_target_every_syncs_inside_the_cycle():
     buf = add_episodes(buf, eps, jnp.zeros(2, jnp.int32))
     st = ddpg_her.update_normalizers(st, eps, jnp.zeros(2, jnp.int32))
     reward = PointGoal().compute_reward
-    runs = {}
-    for every in (0, 4, 2, 1):
-        cfg = dataclasses.replace(base, target_every=every)
-        runs[every], _ = ddpg_her.learn(st.replace(config=cfg), buf, jax.random.PRNGKey(2), reward)
+
+    def learn(**kw):
+        cfg = dataclasses.replace(base, **kw)
+        return ddpg_her.learn(st.replace(config=cfg), buf, jax.random.PRNGKey(2), reward)[0]
+
+    runs = {every: learn(target_every=every) for every in (0, 4, 40, 2, 1)}
     leaves = lambda s: jax.tree.leaves((s.actor, s.critic, s.actor_target, s.critic_target))
-    assert all(np.array_equal(a, b) for a, b in zip(leaves(runs[0]), leaves(runs[4]), strict=True))
+    same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b), strict=True))
+    assert same(runs[0], runs[4]) and same(runs[0], runs[40])
+    assert ddpg_her.DDPGHERConfig().target_every == 40  # baselines' 40 steps per sync, also when scaled
     # more syncs move the targets further towards the (trained) main networks
     gap = lambda s: sum(float(jnp.sum(jnp.square(t - m))) for t, m in zip(
         jax.tree.leaves(s.critic_target), jax.tree.leaves(s.critic), strict=True))
@@ -400,7 +405,9 @@ def test_target_every_syncs_inside_the_cycle():
     assert moved(runs[1]) > moved(runs[2]) > moved(runs[4]) > 0.0
     assert gap(runs[1]) < gap(runs[4])
     assert runs[1].updates.tolist() == [4]
-    with pytest.raises(ValueError, match="ddpg.target_every"):
-        ddpg_her.DDPGHERConfig(n_batches=40, target_every=7)
+    # 5 steps every 2: syncs after steps 2, 4 and 5 (the remainder), the same main-network steps as 0
+    r5, r0 = learn(n_batches=5, target_every=2), learn(n_batches=5, target_every=0)
+    assert r5.updates.tolist() == [5]
+    assert not same(r5, r0) and moved(r5) > moved(r0)
     with pytest.raises(ValueError, match="ddpg.target_every"):
         ddpg_her.DDPGHERConfig(target_every=-1)

@@ -5,7 +5,9 @@ actions), Adam 1e-3 for both, batch 256, gamma = 1 - 1/T, target networks with p
 each cycle's gradient steps, targets clipped to [-1/(1-gamma), 0], action L2 penalty 1.0, observation and
 goal normalisation with running statistics (clip raw 200, normalised 5, std >= 0.01), exploration =
 Gaussian noise 0.2 plus a uniformly random action with probability 0.3, HER 'future' with k = 4
-(future_p = 0.8), replay of whole episodes (``lsts_jax.agents.replay``).
+(future_p = 0.8), replay of whole episodes (``lsts_jax.agents.replay``). One change where the cycle has
+more than baselines' 40 gradient steps: the targets are synced every 40 steps (``target_every``), not
+once per cycle.
 
 Everything learnable has a leading edge axis E (E = 1 for a single task), as in the PPO learner:
 ``act`` takes a per-sample edge index and evaluates all E actors in one call, ``update`` trains every edge
@@ -42,10 +44,11 @@ class DDPGHERConfig:
     batch_size: int = 256
     gamma: float = 0.98
     polyak: float = 0.95
-    # gradient steps between polyak syncs of the targets; 0 = once per cycle after all n_batches steps
-    # (baselines). With many steps per cycle a per-cycle sync makes the targets lag by cycles, so the
-    # Bellman backups propagate once per cycle however much data and compute the cycle has.
-    target_every: int = 0
+    # gradient steps between polyak syncs of the targets, and one more at the end of the cycle; 0 = once
+    # per cycle. Baselines syncs once per cycle of 40 steps: 40 keeps that ratio when n_batches grows
+    # (identical for n_batches <= 40). A per-cycle sync with many steps per cycle makes the targets lag
+    # by cycles (PandaPush, 320 steps per cycle: 0.90 after 6.16e6 env steps, 1.29e6 with 40).
+    target_every: int = 40
     action_l2: float = 1.0
     clip_return: bool = True
     noise_eps: float = 0.2
@@ -72,11 +75,8 @@ class DDPGHERConfig:
             self, ("batch_size", "buffer_episodes", "num_envs", "n_batches", "num_cycles", "eval_every"), "ddpg."
         )
         if not isinstance(self.target_every, int) or self.target_every < 0:
-            raise ValueError(f"ddpg.target_every must be an integer >= 0, got {self.target_every!r}")
-        if self.target_every and self.n_batches % self.target_every:
             raise ValueError(
-                f"ddpg.target_every ({self.target_every}) must divide ddpg.n_batches ({self.n_batches}), "
-                "or be 0 (one sync per cycle)"
+                f"ddpg.target_every must be an integer >= 0 (0: one sync per cycle), got {self.target_every!r}"
             )
         if self.env_batch not in ("vmap", "map"):
             raise ValueError(f"ddpg.env_batch must be 'vmap' or 'map', got {self.env_batch!r}")
@@ -353,7 +353,7 @@ def learn(
 ) -> tuple[DDPGState, dict]:
     """One cycle's learning: ``n_batches`` HER minibatch steps per edge with data, and polyak syncs.
 
-    The targets are synced after every ``target_every`` steps (``0``: once, after the last step).
+    The targets are synced after every ``target_every`` steps and after the last one (``0``: only then).
 
     ``focus`` (int32[K] of distinct edge indices, optional) restricts the cycle to those edges, as
     ``PPO.update``'s focus does: their learner state and replay rings are gathered into a K-stack, trained,
@@ -373,7 +373,8 @@ def learn(
         k_s, k_u = jax.random.split(k)
         return update(s, sample_her(buf, k_s, cfg.batch_size, cfg.future_p, reward_fn), k_u)
 
-    every = cfg.target_every or cfg.n_batches
+    every = min(cfg.target_every or cfg.n_batches, cfg.n_batches)
+    n_full, rest = divmod(cfg.n_batches, every)
     has_data = buf.size > 0
 
     def block(s, keys):
@@ -381,9 +382,12 @@ def learn(
         return sync_targets(s, has_data), jax.tree.map(lambda v: v[-1], m)
 
     keys = jax.random.split(key, cfg.n_batches)
-    keys = keys.reshape((cfg.n_batches // every, every) + keys.shape[1:])
-    state, metrics = jax.lax.scan(block, state, keys)
-    return state, jax.tree.map(lambda v: v[-1], metrics)
+    full = keys[: n_full * every].reshape((n_full, every) + keys.shape[1:])
+    state, metrics = jax.lax.scan(block, state, full)
+    metrics = jax.tree.map(lambda v: v[-1], metrics)
+    if rest:  # the cycle's last steps, then its last sync
+        state, metrics = block(state, keys[n_full * every :])
+    return state, metrics
 
 
 class DDPGHER:
