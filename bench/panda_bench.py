@@ -99,11 +99,12 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
         m = jax.tree.map(lambda x: np.asarray(x).reshape(seeds, -1), block(m))
         run_s += time.time() - t
         ev = [float(v) for v in m["eval_success"][:, -1]]
+        shown = ev[0] if seeds == 1 else ev  # a number for one seed (the JSON of earlier sessions), else a list
         steps = int(m["env_steps"][0, -1])
         curve.append(
             {
                 "env_steps": steps,
-                "eval_success": ev[0] if seeds == 1 else ev,
+                "eval_success": shown,
                 "train_success": float(m["train_success"].mean()),
                 "wall_s": round(run_s, 2),
                 "q_mean": float(m["q_mean"][:, -1].mean()),
@@ -115,7 +116,7 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
             f"t {run_s:6.1f}s",
             flush=True,
         )
-        res["final_eval"] = ev[0] if seeds == 1 else ev
+        res["final_eval"] = shown
         for i, v in enumerate(ev):
             if per_seed[i] is None and v >= threshold:
                 per_seed[i] = {"env_steps": steps, "wall_s": round(run_s, 2), "eval_success": v}

@@ -258,14 +258,17 @@ def train(
     t_run = last_save = time.time()
     saved = chunks
 
-    def save_meta() -> dict:
-        return meta_expected | {
-            "chunks": chunks,
-            "run_seconds_total": before["run_seconds"] + time.time() - t_run,
+    def totals(run_seconds: float) -> dict:
+        """This call's times added to the earlier calls' (checkpoint meta and summary alike)."""
+        return {
+            "calls": before["calls"] + 1,
+            "run_seconds_total": before["run_seconds"] + run_seconds,
             "compile_seconds_total": before["compile_seconds"] + compile_seconds,
             "wall_seconds_total": before["wall_seconds"] + time.time() - t_start,
-            "calls": before["calls"] + 1,
         }
+
+    def save_meta() -> dict:
+        return meta_expected | {"chunks": chunks} | totals(time.time() - t_run)
 
     def stopping() -> bool:
         return (max_chunks is not None and chunks >= max_chunks) or stop_request()
@@ -324,11 +327,8 @@ def train(
         "chunks": chunks,
         # a run continued with --resume: the *_seconds above are this call's; these add the earlier calls'
         # (their wall time as measured up to each call's last checkpoint)
-        "calls": before["calls"] + 1,
         "resumed_chunks": before["chunks"],
-        "run_seconds_total": before["run_seconds"] + run_seconds,
-        "compile_seconds_total": before["compile_seconds"] + compile_seconds,
-        "wall_seconds_total": before["wall_seconds"] + time.time() - t_start,
+        **totals(run_seconds),
         "finished": not running(state),
         "seeds": per_seed,
         "aggregate": results.aggregate(per_seed),

@@ -240,8 +240,8 @@ class LSTSHERRun:
         seen = node_seen_table(teacher, self.arrays)
         prop = self.goal_index[edge]
         edges = jnp.full(M, edge)
-        greedy = self.greedy_envs
-        explore = (jnp.arange(M) < M - greedy)[:, None]  # the last ``greedy`` envs act deterministically
+        greedy = jnp.arange(M) >= M - self.greedy_envs  # the last ``greedy_envs`` envs act deterministically
+        explore = ~greedy[:, None]
 
         def body(c, k):
             st, status = c
@@ -263,7 +263,7 @@ class LSTSHERRun:
             goal=g0,
             act=a.swapaxes(0, 1),
         )
-        signal = jnp.arange(M) >= M - greedy if greedy else jnp.ones(M, bool)
+        signal = greedy if self.greedy_envs else jnp.ones(M, bool)
         return Collected(episodes=eps, rolled_in=rolled_in, success=rolled_in & (status == 1),
                          rollin_steps=rollin_steps, signal=signal)
 
