@@ -287,6 +287,11 @@ def _print_final_table(summary: dict) -> None:
         f"(greedy {a['success_greedy_mean']:.3f})  "
         f"compile {summary['compile_seconds']:.1f}s  wall {summary['wall_seconds']:.1f}s  ({summary['device']})"
     )
+    for s in summary["seeds"]:  # LSTS + DDPG/HER: why the teacher's episodes of each edge ended as they did
+        if "edge_outcomes" in s:
+            cells = [f"{label} {'/'.join(str(v) for v in o.values())}"
+                     for label, o in zip(summary["edges"], s["edge_outcomes"], strict=True)]
+            print(f"seed {s['seed']} outcomes (success/broken/timeout/failed roll-in): {', '.join(cells)}")
     if summary.get("calls", 1) > 1:  # continued with --resume: the whole run's time as well
         print(
             f"over {summary['calls']} calls: run {summary['run_seconds_total']:.1f}s  "

@@ -47,7 +47,8 @@ def her_preset(name: str) -> LSTSHERConfig:
       episodes (``greedy_fraction``) run the deterministic policy and are the teacher's signal (exploring
       episodes saturate below the 0.93 threshold).
     Both: 50-step edge episodes and roll-in segments (panda-gym), reach-avoid on (another out-edge of q
-    must not trigger, a placed cube must stay placed), roll-in starts from S0.
+    must not trigger, a placed cube must stay placed) in the teacher's outcomes and in the HER reward
+    (``avoid_reward``: -1 wherever it is broken), roll-in starts from S0.
     """
     if name not in PRESETS:
         raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")

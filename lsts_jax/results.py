@@ -28,7 +28,7 @@ def seed_summary(spec: SpecGraph, seed: int, state: Any, ev: Any, index: int) ->
     status = np.asarray(state.teacher.status[index])
     path = [int(e) for e in np.asarray(ev.path[index]) if e >= 0]
     converged = bool(state.teacher.done[index])
-    return {
+    out = {
         "seed": int(seed),
         "converged": converged,
         "interactions": int(state.interactions[index]),
@@ -45,6 +45,13 @@ def seed_summary(spec: SpecGraph, seed: int, state: Any, ev: Any, index: int) ->
         "teacher_steps": int(state.teacher_steps[index]),
         "nan": bool(state.nan[index]),
     }
+    outcomes = getattr(state, "edge_outcomes", None)  # LSTS + DDPG/HER: the teacher's episodes by outcome
+    if outcomes is not None:
+        from lsts_jax.curricula.lsts_her import OUTCOMES
+
+        out["edge_outcomes"] = [dict(zip(OUTCOMES, map(int, row), strict=True))
+                                for row in np.asarray(outcomes[index])]
+    return out
 
 
 def aggregate(seeds: list[dict[str, Any]]) -> dict[str, Any]:

@@ -115,6 +115,30 @@ def edge_satisfied(arrays: SpecArrays, labels: jax.Array) -> jax.Array:
     return pos & neg
 
 
+def edge_constraints_hold(
+    arrays: SpecArrays,
+    node_seen: jax.Array | None,
+    edge: jax.Array,
+    labels: jax.Array,
+    avoid_other_edges: bool = True,
+    hold_reached: bool = False,
+) -> jax.Array:
+    """bool: the *avoid* half of ``edge`` = (q, p)'s reach-avoid task holds in a state labelled ``labels``:
+    no avoided proposition holds, with ``avoid_other_edges`` no other out-edge of q triggers, and with
+    ``hold_reached`` every proposition reached on the way to q (``node_seen[q]``) still holds.
+
+    Independent of the edge's own goal, so a goal-relabelling learner (HER) can use it as a state
+    constraint of the reward. ``node_seen`` is read only with ``hold_reached``; else pass None.
+    """
+    e = jnp.asarray(edge, jnp.int32)
+    q = arrays.edge_src[e]
+    sat = edge_satisfied(arrays, labels)
+    kept = jnp.all(~node_seen[q] | labels) if hold_reached else jnp.ones((), bool)
+    other = jnp.any(sat & arrays.out_edges[q] & (jnp.arange(sat.shape[0]) != e))
+    violated = jnp.any(arrays.avoid & labels)
+    return kept & ~violated & ~(avoid_other_edges & other)
+
+
 def step_outcome(
     arrays: SpecArrays,
     node_seen: jax.Array | None,
@@ -126,9 +150,10 @@ def step_outcome(
     """(success, failure) of executing ``edge`` = (q, p) in a state labelled ``labels`` (bool[P]).
 
     Success: p's literals hold (and, with ``hold_reached``, so does every proposition reached on the way
-    to q, ``node_seen[q]``: a cube already placed must still be placed). Failure (reach-avoid): an avoided
-    proposition holds, or with ``avoid_other_edges`` another out-edge of q triggers, or with
-    ``hold_reached`` a reached proposition stopped holding. Success wins ties. Pure; vmap for a batch.
+    to q, ``node_seen[q]``: a cube already placed must still be placed). Failure (reach-avoid): the
+    constraints of :func:`edge_constraints_hold` are broken (an avoided proposition holds, or with
+    ``avoid_other_edges`` another out-edge of q triggers, or with ``hold_reached`` a reached proposition
+    stopped holding). Success wins ties. Pure; vmap for a batch.
     ``node_seen`` (bool[N, P], ``node_seen_table``) is read only with ``hold_reached``; else pass None.
     """
     e = jnp.asarray(edge, jnp.int32)
@@ -136,10 +161,8 @@ def step_outcome(
     sat = edge_satisfied(arrays, labels)
     kept = jnp.all(~node_seen[q] | labels) if hold_reached else jnp.ones((), bool)
     success = sat[e] & kept
-    other = jnp.any(sat & arrays.out_edges[q] & (jnp.arange(sat.shape[0]) != e))
-    violated = jnp.any(arrays.avoid & labels)
-    fail = ~success & (violated | (avoid_other_edges & other) | ~kept)
-    return success, fail
+    holds = edge_constraints_hold(arrays, node_seen, e, labels, avoid_other_edges, hold_reached)
+    return success, ~success & ~holds
 
 
 class EdgeTaskEnv:

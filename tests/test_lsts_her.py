@@ -169,6 +169,8 @@ def test_one_cycle_counts_and_trains_only_the_sampled_edge(run):
     # e = q0 -p1-> q1 succeeds at once (cube 1 starts on target); q0 -p2-> q3 cannot within 5 steps
     assert int(s1.teacher.hist_count[e]) == M
     np.testing.assert_array_equal(s1.teacher.hist[e, :M], [1.0 if e == 0 else 0.0] * M)
+    # outcome counts: e1 fails by reach-avoid (p1 holds from the first step: q0's other out-edge)
+    assert s1.edge_outcomes[e].tolist() == ([M, 0, 0, 0] if e == 0 else [0, M, 0, 0])
 
 
 def test_second_edge_rolls_in_with_the_learned_edge(run):
@@ -201,6 +203,7 @@ def test_failed_rollin_is_a_failure_of_the_target_edge(run):
     assert int(s2.rollin_interactions) == M and int(s2.interactions) == M
     assert int(s2.edge_interactions.sum()) == 0 and int(s2.buffer.size[3]) == 0
     assert int(s2.teacher.hist_count[3]) == M and float(s2.teacher.hist[3, :M].sum()) == 0.0
+    assert s2.edge_outcomes[3].tolist() == [0, 0, 0, M] and int(s2.edge_outcomes.sum()) == M
     assert not _changed(s.learner, s2.learner).any()
 
 
@@ -229,6 +232,43 @@ def test_greedy_fraction_gives_the_teacher_only_deterministic_episodes():
     assert lsts_her.make_run(replace(TINY, greedy_fraction=0.01), TwoPoints(), None, parse_spec(SPEC)).greedy_envs == 1
 
 
+class FastTwoPoints(TwoPoints):
+    """TwoPoints with steps of 0.05: a random action sequence can knock point 1 off its target (0.1) in
+    two steps, yet one step never does (0.05 * sqrt(2) < 0.1), so e0's roll-in still succeeds at once."""
+
+    speed = 0.05
+
+
+def test_avoid_reward_stores_the_hold_constraint_and_the_outcomes_are_counted():
+    """Edge 2 = q1 -p2-> q2 after q0 -p1-> q1, random actions: ``keep`` in e2's ring is exactly "point 1
+    within 0.1 of target 1" per state (the HER reward is -1 where it is False), and the teacher's episodes
+    are counted by outcome: broken where point 1 left first, time-outs otherwise (p2 is out of reach)."""
+    M = 8
+    cfg = replace(TINY, ddpg=replace(TINY.ddpg, num_envs=M, random_eps=1.0, buffer_episodes=M))
+    r = lsts_her.make_run(cfg, FastTwoPoints(), None, parse_spec(SPEC))
+    s = r.init(jax.random.PRNGKey(4))
+    s = s.replace(teacher=_learned(s.teacher, [0], r.arrays), cur_edge=jnp.int32(2))
+    s2 = r.chunk(s)
+    assert int(s2.buffer.size[2]) == M and int(s2.rollin_interactions) == M
+    # the targets of this cycle's resets (collect: reset key = first of split(k_roll, 3))
+    k_roll = jax.random.split(s.key, 4)[1]
+    starts = jax.vmap(FastTwoPoints().reset)(jax.random.split(jax.random.split(k_roll, 3)[0], M))
+    target1 = np.asarray(starts.obs[:, 8:10])
+    point1 = np.asarray(s2.buffer.obs[2, :, :, 0:2])  # [M, T+1, 2] from the rolled-in state on
+    want = np.linalg.norm(point1 - target1[:, None], axis=-1) < RADIUS
+    keep = np.asarray(s2.buffer.keep[2])
+    np.testing.assert_array_equal(keep, want)
+    assert keep[:, 0].all() and not keep.all()  # not vacuous: some episodes knock point 1 off
+    broken = int((~keep[:, 1:]).any(1).sum())
+    assert s2.edge_outcomes[2].tolist() == [0, broken, M - broken, 0]
+    assert int(s2.edge_outcomes.sum()) == M
+    # avoid_reward = False: the plain goal-reaching reward, nothing stored as broken
+    r_off = lsts_her.make_run(replace(cfg, avoid_reward=False), FastTwoPoints(), None, parse_spec(SPEC))
+    s_off = r_off.chunk(s)
+    assert bool(s_off.buffer.keep.all())
+    assert s_off.edge_outcomes.tolist() == s2.edge_outcomes.tolist()  # the teacher's view is unchanged
+
+
 @pytest.mark.slow  # ~56 s cold on the 2-core CPU (the vmapped init / chunk / evaluator compiles)
 def test_train_driver_writes_the_summary(tmp_path):
     from lsts_jax.train import train
@@ -240,6 +280,8 @@ def test_train_driver_writes_the_summary(tmp_path):
     for s in summary["seeds"]:
         assert s["interactions"] == sum(s["edge_interactions"]) + s["rollin_interactions"] > 0
         assert s["eval_episodes"] == 2 and s["success_rate"] == s["success_rate_greedy"]
+        assert len(s["edge_outcomes"]) == 4 and list(s["edge_outcomes"][0]) == list(lsts_her.OUTCOMES)
+        assert sum(sum(o.values()) for o in s["edge_outcomes"]) == sum(s["edge_episodes"])
     with pytest.raises(ValueError, match="lsts_ct is not supported"):
         train(TwoPoints(), None, "two_points", parse_spec(SPEC), TINY, algo="lsts_ct", progress=False)
 
@@ -294,3 +336,19 @@ def test_paper_preset_syncs_every_40_updates_and_gives_the_teacher_greedy_episod
 
     cfg = preset("paper", "panda_push2")
     assert cfg.greedy_fraction == 0.25 and cfg.ddpg.target_every == 40 == cfg.ddpg.n_batches
+
+
+def test_cli_prints_the_edge_outcomes(capsys):
+    from lsts_jax.cli import _print_final_table
+
+    seed = {"seed": 0, "converged": False, "interactions": 10, "rollin_interactions": 2, "success_rate": 0.0,
+            "success_rate_greedy": 0.0, "path": [], "learned_edges": [0], "discarded_edges": [],
+            "edge_outcomes": [dict(zip(lsts_her.OUTCOMES, (5, 1, 2, 0), strict=True)),
+                              dict(zip(lsts_her.OUTCOMES, (0, 3, 0, 4), strict=True))]}
+    agg = {"converged_fraction": 0.0, "interactions_mean": 10, "interactions_std": 0, "success_mean": 0.0,
+           "success_std": 0.0, "success_greedy_mean": 0.0}
+    _print_final_table({"algo": "lsts", "env": "two_points", "spec": SPEC, "seeds": [seed], "aggregate": agg,
+                        "compile_seconds": 1.0, "wall_seconds": 2.0, "device": "cpu",
+                        "edges": ["q0->q1 p1", "q1->q2 p2"]})
+    out = capsys.readouterr().out
+    assert "seed 0 outcomes (success/broken/timeout/failed roll-in): q0->q1 p1 5/1/2/0, q1->q2 p2 0/3/0/4" in out

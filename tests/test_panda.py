@@ -349,6 +349,30 @@ def test_replay_ring_and_her_relabelling():
     assert np.all(np.linalg.norm(np.asarray(b0.goal[0])[:, None] - goals[None], axis=-1).min(1) < 1e-6)
 
 
+def test_her_reward_is_a_failure_where_the_constraints_break():
+    """keep[t] False (e.g. a cube placed earlier knocked off its target): the transition into state t has
+    reward -1 whatever the (relabelled) goal; everything else is untouched. Without keep: all True."""
+    buf = init_buffer(num_edges=1, capacity=2, episode_length=5, obs_size=3, goal_size=2, act_size=2)
+    assert buf.keep.shape == (1, 2, 6) and bool(buf.keep.all())
+    eps = _episodes(jax.random.PRNGKey(0), 2)
+    keep = np.ones((2, 6), bool)
+    keep[:, 4:] = False  # the constraint breaks in state 4 and stays broken
+    buf = jax.jit(add_episodes)(buf, eps.replace(keep=jnp.asarray(keep)), jnp.zeros(2, jnp.int32))
+    np.testing.assert_array_equal(buf.keep[0], keep)
+    reward_fn = lambda a, g: jnp.zeros(a.shape[:-1])  # every goal "reached": only keep can make it -1
+    sample = jax.jit(sample_her, static_argnums=(2, 3, 4))
+    b = sample(buf, jax.random.PRNGKey(1), 512, 0.8, reward_fn)
+    obs = np.asarray(buf.obs[0])  # find each sample's t from its next_obs
+    nxt = np.asarray(b.next_obs[0])
+    t_next = np.array([np.argwhere(np.all(obs == x, -1))[0, 1] for x in nxt])
+    r = np.asarray(b.reward[0])
+    np.testing.assert_array_equal(r, np.where(t_next >= 4, -1.0, 0.0))
+    assert set(t_next.tolist()) == {1, 2, 3, 4, 5}
+    plain = jax.jit(add_episodes)(init_buffer(1, 2, 5, 3, 2, 2), eps, jnp.zeros(2, jnp.int32))
+    assert bool(plain.keep.all())
+    assert float(sample(plain, jax.random.PRNGKey(1), 64, 0.8, reward_fn).reward.min()) == 0.0
+
+
 def test_update_leaves_edges_without_data_identical():
     cfg = ddpg_her.DDPGHERConfig(hidden=(16,), batch_size=8, n_batches=2)
     st = ddpg_her.init(jax.random.PRNGKey(0), 3, 2, 2, 2, cfg)

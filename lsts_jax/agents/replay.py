@@ -4,7 +4,9 @@ Why our own: flashbax is not installed, and HER needs whole episodes (a relabell
 goal of a later step of the same episode). Layout, per edge e and slot n (T = episode length):
 ``obs[e, n, t]`` for t = 0..T (the last one is the state after the final action), ``ag`` likewise
 (achieved goals), ``goal[e, n]`` (the episode's desired goal, constant within an episode) and
-``act[e, n, t]`` for t < T. Every array has a leading edge axis so that one buffer serves E policies.
+``act[e, n, t]`` for t < T and ``keep[e, n, t]`` for t = 0..T (the task's state constraints hold in
+step t's state: for an LSTS edge, its reach-avoid "avoid" half; all True for a plain goal-reaching task).
+Every array has a leading edge axis so that one buffer serves E policies.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ class EpisodeBuffer:
     ag: jax.Array  # [E, N, T+1, G]
     goal: jax.Array  # [E, N, G]
     act: jax.Array  # [E, N, T, A]
+    keep: jax.Array  # bool[E, N, T+1]: the constraints hold in state t (else the reward is ``fail_reward``)
     ptr: jax.Array  # int32[E]: next slot to write
     size: jax.Array  # int32[E]: filled slots (<= N)
 
@@ -45,6 +48,7 @@ class Episodes:
     ag: jax.Array  # [M, T+1, G]
     goal: jax.Array  # [M, G]
     act: jax.Array  # [M, T, A]
+    keep: jax.Array | None = None  # bool[M, T+1]; None: no constraint (all True)
 
 
 @struct.dataclass
@@ -80,6 +84,7 @@ def init_buffer(
         ag=z(E, N, T + 1, goal_size),
         goal=z(E, N, goal_size),
         act=z(E, N, T, act_size),
+        keep=jnp.ones((E, N, T + 1), bool),
         ptr=jnp.zeros(E, jnp.int32),
         size=jnp.zeros(E, jnp.int32),
     )
@@ -111,6 +116,7 @@ def add_episodes(
         ag=put(buf.ag, eps.ag),
         goal=put(buf.goal, eps.goal),
         act=put(buf.act, eps.act),
+        keep=put(buf.keep, jnp.ones(eps.ag.shape[:2], bool) if eps.keep is None else jnp.asarray(eps.keep, bool)),
         ptr=(buf.ptr + count) % N,
         size=jnp.minimum(buf.size + count, N),
     )
@@ -122,14 +128,17 @@ def sample_her(
     batch_size: int,
     future_p: float,
     reward_fn: Callable[[jax.Array, jax.Array], jax.Array],
+    fail_reward: float = -1.0,
 ) -> HERBatch:
     """``batch_size`` transitions per edge; with probability ``future_p`` the goal is replaced by the
     achieved goal of a uniformly chosen later step of the same episode (HER 'future', k = p / (1 - p)).
-    Rewards are recomputed with ``reward_fn(achieved_next, goal)``. Edges with no episode: valid False.
+    Rewards are recomputed with ``reward_fn(achieved_next, goal)``, and are ``fail_reward`` (the sparse
+    -1 / 0 convention's failure) wherever the next state breaks the episode's constraints (``keep``
+    False): relabelling changes the goal, never the constraints. Edges with no episode: valid False.
     """
     E, T = buf.ptr.shape[0], buf.episode_length
 
-    def one_edge(b_obs, b_ag, b_goal, b_act, size, k):
+    def one_edge(b_obs, b_ag, b_goal, b_act, b_keep, size, k):
         k_ep, k_t, k_her, k_fut = jax.random.split(k, 4)
         ep = jax.random.randint(k_ep, (batch_size,), 0, jnp.maximum(size, 1))
         t = jax.random.randint(k_t, (batch_size,), 0, T)
@@ -138,9 +147,10 @@ def sample_her(
         future = jnp.minimum(t + 1 + offset, T)
         goal = jnp.where(her[:, None], b_ag[ep, future], b_goal[ep])
         ag_next = b_ag[ep, t + 1]
-        return b_obs[ep, t], goal, b_act[ep, t], reward_fn(ag_next, goal), b_obs[ep, t + 1]
+        reward = jnp.where(b_keep[ep, t + 1], reward_fn(ag_next, goal), fail_reward)
+        return b_obs[ep, t], goal, b_act[ep, t], reward, b_obs[ep, t + 1]
 
     o, g, a, r, o2 = jax.vmap(one_edge)(
-        buf.obs, buf.ag, buf.goal, buf.act, buf.size, jax.random.split(key, E)
+        buf.obs, buf.ag, buf.goal, buf.act, buf.keep, buf.size, jax.random.split(key, E)
     )
     return HERBatch(obs=o, goal=g, act=a, reward=r, next_obs=o2, valid=buf.size > 0)

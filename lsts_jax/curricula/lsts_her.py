@@ -20,15 +20,22 @@ one DDPG + HER cycle for the teacher's current edge e = (q, p):
    first is still at its target); failure = reach-avoid violated (another out-edge of q triggers, or a
    reached proposition breaks) before that.
 3. The episodes go into e's HER ring (``agents.replay``; achieved/desired = e's goal view, so 'future'
-   relabelling uses cube i's positions), e's normalisers are updated, and ``ddpg_her.learn(focus=[e])``
+   relabelling uses cube i's positions; ``keep`` = e's reach-avoid constraints per state, see below),
+   e's normalisers are updated, and ``ddpg_her.learn(focus=[e])``
    takes ``ddpg.n_batches`` gradient steps for e only (every other edge stays bit-identical).
 4. The outcomes (of the deterministic episodes only, with ``greedy_fraction``) are recorded in the
    teacher; the teacher step ends as in ``lsts`` (converged, or ``teacher.episodes_per_step``
    episodes): ``lsts.maybe_end_teacher_step`` (update, learn/discard/next
    tasks, curve row, new sample).
 
-The loop stops at an accepting node or at the interaction budget. The HER reward stays the goal-
-conditioned reward of cube i (relabellable); reach-avoid only enters the outcome the teacher sees.
+The loop stops at an accepting node or at the interaction budget. The HER reward is the goal-conditioned
+reward of cube i (relabellable) and, with ``avoid_reward`` (default), -1 in every state that breaks e's
+reach-avoid constraints (``tasks.edge_constraints_hold``: a cube placed earlier left its target, or
+another out-edge of q triggered). Relabelling changes the goal, never these constraints. Without it the
+learner of a second edge is never told that the first cube must stay, and its success from S0
+plateaus (session 30: both second edges of both seeds at 0.33-0.45 for 3.5e6 interactions).
+Per-edge outcome counts of the teacher's episodes (``edge_outcomes``: success, broken constraint,
+time-out, failed roll-in) go to summary.json.
 """
 
 from __future__ import annotations
@@ -50,7 +57,7 @@ from lsts_jax.curricula.common import run_iterations
 from lsts_jax.curricula.lsts import TeacherStepState, fresh_counters, maybe_end_teacher_step
 from lsts_jax.evaluate import EvalResult
 from lsts_jax.spec import SpecGraph
-from lsts_jax.tasks import TaskConfig, node_seen_table, step_outcome
+from lsts_jax.tasks import TaskConfig, edge_constraints_hold, node_seen_table, step_outcome
 from lsts_jax.validation import require_positive_int, require_positive_ints
 
 
@@ -71,6 +78,10 @@ class LSTSHERConfig:
     # the deterministic policy, and only those are the teacher's outcomes; every episode is still stored,
     # learned from and counted.
     greedy_fraction: float = 0.0
+    # The HER reward is -1 where e's reach-avoid constraints are broken (a placed cube knocked off its
+    # target, another out-edge triggered), so the learner sees the task the teacher measures. False:
+    # the plain goal-reaching reward of e's cube (sessions <= 29).
+    avoid_reward: bool = True
     budget: int = 20_000_000  # env interactions per seed, roll-ins included
     log_capacity: int = 1024
     chunk_iterations: int = 50  # DDPG cycles per host round-trip
@@ -95,6 +106,13 @@ class RunState(TeacherStepState):
 
     learner: DDPGState
     buffer: EpisodeBuffer
+    #: i32[E, 4]: the teacher's episodes of each edge by outcome: success, broken constraint (reach-avoid
+    #: failure), time-out, failed roll-in (see OUTCOMES)
+    edge_outcomes: jax.Array
+
+
+#: the columns of ``RunState.edge_outcomes``
+OUTCOMES = ("success", "broken", "timeout", "rollin_failed")
 
 
 @struct.dataclass
@@ -104,6 +122,7 @@ class Collected:
     episodes: Episodes  # the edge phase, in e's goal view
     rolled_in: jax.Array  # bool[M]: reached e's source node (e's phase ran)
     success: jax.Array  # bool[M]: e succeeded (False where the roll-in failed)
+    broken: jax.Array  # bool[M]: e's first decisive event was a reach-avoid failure
     rollin_steps: jax.Array  # i32: live roll-in steps of the batch
     signal: jax.Array  # bool[M]: the teacher records this episode's outcome (see greedy_fraction)
 
@@ -174,6 +193,13 @@ class LSTSHERRun:
             self.arrays, seen, e, lab, cfg.task.avoid_other_edges, cfg.hold_reached
         )
         return jax.vmap(judge)(edge, labels)
+
+    def _constraints_hold(self, seen: jax.Array, edge: jax.Array, labels: jax.Array) -> jax.Array:
+        cfg = self.config
+        holds = lambda e, lab: edge_constraints_hold(
+            self.arrays, seen, e, lab, cfg.task.avoid_other_edges, cfg.hold_reached
+        )
+        return jax.vmap(holds)(edge, labels)
 
     # -- roll-in / evaluation: follow the learned route ----------------------------------------------
     def drive(
@@ -248,13 +274,15 @@ class LSTSHERRun:
             o, ag, g = self._views(st, prop)
             a = ddpg_her.act(agent, jnp.concatenate([o, g], -1), edges, k, explore)
             st2 = self._step(st, a)
-            succ, fail = self._outcome(seen, edges, self._labels(st2))
+            labels = self._labels(st2)
+            succ, fail = self._outcome(seen, edges, labels)
             status = jnp.where(status == 0, jnp.where(succ, 1, jnp.where(fail, 2, 0)), status)
-            return (st2, status), (o, ag, a)
+            return (st2, status), (o, ag, a, self._constraints_hold(seen, edges, labels))
 
-        (final, status), (o, ag, a) = jax.lax.scan(
+        (final, status), (o, ag, a, keep) = jax.lax.scan(
             body, (states, jnp.zeros(M, jnp.int32)), jax.random.split(k_edge, T)
         )
+        keep0 = self._constraints_hold(seen, edges, self._labels(states))
         o_f, ag_f, _ = self._views(final, prop)
         g0 = self._views(states, prop)[2]
         eps = Episodes(
@@ -262,10 +290,11 @@ class LSTSHERRun:
             ag=jnp.concatenate([ag, ag_f[None]]).swapaxes(0, 1),
             goal=g0,
             act=a.swapaxes(0, 1),
+            keep=jnp.concatenate([keep0[None], keep]).swapaxes(0, 1) if self.config.avoid_reward else None,
         )
         signal = greedy if self.greedy_envs else jnp.ones(M, bool)
         return Collected(episodes=eps, rolled_in=rolled_in, success=rolled_in & (status == 1),
-                         rollin_steps=rollin_steps, signal=signal)
+                         broken=rolled_in & (status == 2), rollin_steps=rollin_steps, signal=signal)
 
     # -- construction ----------------------------------------------------------------------------
     def _init(self, key: jax.Array) -> RunState:
@@ -278,6 +307,7 @@ class LSTSHERRun:
             learner=self.learner.init(k_learner),
             buffer=init_buffer(E, cfg.ddpg.buffer_episodes, self.T, self.obs_size, self.goal_size, self.act_size),
             cur_edge=teacher_lib.sample(teacher, k_sample, cfg.teacher),
+            edge_outcomes=jnp.zeros((E, len(OUTCOMES)), jnp.int32),
             **fresh_counters(E, cfg.log_capacity),
         )
 
@@ -301,6 +331,8 @@ class LSTSHERRun:
         n_ep = jnp.sum(counted).astype(jnp.int32)
         n_succ = jnp.sum(c.success & counted).astype(jnp.int32)
         edge_steps = self.T * jnp.sum(c.rolled_in).astype(jnp.int32)
+        kinds = jnp.stack([c.success, c.broken, c.rolled_in & ~c.success & ~c.broken, ~c.rolled_in], -1)
+        outcomes = jnp.sum(kinds & c.signal[:, None], 0).astype(jnp.int32)
         s = s.replace(
             key=key,
             teacher=teacher,
@@ -312,6 +344,7 @@ class LSTSHERRun:
             rollin_interactions=s.rollin_interactions + c.rollin_steps,
             edge_interactions=s.edge_interactions.at[e].add(edge_steps),
             edge_episodes=s.edge_episodes.at[e].add(n_ep),
+            edge_outcomes=s.edge_outcomes.at[e].add(outcomes),
             iteration=s.iteration + 1,
             nan=s.nan | nan,
         )
