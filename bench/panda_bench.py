@@ -363,17 +363,35 @@ def main(argv: list[str] | None = None) -> list[dict]:
     RESULTS["rows"] = rows
     RESULTS["complete"] = True
     save()
-    print("\n| stage | num_envs | env steps/s (median) | physics steps/s | compile s | / PyBullet |")
-    print("|---|---|---|---|---|---|")
-    for r in rows:
-        if "env_steps_per_s" in r:
-            ratio = f"{r['ratio_vs_pybullet']:.3g}x" if r.get("ratio_vs_pybullet") else "n/a"
-            phys = f"{r['physics_steps_per_s']:.3g}" if "physics_steps_per_s" in r else ""
-            print(f"| {r['stage']} | {r['num_envs']} | {r['env_steps_per_s']:.3g} | {phys} | "
-                  f"{r.get('compile_s', '')} | {ratio} |")
-        else:
-            print(f"| {r['stage']} | reached {r['reached']} | final eval {r['final_eval']} | | {r['compile_s']} | |")
+    rates = [r for r in rows if "env_steps_per_s" in r]
+    if rates:
+        print("\n| stage | num_envs | env steps/s (median) | physics steps/s | compile s | / PyBullet |")
+        print("|---|---|---|---|---|---|")
+    for r in rates:
+        ratio = f"{r['ratio_vs_pybullet']:.3g}x" if r.get("ratio_vs_pybullet") else "n/a"
+        phys = f"{r['physics_steps_per_s']:.3g}" if "physics_steps_per_s" in r else ""
+        print(f"| {r['stage']} | {r['num_envs']} | {r['env_steps_per_s']:.3g} | {phys} | "
+              f"{r.get('compile_s', '')} | {ratio} |")
+    learning = [r for r in rows if "env_steps_per_s" not in r]
+    if learning:
+        print("\n| stage | threshold reached at env steps | train s | eval success | final eval | compile s |")
+        print("|---|---|---|---|---|---|")
+    for r in learning:
+        print(learning_row(r))
     return rows
+
+
+def learning_row(r: dict) -> str:
+    """One markdown row of a learning stage: where it met its threshold (or '-'), and its last evaluation."""
+    got = r["reached"] or {}
+    steps = got.get("env_steps", got.get("env_steps_median"))
+    at = f"{steps:,.0f}" if steps is not None else "not reached"
+    ev = got.get("eval_success")
+    final = r["final_eval"]
+    final = ", ".join(f"{v:.3f}" for v in final) if isinstance(final, list) else (
+        f"{final:.3f}" if final is not None else "-")
+    return (f"| {r['stage']} | {at} | {got.get('wall_s', '-')} | {'-' if ev is None else f'{ev:.3f}'} | "
+            f"{final} | {r['compile_s']} |")
 
 
 if __name__ == "__main__":

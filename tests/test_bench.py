@@ -59,6 +59,20 @@ def test_panda_bench_push_overrides_are_typed_and_checked():
         ddpg_overrides(PUSH, ["env_batch=pmap"])
 
 
+def test_panda_bench_learning_rows_are_one_markdown_row():
+    sys.path.insert(0, str(ROOT))
+    from bench.panda_bench import learning_row
+
+    one = {"stage": "push", "reached": {"env_steps": 1596000, "wall_s": 67.62, "eval_success": 0.94140625},
+           "final_eval": 0.94140625, "compile_s": 97.1}
+    assert learning_row(one) == "| push | 1,596,000 | 67.62 | 0.941 | 0.941 | 97.1 |"
+    two = {"stage": "push", "reached": None, "final_eval": [0.39, 0.52], "compile_s": 80.0}
+    assert learning_row(two) == "| push | not reached | - | - | 0.390, 0.520 | 80.0 |"
+    med = {"stage": "push", "reached": {"env_steps_median": 1.2e6, "env_steps_max": 1.3e6, "wall_s": 50.0},
+           "final_eval": [0.91, 0.95], "compile_s": 80.0}
+    assert learning_row(med) == "| push | 1,200,000 | 50.0 | - | 0.910, 0.950 | 80.0 |"
+
+
 def test_nav_scripts_run_tiny():
     """The nav env-rate and exploration diagnostics (not in ``bench.run all``) still run."""
     sys.path.insert(0, str(ROOT))
