@@ -18,9 +18,13 @@
 #                              # PUSH2_SETS='--set ddpg.target_every=40': extra lsts train arguments
 #   bash bench/device.sh n     # session 29: Push runs one after another, PUSH_RUNS='name:cap_s:seeds:k=v,k=v;...'
 # Next (issue 5): `PUSH2_LIMIT=440 bash bench/device.sh m` twice back to back on one warm machine (the second
-# call resumes from /tmp/push2_run; session 29's first call learned every first edge by 4.3e6 interactions),
-# then, if time is left, fewer steps than SB3 on Push: PUSH_RUNS='c:90:2:num_envs=304,n_batches=640,
-# batch_size=4864,target_every=40;d:70:2:num_envs=304,n_batches=320,batch_size=4864,target_every=10'
+# call resumes from /tmp/push2_run). Session 30 ran exactly that without `avoid_reward`: every first edge was
+# learned by 4.5e6 interactions and every second edge then sat at ~0.4 (the HER reward ignored the placed
+# cube). Rerun it with `avoid_reward` (now the default) and PUSH2_SETS='--set rollin_failures_count=false': a
+# second edge measured from S0 (eq. 1) must reach 0.93 through a roll-in that itself succeeds ~0.95, i.e.
+# ~0.98 conditional; conditional 0.93 still gives a composed ~0.88. The final table's `outcomes` line shows
+# how the second edges fail. Then, if time is left:
+# PUSH_RUNS='d:70:1:num_envs=304,n_batches=320,batch_size=4864,target_every=10' bash bench/device.sh n
 # Parts b-k ran before session 29 with one polyak sync per cycle: add --push-set target_every=0 (or --set
 # ddpg.target_every=0) to rerun them as they were; the default is now a sync every 40 updates.
 # Before a call, `python bench/preflight.py` here traces every program of parts g and k on the CPU (~1 min).
