@@ -33,7 +33,7 @@ reward of cube i (relabellable) and, with ``avoid_reward`` (default), -1 in ever
 reach-avoid constraints (``tasks.edge_constraints_hold``: a cube placed earlier left its target, or
 another out-edge of q triggered). Relabelling changes the goal, never these constraints. Without it the
 learner of a second edge is never told that the first cube must stay, and its success from S0
-plateaus (session 30: both second edges of both seeds at 0.33-0.45 for 3.5e6 interactions).
+plateaus (session 30: q2 -p1-> q3 at 0.33-0.52 from S0 for the last 3e6-4e6 interactions of a seed).
 Per-edge outcome counts of the teacher's episodes (``edge_outcomes``: success, broken constraint,
 time-out, failed roll-in) go to summary.json.
 """
