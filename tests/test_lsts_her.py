@@ -209,10 +209,10 @@ def test_failed_rollin_is_a_failure_of_the_target_edge(run):
 
 def test_greedy_fraction_gives_the_teacher_only_deterministic_episodes():
     """greedy_fraction = 0.5 of 4 envs: the last 2 act deterministically and are the teacher's outcomes;
-    all 4 are stored and counted."""
+    all 4 are stored and counted. (Also ``avoid_reward=False``: the ring's keep mask stays all True.)"""
     from lsts_jax.agents import ddpg_her
 
-    cfg = replace(TINY, greedy_fraction=0.5, ddpg=replace(TINY.ddpg, num_envs=4, random_eps=1.0))
+    cfg = replace(TINY, greedy_fraction=0.5, avoid_reward=False, ddpg=replace(TINY.ddpg, num_envs=4, random_eps=1.0))
     r = lsts_her.make_run(cfg, TwoPoints(), None, parse_spec(SPEC))
     assert r.greedy_envs == 2
     s0 = r.init(jax.random.PRNGKey(0))
@@ -221,6 +221,8 @@ def test_greedy_fraction_gives_the_teacher_only_deterministic_episodes():
     T = TINY.task.edge_budget
     assert int(s1.edge_interactions[e]) == 4 * T and int(s1.buffer.size[e]) == 4
     assert int(s1.teacher.hist_count[e]) == 2 and float(s1.step_episodes[e]) == 2.0
+    assert bool(s1.buffer.keep.all())  # avoid_reward=False: no keep mask (with it, e1 would store False)
+    assert e == 1  # ... and e1 is the sampled edge, so the line above is not vacuous
     # the stored actions: deterministic for envs 2, 3; random (random_eps = 1) for envs 0, 1
     b = s1.buffer
     x = jnp.concatenate([b.obs[e, :4, :T], jnp.broadcast_to(b.goal[e, :4, None], (4, T, 2))], -1)
@@ -262,11 +264,6 @@ def test_avoid_reward_stores_the_hold_constraint_and_the_outcomes_are_counted():
     broken = int((~keep[:, 1:]).any(1).sum())
     assert s2.edge_outcomes[2].tolist() == [0, broken, M - broken, 0]
     assert int(s2.edge_outcomes.sum()) == M
-    # avoid_reward = False: the plain goal-reaching reward, nothing stored as broken
-    r_off = lsts_her.make_run(replace(cfg, avoid_reward=False), FastTwoPoints(), None, parse_spec(SPEC))
-    s_off = r_off.chunk(s)
-    assert bool(s_off.buffer.keep.all())
-    assert s_off.edge_outcomes.tolist() == s2.edge_outcomes.tolist()  # the teacher's view is unchanged
 
 
 @pytest.mark.slow  # ~56 s cold on the 2-core CPU (the vmapped init / chunk / evaluator compiles)
