@@ -349,3 +349,30 @@ def test_cli_prints_the_edge_outcomes(capsys):
                         "edges": ["q0->q1 p1", "q1->q2 p2"]})
     out = capsys.readouterr().out
     assert "seed 0 outcomes (success/broken/timeout/failed roll-in): q0->q1 p1 5/1/2/0, q1->q2 p2 0/3/0/4" in out
+
+
+@pytest.mark.slow  # ~90 s on the 2-core CPU: two small LSTS + DDPG/HER runs to 6e4 interactions
+def test_avoid_reward_teaches_the_second_edge_to_spare_the_placed_point(tmp_path):
+    """bench/avoid_reward_toy.py's Detour at a third of its budget: the straight path to target 2 drags
+    point 1 off its target. Without avoid_reward the second edge's teacher window stays at 0 and most of
+    its episodes end broken; with it the learner detours (measured: windows 0.70 / 0.90 at 6e4)."""
+    import csv
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from bench.avoid_reward_toy import Detour, config
+    from lsts_jax.train import train
+
+    last = {}
+    for avoid in (False, True):
+        out = tmp_path / str(avoid)
+        s = train(Detour(), None, "detour", parse_spec("p1 ; p2"), replace(config(60_000), avoid_reward=avoid),
+                  seeds=[0, 1], out=str(out), eval_episodes=50, progress=False, checkpoint=False)
+        with open(out / "curves.csv") as f:
+            last[avoid] = {int(r["seed"]): float(r["success_rate"]) for r in csv.DictReader(f) if r["edge"] == "1"}
+        broken = [x["edge_outcomes"][1]["broken"] / max(sum(x["edge_outcomes"][1].values()), 1) for x in s["seeds"]]
+        if not avoid:
+            assert min(broken) > 0.7, broken
+    assert max(last[False].values()) <= 0.1, last
+    assert min(last[True].values()) >= 0.5, last
