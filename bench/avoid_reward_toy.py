@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import State
 
+from envs_jax.core import object_goal_view
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ddpg_her import DDPGHERConfig
 from lsts_jax.curricula import lsts_her
@@ -52,10 +53,7 @@ class Detour:
 
     @staticmethod
     def edge_goal_from_goals(achieved, desired, i):
-        a = achieved.reshape(achieved.shape[:-1] + (2, 2))
-        d = desired.reshape(desired.shape[:-1] + (2, 2))
-        i = jnp.broadcast_to(jnp.asarray(i, jnp.int32), a.shape[:-2])[..., None, None]
-        return jnp.take_along_axis(a, i, -2)[..., 0, :], jnp.take_along_axis(d, i, -2)[..., 0, :]
+        return object_goal_view(achieved, desired, i, 2)
 
     def compute_reward(self, achieved, desired):
         return (jnp.linalg.norm(achieved - desired, axis=-1) < RADIUS).astype(jnp.float32) - 1.0

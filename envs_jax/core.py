@@ -21,6 +21,7 @@ from __future__ import annotations
 from typing import Any, Protocol, runtime_checkable
 
 import jax
+import jax.numpy as jnp
 
 
 @runtime_checkable
@@ -58,3 +59,13 @@ def proposition_index(env: LabelledEnv, name: str) -> int:
             f"proposition {name!r} is not labelled by {type(env).__name__}; "
             f"allowed: {', '.join(env.propositions)}"
         ) from None
+
+
+def object_goal_view(achieved: jax.Array, desired: jax.Array, i: jax.Array | int, dim: int):
+    """(object i's achieved goal, object i's target) from goals that concatenate several objects'
+    ``dim``-D goals (``[..., n * dim]``); ``i`` may be traced. The goal view of an edge whose proposition is
+    "object i at its target": multi-object goal-conditioned envs use it for ``edge_goal_from_goals``."""
+    a = achieved.reshape(achieved.shape[:-1] + (-1, dim))
+    d = desired.reshape(desired.shape[:-1] + (-1, dim))
+    idx = jnp.broadcast_to(jnp.asarray(i, jnp.int32), a.shape[:-2])[..., None, None]
+    return jnp.take_along_axis(a, idx, -2)[..., 0, :], jnp.take_along_axis(d, idx, -2)[..., 0, :]

@@ -115,6 +115,20 @@ def edge_satisfied(arrays: SpecArrays, labels: jax.Array) -> jax.Array:
     return pos & neg
 
 
+def _reach_avoid(
+    arrays: SpecArrays, node_seen: jax.Array | None, edge: jax.Array, labels: jax.Array,
+    avoid_other_edges: bool, hold_reached: bool,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(p's literals hold, every reached proposition still holds, the avoid half holds) of ``edge``."""
+    e = jnp.asarray(edge, jnp.int32)
+    q = arrays.edge_src[e]
+    sat = edge_satisfied(arrays, labels)
+    kept = jnp.all(~node_seen[q] | labels) if hold_reached else jnp.ones((), bool)
+    other = jnp.any(sat & arrays.out_edges[q] & (jnp.arange(sat.shape[0]) != e))
+    violated = jnp.any(arrays.avoid & labels)
+    return sat[e], kept, kept & ~violated & ~(avoid_other_edges & other)
+
+
 def edge_constraints_hold(
     arrays: SpecArrays,
     node_seen: jax.Array | None,
@@ -130,13 +144,7 @@ def edge_constraints_hold(
     Independent of the edge's own goal, so a goal-relabelling learner (HER) can use it as a state
     constraint of the reward. ``node_seen`` is read only with ``hold_reached``; else pass None.
     """
-    e = jnp.asarray(edge, jnp.int32)
-    q = arrays.edge_src[e]
-    sat = edge_satisfied(arrays, labels)
-    kept = jnp.all(~node_seen[q] | labels) if hold_reached else jnp.ones((), bool)
-    other = jnp.any(sat & arrays.out_edges[q] & (jnp.arange(sat.shape[0]) != e))
-    violated = jnp.any(arrays.avoid & labels)
-    return kept & ~violated & ~(avoid_other_edges & other)
+    return _reach_avoid(arrays, node_seen, edge, labels, avoid_other_edges, hold_reached)[2]
 
 
 def step_outcome(
@@ -156,12 +164,8 @@ def step_outcome(
     stopped holding). Success wins ties. Pure; vmap for a batch.
     ``node_seen`` (bool[N, P], ``node_seen_table``) is read only with ``hold_reached``; else pass None.
     """
-    e = jnp.asarray(edge, jnp.int32)
-    q = arrays.edge_src[e]
-    sat = edge_satisfied(arrays, labels)
-    kept = jnp.all(~node_seen[q] | labels) if hold_reached else jnp.ones((), bool)
-    success = sat[e] & kept
-    holds = edge_constraints_hold(arrays, node_seen, e, labels, avoid_other_edges, hold_reached)
+    sat, kept, holds = _reach_avoid(arrays, node_seen, edge, labels, avoid_other_edges, hold_reached)
+    success = sat & kept
     return success, ~success & ~holds
 
 

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import State
 
+from envs_jax.core import object_goal_view
 from envs_jax.panda.base import OBJECT_HALF, TABLE_CENTRE, PandaEnv, sample_separated
 from envs_jax.panda.push import XY_RANGE
 
@@ -42,13 +43,7 @@ class PandaPush2(PandaEnv):
     @staticmethod
     def edge_goal_from_goals(achieved: jax.Array, desired: jax.Array, i: jax.Array | int):
         """(cube i position, target i) from the 6-D goals; ``i`` may be traced (0 = p1, 1 = p2)."""
-        a = achieved.reshape(achieved.shape[:-1] + (2, 3))
-        d = desired.reshape(desired.shape[:-1] + (2, 3))
-        i = jnp.asarray(i, jnp.int32)
-        take = lambda x: jnp.take_along_axis(x, jnp.broadcast_to(i, x.shape[:-2])[..., None, None], -2)[
-            ..., 0, :
-        ]
-        return take(a), take(d)
+        return object_goal_view(achieved, desired, i, 3)
 
     def edge_goal(self, state: State, i: jax.Array | int) -> tuple[jax.Array, jax.Array]:
         """Goal-conditioned view of the edge whose target proposition is ``p{i+1}``: (achieved, desired).
