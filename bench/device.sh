@@ -17,13 +17,16 @@
 #   bash bench/device.sh m     # session 28: LSTS on PandaPush2 over several calls (the same command again resumes)
 #                              # PUSH2_SETS='--set ddpg.target_every=40': extra lsts train arguments
 #   bash bench/device.sh n     # session 29: Push runs one after another, PUSH_RUNS='name:cap_s:seeds:k=v,k=v;...'
-# Next (issue 5): `PUSH2_LIMIT=440 bash bench/device.sh m` twice back to back on one warm machine (the second
-# call resumes from /tmp/push2_run). Session 30 ran exactly that without `avoid_reward`: every first edge was
-# learned by 4.5e6 interactions and every second edge then sat at ~0.4 (the HER reward ignored the placed
-# cube). Rerun it with `avoid_reward` (now the default) and PUSH2_SETS='--set rollin_failures_count=false': a
-# second edge measured from S0 (eq. 1) must reach 0.93 through a roll-in that itself succeeds ~0.95, i.e.
-# ~0.98 conditional; conditional 0.93 still gives a composed ~0.88. The final table's `outcomes` line shows
-# how the second edges fail. Then, if time is left:
+# Next (issue 5; session 31 got no machine in 11 tries, so this is still untried):
+#   NENVS2=304 PUSH2_LIMIT=440 PUSH2_SETS='--set rollin_failures_count=false' bash bench/device.sh m
+# (about 570 s a call) and, if it ends not converged, the same command at once on the warm machine (it resumes from /tmp/push2_run;
+# idle release is 30 s). Session 30 ran it with 152 envs per seed and without `avoid_reward`: every first edge
+# was learned by 4.5e6 interactions and every second edge then sat at ~0.4 (the HER reward ignored the placed
+# cube). 304 envs per seed (320 updates, the same update-to-data ratio) should come close to twice session 30's
+# 11,900 interactions per seed per second, since the rollout is latency-bound; unmeasured, and the first
+# progress lines show it. `rollin_failures_count=false`: a second edge measured from S0 (eq. 1) must reach
+# 0.93 through a roll-in that itself succeeds ~0.95, i.e. ~0.98 conditional; conditional 0.93 still gives a
+# composed ~0.88. The final table's `outcomes` line shows how the second edges fail. Then, if time is left:
 # PUSH_RUNS='d:70:1:num_envs=304,n_batches=320,batch_size=4864,target_every=10' bash bench/device.sh n
 # Parts b-k ran before session 29 with one polyak sync per cycle: add --push-set target_every=0 (or --set
 # ddpg.target_every=0) to rerun them as they were; the default is now a sync every 40 updates.
