@@ -19,8 +19,8 @@
 #   bash bench/device.sh n     # session 29: Push runs one after another, PUSH_RUNS='name:cap_s:seeds:k=v,k=v;...'
 # Next (issue 5; session 31 got no machine in 11 tries, so this is still untried):
 #   NENVS2=304 PUSH2_LIMIT=440 PUSH2_SETS='--set rollin_failures_count=false' bash bench/device.sh m
-# (about 570 s a call) and, if it ends not converged, the same command at once on the warm machine (it resumes from /tmp/push2_run;
-# idle release is 30 s). Session 30 ran it with 152 envs per seed and without `avoid_reward`: every first edge
+# (about 570 s a call) and, if it ends not converged, the same command at once on the warm machine (it
+# resumes from /tmp/push2_run; idle release is 30 s). Session 30 ran it with 152 envs per seed and without `avoid_reward`: every first edge
 # was learned by 4.5e6 interactions and every second edge then sat at ~0.4 (the HER reward ignored the placed
 # cube). 304 envs per seed (320 updates, the same update-to-data ratio) should come close to twice session 30's
 # 11,900 interactions per seed per second, since the rollout is latency-bound; unmeasured, and the first
