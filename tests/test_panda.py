@@ -20,6 +20,7 @@ from envs_jax.panda.base import NEUTRAL_Q, load_model
 from envs_jax.panda.push import PandaPush
 from envs_jax.panda.push2 import MIN_SEPARATION, PandaPush2
 from envs_jax.panda.reach import GOAL_HIGH, GOAL_LOW, PandaReach
+from envs_jax.panda.scripted import scripted_push_action
 from lsts_jax.agents import ddpg_her
 from lsts_jax.agents.replay import Episodes, add_episodes, init_buffer, sample_her
 
@@ -158,28 +159,6 @@ def test_joint_limits_respected_under_extreme_actions(reach):
 
 
 # ---- push --------------------------------------------------------------------------------------------
-def scripted_push_action(ee: jax.Array, obj: jax.Array, goal: jax.Array) -> jax.Array:
-    """Go behind the cube (seen from the goal) above it, descend, push along cube -> goal."""
-    to_goal = goal[:, :2] - obj[:, :2]
-    dist = jnp.linalg.norm(to_goal, axis=-1, keepdims=True)
-    u = to_goal / jnp.maximum(dist, 1e-6)
-    behind = obj[:, :2] - 0.045 * u
-    off = jnp.linalg.norm(ee[:, :2] - behind, axis=-1, keepdims=True)
-    aligned = off < 0.02
-    low = ee[:, 2:3] < 0.05
-    # not aligned: rise first (if low), then fly over to the point behind the cube
-    fly = jnp.where(
-        low & ~aligned,
-        jnp.concatenate([ee[:, :2], jnp.full_like(dist, 0.08)], -1),
-        jnp.concatenate([behind, jnp.full_like(dist, 0.08)], -1),
-    )
-    descend = jnp.concatenate([behind, jnp.full_like(dist, 0.02)], -1)
-    pushing = jnp.concatenate([ee[:, :2] + 0.03 * u, jnp.full_like(dist, 0.02)], -1)
-    target = jnp.where(aligned & (ee[:, 2:3] > 0.03), descend, jnp.where(aligned, pushing, fly))
-    target = jnp.where(dist < 0.01, ee, target)
-    return jnp.clip((target - ee) / 0.05, -1.0, 1.0)
-
-
 def test_push_reset_distribution_in_panda_gym_range(push):
     obj = jax.vmap(push.env._sample_objects)(keys(5, 2000))[:, 0]
     goal = jax.vmap(lambda k: push.env._sample_goals(k, None))(keys(6, 2000))[:, 0]

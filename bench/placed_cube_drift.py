@@ -1,0 +1,108 @@
+"""Does a cube that has just reached its target stay there by itself? (PandaPush2, CPU is enough.)
+
+A first edge's segment ends at the first step its cube is within 0.05 m of its target, often while the cube
+is still sliding. The second edge's reach-avoid test (and, with ``avoid_reward``, its HER reward) counts
+the episode as broken as soon as that placed cube leaves the ball, so drift after the hand-over is a
+failure no second-edge policy can prevent. This script pushes cube 1 with the env tests' scripted pusher
+(``envs_jax.panda.scripted``) from random PandaPush2 resets, at two pushing speeds. From the first step p1
+holds it either holds the arm still (zero action) or lifts it straight up, and it reports how often p1 is
+lost in the next ``--hold`` steps.
+
+    python bench/placed_cube_drift.py --episodes 64 --json bench/cpu_session31/placed_cube_drift.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs_jax.panda.push2 import PandaPush2
+from envs_jax.panda.scripted import scripted_push_action  # the controller the env tests check
+
+SUCCESS_DISTANCE = 0.05
+
+
+def run(episodes: int, hold: int, after: str, seed: int, push_step: float) -> dict:
+    env = PandaPush2()
+    lift = jnp.array([0.0, 0.0, 1.0]) if after == "lift" else jnp.zeros(3)
+
+    def episode(key: jax.Array):
+        def body(carry, _):
+            s, placed_at, t = carry
+            a, d = env.edge_goal_from_goals(s.info["achieved_goal"][None], s.info["desired_goal"][None], 0)
+            push = scripted_push_action(s.obs[None, :3], a, d, push_step)[0]
+            placed = placed_at >= 0
+            s = env.step(s, jnp.where(placed, lift, push))
+            p1 = env.labels(s)[0]
+            placed_at = jnp.where(~placed & p1, t, placed_at)
+            a, d = env.edge_goal_from_goals(s.info["achieved_goal"][None], s.info["desired_goal"][None], 0)
+            dist = jnp.linalg.norm(a[0] - d[0])
+            return (s, placed_at, t + 1), (p1, dist)
+
+        s = env.reset(key)
+        (_, placed_at, _), (p1, dist) = jax.lax.scan(body, (s, jnp.int32(-1), jnp.int32(0)), None,
+                                                     env.episode_length + hold)
+        return placed_at, p1, dist
+
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    t0 = time.time()
+    placed_at, p1, dist = jax.jit(lambda ks: jax.lax.map(episode, ks))(keys)  # lax.map: CPU-fast MJX
+    placed_at, p1, dist = np.asarray(placed_at), np.asarray(p1), np.asarray(dist)
+    seconds = time.time() - t0
+    rows = []
+    for i in np.flatnonzero((placed_at >= 0) & (placed_at < env.episode_length)):
+        t = placed_at[i]
+        window = slice(t, t + hold + 1)  # the step p1 first held, then `hold` steps of the chosen action
+        rows.append({"placed_at": int(t), "lost": bool(not p1[i, window].all()),
+                     "dist_at_placing": float(dist[i, t]), "max_dist_after": float(dist[i, window].max()),
+                     "final_dist": float(dist[i, t + hold])})
+    lost = [r["lost"] for r in rows]
+    return {
+        "after": after, "push_step": push_step, "episodes": episodes, "hold_steps": hold, "seed": seed,
+        "placed": len(rows), "placed_fraction": len(rows) / episodes,
+        "lost_fraction_of_placed": float(np.mean(lost)) if rows else None,
+        "dist_at_placing_median": float(np.median([r["dist_at_placing"] for r in rows])) if rows else None,
+        "max_dist_after_median": float(np.median([r["max_dist_after"] for r in rows])) if rows else None,
+        "seconds_incl_compile": seconds, "rows": rows,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--episodes", type=int, default=64)
+    ap.add_argument("--hold", type=int, default=10, help="steps after p1 first holds")
+    ap.add_argument("--after", default="still,lift", help="comma list of still (zero action), lift (+z)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--push-steps", default="0.03,0.01", help="comma list: pusher speed, m per 0.04 s step")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    modes = args.after.split(",")
+    bad = [m for m in modes if m not in ("still", "lift")]
+    if bad or args.episodes < 1 or args.hold < 1:
+        ap.error(f"--after takes still,lift (got {bad}); --episodes and --hold must be >= 1")
+    steps = [float(x) for x in args.push_steps.split(",")]
+    out = [run(args.episodes, args.hold, m, args.seed, v) for v in steps for m in modes]
+    print("| push speed | after p1 | episodes | p1 reached | lost within hold | dist at placing (median) "
+          "| max dist after (median) |")
+    print("|---|---|---:|---:|---:|---:|---:|")
+    for r in out:
+        cells = [f"{r['push_step'] / 0.04:.2f} m/s", f"{r['after']} ({r['hold_steps']} steps)", str(r["episodes"]),
+                 f"{r['placed_fraction']:.2f}"]
+        for k, fmt in (("lost_fraction_of_placed", ".2f"), ("dist_at_placing_median", ".3f"),
+                       ("max_dist_after_median", ".3f")):
+            cells.append("-" if r[k] is None else format(r[k], fmt))
+        print("| " + " | ".join(cells) + " |")
+    if args.json:
+        os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
+        with open(args.json, "w") as f:
+            json.dump({"jax": jax.__version__, "device": str(jax.devices()[0]), "runs": out}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
