@@ -28,6 +28,11 @@
 # 0.93 through a roll-in that itself succeeds ~0.95, i.e. ~0.98 conditional; conditional 0.93 still gives a
 # composed ~0.88. The final table's `outcomes` line shows how the second edges fail. Then, if time is left:
 # PUSH_RUNS='d:70:1:num_envs=304,n_batches=320,batch_size=4864,target_every=10' bash bench/device.sh n
+# Session 31 (CPU, bench/placed_cube_drift.py): at the default 8 ms step a scripted push throws the cube at
+# ~2x the hand's speed and 16-36 % of just-placed cubes leave their target with the arm held still; at 2 ms
+# (n_substeps=20) 0-3 %. That caps a second edge's success from S0 whatever the learner does: if the run
+# above stalls again at second edges that end `broken`, the env's n_substeps is the next thing to measure
+# (needs an env override through lsts train / panda_bench, not there yet).
 # Parts b-k ran before session 29 with one polyak sync per cycle: add --push-set target_every=0 (or --set
 # ddpg.target_every=0) to rerun them as they were; the default is now a sync every 40 updates.
 # Before a call, `python bench/preflight.py` here traces every program of parts g and k on the CPU (~1 min).
