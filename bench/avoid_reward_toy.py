@@ -25,9 +25,8 @@ from dataclasses import replace
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import State
 
-from envs_jax.core import object_goal_view
+from envs_jax.points import TwoPointGoals
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ddpg_her import DDPGHERConfig
 from lsts_jax.curricula import lsts_her
@@ -35,10 +34,8 @@ from lsts_jax.spec import parse_spec
 from lsts_jax.tasks import TaskConfig
 from lsts_jax.train import train
 
-RADIUS = 0.1  # p_i: point i within RADIUS of target i
 
-
-class Detour:
+class Detour(TwoPointGoals):
     """Two 2-D points, PandaPush2's goal-conditioned interface (2-D goals per object).
 
     Reset: point 1 on target 1; point 2 at ``gap`` from point 1 on one side and target 2 at ``gap`` on the
@@ -46,40 +43,22 @@ class Detour:
     ends within ``contact`` of point 1, point 1 moves with it (dragged), so the straight path breaks p1.
     """
 
-    propositions = ("p1", "p2")
-    obs_dim, action_size = 4, 2
-    goal_slices = {"observation": slice(0, 4), "achieved_goal": slice(4, 8), "desired_goal": slice(8, 12)}
+    action_size = 2
     speed, contact, gap = 0.1, 0.12, 0.3
-
-    @staticmethod
-    def edge_goal_from_goals(achieved, desired, i):
-        return object_goal_view(achieved, desired, i, 2)
-
-    def compute_reward(self, achieved, desired):
-        return (jnp.linalg.norm(achieved - desired, axis=-1) < RADIUS).astype(jnp.float32) - 1.0
-
-    def _state(self, points, targets):
-        p, g = points.reshape(-1), targets.reshape(-1)
-        return State(pipeline_state=None, obs=jnp.concatenate([p, p, g]), reward=jnp.zeros(()),
-                     done=jnp.zeros(()), info={})
 
     def reset(self, key):
         k_c, k_a = jax.random.split(key)
         centre = jax.random.uniform(k_c, (2,), minval=-0.3, maxval=0.3)
         angle = jax.random.uniform(k_a, (), minval=0.0, maxval=2 * jnp.pi)
         u = jnp.array([jnp.cos(angle), jnp.sin(angle)]) * self.gap
-        return self._state(jnp.stack([centre, centre - u]), jnp.stack([centre, centre + u]))
+        return self.state(jnp.stack([centre, centre - u]), jnp.stack([centre, centre + u]))
 
     def step(self, s, a):
         p = s.obs[:4].reshape(2, 2)
         d = self.speed * jnp.clip(a, -1.0, 1.0)
         p2 = p[1] + d
         p1 = jnp.where(jnp.linalg.norm(p2 - p[0]) < self.contact, p[0] + d, p[0])
-        return self._state(jnp.stack([p1, p2]), s.obs[8:12])
-
-    def labels(self, s, params=None):
-        p, g = s.obs[:4].reshape(2, 2), s.obs[8:12].reshape(2, 2)
-        return jnp.linalg.norm(p - g, axis=-1) < RADIUS
+        return self.state(jnp.stack([p1, p2]), s.obs[8:12])
 
 
 def config(budget: int) -> lsts_her.LSTSHERConfig:

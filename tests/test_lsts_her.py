@@ -12,9 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.envs.base import State
 
-from envs_jax.core import object_goal_view
+from envs_jax.points import RADIUS, TwoPointGoals
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ddpg_her import DDPGHERConfig
 from lsts_jax.cli import main
@@ -23,31 +22,16 @@ from lsts_jax.spec import parse_spec
 from lsts_jax.tasks import TaskConfig, node_seen_table, step_outcome
 
 SPEC = "(p1 ; p2) | (p2 ; p1)"  # edges: 0 q0-p1->q1, 1 q0-p2->q3, 2 q1-p2->q2, 3 q3-p1->q4
-RADIUS = 0.1
 
 
-class TwoPoints:
+class TwoPoints(TwoPointGoals):
     """Two 2-D points and their targets; the action (dx, dy, s) moves point 1 if s > 0 else point 2 by
     ``speed`` * (dx, dy). p_i: point i within 0.1 of target i. Reset: point 1 on its target (p1 holds
     after any first step: speed is small), point 2 far from its target, so runs are deterministic enough
     to count exactly. PandaPush2's goal-conditioned interface, 2-D goals per object."""
 
-    propositions = ("p1", "p2")
-    obs_dim, action_size, episode_length = 4, 3, 5
-    goal_slices = {"observation": slice(0, 4), "achieved_goal": slice(4, 8), "desired_goal": slice(8, 12)}
+    action_size, episode_length = 3, 5
     speed = 0.002
-
-    @staticmethod
-    def edge_goal_from_goals(achieved, desired, i):
-        return object_goal_view(achieved, desired, i, 2)
-
-    def compute_reward(self, achieved, desired):
-        return (jnp.linalg.norm(achieved - desired, axis=-1) < RADIUS).astype(jnp.float32) - 1.0
-
-    def state(self, points, targets):
-        p, g = points.reshape(-1), targets.reshape(-1)
-        return State(pipeline_state=None, obs=jnp.concatenate([p, p, g]), reward=jnp.zeros(()),
-                     done=jnp.zeros(()), info={})
 
     def reset(self, key):
         g = jax.random.uniform(key, (2, 2), minval=-0.5, maxval=0.5)
@@ -58,10 +42,6 @@ class TwoPoints:
         d = self.speed * jnp.clip(a[:2], -1.0, 1.0)
         p = jnp.where((a[2] > 0) == jnp.array([True, False])[:, None], p + d, p)
         return self.state(p, s.obs[8:12])
-
-    def labels(self, s, params=None):
-        p, g = s.obs[:4].reshape(2, 2), s.obs[8:12].reshape(2, 2)
-        return jnp.linalg.norm(p - g, axis=-1) < RADIUS
 
 
 TINY = lsts_her.LSTSHERConfig(
