@@ -9,6 +9,7 @@ holds it either holds the arm still (zero action) or lifts it straight up, and i
 lost in the next ``--hold`` steps.
 
     python bench/placed_cube_drift.py --episodes 64 --json bench/cpu_session31/placed_cube_drift.json
+    python bench/placed_cube_drift.py --episodes 32 --after still --substeps 5,10,20   # against the timestep
 """
 
 from __future__ import annotations
@@ -22,14 +23,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs_jax.panda.base import CTRL_DT
 from envs_jax.panda.push2 import PandaPush2
 from envs_jax.panda.scripted import scripted_push_action  # the controller the env tests check
 
 SUCCESS_DISTANCE = 0.05
 
 
-def run(episodes: int, hold: int, after: str, seed: int, push_step: float) -> dict:
-    env = PandaPush2()
+def run(episodes: int, hold: int, after: str, seed: int, push_step: float, substeps: int = 5,
+        iterations: int | None = None) -> dict:
+    env = PandaPush2(n_substeps=substeps, solver_iterations=iterations)
     lift = jnp.array([0.0, 0.0, 1.0]) if after == "lift" else jnp.zeros(3)
 
     def episode(key: jax.Array):
@@ -43,17 +46,18 @@ def run(episodes: int, hold: int, after: str, seed: int, push_step: float) -> di
             placed_at = jnp.where(~placed & p1, t, placed_at)
             a, d = env.edge_goal_from_goals(s.info["achieved_goal"][None], s.info["desired_goal"][None], 0)
             dist = jnp.linalg.norm(a[0] - d[0])
-            return (s, placed_at, t + 1), (p1, dist)
+            return (s, placed_at, t + 1), (p1, dist, a[0, :2])
 
         s = env.reset(key)
-        (_, placed_at, _), (p1, dist) = jax.lax.scan(body, (s, jnp.int32(-1), jnp.int32(0)), None,
-                                                     env.episode_length + hold)
-        return placed_at, p1, dist
+        (_, placed_at, _), (p1, dist, xy) = jax.lax.scan(body, (s, jnp.int32(-1), jnp.int32(0)), None,
+                                                         env.episode_length + hold)
+        return placed_at, p1, dist, xy
 
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     t0 = time.time()
-    placed_at, p1, dist = jax.jit(lambda ks: jax.lax.map(episode, ks))(keys)  # lax.map: CPU-fast MJX
-    placed_at, p1, dist = np.asarray(placed_at), np.asarray(p1), np.asarray(dist)
+    out = jax.jit(lambda ks: jax.lax.map(episode, ks))(keys)  # lax.map: CPU-fast MJX
+    placed_at, p1, dist, xy = (np.asarray(x) for x in out)
+    speed = np.linalg.norm(np.diff(xy, axis=1), axis=-1) / CTRL_DT  # cube 1's xy speed, m/s [episodes, T - 1]
     seconds = time.time() - t0
     rows = []
     for i in np.flatnonzero((placed_at >= 0) & (placed_at < env.episode_length)):
@@ -61,7 +65,7 @@ def run(episodes: int, hold: int, after: str, seed: int, push_step: float) -> di
         window = slice(t, t + hold + 1)  # the step p1 first held, then `hold` steps of the chosen action
         rows.append({"placed_at": int(t), "lost": bool(not p1[i, window].all()),
                      "dist_at_placing": float(dist[i, t]), "max_dist_after": float(dist[i, window].max()),
-                     "final_dist": float(dist[i, t + hold])})
+                     "final_dist": float(dist[i, t + hold]), "peak_speed_after": float(speed[i, t:t + hold].max())})
     lost = [r["lost"] for r in rows]
     return {
         "after": after, "push_step": push_step, "episodes": episodes, "hold_steps": hold, "seed": seed,
@@ -69,8 +73,22 @@ def run(episodes: int, hold: int, after: str, seed: int, push_step: float) -> di
         "lost_fraction_of_placed": float(np.mean(lost)) if rows else None,
         "dist_at_placing_median": float(np.median([r["dist_at_placing"] for r in rows])) if rows else None,
         "max_dist_after_median": float(np.median([r["max_dist_after"] for r in rows])) if rows else None,
+        "peak_speed_after_median": float(np.median([r["peak_speed_after"] for r in rows])) if rows else None,
+        # every episode's fastest cube step before the hold can start (the pushing phase)
+        "peak_speed_pushing_median": float(np.median(speed[:, :env.episode_length].max(1))),
+        "substeps": substeps, "solver_iterations": iterations,
         "seconds_incl_compile": seconds, "rows": rows,
     }
+
+
+def _ints(text: str, name: str) -> list[int]:
+    try:
+        vals = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise SystemExit(f"{name} takes a comma list of integers, got {text!r}") from None
+    if min(vals) < 1:
+        raise SystemExit(f"{name} values must be >= 1, got {text!r}")
+    return vals
 
 
 def main() -> None:
@@ -80,6 +98,8 @@ def main() -> None:
     ap.add_argument("--after", default="still,lift", help="comma list of still (zero action), lift (+z)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--push-steps", default="0.03,0.01", help="comma list: pusher speed, m per 0.04 s step")
+    ap.add_argument("--substeps", default="5", help="comma list: physics steps per 0.04 s (5 = 8 ms, the default)")
+    ap.add_argument("--iterations", default=None, help="comma list: solver iterations (default: the MJCF's 4)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     modes = args.after.split(",")
@@ -87,15 +107,19 @@ def main() -> None:
     if bad or args.episodes < 1 or args.hold < 1:
         ap.error(f"--after takes still,lift (got {bad}); --episodes and --hold must be >= 1")
     steps = [float(x) for x in args.push_steps.split(",")]
-    out = [run(args.episodes, args.hold, m, args.seed, v) for v in steps for m in modes]
-    print("| push speed | after p1 | episodes | p1 reached | lost within hold | dist at placing (median) "
-          "| max dist after (median) |")
-    print("|---|---|---:|---:|---:|---:|---:|")
+    subs = _ints(args.substeps, "--substeps")
+    iters = [None] if args.iterations is None else _ints(args.iterations, "--iterations")
+    out = [run(args.episodes, args.hold, m, args.seed, v, n, it)
+           for n in subs for it in iters for v in steps for m in modes]
+    print("| physics (timestep, iterations) | push speed | after p1 | episodes | p1 reached | lost within hold "
+          "| dist at placing (median) | peak cube speed after placing (median) | peak cube speed pushing (median) |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|")
     for r in out:
-        cells = [f"{r['push_step'] / 0.04:.2f} m/s", f"{r['after']} ({r['hold_steps']} steps)", str(r["episodes"]),
-                 f"{r['placed_fraction']:.2f}"]
+        its = "4 (MJCF)" if r["solver_iterations"] is None else str(r["solver_iterations"])
+        cells = [f"{CTRL_DT / r['substeps'] * 1000:g} ms, {its}", f"{r['push_step'] / CTRL_DT:.2f} m/s",
+                 f"{r['after']} ({r['hold_steps']} steps)", str(r["episodes"]), f"{r['placed_fraction']:.2f}"]
         for k, fmt in (("lost_fraction_of_placed", ".2f"), ("dist_at_placing_median", ".3f"),
-                       ("max_dist_after_median", ".3f")):
+                       ("peak_speed_after_median", ".2f"), ("peak_speed_pushing_median", ".2f")):
             cells.append("-" if r[k] is None else format(r[k], fmt))
         print("| " + " | ".join(cells) + " |")
     if args.json:

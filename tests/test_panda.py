@@ -85,6 +85,16 @@ def test_models_compile_offline_with_primitive_geometry():
         load_model("nope")
 
 
+def test_physics_options_set_the_model_and_reject_bad_values():
+    env = PandaReach(n_substeps=20, solver_iterations=12)  # no MJX compile: only the host model is read
+    assert (env.mj_model.opt.timestep, env.mj_model.opt.iterations) == (0.002, 12)
+    assert PandaReach().mj_model.opt.iterations == 4  # the MJCF's
+    with pytest.raises(ValueError, match="solver_iterations must be >= 1"):
+        PandaReach(solver_iterations=0)
+    with pytest.raises(ValueError, match="n_substeps must be >= 1"):
+        PandaReach(n_substeps=0)
+
+
 def test_neutral_pose_matches_panda_gym_and_points_down(reach):
     s = reach.reset(keys(0))
     np.testing.assert_allclose(s.pipeline_state.qpos[0], NEUTRAL_Q, atol=1e-6)

@@ -80,14 +80,21 @@ class PandaEnv(Env):
     default_params = None
 
     def __init__(
-        self, n_substeps: int = 5, ik_damping: float = 0.05, null_gain: float = 0.1, rot_gain: float = 1.0
+        self, n_substeps: int = 5, ik_damping: float = 0.05, null_gain: float = 0.1, rot_gain: float = 1.0,
+        solver_iterations: int | None = None,
     ):
+        """``n_substeps`` physics steps per 0.04 s control step (5: 8 ms); ``solver_iterations``: the
+        constraint solver's iterations (None: the MJCF's 4)."""
         if n_substeps < 1:
             raise ValueError(f"n_substeps must be >= 1, got {n_substeps}")
         if ik_damping <= 0:
             raise ValueError(f"ik_damping must be > 0, got {ik_damping}")
+        if solver_iterations is not None and solver_iterations < 1:
+            raise ValueError(f"solver_iterations must be >= 1 (or None: the MJCF's), got {solver_iterations}")
         mj = load_model(self.scene)
         mj.opt.timestep = CTRL_DT / n_substeps
+        if solver_iterations is not None:
+            mj.opt.iterations = solver_iterations
         self.mj_model = mj
         self.n_substeps = n_substeps
         self.ik_damping = float(ik_damping)
