@@ -50,7 +50,12 @@ def make(name: str, **overrides: Any) -> tuple[Any, Any]:
 
     ``overrides`` are passed to the environment's constructor (for example ``obs_mode="minigrid"``).
     """
-    e = entry(name)
-    module = importlib.import_module(e.module)
-    env = getattr(module, e.cls)(**(dict(e.kwargs) | overrides))
+    env = env_class(name)(**(dict(entry(name).kwargs) | overrides))
     return env, env.default_params
+
+
+def env_class(name: str) -> type:
+    """The environment's class (imports its module)."""
+    e = entry(name)
+    return getattr(importlib.import_module(e.module), e.cls)
+

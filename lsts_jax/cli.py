@@ -67,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--preset", default="quick", choices=("quick", "paper"))
     t.add_argument("--start", default=None, choices=("rollin", "reset"), help="edge-episode start mode")
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, e.g. ppo.lr=3e-4")
+    t.add_argument("--env-set", action="append", metavar="KEY=VALUE",
+                   help="environment constructor option, e.g. n_substeps=20 (panda: 2 ms physics steps)")
     t.add_argument("--eval-episodes", type=int, default=100)
     t.add_argument("--out", default="runs/latest")
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
@@ -207,7 +209,7 @@ def cmd_table(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     """``lsts train``: validate the arguments, train, print the final table; returns the exit status."""
     from envs_jax.registry import make
-    from lsts_jax.config import HER_ENVS, apply_overrides, parse_set_args, preset
+    from lsts_jax.config import HER_ENVS, apply_overrides, parse_env_options, parse_set_args, preset
     from lsts_jax.spec import SpecError, parse_spec
     from lsts_jax.train import TrainingError, train
 
@@ -222,7 +224,15 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise CLIError(f"--algo {args.algo} is not supported on {args.env} (DDPG + HER edges); use --algo lsts")
     if args.env in HER_ENVS and args.start == "reset":
         raise CLIError(f"--start reset is not supported on {args.env} (no hand-built node starts); use rollin")
-    env, env_params = make(args.env)
+    try:
+        raw_options = parse_set_args(args.env_set, flag="--env-set")
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    try:
+        env_options = parse_env_options(args.env, raw_options)
+        env, env_params = make(args.env, **env_options)
+    except ValueError as e:
+        raise CLIError(f"--env-set: {e}") from None
     text = args.spec if args.spec is not None else env.default_spec
     try:
         spec = parse_spec(text)
@@ -247,7 +257,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             env, env_params, args.env, spec, config, algo=args.algo, seeds=seeds, out=args.out,
             resume=args.resume, eval_episodes=args.eval_episodes, progress=not args.no_progress,
             devices=args.devices, checkpoint=not args.no_checkpoint, checkpoint_every=args.checkpoint_every,
-            deadline=deadline,
+            deadline=deadline, env_options=env_options,
         )
     except (TrainingError, ValueError) as e:
         raise CLIError(str(e)) from None

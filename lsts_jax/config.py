@@ -7,6 +7,7 @@ before anything is traced, so a bad name or value fails with a message that name
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from collections.abc import Mapping
 from typing import Any
 
@@ -161,12 +162,36 @@ def _set(obj: Any, parts: list[str], value: Any, path: str) -> Any:
     return dataclasses.replace(obj, **{name: _coerce(value, current, path, optional)})
 
 
-def parse_set_args(items: list[str] | None) -> dict[str, str]:
-    """``["ppo.lr=3e-4", ...]`` -> ``{"ppo.lr": "3e-4"}`` with a clear error for malformed items."""
+def parse_env_options(env: str, raw: Mapping[str, str]) -> dict[str, Any]:
+    """Constructor options of environment ``env`` from ``KEY=VALUE`` text (``--env-set``), typed like their
+    defaults by the same coercion as ``--set``.
+
+    Unknown keys raise a ValueError that lists the options the environment takes, so a typo fails on the
+    host before anything compiles; the values themselves are checked by the constructor.
+    """
+    from envs_jax.registry import env_class
+
+    params = {
+        k: p for k, p in inspect.signature(env_class(env).__init__).parameters.items()
+        if k != "self" and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+    }
+    out: dict[str, Any] = {}
+    for key, text in raw.items():
+        if key not in params:
+            allowed = ", ".join(f"{k}={p.default!r}" for k, p in params.items()) or "none"
+            raise ValueError(f"unknown option {key!r} for environment {env!r}; allowed (default): {allowed}")
+        p = params[key]
+        out[key] = _coerce(text, p.default, key, optional="None" in str(p.annotation))
+    return out
+
+
+def parse_set_args(items: list[str] | None, flag: str = "--set") -> dict[str, str]:
+    """``["ppo.lr=3e-4", ...]`` -> ``{"ppo.lr": "3e-4"}`` with a clear error (naming ``flag``) for malformed
+    items."""
     out: dict[str, str] = {}
     for item in items or []:
         if "=" not in item:
-            raise ValueError(f"--set expects key=value (e.g. ppo.lr=3e-4), got {item!r}")
+            raise ValueError(f"{flag} expects key=value (e.g. ppo.lr=3e-4), got {item!r}")
         k, v = item.split("=", 1)
         out[k.strip()] = v.strip()
     return out

@@ -3,8 +3,9 @@
 ``train(...)`` compiles the curriculum's chunk function once for all seeds (ahead of time, so compile time
 is measured separately), runs chunks until every seed has finished or spent its budget, saves a
 checkpoint after each chunk, evaluates the composed policy chain, and writes summary.json, curves.csv and
-curves.png. ``resume=True`` restores the latest checkpoint in ``out/checkpoints`` and continues; the result
-is identical to an uninterrupted run with the same seeds on the same device.
+curves.png (DDPG + HER runs also policies.msgpack: ``lsts_her.policies_bytes``). ``resume=True`` restores
+the latest checkpoint in ``out/checkpoints`` and continues; the result is identical to an uninterrupted run
+with the same seeds on the same device.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -168,6 +169,7 @@ def train(
     checkpoint_every: float = 0.0,
     deadline: float | None = None,
     stop: Callable[[], bool] | None = None,
+    env_options: Mapping[str, Any] | None = None,
 ) -> dict[str, Any] | tuple[dict[str, Any], Any]:
     """Run ``algo`` for every seed in one vmapped program; returns the summary dict (see DESIGN.md).
 
@@ -181,6 +183,8 @@ def train(
     ``deadline`` (a ``time.time()``) or SIGTERM (``timeout``, a scheduler) stop the run after its current
     chunk; ``stop`` replaces both with the caller's own test. A stopped run saves its state, evaluates and
     writes its summary with ``finished: false``, and ``resume=True`` continues it.
+    ``env_options``: the constructor options ``env`` was built with (``lsts train --env-set``); they go into
+    the checkpoint metadata and the summary, and a resume with other options is refused.
     """
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
@@ -198,6 +202,26 @@ def train(
             raise ValueError("--algo lsts_ct is not supported with DDPG + HER (panda envs); use --algo lsts")
         config = config.with_ct(True)
     t_start = time.time()
+    ckpt = None
+    if out and checkpoint:
+        from lsts_jax.checkpoint import RunCheckpointer  # orbax only when checkpoints are written
+
+        ckpt = RunCheckpointer(os.path.join(out, "checkpoints"))
+    meta_expected = json.loads(json.dumps(  # JSON round trip: tuples become lists, as after a restore
+        {"env": env_name, "algo": algo, "spec": spec.text, "seeds": seeds, "config": to_dict(config),
+         "env_options": dict(env_options or {})}
+    ))
+    resuming = resume and ckpt is not None and ckpt.latest_step() is not None
+    if resuming:  # before compiling: a mismatch is refused at once
+        meta = ckpt.meta()
+        assert meta is not None
+        meta.setdefault("env_options", {})  # checkpoints written before the field existed: default options
+        for k in ("env", "algo", "spec", "seeds", "config", "env_options"):
+            if meta.get(k) != meta_expected[k]:
+                raise TrainingError(
+                    f"--resume: the checkpoint in {ckpt.directory} was made with a different {k} "
+                    f"({meta.get(k)!r} vs {meta_expected[k]!r}); use a new --out or drop --resume"
+                )
     run = (lsts_her.make_run if her else make_run)(config, env, env_params, spec)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     sharding = seed_sharding(len(seeds), devices)
@@ -214,29 +238,15 @@ def train(
     compiled_chunk = chunk_fn.lower(state).compile()
     compile_seconds = time.time() - t0
 
-    ckpt = None
-    if out and checkpoint:
-        from lsts_jax.checkpoint import RunCheckpointer  # orbax only when checkpoints are written
-
-        ckpt = RunCheckpointer(os.path.join(out, "checkpoints"))
-    meta_expected = json.loads(json.dumps(  # JSON round trip: tuples become lists, as after a restore
-        {"env": env_name, "algo": algo, "spec": spec.text, "seeds": seeds, "config": to_dict(config)}
-    ))
     chunks = 0
     # the earlier calls of a resumed run (their shares of the *_total fields of the summary)
     before = {"run_seconds": 0.0, "compile_seconds": 0.0, "wall_seconds": 0.0, "calls": 0, "chunks": 0}
-    if resume and ckpt is not None and ckpt.latest_step() is not None:
+    if resuming:
         restored = ckpt.restore(state)
         assert restored is not None
         state, meta = restored
         if sharding is not None:
             state = jax.device_put(state, sharding)
-        for k in ("env", "algo", "spec", "seeds", "config"):
-            if meta.get(k) != meta_expected[k]:
-                raise TrainingError(
-                    f"--resume: the checkpoint in {ckpt.directory} was made with a different {k} "
-                    f"({meta.get(k)!r} vs {meta_expected[k]!r}); use a new --out or drop --resume"
-                )
         chunks = int(meta["chunks"])
         # checkpoints written before these fields existed count as one call of unknown time
         before = {"run_seconds": float(meta.get("run_seconds_total", 0.0)),
@@ -314,6 +324,7 @@ def train(
         per_seed.append(entry)
     summary = {
         "env": env_name,
+        "env_options": meta_expected["env_options"],
         "algo": algo,
         "spec": spec.text,
         "edges": [results.edge_label(spec, e) for e in range(spec.num_edges)],
@@ -340,6 +351,9 @@ def train(
         results.plot_curves(
             os.path.join(out, "curves.png"), spec, seeds, host.log, title=f"{algo} on {env_name}: {spec.text}"
         )
+        if her:  # the learned policies alone, small enough to copy off a GPU machine (lsts_her.restore_policies)
+            with open(os.path.join(out, "policies.msgpack"), "wb") as f:
+                f.write(lsts_her.policies_bytes(host))
     if ckpt is not None:
         ckpt.close()
     return (summary, host) if return_state else summary

@@ -22,7 +22,7 @@ from lsts_jax.config import apply_overrides, preset
 from lsts_jax.curricula.lsts import LSTSConfig, make_run
 from lsts_jax.spec import parse_spec
 from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
-from lsts_jax.train import train
+from lsts_jax.train import TrainingError, train
 
 TINY = LSTSConfig(
     ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
@@ -316,6 +316,11 @@ def test_resume_reproduces_uninterrupted_run(doorkey, full_tiny_run, tmp_path):
         assert s["interactions"] == TINY.budget
     assert (tmp_path / "cut" / "curves.csv").stat().st_size > 0
     assert (tmp_path / "cut" / "curves.png").stat().st_size > 0
+    assert on_disk["env_options"] == {}
+    # a resume with other environment options is refused before anything compiles
+    with pytest.raises(TrainingError, match="different env_options"):
+        train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "cut"), resume=True,
+              env_options={"max_steps_in_episode": 100}, **kw)
 
 
 def test_sigterm_stops_training_after_the_chunk_and_resume_finishes_it(doorkey, full_tiny_run, tmp_path,

@@ -244,6 +244,31 @@ def test_avoid_reward_stores_the_hold_constraint_and_the_outcomes_are_counted():
     assert int(s2.edge_outcomes.sum()) == M
 
 
+def test_policies_travel_without_the_replay_and_drive_the_same(run):
+    """policies_bytes -> restore_policies into a fresh state of the same run: same actors, normalisers and
+    teacher, so the chain evaluates the same; far smaller than the state; a mismatched run is refused."""
+    s = run.chunk(run.init(jax.random.PRNGKey(0)))
+    s = s.replace(teacher=_learned(s.teacher, [0, 2], run.arrays))  # a learned route q0 -> q1 -> q3
+    data = lsts_her.policies_bytes(s)
+    state_bytes = sum(x.nbytes for x in jax.tree.leaves(s))
+    assert len(data) < state_bytes / 3
+    fresh = run.init(jax.random.PRNGKey(1))
+    back = lsts_her.restore_policies(fresh, data)
+    for a, b in ((back.learner.actor, s.learner.actor), (back.learner.actor_target, s.learner.actor),
+                 (back.learner.obs_norm, s.learner.obs_norm), (back.teacher, s.teacher)):
+        jax.tree.map(np.testing.assert_array_equal, a, b)
+    key = jax.random.PRNGKey(3)
+    states = run._reset(jax.random.split(key, 8))
+    want = run.drive(s.learner, s.teacher, states, jnp.int32(3), key)
+    got = run.drive(back.learner, back.teacher, states, jnp.int32(3), key)
+    jax.tree.map(np.testing.assert_array_equal, got, want)
+    other = run.drive(fresh.learner, s.teacher, states, jnp.int32(3), key)  # not vacuous: other policies differ
+    assert not np.array_equal(np.asarray(other[0].obs), np.asarray(want[0].obs))
+    two = jax.vmap(run.init)(jax.random.split(jax.random.PRNGKey(2), 2))  # a leading seed axis: other shapes
+    with pytest.raises(ValueError, match="other shapes"):
+        lsts_her.restore_policies(two, data)
+
+
 @pytest.mark.slow  # ~56 s cold on the 2-core CPU (the vmapped init / chunk / evaluator compiles)
 def test_train_driver_writes_the_summary(tmp_path):
     from lsts_jax.train import train
@@ -252,6 +277,7 @@ def test_train_driver_writes_the_summary(tmp_path):
                     seeds=[0, 1], out=str(tmp_path), eval_episodes=2, progress=False, max_chunks=2,
                     checkpoint=False)
     assert (tmp_path / "summary.json").exists() and (tmp_path / "curves.csv").exists()
+    assert (tmp_path / "policies.msgpack").stat().st_size > 0
     for s in summary["seeds"]:
         assert s["interactions"] == sum(s["edge_interactions"]) + s["rollin_interactions"] > 0
         assert s["eval_episodes"] == 2 and s["success_rate"] == s["success_rate_greedy"]
@@ -282,6 +308,10 @@ def test_config_and_spec_validation():
         (["--spec", "p1 & p2"], "exactly one positive proposition"),
         (["--set", "greedy_fraction=2"], "greedy_fraction must be in [0, 1]"),
         (["--set", "ddpg.target_every=-1"], "ddpg.target_every must be an integer >= 0"),
+        (["--env-set", "substeps=20"], "unknown option 'substeps' for environment 'panda_push2'; allowed"),
+        (["--env-set", "n_substeps=two"], "n_substeps must be an integer"),
+        (["--env-set", "n_substeps=0"], "n_substeps must be >= 1"),
+        (["--env-set", "n_substeps"], "--env-set expects key=value"),
     ],
 )
 def test_cli_panda_bad_input_is_one_line(args, needle, capsys, tmp_path):
@@ -290,6 +320,19 @@ def test_cli_panda_bad_input_is_one_line(args, needle, capsys, tmp_path):
     assert code == 2, err
     assert needle in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_env_options_are_typed_from_the_constructor():
+    """``--env-set`` text becomes the constructor's types (a None default takes its annotation's type)."""
+    from lsts_jax.config import parse_env_options as parse_options
+
+    assert parse_options("panda_push2", {"n_substeps": "20", "ik_damping": "0.1", "solver_iterations": "8"}) == {
+        "n_substeps": 20, "ik_damping": 0.1, "solver_iterations": 8}
+    assert parse_options("panda_push2", {"solver_iterations": "None"}) == {"solver_iterations": None}
+    assert parse_options("doorkey", {"obs_mode": "minigrid", "max_steps_in_episode": "100"}) == {
+        "obs_mode": "minigrid", "max_steps_in_episode": 100}
+    with pytest.raises(ValueError, match="allowed"):
+        parse_options("doorkey", {"n_substeps": "20"})
 
 
 # ---- the real env, once (slow on CPU: two MJX step compiles in one program) -------------------------------

@@ -46,7 +46,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
+from flax import serialization, struct
 
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents import ddpg_her
@@ -70,7 +70,10 @@ class LSTSHERConfig:
     # start="rollin" and continue_tasks=False are supported here.
     task: TaskConfig = field(default_factory=lambda: TaskConfig(edge_budget=50))
     ddpg: DDPGHERConfig = field(default_factory=DDPGHERConfig)
-    hold_reached: bool = True  # reach-avoid: propositions reached on the way to q must keep holding
+    # reach-avoid: propositions reached on the way to q must keep holding (PandaPush2: the cube placed first
+    # stays placed). False: the automaton's own semantics, where q1 -p2-> q3 reads only p2 (F(p1) & F(p2));
+    # session 32's H100 run converged with it
+    hold_reached: bool = True
     rollin_failures_count: bool = True  # a failed roll-in is a failure of the target edge
     # The teacher's signal. 0: every edge episode, all of them exploring (Gaussian noise + random actions),
     # whose success saturates well below the policy's (PandaPush: 0.68 exploring at 0.90 deterministic),
@@ -392,6 +395,46 @@ class LSTSHERRun:
             )
 
         return evaluate
+
+
+def _without_training_state(learner: DDPGState) -> DDPGState:
+    """The learner's policies and normalisers only: no target networks or optimiser states."""
+    return learner.replace(actor_target=None, critic_target=None, actor_opt=None, critic_opt=None)
+
+
+def policies_bytes(s: RunState) -> bytes:
+    """The learned policies of a run state (any leading seed axes), as msgpack bytes.
+
+    The bytes hold every edge's actor, critic and observation / goal normalisers, and the teacher: which
+    edges are learned, hence the route the chain drives. They leave out the replay rings, target networks
+    and optimiser states. So a paper-preset PandaPush2 run of 2 seeds (304 envs each) is 8.6 MiB instead of
+    its state's 1,163 MiB: small enough to bring back from a GPU machine and roll out on a CPU
+    (:func:`restore_policies`). ``lsts train`` writes them to ``policies.msgpack``.
+    """
+    return serialization.msgpack_serialize({
+        "learner": serialization.to_state_dict(_without_training_state(jax.device_get(s.learner))),
+        "teacher": serialization.to_state_dict(jax.device_get(s.teacher)),
+    })
+
+
+def restore_policies(s: RunState, data: bytes) -> RunState:
+    """``s`` with the policies and teacher of ``data`` (:func:`policies_bytes`) in place of its own.
+
+    ``s`` must be a state of the same run configuration with the same leading seed axes, e.g.
+    ``jax.vmap(run.init)(keys)``. The target networks are set to the restored networks. The optimiser
+    states and replay rings stay as ``s`` has them, so the result is for evaluation and roll-outs
+    (``run.evaluator``, ``run.drive``), not for continuing training: a checkpoint does that.
+    """
+    saved = jax.tree.map(jnp.asarray, serialization.msgpack_restore(data))  # device arrays, as in ``s``
+    got = serialization.from_state_dict(_without_training_state(s.learner), saved["learner"])
+    for name, a, b in (("actor", got.actor, s.learner.actor), ("obs_norm", got.obs_norm, s.learner.obs_norm)):
+        if jax.tree.map(np.shape, a) != jax.tree.map(np.shape, b):
+            raise ValueError(f"the saved policies' {name} has other shapes than this run's (another config, "
+                             "env or number of seeds)")
+    learner = s.learner.replace(actor=got.actor, critic=got.critic, actor_target=got.actor,
+                                critic_target=got.critic, obs_norm=got.obs_norm, goal_norm=got.goal_norm,
+                                updates=got.updates)
+    return s.replace(learner=learner, teacher=serialization.from_state_dict(s.teacher, saved["teacher"]))
 
 
 def make_run(config: LSTSHERConfig, env: Any, env_params: Any, spec: SpecGraph) -> LSTSHERRun:
