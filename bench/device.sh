@@ -16,23 +16,24 @@
 #   bash bench/device.sh k     # session 8: Push with NENVS=304 envs per cycle, then PandaPush2 until TOTAL s
 #   bash bench/device.sh m     # session 28: LSTS on PandaPush2 over several calls (the same command again resumes)
 #                              # PUSH2_SETS='--set ddpg.target_every=40': extra lsts train arguments
-#   bash bench/device.sh n     # session 29: Push runs one after another, PUSH_RUNS='name:cap_s:seeds:k=v,k=v;...'
-# Next (issue 5; session 31 got no machine in 11 tries, so this is still untried):
-#   NENVS2=304 PUSH2_LIMIT=440 PUSH2_SETS='--set rollin_failures_count=false' bash bench/device.sh m
-# (about 570 s a call) and, if it ends not converged, the same command at once on the warm machine (it
-# resumes from /tmp/push2_run; idle release is 30 s). Session 30 ran it with 152 envs per seed and without `avoid_reward`: every first edge
-# was learned by 4.5e6 interactions and every second edge then sat at ~0.4 (the HER reward ignored the placed
-# cube). 304 envs per seed (320 updates, the same update-to-data ratio) should come close to twice session 30's
-# 11,900 interactions per seed per second, since the rollout is latency-bound; unmeasured, and the first
-# progress lines show it. `rollin_failures_count=false`: a second edge measured from S0 (eq. 1) must reach
-# 0.93 through a roll-in that itself succeeds ~0.95, i.e. ~0.98 conditional; conditional 0.93 still gives a
-# composed ~0.88. The final table's `outcomes` line shows how the second edges fail. Then, if time is left:
-# PUSH_RUNS='d:70:1:num_envs=304,n_batches=320,batch_size=4864,target_every=10' bash bench/device.sh n
-# Session 31 (CPU, bench/placed_cube_drift.py): at the default 8 ms step a scripted push throws the cube at
-# ~2x the hand's speed and 16-36 % of just-placed cubes leave their target with the arm held still; at 2 ms
-# (n_substeps=20) 0-3 %. That caps a second edge's success from S0 whatever the learner does: if the run
-# above stalls again at second edges that end `broken`, the env's n_substeps is the next thing to measure
-# (needs an env override through lsts train / panda_bench, not there yet).
+#   bash bench/device.sh n     # session 29: Push runs one after another, PUSH_RUNS='name:cap_s:seeds:k=v,k=v[:envk=v,...];...'
+#   bash bench/device.sh ph    # session 32: PandaPush physics-only env rates at n_substeps PH_SUBSTEPS=5,20
+#   bash bench/device.sh m2    # session 32: PandaPush2 runs side by side, PUSH2_RUNS='name:lsts train args;...' (resumable)
+# Session 32 (H100, one call, 277 s of training): LSTS on PandaPush2 converged in both seeds with
+#   PUSH2_LIMIT=420 PUSH2_RUNS='free:--set hold_reached=false --set rollin_failures_count=false' bash bench/device.sh m2
+# (304 envs per seed: 21,600 interactions per seed per second, twice session 30's 152-env rate; 5.96e6 per
+# seed; composed 0.82 / 0.84). Next (issue 5), each call about 570 s, and each repeated at once on the warm
+# machine to resume (idle release is 30 s):
+#   1. the default hold_reached (the placed cube must stay), at 8 ms, which session 32 could not measure
+#      (its machine was taken back):
+#      PUSH2_LIMIT=420 PUSH2_RUNS='held:--set rollin_failures_count=false' bash bench/device.sh m2
+#      Session 31 (CPU, bench/placed_cube_drift.py) found that at the 8 ms step 8-36 % of just-placed cubes
+#      leave their ball by themselves, and 0-3 % at 2 ms. If the second edges end mostly `broken`, rerun
+#      with `--env-set n_substeps=20` added: 3.75x the physics per env step (part ph), so expect about 2.5x
+#      the wall time per interaction.
+#   2. single-cube Push at 2 ms, to test whether the finer step also gets Push to 0.9 sooner than the
+#      1.29e6 env steps it needs at 8 ms (SB3: ~1e6):
+#      PUSH_RUNS='d20:200:1:num_envs=304,n_batches=320,batch_size=4864,target_every=10:n_substeps=20' bash bench/device.sh n
 # Parts b-k ran before session 29 with one polyak sync per cycle: add --push-set target_every=0 (or --set
 # ddpg.target_every=0) to rerun them as they were; the default is now a sync every 40 updates.
 # Before a call, `python bench/preflight.py` here traces every program of parts g and k on the CPU (~1 min).
@@ -68,6 +69,16 @@ updates() {  # updates N: DDPG updates per cycle for N envs at baselines' ratio 
   echo $(($1 * 40 / 38))
 }
 
+push2_train() {  # push2_train STEP DIR ENVS ARGS...: LSTS on PandaPush2 in DIR (resumed if it has checkpoints)
+  local name=$1 dir=$2 envs=$3 resume=""
+  shift 3
+  [ -d "$dir/checkpoints" ] && resume=--resume
+  step "$name" $(( ${PUSH2_LIMIT:-420} + 130 )) python3 -m lsts_jax.cli train --env panda_push2 --algo lsts \
+    --preset "${PRESET:-paper}" --seeds "${SEEDS:-2}" --set ddpg.num_envs="$envs" \
+    --set ddpg.n_batches="$(updates "$envs")" --time-limit "${PUSH2_LIMIT:-420}" --checkpoint-every 120 \
+    --out "$dir" $resume "$@"
+}
+
 step() {  # step NAME SECONDS CMD...: run with a limit, keep the log, print its tail
   local name=$1 limit=$2
   shift 2
@@ -75,7 +86,7 @@ step() {  # step NAME SECONDS CMD...: run with a limit, keep the log, print its 
   timeout "$limit" "$@" >"$W/$name.log" 2>&1
   echo "=== $name rc=$? $((SECONDS - t0))s"
   grep -v "Failed to import\|^WARNING\|^  warnings" "$W/$name.log" | tail -n 14
-  tar -czf "$OUT/s.tgz.tmp" -C "$(dirname "$W")" "$(basename "$W")" && mv "$OUT/s.tgz.tmp" "$OUT/s.tgz"
+  tar -czf "$OUT/s.tgz.$name.tmp" -C "$(dirname "$W")" "$(basename "$W")" && mv "$OUT/s.tgz.$name.tmp" "$OUT/s.tgz"
 }
 
 if [ "$part" = p ]; then  # the one measurement issue 4 needs most
@@ -173,22 +184,46 @@ elif [ "$part" = m ]; then  # session 28: LSTS on PandaPush2 continued over seve
   # The run lives in /tmp, which a warm machine keeps between calls: each call continues it (--resume),
   # stops before PUSH2_LIMIT s (--time-limit: it saves, evaluates and writes summary.json with finished:
   # false) and copies the summary and curves into $OUT. A fresh machine starts the run over.
-  m=${NENVS2:-152}
   P=/tmp/push2_run
-  R=""
-  [ -d "$P/checkpoints" ] && R=--resume
-  step push2 $(( ${PUSH2_LIMIT:-420} + 130 )) python3 -m lsts_jax.cli train --env panda_push2 --algo lsts \
-    --preset "${PRESET:-paper}" --seeds "${SEEDS:-2}" --set ddpg.num_envs="$m" --set ddpg.n_batches="$(updates "$m")" \
-    --time-limit "${PUSH2_LIMIT:-420}" --checkpoint-every 120 --out "$P" $R ${PUSH2_SETS:-}
-  cp "$P"/summary.json "$P"/curves.csv "$P"/curves.png "$OUT/" 2>/dev/null
+  # shellcheck disable=SC2086
+  push2_train push2 "$P" "${NENVS2:-152}" ${PUSH2_SETS:-}
+  cp "$P"/summary.json "$P"/curves.csv "$P"/curves.png "$P"/policies.msgpack "$OUT/" 2>/dev/null
   true
+elif [ "$part" = m2 ]; then  # session 32: PandaPush2 runs side by side on one GPU, each resumed like part m
+  # PUSH2_RUNS='name:extra lsts train args;name:...'; each run lives in $PUSH2_DIR/push2_<name> (default /tmp,
+  # which a warm machine keeps) and its summary,
+  # curves and learned policies come back as $OUT/<name>_summary.json, <name>_curves.csv, <name>_policies.msgpack.
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-0.3}
+  IFS=';' read -ra runs <<< "${PUSH2_RUNS:?set PUSH2_RUNS=name:args;...}"
+  for r in "${runs[@]}"; do
+    name=${r%%:*}
+    sets=${r#*:}
+    P=${PUSH2_DIR:-/tmp}/push2_$name
+    # shellcheck disable=SC2086
+    ( push2_train "push2_$name" "$P" "${NENVS2:-304}" $sets
+      cp "$P/summary.json" "$OUT/${name}_summary.json" 2>/dev/null
+      cp "$P/curves.csv" "$OUT/${name}_curves.csv" 2>/dev/null
+      cp "$P/policies.msgpack" "$OUT/${name}_policies.msgpack" 2>/dev/null ) &
+    sleep 2
+  done
+  wait
+  tar -czf "$OUT/s.tgz.tmp" -C "$(dirname "$W")" "$(basename "$W")" && mv "$OUT/s.tgz.tmp" "$OUT/s.tgz"
+  true
+elif [ "$part" = ph ]; then  # session 32: PandaPush physics rates at several physics steps (PH_SUBSTEPS=5,20)
+  IFS=',' read -ra subs <<< "${PH_SUBSTEPS:-5,20}"
+  for n in "${subs[@]}"; do
+    step "physics_sub$n" "${PH_LIMIT:-100}" python3 bench/panda_bench.py --stages physics --sizes "${PH_SIZES:-608,4096}" \
+      --env-set n_substeps="$n" --json "$W/physics_sub$n.json"
+  done
 elif [ "$part" = n ]; then  # session 29: Push configs one after another, each with its own cap and seeds
   IFS=';' read -ra runs <<< "${PUSH_RUNS:?set PUSH_RUNS=name:cap_s:seeds:k=v,k=v;...}"
   for r in "${runs[@]}"; do
-    IFS=':' read -r name cap seeds sets <<< "$r"
+    IFS=':' read -r name cap seeds sets envsets <<< "$r"
     args=()
     IFS=',' read -ra kv <<< "$sets"
     for x in "${kv[@]}"; do args+=(--push-set "$x"); done
+    IFS=',' read -ra kv <<< "${envsets:-}"
+    for x in "${kv[@]}"; do args+=(--env-set "$x"); done
     step "push_$name" $((cap + 135)) python3 bench/panda_bench.py --stages push --push-cap "$cap" \
       --deadline $((cap + 130)) --push-seeds "$seeds" "${args[@]}" --json "$W/push_$name.json"
   done

@@ -35,7 +35,7 @@ from bench._common import machine, median  # noqa: E402
 from envs_jax.panda.push import PandaPush  # noqa: E402
 from envs_jax.panda.reach import PandaReach  # noqa: E402
 from lsts_jax.agents.ddpg_her import DDPGHERConfig, make_trainer  # noqa: E402
-from lsts_jax.config import apply_overrides, parse_set_args  # noqa: E402
+from lsts_jax.config import apply_overrides, parse_env_options, parse_set_args  # noqa: E402
 
 T0 = time.time()
 RESULTS: dict = {"device": str(jax.devices()[0].device_kind), "jax": jax.__version__}
@@ -137,11 +137,12 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
     return res
 
 
-def physics(sizes: list[int], steps: int, deadline: float, runs: int = 3, mode: str = "vmap") -> dict:
+def physics(sizes: list[int], steps: int, deadline: float, runs: int = 3, mode: str = "vmap",
+            env: PandaPush | None = None) -> dict:
     """PandaPush env steps/s with random actions; the sizes are compiled in parallel threads (AOT)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    env = PandaPush()
+    env = PandaPush() if env is None else env
     out = {}
 
     def make(n):
@@ -306,6 +307,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--ci", action="store_true", help="CPU smoke: physics at 2 envs, 3 steps; PyBullet anchor")
     p.add_argument("--push-set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a DDPGHERConfig field of the push stage, e.g. --push-set n_batches=40")
+    p.add_argument("--env-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="PandaReach/PandaPush constructor option (learning and physics stages), e.g. n_substeps=20")
     p.add_argument("--push-seeds", type=int, default=1, help="independent Push seeds vmapped in one program")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
@@ -337,22 +340,27 @@ def main(argv: list[str] | None = None) -> list[dict]:
             PUSH = ddpg_overrides(PUSH, a.push_set)
         except ValueError as e:
             p.error(f"--push-set: {e}")
+    try:
+        env_options = parse_env_options("panda_push", parse_set_args(a.env_set, flag="--env-set"))
+    except ValueError as e:
+        p.error(f"--env-set: {e}")
     sizes = [int(s) for s in a.sizes.split(",")]
     stages = a.stages.split(",")
     print(f"device {RESULTS['device']}, jax {jax.__version__}", flush=True)
     if "reach" in stages:
         RESULTS["reach"] = train_to(
-            "reach", PandaReach(), REACH, 0.95, min(a.reach_cap, left(a.deadline) - 60)
+            "reach", PandaReach(**env_options), REACH, 0.95, min(a.reach_cap, left(a.deadline) - 60)
         )
         save()
     if "push" in stages:
         cap = min(a.push_cap, left(a.deadline) - 60)
         RESULTS["push"] = (
-            train_to("push", PandaPush(), PUSH, 0.9, cap, seeds=a.push_seeds) if cap > 20 else "skipped (deadline)"
+            train_to("push", PandaPush(**env_options), PUSH, 0.9, cap, seeds=a.push_seeds) if cap > 20
+            else "skipped (deadline)"
         )
         save()
     if "physics" in stages:
-        physics(sizes, a.physics_steps, a.deadline, a.runs, mode)
+        physics(sizes, a.physics_steps, a.deadline, a.runs, mode, env=PandaPush(**env_options))
     if "learner" in stages:
         learner(sizes, a.cycles, a.deadline, a.runs, a.tiny)
     if "pybullet" in stages:
