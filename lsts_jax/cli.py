@@ -1,4 +1,7 @@
-"""The ``lsts`` command line: ``lsts train | table | bench | render``.
+"""The ``lsts`` command line: ``lsts train | table | eval | render | bench``.
+
+``eval`` and ``render`` load a finished run directory (summary.json + policies.msgpack,
+:mod:`lsts_jax.playback`); ``bench`` runs the benchmark scripts of a source checkout (``bench/run.py``).
 
 Arguments are validated on the host; a bad argument, an unparsable spec or a spec that names propositions
 the env cannot label ends with a one-line error (exit status 2), never a traceback.
@@ -121,6 +124,24 @@ def build_parser() -> argparse.ArgumentParser:
                     help="where the running row keeps its checkpoints (default: --out/checkpoints)")
     tb.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                     help="stop between two chunks once SECONDS have passed, saving the running row (exit 3)")
+    ev = sub.add_parser("eval", help="re-evaluate a saved run's learned policy chains (summary.json's success)")
+    ev.add_argument("run", help="a run directory written by lsts train --out")
+    ev.add_argument("--episodes", type=int, default=None,
+                    help="evaluation episodes per seed (default: the summary's, which reproduces its numbers)")
+
+    r = sub.add_parser("render", help="one episode of a saved run's learned chain as a GIF or PNG strip")
+    r.add_argument("run", help="a run directory written by lsts train --out")
+    r.add_argument("--seed", type=int, default=None, help="which of the run's seeds (default: its first)")
+    r.add_argument("--episode", type=int, default=0, metavar="K", help="episode K: its start state and noise")
+    r.add_argument("--out", default=None, help="a .gif or .png path (default: RUN/chain_seed<S>.gif)")
+    r.add_argument("--greedy", action="store_true",
+                   help="the PPO policies' most likely actions (default: sampled, as summary.json's success_rate)")
+    r.add_argument("--tile-size", type=int, default=16, help="gridworld pixels per cell")
+    r.add_argument("--fps", type=float, default=6.0)
+
+    b = sub.add_parser("bench", add_help=False,
+                       help="the benchmarks of a source checkout: lsts bench <name> [args] (= python -m bench.run)")
+    b.add_argument("bench_args", nargs=argparse.REMAINDER)
     return p
 
 
@@ -262,7 +283,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     except (TrainingError, ValueError) as e:
         raise CLIError(str(e)) from None
     _print_final_table(summary)
-    print(f"wrote {os.path.join(args.out, 'summary.json')}, curves.csv, curves.png")
+    print(f"wrote {os.path.join(args.out, 'summary.json')}, curves.csv, curves.png, policies.msgpack "
+          f"(lsts eval / lsts render {args.out})")
     if not summary["finished"]:
         mean = sum(s["interactions"] for s in summary["seeds"]) / len(summary["seeds"])
         where = ("the same command with --resume continues it" if not args.no_checkpoint
@@ -309,15 +331,98 @@ def _print_final_table(summary: dict) -> None:
         )
 
 
+def _load(directory: str):
+    from lsts_jax.playback import RunLoadError, load_run
+
+    try:
+        return load_run(directory)
+    except RunLoadError as e:
+        raise CLIError(str(e)) from None
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    """``lsts eval RUN``: rerun the final evaluation of every seed and set it beside summary.json's."""
+    if args.episodes is not None and args.episodes < 1:
+        raise CLIError(f"--episodes must be >= 1, got {args.episodes}")
+    saved = _load(args.run)
+    t0 = time.time()
+    main_ev, greedy_ev = saved.evaluate(args.episodes)
+    same = args.episodes is None or args.episodes == saved.summary["seeds"][0]["eval_episodes"]
+    print(f"{saved.summary['algo']} on {saved.summary['env']} ({saved.summary['spec']}), policies from "
+          f"{saved.source}; {int(main_ev.episodes[0])} episodes per seed, {time.time() - t0:.1f}s")
+    print(f"{'seed':>6} {'converged':>9} {'success':>8} {'summary':>8} {'greedy':>7} {'summary':>8}")
+    mismatch = 0
+    for i, s in enumerate(saved.summary["seeds"]):
+        a, g = float(main_ev.success_rate[i]), float(greedy_ev.success_rate[i])
+        mismatch += same and (abs(a - s["success_rate"]) > 1e-6 or abs(g - s["success_rate_greedy"]) > 1e-6)
+        print(f"{s['seed']:>6} {'yes' if s['converged'] else 'no':>9} {a:>8.3f} {s['success_rate']:>8.3f} "
+              f"{g:>7.3f} {s['success_rate_greedy']:>8.3f}")
+    if same:
+        print("the same episodes as summary.json: "
+              + ("every rate reproduced" if not mismatch else
+                 f"{mismatch} seed(s) differ (another device or jax version changes the float round-off)"))
+    return 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    """``lsts render RUN``: play one episode of a seed's learned chain from S0 and save its frames."""
+    import jax
+
+    from envs_jax.gridworld.render import save_trajectory
+    from lsts_jax.playback import RunLoadError, path_text
+
+    out = args.out
+    if out is not None and not out.lower().endswith((".gif", ".png")):
+        raise CLIError(f"--out must end in .gif or .png, got {out!r}")
+    if args.tile_size < 1 or args.fps <= 0 or args.episode < 0:
+        raise CLIError("--tile-size must be >= 1, --fps > 0 and --episode >= 0")
+    saved = _load(args.run)
+    seed = saved.seeds[0] if args.seed is None else args.seed
+    try:
+        saved.index(seed)
+        key = jax.random.fold_in(jax.random.PRNGKey(20_000 + seed), args.episode)
+        ep = saved.episode(seed, key, greedy=args.greedy)
+        frames = saved.frames(ep, tile_size=args.tile_size)
+    except RunLoadError as e:
+        raise CLIError(str(e)) from None
+    out = out or os.path.join(args.run, f"chain_seed{seed}.gif")
+    save_trajectory(frames, out, fps=args.fps)
+    state = "the spec holds" if ep.accepted else "the spec does not hold"
+    chain = "" if ep.learned else " (this seed learned no chain: the policy of edge 0 acts)"
+    print(f"seed {seed}, episode {args.episode}: {len(ep.states) - 1} steps, {path_text(saved.spec, ep.nodes)}, "
+          f"{state}{chain}; wrote {out} ({len(frames)} frames)")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """``lsts bench NAME [ARGS]``: ``python -m bench.run NAME [ARGS]`` of the source checkout."""
+    import importlib
+
+    roots = [os.getcwd(), os.path.dirname(os.path.dirname(os.path.abspath(__file__)))]
+    root = next((r for r in roots if os.path.exists(os.path.join(r, "bench", "run.py"))), None)
+    if root is None:
+        raise CLIError("the benchmarks live in the source checkout's bench/ folder, which is not here: run "
+                       "lsts bench from the repository root (or install the project with pip install -e)")
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    bench_run = importlib.import_module("bench.run")
+    argv = list(args.bench_args)
+    if argv and argv[0] not in (*bench_run.MODULES, "all", "-h", "--help"):
+        raise CLIError(f"unknown benchmark {argv[0]!r}; one of {', '.join(bench_run.MODULES)}, all")
+    bench_run.main(argv)
+    return 0
+
+
+COMMANDS = {"train": cmd_train, "table": cmd_table, "eval": cmd_eval, "render": cmd_render, "bench": cmd_bench}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``lsts`` console script; returns the exit status (2 on a user error)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if args.command == "train":
-            return cmd_train(args)
-        if args.command == "table":
-            return cmd_table(args)
+        if args.command in COMMANDS:
+            return COMMANDS[args.command](args)
     except CLIError as e:
         print(f"lsts {args.command}: error: {e}", file=sys.stderr)
         return 2

@@ -200,3 +200,33 @@ def parse_set_args(items: list[str] | None, flag: str = "--set") -> dict[str, st
 def to_dict(config: Any) -> dict[str, Any]:
     """JSON-ready nested dict of a config."""
     return dataclasses.asdict(config)
+
+
+def from_dict(template: Any, data: Mapping[str, Any], path: str = "") -> Any:
+    """``template`` (a config dataclass) with every field that ``data`` names, e.g. summary.json's
+    ``config`` (``to_dict``'s output): nested groups recursively, JSON lists back to tuples.
+
+    Fields missing from ``data`` keep the template's value (a summary written before the field existed);
+    an unknown field raises a ValueError naming it. The result is validated like any config.
+    """
+    if not dataclasses.is_dataclass(template):
+        raise ValueError(f"config field {path.rstrip('.')!r} is not a group")
+    if not isinstance(data, Mapping):
+        raise ValueError(f"config group {path.rstrip('.') or '(top)'!r} must be a mapping, got {type(data).__name__}")
+    fields = {f.name for f in dataclasses.fields(template)}
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        allowed = ", ".join(sorted(fields))
+        raise ValueError(f"unknown config field {path + unknown[0]!r}; allowed at this level: {allowed}")
+
+    def value(current: Any, v: Any, name: str) -> Any:
+        if dataclasses.is_dataclass(current):
+            return from_dict(current, v, f"{path}{name}.")
+        return _tuples(v)
+
+    return dataclasses.replace(template, **{k: value(getattr(template, k), v, k) for k, v in data.items()})
+
+
+def _tuples(v: Any) -> Any:
+    """JSON lists (of lists) as the tuples a frozen config holds."""
+    return tuple(_tuples(x) for x in v) if isinstance(v, list) else v

@@ -2,10 +2,11 @@
 
 ``train(...)`` compiles the curriculum's chunk function once for all seeds (ahead of time, so compile time
 is measured separately), runs chunks until every seed has finished or spent its budget, saves a
-checkpoint after each chunk, evaluates the composed policy chain, and writes summary.json, curves.csv and
-curves.png (DDPG + HER runs also policies.msgpack: ``lsts_her.policies_bytes``). ``resume=True`` restores
-the latest checkpoint in ``out/checkpoints`` and continues; the result is identical to an uninterrupted run
-with the same seeds on the same device.
+checkpoint after each chunk, evaluates the composed policy chain, and writes summary.json, curves.csv,
+curves.png and policies.msgpack (the learned policies and teacher alone, ``lsts_jax.policies``: what
+``lsts render`` and ``lsts eval`` load). ``resume=True`` restores the latest checkpoint in
+``out/checkpoints`` and continues; the result is identical to an uninterrupted run with the same seeds on
+the same device.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lsts_jax import results
+from lsts_jax import policies, results
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.config import to_dict
 from lsts_jax.curricula import lsts_her
@@ -148,6 +149,28 @@ def device_description() -> str:
     """``platform:kind xN`` of the default devices, for summary.json."""
     d = jax.devices()[0]
     return f"{d.platform}:{getattr(d, 'device_kind', '')} x{jax.device_count()}"
+
+
+def eval_key(seed: int) -> jax.Array:
+    """The PRNG key of seed ``seed``'s final evaluation (summary.json's success rates)."""
+    return jax.random.PRNGKey(10_000 + seed)
+
+
+def evaluate_seeds(run: Any, state: Any, seeds: list[int], episodes: int, sharding: Any = None) -> tuple[Any, Any]:
+    """The final evaluation of every seed, as summary.json reports it: (main, greedy) ``EvalResult``s on the
+    host, seeds stacked. LSTS's main mode samples its policies, DDPG + HER's is its deterministic policy
+    (then both are the same). ``lsts eval`` reruns exactly this on a saved run."""
+    keys = jnp.stack([eval_key(s) for s in seeds])
+    if sharding is not None:
+        keys = jax.device_put(keys, sharding)
+
+    def evaluate(st: Any, key: jax.Array, greedy: jax.Array) -> Any:
+        return run.evaluator(episodes=episodes, greedy=greedy)(st, key)
+
+    # One compile for every policy mode (greedy is traced).
+    evaluate_fn = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
+    evs = {greedy: jax.device_get(evaluate_fn(state, keys, jnp.asarray(greedy))) for greedy in run.eval_modes}
+    return evs.get(False, evs[True]), evs[True]
 
 
 def train(
@@ -304,17 +327,7 @@ def train(
         ckpt.save(chunks, state, save_meta())
     run_seconds = time.time() - t_run
 
-    eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + s) for s in seeds])
-    if sharding is not None:
-        eval_keys = jax.device_put(eval_keys, sharding)
-    def evaluate(st: Any, key: jax.Array, greedy: jax.Array) -> Any:
-        return run.evaluator(episodes=eval_episodes, greedy=greedy)(st, key)
-
-    # One compile for every policy mode (greedy is traced): LSTS evaluates sampled and greedy, DDPG + HER
-    # only its deterministic policy.
-    evaluate_fn = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
-    evs = {greedy: jax.device_get(evaluate_fn(state, eval_keys, jnp.asarray(greedy))) for greedy in run.eval_modes}
-    ev_main, ev_greedy = evs.get(False, evs[True]), evs[True]
+    ev_main, ev_greedy = evaluate_seeds(run, state, seeds, eval_episodes, sharding)
     host = jax.device_get(state)
 
     per_seed = []
@@ -351,9 +364,8 @@ def train(
         results.plot_curves(
             os.path.join(out, "curves.png"), spec, seeds, host.log, title=f"{algo} on {env_name}: {spec.text}"
         )
-        if her:  # the learned policies alone, small enough to copy off a GPU machine (lsts_her.restore_policies)
-            with open(os.path.join(out, "policies.msgpack"), "wb") as f:
-                f.write(lsts_her.policies_bytes(host))
+        with open(os.path.join(out, "policies.msgpack"), "wb") as f:  # small: copied off a GPU, rendered
+            f.write(policies.to_bytes(host))
     if ckpt is not None:
         ckpt.close()
     return (summary, host) if return_state else summary

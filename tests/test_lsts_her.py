@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from envs_jax.points import RADIUS, TwoPointGoals
+from lsts_jax import policies
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ddpg_her import DDPGHERConfig
 from lsts_jax.cli import main
@@ -245,15 +246,16 @@ def test_avoid_reward_stores_the_hold_constraint_and_the_outcomes_are_counted():
 
 
 def test_policies_travel_without_the_replay_and_drive_the_same(run):
-    """policies_bytes -> restore_policies into a fresh state of the same run: same actors, normalisers and
-    teacher, so the chain evaluates the same; far smaller than the state; a mismatched run is refused."""
+    """policies.to_bytes -> policies.restore into a fresh state of the same run: same actors, normalisers and
+    teacher, so the chain drives the same; far smaller than the state; a mismatched run is refused.
+    drive_trajectory takes drive's steps one by one."""
     s = run.chunk(run.init(jax.random.PRNGKey(0)))
     s = s.replace(teacher=_learned(s.teacher, [0, 2], run.arrays))  # a learned route q0 -> q1 -> q3
-    data = lsts_her.policies_bytes(s)
+    data = policies.to_bytes(s)
     state_bytes = sum(x.nbytes for x in jax.tree.leaves(s))
     assert len(data) < state_bytes / 3
     fresh = run.init(jax.random.PRNGKey(1))
-    back = lsts_her.restore_policies(fresh, data)
+    back = policies.restore(fresh, data)
     for a, b in ((back.learner.actor, s.learner.actor), (back.learner.actor_target, s.learner.actor),
                  (back.learner.obs_norm, s.learner.obs_norm), (back.teacher, s.teacher)):
         jax.tree.map(np.testing.assert_array_equal, a, b)
@@ -266,7 +268,17 @@ def test_policies_travel_without_the_replay_and_drive_the_same(run):
     assert not np.array_equal(np.asarray(other[0].obs), np.asarray(want[0].obs))
     two = jax.vmap(run.init)(jax.random.split(jax.random.PRNGKey(2), 2))  # a leading seed axis: other shapes
     with pytest.raises(ValueError, match="other shapes"):
-        lsts_her.restore_policies(two, data)
+        policies.restore(two, data)
+    traj, node, status, length = run.drive_trajectory(s.learner, s.teacher, states, jnp.int32(3), key)
+    final, reached, end_node, steps = want
+    n = np.asarray(length)
+    assert int(n.sum()) == int(steps) and (n >= 1).all()
+    np.testing.assert_array_equal(np.asarray(status[-1] == 1), np.asarray(reached))
+    np.testing.assert_array_equal(np.asarray(node[-1]), np.asarray(end_node))
+    for m in range(8):  # each env's state after its length steps is drive's final state
+        at = jax.tree.map(lambda x, m=m: x[n[m] - 1, m], traj)
+        jax.tree.map(np.testing.assert_array_equal, at, jax.tree.map(lambda x, m=m: x[m], final))
+        assert (np.asarray(status[: n[m] - 1, m]) == 0).all() and int(status[n[m] - 1, m]) != 0
 
 
 @pytest.mark.slow  # ~56 s cold on the 2-core CPU (the vmapped init / chunk / evaluator compiles)
@@ -278,6 +290,13 @@ def test_train_driver_writes_the_summary(tmp_path):
                     checkpoint=False)
     assert (tmp_path / "summary.json").exists() and (tmp_path / "curves.csv").exists()
     assert (tmp_path / "policies.msgpack").stat().st_size > 0
+    from lsts_jax.playback import load_run
+
+    saved = load_run(tmp_path, env=TwoPoints())  # the run back from its directory: the same evaluation
+    main_ev, _ = saved.evaluate()
+    assert [float(r) for r in main_ev.success_rate] == [s["success_rate"] for s in summary["seeds"]]
+    ep = saved.episode(0, jax.random.PRNGKey(0))
+    assert len(ep.states) == len(ep.nodes) >= 1
     for s in summary["seeds"]:
         assert s["interactions"] == sum(s["edge_interactions"]) + s["rollin_interactions"] > 0
         assert s["eval_episodes"] == 2 and s["success_rate"] == s["success_rate_greedy"]

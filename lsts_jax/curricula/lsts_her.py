@@ -46,7 +46,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import serialization, struct
+from flax import struct
 
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents import ddpg_her
@@ -214,6 +214,36 @@ class LSTSHERRun:
         reaches ``goal`` or fails (time-out, reach-avoid, no learned route). A ``lax.while_loop`` that
         ends when every env has stopped. Returns (states, reached bool[M], node i32[M], live steps i32).
         """
+        cond, body, c0 = self._drive_loop(agent, teacher, states, goal, key)
+        _, states, node, _, status, n, _ = jax.lax.while_loop(cond, body, c0)
+        return states, status == 1, node, n
+
+    def drive_trajectory(
+        self, agent: DDPGState, teacher: teacher_lib.TeacherState, states: Any, goal: jax.Array, key: jax.Array
+    ) -> tuple[Any, jax.Array, jax.Array, jax.Array]:
+        """:meth:`drive`, step by step, for pictures: the same steps (same keys), kept for the longest
+        horizon (``edge_budget`` x path edges; an env that has stopped stays frozen).
+
+        Returns (states with a leading time axis H, node i32[H, M], status i32[H, M]: 0 moving, 1 arrived,
+        2 failed, length i32[M]: steps until each env stopped). The states after ``length`` steps are
+        :meth:`drive`'s.
+        """
+        _, body, c0 = self._drive_loop(agent, teacher, states, goal, key)
+
+        def step(c, _):
+            c = body(c)
+            return c, (c[1], c[2], c[4])
+
+        _, (traj, node, status) = jax.lax.scan(step, c0, length=self.T * max(self.num_nodes - 1, 1))
+        before = jnp.concatenate([c0[4][None], status[:-1]])  # each step's status when it began
+        length = jnp.sum(before == 0, axis=0).astype(jnp.int32)  # the steps an env took while moving
+        return traj, node, status, length
+
+    def _drive_loop(
+        self, agent: DDPGState, teacher: teacher_lib.TeacherState, states: Any, goal: jax.Array, key: jax.Array
+    ) -> tuple[Any, Any, tuple]:
+        """The (cond, body, initial carry) of :meth:`drive`'s loop; carry = (t, states, node, segment step,
+        status, live steps, key)."""
         M = states.obs.shape[0]
         route = teacher_lib.rollin_route(teacher, self.arrays)
         seen = node_seen_table(teacher, self.arrays)
@@ -253,8 +283,7 @@ class LSTSHERRun:
 
         c0 = (jnp.zeros((), jnp.int32), states, node0, jnp.zeros(M, jnp.int32), status0,
               jnp.zeros((), jnp.int32), key)
-        _, states, node, _, status, n, _ = jax.lax.while_loop(cond, body, c0)
-        return states, status == 1, node, n
+        return cond, body, c0
 
     # -- one cycle's episodes --------------------------------------------------------------------------
     def collect(
@@ -395,46 +424,6 @@ class LSTSHERRun:
             )
 
         return evaluate
-
-
-def _without_training_state(learner: DDPGState) -> DDPGState:
-    """The learner's policies and normalisers only: no target networks or optimiser states."""
-    return learner.replace(actor_target=None, critic_target=None, actor_opt=None, critic_opt=None)
-
-
-def policies_bytes(s: RunState) -> bytes:
-    """The learned policies of a run state (any leading seed axes), as msgpack bytes.
-
-    The bytes hold every edge's actor, critic and observation / goal normalisers, and the teacher: which
-    edges are learned, hence the route the chain drives. They leave out the replay rings, target networks
-    and optimiser states. So a paper-preset PandaPush2 run of 2 seeds (304 envs each) is 8.6 MiB instead of
-    its state's 1,163 MiB: small enough to bring back from a GPU machine and roll out on a CPU
-    (:func:`restore_policies`). ``lsts train`` writes them to ``policies.msgpack``.
-    """
-    return serialization.msgpack_serialize({
-        "learner": serialization.to_state_dict(_without_training_state(jax.device_get(s.learner))),
-        "teacher": serialization.to_state_dict(jax.device_get(s.teacher)),
-    })
-
-
-def restore_policies(s: RunState, data: bytes) -> RunState:
-    """``s`` with the policies and teacher of ``data`` (:func:`policies_bytes`) in place of its own.
-
-    ``s`` must be a state of the same run configuration with the same leading seed axes, e.g.
-    ``jax.vmap(run.init)(keys)``. The target networks are set to the restored networks. The optimiser
-    states and replay rings stay as ``s`` has them, so the result is for evaluation and roll-outs
-    (``run.evaluator``, ``run.drive``), not for continuing training: a checkpoint does that.
-    """
-    saved = jax.tree.map(jnp.asarray, serialization.msgpack_restore(data))  # device arrays, as in ``s``
-    got = serialization.from_state_dict(_without_training_state(s.learner), saved["learner"])
-    for name, a, b in (("actor", got.actor, s.learner.actor), ("obs_norm", got.obs_norm, s.learner.obs_norm)):
-        if jax.tree.map(np.shape, a) != jax.tree.map(np.shape, b):
-            raise ValueError(f"the saved policies' {name} has other shapes than this run's (another config, "
-                             "env or number of seeds)")
-    learner = s.learner.replace(actor=got.actor, critic=got.critic, actor_target=got.actor,
-                                critic_target=got.critic, obs_norm=got.obs_norm, goal_norm=got.goal_norm,
-                                updates=got.updates)
-    return s.replace(learner=learner, teacher=serialization.from_state_dict(s.teacher, saved["teacher"]))
 
 
 def make_run(config: LSTSHERConfig, env: Any, env_params: Any, spec: SpecGraph) -> LSTSHERRun:

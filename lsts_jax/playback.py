@@ -1,0 +1,232 @@
+"""A saved run back in memory: its env, spec, config and learned policies, to evaluate and to watch.
+
+``lsts train --out DIR`` leaves ``summary.json`` (env, env options, spec, config, seeds) and
+``policies.msgpack`` (every seed's policies and teacher, :mod:`lsts_jax.policies`). :func:`load_run`
+rebuilds the run from them, on any machine: a PandaPush2 run trained on a GPU can be evaluated and rendered
+on a laptop. Runs saved before ``policies.msgpack`` existed load from their latest checkpoint instead.
+
+``SavedRun.evaluate`` reruns summary.json's final evaluation (same keys, same episodes: on the same device
+it gives the same success rates); ``SavedRun.episode`` plays one episode of the learned chain from S0 and
+``frames`` turns it into RGB pictures (``lsts render`` writes them as a GIF or a PNG strip).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, replace
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lsts_jax import policies
+
+
+class RunLoadError(ValueError):
+    """A run directory that cannot be loaded (missing or foreign files); the message says what to do."""
+
+
+@dataclass
+class Episode:
+    """One episode of the learned policy chain from S0, on the host."""
+
+    states: list[Any]  # env states: the start state, then one per step taken
+    nodes: list[int]  # the automaton node after each state (q0 first)
+    accepted: bool  # the episode reached an accepting node: the whole spec holds
+    learned: bool  # the seed had learned a chain; without one the episode is edge 0's policy (PPO) or empty
+
+
+@dataclass
+class SavedRun:
+    """A run directory loaded by :func:`load_run`; ``state`` holds every seed (leading seed axis)."""
+
+    directory: str
+    summary: dict[str, Any]
+    env: Any
+    env_params: Any
+    spec: Any
+    config: Any
+    run: Any
+    state: Any
+    source: str  # the file the policies came from
+
+    @property
+    def seeds(self) -> list[int]:
+        return [int(s["seed"]) for s in self.summary["seeds"]]
+
+    @property
+    def her(self) -> bool:
+        from lsts_jax.curricula import lsts_her
+
+        return isinstance(self.run, lsts_her.LSTSHERRun)
+
+    def index(self, seed: int) -> int:
+        """Position of ``seed`` in the run's seed axis; a seed the run did not train is a RunLoadError."""
+        if seed not in self.seeds:
+            raise RunLoadError(f"seed {seed} is not in this run; its seeds: {', '.join(map(str, self.seeds))}")
+        return self.seeds.index(seed)
+
+    def seed_state(self, seed: int) -> Any:
+        """One seed's run state (no seed axis)."""
+        i = self.index(seed)
+        return jax.tree.map(lambda x: x[i], self.state)
+
+    def evaluate(self, episodes: int | None = None) -> tuple[Any, Any]:
+        """(main, greedy) ``EvalResult``s of every seed, as ``train`` computed summary.json's success rates
+        (default: the summary's number of episodes)."""
+        from lsts_jax.train import evaluate_seeds
+
+        n = episodes if episodes is not None else int(self.summary["seeds"][0]["eval_episodes"])
+        return evaluate_seeds(self.run, self.state, self.seeds, n)
+
+    def episode(self, seed: int, key: jax.Array, greedy: bool = False) -> Episode:
+        """One episode of ``seed``'s learned chain from S0. PPO policies sample their actions, as the
+        evaluation behind summary.json's ``success_rate`` does (``greedy``: their most likely actions);
+        DDPG's policy is deterministic either way."""
+        s = self.seed_state(seed)
+        learned = bool(s.teacher.done)
+        if self.her:
+            states0 = self.run._reset(key[None])
+            goal = jnp.maximum(s.teacher.final_node, 0)
+            traj, node, status, length = jax.jit(self.run.drive_trajectory)(s.learner, s.teacher, states0, goal, key)
+            n = int(length[0])
+            states = [jax.tree.map(lambda x: x[0], states0)] + [
+                jax.tree.map(lambda x, t=t: x[t, 0], traj) for t in range(n)]
+            nodes = [0] + [int(v) for v in np.asarray(node[:n, 0])]
+            accepted = learned and n > 0 and int(status[n - 1, 0]) == 1
+            return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned)
+        from lsts_jax.evaluate import chain_episode
+
+        run, cfg = self.run, self.config
+        ep = jax.jit(lambda p, t, k: chain_episode(self.env, self.env_params, run.arrays, cfg.task, run.learner,
+                                                   p, t, k, greedy=greedy))(s.learner.params, s.teacher, key)
+        n = int(ep.length)
+        states = [ep.initial] + [jax.tree.map(lambda x, t=t: x[t], ep.states) for t in range(n)]
+        accepted = bool(ep.accepted)
+        nodes = _nodes_along(self.run.arrays, np.asarray(ep.edge[:n]), accepted)
+        return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned)
+
+    def frames(self, episode: Episode, tile_size: int = 16, size: tuple[int, int] = (240, 320)) -> list[np.ndarray]:
+        """RGB uint8 pictures of ``episode``'s states: gridworld tiles, the nav arena from above, or the Panda
+        scene through mujoco's renderer (which needs an OpenGL context: ``MUJOCO_GL=egl`` headless)."""
+        return render_states(self.env, self.env_params, episode.states, tile_size=tile_size, size=size)
+
+
+def _nodes_along(arrays: Any, edges: np.ndarray, accepted: bool) -> list[int]:
+    """The automaton node at each state of a PPO chain episode: the source of the edge whose policy acts
+    next, and at the end the last edge's destination if the spec holds there."""
+    src, dst = np.asarray(arrays.edge_src), np.asarray(arrays.edge_dst)
+    if len(edges) == 0:
+        return [0]
+    last = int(edges[-1])
+    return [int(src[e]) for e in edges] + [int(dst[last]) if accepted else int(src[last])]
+
+
+def render_states(env: Any, params: Any, states: list[Any], tile_size: int = 16,
+                  size: tuple[int, int] = (240, 320)) -> list[np.ndarray]:
+    """RGB uint8 frames of a list of unbatched env states, for any of the library's environments."""
+    from envs_jax.gridworld.grid import GridState
+    from envs_jax.gridworld.render import render as grid_render
+
+    if isinstance(states[0], GridState):
+        return [grid_render(s, params, tile_size=tile_size) for s in states]
+    from envs_jax.nav.nav import Nav
+
+    if isinstance(env, Nav):
+        return [_nav_frame(env, s) for s in states]
+    if hasattr(env, "mj_model"):  # the MJX Panda envs
+        try:
+            return env.render(states, height=size[0], width=size[1])
+        except Exception as e:  # noqa: BLE001  (mujoco raises plain exceptions for a missing GL context)
+            raise RunLoadError(
+                f"rendering {type(env).__name__} needs an OpenGL context ({type(e).__name__}: {e}); "
+                "set MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU) where that library is installed"
+            ) from None
+    raise RunLoadError(f"no renderer for environment {type(env).__name__}")
+
+
+def _nav_frame(env: Any, state: Any) -> np.ndarray:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from envs_jax.nav.render import render_topdown
+
+    fig, ax = plt.subplots(figsize=(3.2, 3.2), dpi=80)
+    render_topdown(env, state, ax=ax)
+    fig.canvas.draw()
+    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return img
+
+
+def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = None) -> SavedRun:
+    """Rebuild the run in ``directory`` (``lsts train --out``, or ``train(..., out=directory)``) with its
+    learned policies; see the module docstring. Raises :class:`RunLoadError` with what is missing.
+
+    ``env`` / ``env_params``: the environment the run was trained on, for one that the registry cannot
+    rebuild from summary.json's name (your own ``from_ascii`` grid, say); default: ``make(env, **env_options)``.
+    """
+    from envs_jax.registry import make
+    from lsts_jax.config import from_dict
+    from lsts_jax.curricula import lsts_her
+    from lsts_jax.curricula.lsts import LSTSConfig, make_run
+    from lsts_jax.spec import parse_spec
+
+    directory = os.fspath(directory)
+    path = os.path.join(directory, "summary.json")
+    if not os.path.exists(path):
+        raise RunLoadError(f"no summary.json in {directory}: train into it first (lsts train --out {directory})")
+    with open(path) as f:
+        summary = json.load(f)
+    for k in ("env", "spec", "config", "seeds"):
+        if k not in summary:
+            raise RunLoadError(f"{path} has no {k!r}: not a summary written by lsts train")
+    env_name = summary["env"]
+    if env is None:
+        try:
+            env, env_params = make(env_name, **summary.get("env_options", {}))
+        except (KeyError, ValueError, TypeError) as e:
+            raise RunLoadError(f"{path}: cannot rebuild environment {env_name!r} ({e}); pass env= to "
+                               "load_run for an environment of your own") from None
+    elif env_params is None:
+        env_params = getattr(env, "default_params", None)  # brax-style envs take none
+    spec = parse_spec(summary["spec"])
+    her = "ddpg" in summary["config"]  # an LSTS + DDPG/HER run (LSTSHERConfig), else PPO (LSTSConfig)
+    config = from_dict(lsts_her.LSTSHERConfig() if her else LSTSConfig(), summary["config"])
+    seeds = [int(s["seed"]) for s in summary["seeds"]]
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    policy_file = os.path.join(directory, "policies.msgpack")
+    if os.path.exists(policy_file):
+        if her:  # the replay ring is not restored: keep the template small (1 cycle's episodes)
+            config = replace(config, ddpg=replace(config.ddpg, buffer_episodes=config.ddpg.num_envs))
+        run = (lsts_her.make_run if her else make_run)(config, env, env_params, spec)
+        template = jax.jit(jax.vmap(run._init))(keys)
+        with open(policy_file, "rb") as f:
+            state = policies.restore(template, f.read())
+        source = policy_file
+    else:
+        from lsts_jax.checkpoint import RunCheckpointer
+
+        ckpt_dir = os.path.join(directory, "checkpoints")
+        ckpt = RunCheckpointer(ckpt_dir) if os.path.isdir(ckpt_dir) else None
+        if ckpt is None or ckpt.latest_step() is None:
+            raise RunLoadError(f"{directory} has neither policies.msgpack nor a checkpoint: nothing to load")
+        run = (lsts_her.make_run if her else make_run)(config, env, env_params, spec)
+        template = jax.jit(jax.vmap(run._init))(keys)
+        restored = ckpt.restore(template)
+        ckpt.close()
+        assert restored is not None
+        state, source = restored[0], f"{ckpt_dir} (step {ckpt.latest_step()})"
+    return SavedRun(directory=directory, summary=summary, env=env, env_params=env_params, spec=spec,
+                    config=config, run=run, state=state, source=source)
+
+
+def path_text(spec: Any, nodes: list[int]) -> str:
+    """``q0 -> q2 -> q4`` for the distinct nodes of an episode."""
+    seen = [nodes[0]] + [b for a, b in zip(nodes, nodes[1:], strict=False) if b != a]
+    return " -> ".join(f"q{n}" for n in seen)
+

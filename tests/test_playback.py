@@ -1,0 +1,159 @@
+"""Saved runs back in memory (lsts_jax.playback, lsts eval / render): a run directory rebuilds the run with
+bit-identical policies, reproduces summary.json's success rates, and renders its chain."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import jax
+import numpy as np
+import pytest
+from PIL import Image
+
+from envs_jax.gridworld import from_ascii, standing_on
+from lsts_jax import policies
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents.networks import NetworkConfig
+from lsts_jax.agents.ppo import PPOConfig
+from lsts_jax.cli import main
+from lsts_jax.config import from_dict, preset, to_dict
+from lsts_jax.curricula.lsts import LSTSConfig
+from lsts_jax.curricula.lsts_her import LSTSHERConfig
+from lsts_jax.playback import RunLoadError, load_run, render_states
+from lsts_jax.spec import parse_spec
+from lsts_jax.tasks import TaskConfig
+from lsts_jax.train import train
+
+# A corridor whose goal random policies find: the chain succeeds in some episodes and fails in others, so
+# reproducing the success rate is not a comparison of zeros.
+CORRIDOR = "#####\n#A.G#\n#####"
+TINY = LSTSConfig(
+    ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
+    teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8, threshold=0.1),
+    task=TaskConfig(edge_budget=20),
+    budget=8 * 8 * 30,
+    chunk_iterations=10,
+)
+
+
+def corridor():
+    return from_ascii(CORRIDOR, {"G": "goal"}, {"Goal": standing_on("goal")}, spec="Goal", success="Goal")
+
+
+@pytest.fixture(scope="module")
+def saved_dir(tmp_path_factory):
+    env = corridor()
+    out = tmp_path_factory.mktemp("corridor")
+    summary, host = train(env, env.default_params, "corridor", parse_spec("Goal"), TINY, seeds=[0, 1],
+                          out=str(out), eval_episodes=32, progress=False, return_state=True)
+    return out, summary, host
+
+
+def test_config_round_trips_through_summary_json():
+    for env in ("doorkey", "nav", "panda_push2"):
+        for name in ("quick", "paper"):
+            c = preset(name, env)
+            for cfg in (c, c.with_ct(True)) if isinstance(c, LSTSConfig) else (c,):
+                template = LSTSHERConfig() if env == "panda_push2" else LSTSConfig()
+                assert from_dict(template, json.loads(json.dumps(to_dict(cfg)))) == cfg
+    with pytest.raises(ValueError, match="unknown config field 'ppo.lrr'"):
+        from_dict(LSTSConfig(), {"ppo": {"lrr": 1.0}})
+    with pytest.raises(ValueError, match="budget"):  # validated like any config
+        from_dict(LSTSConfig(), {"budget": 0})
+
+
+def test_saved_run_has_the_trained_policies_and_reproduces_the_summary(saved_dir):
+    out, summary, host = saved_dir
+    assert any(s["converged"] for s in summary["seeds"])
+    rates = [s["success_rate"] for s in summary["seeds"] if s["converged"]]
+    assert any(0 < r < 1 for r in rates), rates  # not a comparison of zeros (or ones)
+    saved = load_run(out, env=corridor())
+    assert saved.source.endswith("policies.msgpack") and saved.config == TINY and saved.seeds == [0, 1]
+    for a, b in ((saved.state.learner.params, host.learner.params), (saved.state.teacher, host.teacher)):
+        jax.tree.map(np.testing.assert_array_equal, a, b)
+    main_ev, greedy_ev = saved.evaluate()
+    for i, s in enumerate(summary["seeds"]):
+        assert float(main_ev.success_rate[i]) == pytest.approx(s["success_rate"], abs=1e-6)
+        assert float(greedy_ev.success_rate[i]) == pytest.approx(s["success_rate_greedy"], abs=1e-6)
+    # without policies.msgpack (a run saved before it existed) the latest checkpoint serves
+    old = out.parent / "no_policies"
+    shutil.copytree(out, old)
+    (old / "policies.msgpack").unlink()
+    from_ckpt = load_run(old, env=corridor())
+    assert "checkpoints" in from_ckpt.source
+    jax.tree.map(np.testing.assert_array_equal, from_ckpt.state.learner.params, host.learner.params)
+    # the policies file is the policies only: far smaller than the state
+    assert (out / "policies.msgpack").stat().st_size < sum(x.nbytes for x in jax.tree.leaves(host)) / 2
+
+
+def test_episode_frames_follow_the_chain(saved_dir):
+    out, summary, _ = saved_dir
+    saved = load_run(out, env=corridor())
+    seed = next(s["seed"] for s in summary["seeds"] if s["converged"])
+    outcomes = set()
+    for k in range(12):
+        ep = saved.episode(seed, jax.random.PRNGKey(k))
+        assert ep.learned and len(ep.nodes) == len(ep.states) >= 2
+        assert len(ep.states) - 1 <= TINY.task.edge_budget
+        at_goal = bool(saved.env.labels(ep.states[-1], saved.env.default_params)[0])
+        assert ep.accepted == at_goal and (ep.nodes[-1] == 1) == ep.accepted
+        outcomes.add(ep.accepted)
+    assert outcomes == {True, False}  # sampled policies: some episodes reach the goal in time, some do not
+    frames = saved.frames(ep, tile_size=4)
+    assert len(frames) == len(ep.states) and frames[0].shape == (3 * 4, 5 * 4, 3)
+    with pytest.raises(RunLoadError, match="seed 7 is not in this run; its seeds: 0, 1"):
+        saved.episode(7, jax.random.PRNGKey(0))
+
+
+def test_panda_frames_without_gl_say_what_to_set():
+    class NoGL:
+        mj_model = object()
+
+        def render(self, states, height, width):
+            raise RuntimeError("gladLoadGL error")
+
+    with pytest.raises(RunLoadError, match="needs an OpenGL context .*MUJOCO_GL=egl"):
+        render_states(NoGL(), None, [object()])
+
+
+def test_policies_of_another_run_are_refused(saved_dir):
+    out, _, host = saved_dir
+    data = (out / "policies.msgpack").read_bytes()
+    one_seed = jax.tree.map(lambda x: x[:1], host)
+    with pytest.raises(ValueError, match="other shapes"):
+        policies.restore(one_seed, data)
+
+
+def test_cli_eval_and_render(tmp_path, capsys):
+    """``lsts eval`` / ``lsts render`` on a registry env (Door-Key, TINY: not converged, so edge 0 acts)."""
+    from envs_jax.registry import make
+
+    env, params = make("doorkey")
+    cfg = LSTSConfig(ppo=TINY.ppo, teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8),
+                     budget=8 * 8 * 3, chunk_iterations=3)
+    run_dir = tmp_path / "dk"
+    train(env, params, "doorkey", parse_spec(env.default_spec), cfg, seeds=[3], out=str(run_dir), eval_episodes=4,
+          progress=False)
+    assert main(["eval", str(run_dir)]) == 0
+    text = capsys.readouterr().out
+    assert "every rate reproduced" in text and "4 episodes per seed" in text
+    png = tmp_path / "chain.png"
+    assert main(["render", str(run_dir), "--out", str(png), "--tile-size", "4", "--episode", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "seed 3, episode 2" in text and "learned no chain" in text and str(png) in text
+    frames = int(text.split("(")[-1].split()[0])
+    with Image.open(png) as im:  # a strip of 10 x 10 cells of 4 px, 2 px apart
+        assert im.size == (frames * 40 + (frames - 1) * 2, 40)
+    assert main(["render", str(run_dir)]) == 0 and (run_dir / "chain_seed3.gif").exists()
+    capsys.readouterr()
+    for args, needle in (
+        (["render", str(run_dir), "--seed", "0"], "seed 0 is not in this run; its seeds: 3"),
+        (["render", str(run_dir), "--out", "x.jpg"], "--out must end in .gif or .png"),
+        (["eval", str(tmp_path / "none")], "no summary.json in"),
+        (["eval", str(run_dir), "--episodes", "0"], "--episodes must be >= 1"),
+        (["bench", "nope"], "unknown benchmark 'nope'; one of env, train"),
+    ):
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert needle in err and len(err.strip().splitlines()) == 1, err
