@@ -137,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--greedy", action="store_true",
                    help="the PPO policies' most likely actions (default: sampled, as summary.json's success_rate)")
     r.add_argument("--tile-size", type=int, default=16, help="gridworld pixels per cell")
+    r.add_argument("--view", default="auto", choices=("auto", "mujoco", "sketch"),
+                   help="Panda: mujoco's renderer (needs OpenGL, e.g. MUJOCO_GL=egl), a GL-free matplotlib sketch "
+                        "(top and side view), or auto: mujoco where it works, else the sketch")
     r.add_argument("--fps", type=float, default=6.0)
 
     b = sub.add_parser("bench", add_help=False,
@@ -382,7 +385,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         saved.index(seed)
         key = jax.random.fold_in(jax.random.PRNGKey(20_000 + seed), args.episode)
         ep = saved.episode(seed, key, greedy=args.greedy)
-        frames = saved.frames(ep, tile_size=args.tile_size)
+        frames, view = saved.frames(ep, tile_size=args.tile_size, view=args.view)
     except RunLoadError as e:
         raise CLIError(str(e)) from None
     out = out or os.path.join(args.run, f"chain_seed{seed}.gif")
@@ -390,7 +393,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     state = "the spec holds" if ep.accepted else "the spec does not hold"
     chain = "" if ep.learned else " (this seed learned no chain: the policy of edge 0 acts)"
     print(f"seed {seed}, episode {args.episode}: {len(ep.states) - 1} steps, {path_text(saved.spec, ep.nodes)}, "
-          f"{state}{chain}; wrote {out} ({len(frames)} frames)")
+          f"{state}{chain}; wrote {out} ({len(frames)} frames, {view} view)")
     return 0
 
 

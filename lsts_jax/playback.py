@@ -108,10 +108,11 @@ class SavedRun:
         nodes = _nodes_along(self.run.arrays, np.asarray(ep.edge[:n]), accepted)
         return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned)
 
-    def frames(self, episode: Episode, tile_size: int = 16, size: tuple[int, int] = (240, 320)) -> list[np.ndarray]:
-        """RGB uint8 pictures of ``episode``'s states: gridworld tiles, the nav arena from above, or the Panda
-        scene through mujoco's renderer (which needs an OpenGL context: ``MUJOCO_GL=egl`` headless)."""
-        return render_states(self.env, self.env_params, episode.states, tile_size=tile_size, size=size)
+    def frames(self, episode: Episode, tile_size: int = 16, size: tuple[int, int] = (240, 320),
+               view: str = "auto") -> tuple[list[np.ndarray], str]:
+        """RGB uint8 pictures of ``episode``'s states and the view drawn (:func:`render_states`): gridworld
+        tiles, the nav arena from above, the Panda scene through mujoco's renderer or as a GL-free sketch."""
+        return render_states(self.env, self.env_params, episode.states, tile_size=tile_size, size=size, view=view)
 
 
 def _nodes_along(arrays: Any, edges: np.ndarray, accepted: bool) -> list[int]:
@@ -124,27 +125,41 @@ def _nodes_along(arrays: Any, edges: np.ndarray, accepted: bool) -> list[int]:
     return [int(src[e]) for e in edges] + [int(dst[last]) if accepted else int(src[last])]
 
 
+VIEWS = ("auto", "mujoco", "sketch")
+
+
 def render_states(env: Any, params: Any, states: list[Any], tile_size: int = 16,
-                  size: tuple[int, int] = (240, 320)) -> list[np.ndarray]:
-    """RGB uint8 frames of a list of unbatched env states, for any of the library's environments."""
+                  size: tuple[int, int] = (240, 320), view: str = "auto") -> tuple[list[np.ndarray], str]:
+    """RGB uint8 frames of a list of unbatched env states, for any of the library's environments, and the
+    view drawn: ``grid``, ``nav``, or for Panda ``mujoco`` (mujoco's renderer: needs an OpenGL context,
+    ``MUJOCO_GL=egl`` headless) or ``sketch`` (``envs_jax.panda.sketch``: matplotlib, no GL). ``view="auto"``
+    tries mujoco and falls back to the sketch."""
     from envs_jax.gridworld.grid import GridState
     from envs_jax.gridworld.render import render as grid_render
 
+    if view not in VIEWS:
+        raise RunLoadError(f"view must be one of {', '.join(VIEWS)}, got {view!r}")
     if isinstance(states[0], GridState):
-        return [grid_render(s, params, tile_size=tile_size) for s in states]
+        return [grid_render(s, params, tile_size=tile_size) for s in states], "grid"
     from envs_jax.nav.nav import Nav
 
     if isinstance(env, Nav):
-        return [_nav_frame(env, s) for s in states]
-    if hasattr(env, "mj_model"):  # the MJX Panda envs
+        return [_nav_frame(env, s) for s in states], "nav"
+    if not hasattr(env, "mj_model"):
+        raise RunLoadError(f"no renderer for environment {type(env).__name__}")
+    if view in ("auto", "mujoco"):  # the MJX Panda envs
         try:
-            return env.render(states, height=size[0], width=size[1])
+            return env.render(states, height=size[0], width=size[1]), "mujoco"
         except Exception as e:  # noqa: BLE001  (mujoco raises plain exceptions for a missing GL context)
-            raise RunLoadError(
-                f"rendering {type(env).__name__} needs an OpenGL context ({type(e).__name__}: {e}); "
-                "set MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU) where that library is installed"
-            ) from None
-    raise RunLoadError(f"no renderer for environment {type(env).__name__}")
+            if view == "mujoco":
+                raise RunLoadError(
+                    f"rendering {type(env).__name__} with mujoco needs an OpenGL context ({type(e).__name__}: "
+                    f"{e}); set MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU) where that library is installed, "
+                    "or draw the GL-free sketch (view sketch)"
+                ) from None
+    from envs_jax.panda.sketch import sketch_frames
+
+    return sketch_frames(env, states, titles=[f"t={t}" for t in range(len(states))]), "sketch"
 
 
 def _nav_frame(env: Any, state: Any) -> np.ndarray:

@@ -231,6 +231,28 @@ def test_push2_labels_and_edge_goal(push2):
     assert (sl["observation"].stop, sl["desired_goal"].stop) == (30, 42)
 
 
+def test_push2_sketch_draws_the_cubes_and_fills_the_held_target(push2):
+    """The GL-free picture (envs_jax.panda.sketch): cube 1 on its target fills the red ring, cube 2 on its
+    target the blue one (same states as above: env 0 has p1, env 1 has p2)."""
+    from envs_jax.panda.sketch import sketch_frames
+
+    cubes = jnp.array([[[0.0, 0.1, 0.02], [0.0, -0.1, 0.02]], [[0.1, 0.1, 0.02], [-0.1, -0.1, 0.02]]])
+    targets = jnp.array([[[0.0, 0.13, 0.02], [0.1, -0.1, 0.02]], [[-0.1, 0.1, 0.02], [-0.1, -0.07, 0.02]]])
+    s = push2.reset_with(cubes, targets)
+    states = [jax.tree.map(lambda x, i=i: x[i], s) for i in range(2)]
+    frames = sketch_frames(push2.env, states)
+    assert len(frames) == 2 and frames[0].shape == frames[1].shape and frames[0].shape[2] == 3
+
+    def near(frame, rgb):  # pixels of one matplotlib colour, ring or filling
+        return int((np.abs(frame.astype(int) - np.array(rgb)).sum(-1) < 60).sum())
+
+    red, blue = (214, 39, 40), (31, 119, 180)
+    assert near(frames[0], red) > 0 and near(frames[0], blue) > 0  # both cubes drawn
+    pale = lambda c: tuple(int(217 - 0.35 * (217 - v)) for v in c)  # a filled ring: alpha 0.35 on the table
+    assert near(frames[0], pale(red)) > near(frames[1], pale(red))
+    assert near(frames[1], pale(blue)) > near(frames[0], pale(blue))
+
+
 @pytest.mark.slow
 def test_push2_scripted_push_gives_only_p1(push2):
     cubes = jnp.array([[[-0.06, 0.06, 0.02], [0.05, -0.08, 0.02]]] * B)

@@ -100,21 +100,28 @@ def test_episode_frames_follow_the_chain(saved_dir):
         assert ep.accepted == at_goal and (ep.nodes[-1] == 1) == ep.accepted
         outcomes.add(ep.accepted)
     assert outcomes == {True, False}  # sampled policies: some episodes reach the goal in time, some do not
-    frames = saved.frames(ep, tile_size=4)
-    assert len(frames) == len(ep.states) and frames[0].shape == (3 * 4, 5 * 4, 3)
+    frames, view = saved.frames(ep, tile_size=4)
+    assert view == "grid" and len(frames) == len(ep.states) and frames[0].shape == (3 * 4, 5 * 4, 3)
     with pytest.raises(RunLoadError, match="seed 7 is not in this run; its seeds: 0, 1"):
         saved.episode(7, jax.random.PRNGKey(0))
 
 
-def test_panda_frames_without_gl_say_what_to_set():
+def test_panda_frames_without_gl_fall_back_to_the_sketch(monkeypatch):
+    import envs_jax.panda.sketch as sketch
+
     class NoGL:
         mj_model = object()
 
         def render(self, states, height, width):
             raise RuntimeError("gladLoadGL error")
 
-    with pytest.raises(RunLoadError, match="needs an OpenGL context .*MUJOCO_GL=egl"):
-        render_states(NoGL(), None, [object()])
+    monkeypatch.setattr(sketch, "sketch_frames", lambda env, states, titles: [np.zeros((2, 2, 3), np.uint8)] * 3)
+    frames, view = render_states(NoGL(), None, [object()] * 3)
+    assert view == "sketch" and len(frames) == 3
+    with pytest.raises(RunLoadError, match="needs an OpenGL context .*MUJOCO_GL=egl.*view sketch"):
+        render_states(NoGL(), None, [object()], view="mujoco")
+    with pytest.raises(RunLoadError, match="view must be one of auto, mujoco, sketch"):
+        render_states(NoGL(), None, [object()], view="gl")
 
 
 def test_policies_of_another_run_are_refused(saved_dir):
