@@ -133,7 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("run", help="a run directory written by lsts train --out")
     r.add_argument("--seed", type=int, default=None, help="which of the run's seeds (default: its first)")
     r.add_argument("--episode", type=int, default=0, metavar="K", help="episode K: its start state and noise")
-    r.add_argument("--out", default=None, help="a .gif or .png path (default: RUN/chain_seed<S>.gif)")
+    r.add_argument("--out", default=None,
+                   help="a .gif or .png path (default: RUN/chain_seed<S>.gif, with --edge RUN/edge<E>_seed<S>.gif)")
+    r.add_argument("--edge", type=int, default=None, metavar="E",
+                   help="an episode of edge E as training runs it (roll-in to its source, then its policy), "
+                        "e.g. to watch a sub-task that is still being learned; default: the learned chain")
     r.add_argument("--greedy", action="store_true",
                    help="the PPO policies' most likely actions (default: sampled, as summary.json's success_rate)")
     r.add_argument("--tile-size", type=int, default=16, help="gridworld pixels per cell")
@@ -384,16 +388,24 @@ def cmd_render(args: argparse.Namespace) -> int:
     try:
         saved.index(seed)
         key = jax.random.fold_in(jax.random.PRNGKey(20_000 + seed), args.episode)
-        ep = saved.episode(seed, key, greedy=args.greedy)
+        ep = saved.episode(seed, key, greedy=args.greedy, edge=args.edge)
         frames, view = saved.frames(ep, tile_size=args.tile_size, view=args.view)
     except RunLoadError as e:
         raise CLIError(str(e)) from None
-    out = out or os.path.join(args.run, f"chain_seed{seed}.gif")
+    name = f"chain_seed{seed}" if args.edge is None else f"edge{args.edge}_seed{seed}"
+    out = out or os.path.join(args.run, f"{name}.gif")
     save_trajectory(frames, out, fps=args.fps)
-    state = "the spec holds" if ep.accepted else "the spec does not hold"
-    chain = "" if ep.learned else " (this seed learned no chain: the policy of edge 0 acts)"
+    if args.edge is None:
+        what = "the spec holds" if ep.accepted else "the spec does not hold"
+        if not ep.learned:
+            what += (" (this seed learned no chain: nothing to play)" if saved.her else
+                     " (this seed learned no chain: the policy of edge 0 acts)")
+    else:
+        from lsts_jax.results import edge_label
+
+        what = f"edge {args.edge} ({edge_label(saved.spec, args.edge)}): {ep.outcome}"
     print(f"seed {seed}, episode {args.episode}: {len(ep.states) - 1} steps, {path_text(saved.spec, ep.nodes)}, "
-          f"{state}{chain}; wrote {out} ({len(frames)} frames, {view} view)")
+          f"{what}; wrote {out} ({len(frames)} frames, {view} view)")
     return 0
 
 

@@ -81,17 +81,20 @@ class ChainEpisode:
     edge: jax.Array  # i32[H]: the edge whose policy acted at each step
     length: jax.Array  # i32: steps until the episode ended (H if it did not end)
     accepted: jax.Array  # bool: the episode reached an accepting node (the whole spec holds)
+    success: jax.Array  # bool: the target edge's segment (the chain's last edge, or ``edge``) succeeded
 
 
 def chain_episode(
     env: Any, env_params: Any, arrays: SpecArrays, task: TaskConfig, learner: PPO, params: Any,
-    teacher: teacher_lib.TeacherState, key: jax.Array, greedy: bool = False,
+    teacher: teacher_lib.TeacherState, key: jax.Array, greedy: bool = False, edge: int | jax.Array | None = None,
 ) -> ChainEpisode:
     """One episode of the learned policy chain from S0, as ``make_evaluator`` runs it, with every env state.
 
     ``params`` / ``teacher`` are one seed's (unbatched) learner parameters and teacher state. Before the
     spec is learned there is no chain: the episode then runs edge 0's policy, as the evaluator does. Frames
     for an animation: ``[initial] + states[:length]`` (e.g. ``envs_jax.gridworld.save_trajectory``).
+    ``edge``: an episode of that edge instead, as training runs it (roll-in along the learned edges to its
+    source, then its own policy until it succeeds or its budget runs out); ``success`` says how it ended.
     """
     eval_task = replace(task, start="rollin", continue_tasks=False)
     task_env = EdgeTaskEnv(env, env_params, arrays, eval_task)
@@ -100,7 +103,7 @@ def chain_episode(
     params, teacher = jax.tree.map(jnp.asarray, (params, teacher))  # host (numpy) copies are fine too
     path = teacher_lib.learned_path(teacher, arrays)
     last = jnp.max(jnp.where(path >= 0, jnp.arange(path.shape[0]), -1))
-    target = jnp.where(last >= 0, path[jnp.maximum(last, 0)], 0)
+    target = jnp.where(last >= 0, path[jnp.maximum(last, 0)], 0) if edge is None else jnp.asarray(edge, jnp.int32)
     ctx = make_context(teacher, arrays, target)
     k_reset, k_run = jax.random.split(key)
     obs, state = task_env.reset(k_reset, ctx)
@@ -114,9 +117,10 @@ def chain_episode(
         k_env = jax.random.split(k_step, 3)[0]
         _, after, _, _, _ = env.step_env(k_env, state.env, action[0], env_params)
         obs2, state2, info = task_env.step(k_step, state, action[0], ctx)
-        return (obs2, state2), (after, info.edge, info.episode_done, info.accepted)
+        won = info.done & info.success & (info.edge == target)
+        return (obs2, state2), (after, info.edge, info.episode_done, info.accepted, won)
 
-    _, (states, edges, done, accepted) = jax.lax.scan(one, (obs, state), jax.random.split(k_run, horizon))
+    _, (states, edges, done, accepted, won) = jax.lax.scan(one, (obs, state), jax.random.split(k_run, horizon))
     ended = jnp.any(done)
     first = jnp.argmax(done)
     return ChainEpisode(
@@ -125,4 +129,5 @@ def chain_episode(
         edge=edges,
         length=jnp.where(ended, first + 1, horizon).astype(jnp.int32),
         accepted=ended & accepted[first],
+        success=ended & won[first],
     )

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -22,6 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from lsts_jax import policies
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.results import edge_label as results_label
 
 
 class RunLoadError(ValueError):
@@ -30,12 +33,15 @@ class RunLoadError(ValueError):
 
 @dataclass
 class Episode:
-    """One episode of the learned policy chain from S0, on the host."""
+    """One episode from S0 of the learned policy chain, or of one edge after its roll-in, on the host."""
 
     states: list[Any]  # env states: the start state, then one per step taken
-    nodes: list[int]  # the automaton node after each state (q0 first)
+    nodes: list[int]  # the automaton node at each state (q0 first)
     accepted: bool  # the episode reached an accepting node: the whole spec holds
-    learned: bool  # the seed had learned a chain; without one the episode is edge 0's policy (PPO) or empty
+    learned: bool  # the seed had learned a chain; without one a chain episode is edge 0's policy (PPO) or empty
+    edge: int | None = None  # the edge this episode plays (None: the learned chain)
+    outcome: str = ""  # how it ended: "accepted" / "not accepted" (chain); an edge's "success", "broken"
+    # (reach-avoid), "timeout" or "roll-in failed"
 
 
 @dataclass
@@ -81,32 +87,70 @@ class SavedRun:
         n = episodes if episodes is not None else int(self.summary["seeds"][0]["eval_episodes"])
         return evaluate_seeds(self.run, self.state, self.seeds, n)
 
-    def episode(self, seed: int, key: jax.Array, greedy: bool = False) -> Episode:
-        """One episode of ``seed``'s learned chain from S0. PPO policies sample their actions, as the
-        evaluation behind summary.json's ``success_rate`` does (``greedy``: their most likely actions);
-        DDPG's policy is deterministic either way."""
+    def episode(self, seed: int, key: jax.Array, greedy: bool = False, edge: int | None = None) -> Episode:
+        """One episode of ``seed``'s learned chain from S0, or with ``edge`` one episode of that edge as
+        training runs it (roll-in along the learned edges to its source, then its own policy). PPO policies
+        sample their actions, as the evaluation behind summary.json's ``success_rate`` does (``greedy``:
+        their most likely actions); DDPG's policy is deterministic either way."""
         s = self.seed_state(seed)
         learned = bool(s.teacher.done)
+        if edge is not None and not 0 <= edge < self.spec.num_edges:
+            labels = ", ".join(f"{e} ({results_label(self.spec, e)})" for e in range(self.spec.num_edges))
+            raise RunLoadError(f"edge must be one of {labels}; got {edge}")
+        if edge is not None:
+            src = int(np.asarray(self.run.arrays.edge_src)[edge])
+            if src != 0 and int(np.asarray(teacher_lib.rollin_route(s.teacher, self.run.arrays))[0, src]) < 0:
+                raise RunLoadError(f"edge {edge} ({results_label(self.spec, edge)}) cannot be played in seed "
+                                   f"{seed}: no learned route from q0 to q{src} (the teacher never samples it)")
         if self.her:
-            states0 = self.run._reset(key[None])
-            goal = jnp.maximum(s.teacher.final_node, 0)
-            traj, node, status, length = jax.jit(self.run.drive_trajectory)(s.learner, s.teacher, states0, goal, key)
-            n = int(length[0])
-            states = [jax.tree.map(lambda x: x[0], states0)] + [
-                jax.tree.map(lambda x, t=t: x[t, 0], traj) for t in range(n)]
-            nodes = [0] + [int(v) for v in np.asarray(node[:n, 0])]
-            accepted = learned and n > 0 and int(status[n - 1, 0]) == 1
-            return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned)
+            return self._her_episode(s, key, learned, edge)
         from lsts_jax.evaluate import chain_episode
 
         run, cfg = self.run, self.config
         ep = jax.jit(lambda p, t, k: chain_episode(self.env, self.env_params, run.arrays, cfg.task, run.learner,
-                                                   p, t, k, greedy=greedy))(s.learner.params, s.teacher, key)
+                                                   p, t, k, greedy=greedy, edge=edge))(s.learner.params, s.teacher, key)
         n = int(ep.length)
         states = [ep.initial] + [jax.tree.map(lambda x, t=t: x[t], ep.states) for t in range(n)]
-        accepted = bool(ep.accepted)
-        nodes = _nodes_along(self.run.arrays, np.asarray(ep.edge[:n]), accepted)
-        return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned)
+        accepted, success = bool(ep.accepted), bool(ep.success)
+        nodes = _nodes_along(self.run.arrays, np.asarray(ep.edge[:n]), accepted if edge is None else success)
+        if edge is None:
+            outcome = "accepted" if accepted else "not accepted"
+        elif success:
+            outcome = "success"
+        else:
+            ran = np.asarray(ep.edge[:n]) == edge
+            outcome = "timeout" if ran.any() else "roll-in failed"
+        return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned, edge=edge, outcome=outcome)
+
+    def _her_episode(self, s: Any, key: jax.Array, learned: bool, edge: int | None) -> Episode:
+        run = self.run
+        k_reset, k_drive, k_edge = jax.random.split(key, 3)
+        states0 = run._reset(k_reset[None])
+        src = int(np.asarray(run.arrays.edge_src)[edge]) if edge is not None else None
+        goal = jnp.maximum(s.teacher.final_node, 0) if edge is None else jnp.int32(src)
+        traj, node, status, length = jax.jit(run.drive_trajectory)(s.learner, s.teacher, states0, goal, k_drive)
+        n = int(length[0])
+        states = [jax.tree.map(lambda x: x[0], states0)] + [jax.tree.map(lambda x, t=t: x[t, 0], traj)
+                                                             for t in range(n)]
+        nodes = [0] + [int(v) for v in np.asarray(node[:n, 0])]
+        arrived = src == 0 or (n > 0 and int(status[n - 1, 0]) == 1)
+        if edge is None:
+            accepted = learned and arrived and n > 0
+            return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned,
+                           outcome="accepted" if accepted else "not accepted")
+        if not arrived:
+            return Episode(states=states, nodes=nodes, accepted=False, learned=learned, edge=edge,
+                           outcome="roll-in failed")
+        start = jax.tree.map(lambda x: x[None], states[-1])
+        etraj, estatus = jax.jit(run.edge_trajectory)(s.learner, s.teacher, start, jnp.int32(edge), k_edge)
+        st = np.asarray(estatus[:, 0])
+        m = int(np.argmax(st != 0)) + 1 if (st != 0).any() else st.shape[0]
+        states += [jax.tree.map(lambda x, t=t: x[t, 0], etraj) for t in range(m)]
+        outcome = {0: "timeout", 1: "success", 2: "broken"}[int(st[m - 1])]
+        dst = int(np.asarray(run.arrays.edge_dst)[edge])
+        nodes += [src] * (m - 1) + [dst if outcome == "success" else src]
+        accepted = outcome == "success" and bool(np.asarray(run.arrays.accepting)[dst])
+        return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned, edge=edge, outcome=outcome)
 
     def frames(self, episode: Episode, tile_size: int = 16, size: tuple[int, int] = (240, 320),
                view: str = "auto") -> tuple[list[np.ndarray], str]:
@@ -115,14 +159,14 @@ class SavedRun:
         return render_states(self.env, self.env_params, episode.states, tile_size=tile_size, size=size, view=view)
 
 
-def _nodes_along(arrays: Any, edges: np.ndarray, accepted: bool) -> list[int]:
-    """The automaton node at each state of a PPO chain episode: the source of the edge whose policy acts
-    next, and at the end the last edge's destination if the spec holds there."""
+def _nodes_along(arrays: Any, edges: np.ndarray, arrived: bool) -> list[int]:
+    """The automaton node at each state of a PPO episode: the source of the edge whose policy acts next,
+    and at the end the last edge's destination if it succeeded (``arrived``)."""
     src, dst = np.asarray(arrays.edge_src), np.asarray(arrays.edge_dst)
     if len(edges) == 0:
         return [0]
     last = int(edges[-1])
-    return [int(src[e]) for e in edges] + [int(dst[last]) if accepted else int(src[last])]
+    return [int(src[e]) for e in edges] + [int(dst[last]) if arrived else int(src[last])]
 
 
 VIEWS = ("auto", "mujoco", "sketch")
@@ -149,7 +193,9 @@ def render_states(env: Any, params: Any, states: list[Any], tile_size: int = 16,
         raise RunLoadError(f"no renderer for environment {type(env).__name__}")
     if view in ("auto", "mujoco"):  # the MJX Panda envs
         try:
-            return env.render(states, height=size[0], width=size[1]), "mujoco"
+            with warnings.catch_warnings():  # glfw warns before it fails where there is no display
+                warnings.simplefilter("ignore")
+                return env.render(states, height=size[0], width=size[1]), "mujoco"
         except Exception as e:  # noqa: BLE001  (mujoco raises plain exceptions for a missing GL context)
             if view == "mujoco":
                 raise RunLoadError(

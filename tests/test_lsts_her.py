@@ -279,6 +279,12 @@ def test_policies_travel_without_the_replay_and_drive_the_same(run):
         at = jax.tree.map(lambda x, m=m: x[n[m] - 1, m], traj)
         jax.tree.map(np.testing.assert_array_equal, at, jax.tree.map(lambda x, m=m: x[m], final))
         assert (np.asarray(status[: n[m] - 1, m]) == 0).all() and int(status[n[m] - 1, m]) != 0
+    # an edge's own episode, step by step: p1 holds after any first step (edge 0 succeeds at once and stays
+    # decided), p2 never does in T steps (edge 1 never succeeds)
+    _, st0 = run.edge_trajectory(s.learner, s.teacher, states, jnp.int32(0), key)
+    assert st0.shape == (TINY.task.edge_budget, 8) and (np.asarray(st0) == 1).all()
+    _, st1 = run.edge_trajectory(s.learner, s.teacher, states, jnp.int32(1), key)
+    assert not (np.asarray(st1) == 1).any() and (np.diff(np.asarray(st1), axis=0) >= 0).all()
 
 
 @pytest.mark.slow  # ~56 s cold on the 2-core CPU (the vmapped init / chunk / evaluator compiles)
@@ -297,6 +303,8 @@ def test_train_driver_writes_the_summary(tmp_path):
     assert [float(r) for r in main_ev.success_rate] == [s["success_rate"] for s in summary["seeds"]]
     ep = saved.episode(0, jax.random.PRNGKey(0))
     assert len(ep.states) == len(ep.nodes) >= 1
+    ep = saved.episode(0, jax.random.PRNGKey(0), edge=0)  # edge 0 from q0: p1 holds after the first step
+    assert ep.outcome == "success" and len(ep.states) == 2 and ep.nodes == [0, 1]
     for s in summary["seeds"]:
         assert s["interactions"] == sum(s["edge_interactions"]) + s["rollin_interactions"] > 0
         assert s["eval_episodes"] == 2 and s["success_rate"] == s["success_rate_greedy"]

@@ -100,6 +100,13 @@ def test_episode_frames_follow_the_chain(saved_dir):
         assert ep.accepted == at_goal and (ep.nodes[-1] == 1) == ep.accepted
         outcomes.add(ep.accepted)
     assert outcomes == {True, False}  # sampled policies: some episodes reach the goal in time, some do not
+    # the one edge's own episodes: the same steps as the chain's (edge 0 is the chain), outcome named
+    for k in range(4):
+        chain, own = saved.episode(seed, jax.random.PRNGKey(k)), saved.episode(seed, jax.random.PRNGKey(k), edge=0)
+        assert own.edge == 0 and own.outcome == ("success" if chain.accepted else "timeout")
+        assert len(own.states) == len(chain.states) and own.nodes == chain.nodes
+    with pytest.raises(RunLoadError, match="edge must be one of 0 \\(q0->q1 Goal\\); got 3"):
+        saved.episode(seed, jax.random.PRNGKey(0), edge=3)
     frames, view = saved.frames(ep, tile_size=4)
     assert view == "grid" and len(frames) == len(ep.states) and frames[0].shape == (3 * 4, 5 * 4, 3)
     with pytest.raises(RunLoadError, match="seed 7 is not in this run; its seeds: 0, 1"):
@@ -153,12 +160,15 @@ def test_cli_eval_and_render(tmp_path, capsys):
     with Image.open(png) as im:  # a strip of 10 x 10 cells of 4 px, 2 px apart
         assert im.size == (frames * 40 + (frames - 1) * 2, 40)
     assert main(["render", str(run_dir)]) == 0 and (run_dir / "chain_seed3.gif").exists()
+    assert main(["render", str(run_dir), "--edge", "1"]) == 0 and (run_dir / "edge1_seed3.gif").exists()
+    assert "edge 1 (q0->q2 Key2): " in capsys.readouterr().out
     capsys.readouterr()
     for args, needle in (
         (["render", str(run_dir), "--seed", "0"], "seed 0 is not in this run; its seeds: 3"),
         (["render", str(run_dir), "--out", "x.jpg"], "--out must end in .gif or .png"),
         (["eval", str(tmp_path / "none")], "no summary.json in"),
         (["eval", str(run_dir), "--episodes", "0"], "--episodes must be >= 1"),
+        (["render", str(run_dir), "--edge", "2"], "edge 2 (q1->q3 Door) cannot be played in seed 3: no learned route"),
         (["bench", "nope"], "unknown benchmark 'nope'; one of env, train"),
     ):
         assert main(args) == 2, args

@@ -54,8 +54,8 @@ def draw(env: Any, state: Any, axes: tuple[Any, Any], title: str | None = None) 
             colour = COLOURS[k % len(COLOURS)]
             ax.add_patch(Rectangle((cube[i] - CUBE_HALF, cube[j] - CUBE_HALF), 2 * CUBE_HALF, 2 * CUBE_HALF,
                                    color=colour, zorder=3))
-        ax.set_xlim(-0.9, 0.3)
-        ax.set_ylim(*((-0.4, 0.4) if names[1] == "y" else (-0.06, 0.8)))
+        ax.set_xlim(-0.95, 0.35)
+        ax.set_ylim(*((-0.6, 0.6) if names[1] == "y" else (-0.06, 1.1)))
         ax.set_aspect("equal")
         ax.set_xlabel(f"{names[0]} (m)")
         ax.set_ylabel(f"{names[1]} (m)")

@@ -303,12 +303,7 @@ class LSTSHERRun:
 
         def body(c, k):
             st, status = c
-            o, ag, g = self._views(st, prop)
-            a = ddpg_her.act(agent, jnp.concatenate([o, g], -1), edges, k, explore)
-            st2 = self._step(st, a)
-            labels = self._labels(st2)
-            succ, fail = self._outcome(seen, edges, labels)
-            status = jnp.where(status == 0, jnp.where(succ, 1, jnp.where(fail, 2, 0)), status)
+            st2, status, (o, ag, a, labels) = self._edge_step(agent, seen, edges, prop, st, status, k, explore)
             return (st2, status), (o, ag, a, self._constraints_hold(seen, edges, labels))
 
         (final, status), (o, ag, a, keep) = jax.lax.scan(
@@ -327,6 +322,37 @@ class LSTSHERRun:
         signal = greedy if self.greedy_envs else jnp.ones(M, bool)
         return Collected(episodes=eps, rolled_in=rolled_in, success=rolled_in & (status == 1),
                          broken=rolled_in & (status == 2), rollin_steps=rollin_steps, signal=signal)
+
+    def _edge_step(self, agent: DDPGState, seen: jax.Array, edges: jax.Array, prop: jax.Array, st: Any,
+                   status: jax.Array, key: jax.Array, explore: jax.Array) -> tuple[Any, jax.Array, tuple]:
+        """One step of the edges' policies (``explore``: with exploration noise) and the episodes' status
+        (0 running, 1 success, 2 broken constraint; kept once decided): (states, status, (obs, achieved
+        goal, action, labels))."""
+        o, ag, g = self._views(st, prop)
+        a = ddpg_her.act(agent, jnp.concatenate([o, g], -1), edges, key, explore)
+        st2 = self._step(st, a)
+        labels = self._labels(st2)
+        succ, fail = self._outcome(seen, edges, labels)
+        status = jnp.where(status == 0, jnp.where(succ, 1, jnp.where(fail, 2, 0)), status)
+        return st2, status, (o, ag, a, labels)
+
+    def edge_trajectory(
+        self, agent: DDPGState, teacher: teacher_lib.TeacherState, states: Any, edge: jax.Array, key: jax.Array
+    ) -> tuple[Any, jax.Array]:
+        """``edge``'s deterministic policy for T steps from ``states`` (already at its source node), as the
+        teacher's signal episodes run it, step by step: (states with a leading time axis T, status i32[T, M]:
+        0 running, 1 success, 2 broken constraint). An episode is decided at its first non-zero status."""
+        M = states.obs.shape[0]
+        seen = node_seen_table(teacher, self.arrays)
+        edge = jnp.asarray(edge, jnp.int32)
+        edges, prop = jnp.full(M, edge), self.goal_index[edge]
+
+        def body(c, k):
+            st, status, _ = self._edge_step(agent, seen, edges, prop, *c, k, jnp.zeros((M, 1), bool))
+            return (st, status), (st, status)
+
+        _, (traj, status) = jax.lax.scan(body, (states, jnp.zeros(M, jnp.int32)), jax.random.split(key, self.T))
+        return traj, status
 
     # -- construction ----------------------------------------------------------------------------
     def _init(self, key: jax.Array) -> RunState:
