@@ -128,6 +128,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("run", help="a run directory written by lsts train --out")
     ev.add_argument("--episodes", type=int, default=None,
                     help="evaluation episodes per seed (default: the summary's, which reproduces its numbers)")
+    ev.add_argument("--edges", action="store_true",
+                    help="also every edge's own episodes from S0 (roll-in, then its policy) with the final "
+                         "policies, counted by outcome: success / broken (ended early by a constraint: lava, "
+                         "another edge's proposition, the placed cube moved) / timeout / failed roll-in")
 
     r = sub.add_parser("render", help="one episode of a saved run's learned chain as a GIF or PNG strip")
     r.add_argument("run", help="a run directory written by lsts train --out")
@@ -368,6 +372,17 @@ def cmd_eval(args: argparse.Namespace) -> int:
         print("the same episodes as summary.json: "
               + ("every rate reproduced" if not mismatch else
                  f"{mismatch} seed(s) differ (another device or jax version changes the float round-off)"))
+    if args.edges:
+        from lsts_jax.results import edge_label
+
+        n = int(main_ev.episodes[0])
+        print(f"each edge's own episodes ({n} per edge, final policies): success / broken / timeout / "
+              "failed roll-in")
+        for seed in saved.seeds:
+            counts = saved.edge_outcomes(seed, n)
+            cells = [f"{edge_label(saved.spec, e)} " + ("no route" if c is None else "/".join(map(str, c.values())))
+                     for e, c in enumerate(counts)]
+            print(f"seed {seed}: {', '.join(cells)}")
     return 0
 
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from lsts_jax import policies
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.curricula.lsts_her import OUTCOMES  # how an edge's episode ends: the columns of edge_outcomes
 from lsts_jax.results import edge_label as results_label
 
 
@@ -151,6 +152,58 @@ class SavedRun:
         nodes += [src] * (m - 1) + [dst if outcome == "success" else src]
         accepted = outcome == "success" and bool(np.asarray(run.arrays.accepting)[dst])
         return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned, edge=edge, outcome=outcome)
+
+    def edge_outcomes(self, seed: int, episodes: int = 100, greedy: bool = False) -> list[dict[str, int] | None]:
+        """Per edge, how ``episodes`` of its episodes from S0 end with ``seed``'s final policies, as training
+        runs them (roll-in along the learned edges, then the edge's own policy; DDPG deterministic, PPO
+        sampled unless ``greedy``): counts of ``success``, ``broken`` (a reach-avoid constraint),
+        ``timeout`` and ``rollin_failed``. None for an edge with no learned route to its source. The final
+        policies' version of summary.json's ``edge_outcomes`` (those count the training episodes)."""
+        s = self.seed_state(seed)
+        arrays = self.run.arrays
+        route = np.asarray(teacher_lib.rollin_route(s.teacher, arrays))
+        src = np.asarray(arrays.edge_src)
+        out: list[dict[str, int] | None] = []
+        for e in range(self.spec.num_edges):
+            if src[e] != 0 and route[0, src[e]] < 0:
+                out.append(None)
+                continue
+            key = jax.random.fold_in(jax.random.PRNGKey(30_000 + seed), e)
+            codes = np.asarray(self._edge_outcome_fn(episodes, greedy)(s.learner, s.teacher, jnp.int32(e), key))
+            out.append({name: int((codes == i).sum()) for i, name in enumerate(OUTCOMES)})
+        return out
+
+    def _edge_outcome_fn(self, episodes: int, greedy: bool):
+        """A jitted ``(learner, teacher, edge, key) -> i32[episodes]`` outcome codes (OUTCOMES)."""
+        cache = self.__dict__.setdefault("_outcome_fns", {})
+        if (episodes, greedy) in cache:
+            return cache[episodes, greedy]
+        run = self.run
+        if self.her:
+            def codes(learner, teacher, edge, key):
+                k_reset, k_drive, k_edge = jax.random.split(key, 3)
+                states = run._reset(jax.random.split(k_reset, episodes))
+                states, reached, _, _ = run.drive(learner, teacher, states, run.arrays.edge_src[edge], k_drive)
+                _, status = run.edge_trajectory(learner, teacher, states, edge, k_edge)
+                final = status[-1]  # decided statuses persist: 1 success, 2 broken, 0 still running (timeout)
+                return jnp.where(~reached, 3, jnp.where(final == 1, 0, jnp.where(final == 2, 1, 2)))
+        else:
+            from lsts_jax.evaluate import chain_episode
+
+            T = self.config.task.edge_budget
+
+            def one(learner, teacher, edge, key):
+                ep = chain_episode(self.env, self.env_params, run.arrays, self.config.task, run.learner,
+                                   learner.params, teacher, key, greedy=greedy, edge=edge)
+                steps = jnp.arange(ep.edge.shape[0]) < ep.length
+                own = jnp.sum(steps & (ep.edge == edge))  # the edge's own steps (the rest were roll-in)
+                return jnp.where(ep.success, 0, jnp.where(own == 0, 3, jnp.where(own < T, 1, 2)))
+
+            def codes(learner, teacher, edge, key):
+                return jax.vmap(one, in_axes=(None, None, None, 0))(learner, teacher, edge,
+                                                                    jax.random.split(key, episodes))
+        cache[episodes, greedy] = jax.jit(codes)
+        return cache[episodes, greedy]
 
     def frames(self, episode: Episode, tile_size: int = 16, size: tuple[int, int] = (240, 320),
                view: str = "auto") -> tuple[list[np.ndarray], str]:

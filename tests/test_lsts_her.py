@@ -305,6 +305,9 @@ def test_train_driver_writes_the_summary(tmp_path):
     assert len(ep.states) == len(ep.nodes) >= 1
     ep = saved.episode(0, jax.random.PRNGKey(0), edge=0)  # edge 0 from q0: p1 holds after the first step
     assert ep.outcome == "success" and len(ep.states) == 2 and ep.nodes == [0, 1]
+    counts = saved.edge_outcomes(0, episodes=4)  # edge 0 succeeds at once; edge 1 never in 5 steps
+    assert counts[0] == {"success": 4, "broken": 0, "timeout": 0, "rollin_failed": 0}
+    assert counts[1]["success"] == 0 and sum(counts[1].values()) == 4
     for s in summary["seeds"]:
         assert s["interactions"] == sum(s["edge_interactions"]) + s["rollin_interactions"] > 0
         assert s["eval_episodes"] == 2 and s["success_rate"] == s["success_rate_greedy"]

@@ -105,6 +105,10 @@ def test_episode_frames_follow_the_chain(saved_dir):
         chain, own = saved.episode(seed, jax.random.PRNGKey(k)), saved.episode(seed, jax.random.PRNGKey(k), edge=0)
         assert own.edge == 0 and own.outcome == ("success" if chain.accepted else "timeout")
         assert len(own.states) == len(chain.states) and own.nodes == chain.nodes
+    counts = saved.edge_outcomes(seed, episodes=16)  # the one edge, 16 episodes of its own, by outcome
+    assert len(counts) == 1 and sum(counts[0].values()) == 16
+    assert counts[0]["success"] > 0 and counts[0]["timeout"] > 0  # sampled policies: both happen
+    assert counts[0]["broken"] == counts[0]["rollin_failed"] == 0  # no constraint, no roll-in from q0
     with pytest.raises(RunLoadError, match="edge must be one of 0 \\(q0->q1 Goal\\); got 3"):
         saved.episode(seed, jax.random.PRNGKey(0), edge=3)
     frames, view = saved.frames(ep, tile_size=4)
@@ -152,6 +156,9 @@ def test_cli_eval_and_render(tmp_path, capsys):
     assert main(["eval", str(run_dir)]) == 0
     text = capsys.readouterr().out
     assert "every rate reproduced" in text and "4 episodes per seed" in text
+    assert main(["eval", str(run_dir), "--edges"]) == 0  # nothing learned: only the first edges can be played
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert line.startswith("seed 3: q0->q1 Key1 ") and line.count("no route") == 3, line
     png = tmp_path / "chain.png"
     assert main(["render", str(run_dir), "--out", str(png), "--tile-size", "4", "--episode", "2"]) == 0
     text = capsys.readouterr().out
