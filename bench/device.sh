@@ -30,7 +30,10 @@
 #      Session 31 (CPU, bench/placed_cube_drift.py) found that at the 8 ms step 8-36 % of just-placed cubes
 #      leave their ball by themselves, and 0-3 % at 2 ms. If the second edges end mostly `broken`, rerun
 #      with `--env-set n_substeps=20` added: 3.75x the physics per env step (part ph), so expect about 2.5x
-#      the wall time per interaction.
+#      the wall time per interaction. Part m2 returns each run as a run directory, $OUT/<name>/: on the
+#      CPU, `lsts eval <files_at>/held --edges` counts each edge's own episodes by outcome (broken = the
+#      placed cube moved) and `lsts render <files_at>/held --edge E` shows one (GL-free sketch), with no
+#      device time.
 #   2. single-cube Push at 2 ms, to test whether the finer step also gets Push to 0.9 sooner than the
 #      1.29e6 env steps it needs at 8 ms (SB3: ~1e6):
 #      PUSH_RUNS='d20:200:1:num_envs=304,n_batches=320,batch_size=4864,target_every=10:n_substeps=20' bash bench/device.sh n
@@ -191,8 +194,8 @@ elif [ "$part" = m ]; then  # session 28: LSTS on PandaPush2 continued over seve
   true
 elif [ "$part" = m2 ]; then  # session 32: PandaPush2 runs side by side on one GPU, each resumed like part m
   # PUSH2_RUNS='name:extra lsts train args;name:...'; each run lives in $PUSH2_DIR/push2_<name> (default /tmp,
-  # which a warm machine keeps) and its summary,
-  # curves and learned policies come back as $OUT/<name>_summary.json, <name>_curves.csv, <name>_policies.msgpack.
+  # which a warm machine keeps) and its summary, curves and learned policies come back in $OUT/<name>/
+  # (summary.json, curves.csv, curves.png, policies.msgpack): a run directory for `lsts eval` / `lsts render`.
   export XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-0.3}
   IFS=';' read -ra runs <<< "${PUSH2_RUNS:?set PUSH2_RUNS=name:args;...}"
   for r in "${runs[@]}"; do
@@ -201,9 +204,9 @@ elif [ "$part" = m2 ]; then  # session 32: PandaPush2 runs side by side on one G
     P=${PUSH2_DIR:-/tmp}/push2_$name
     # shellcheck disable=SC2086
     ( push2_train "push2_$name" "$P" "${NENVS2:-304}" $sets
-      cp "$P/summary.json" "$OUT/${name}_summary.json" 2>/dev/null
-      cp "$P/curves.csv" "$OUT/${name}_curves.csv" 2>/dev/null
-      cp "$P/policies.msgpack" "$OUT/${name}_policies.msgpack" 2>/dev/null ) &
+      mkdir -p "$OUT/$name"
+      for f in summary.json curves.csv curves.png policies.msgpack; do cp "$P/$f" "$OUT/$name/" 2>/dev/null; done
+      true ) &
     sleep 2
   done
   wait

@@ -34,6 +34,8 @@ def _dry_run(tmp_path: Path, part: str, **env: str) -> list[str]:
 def test_part_m2_runs_each_config_in_its_own_resumable_dir(tmp_path):
     runs = tmp_path / "runs"
     (runs / "push2_held20" / "checkpoints").mkdir(parents=True)  # an earlier call's run: resumed
+    for f in ("summary.json", "policies.msgpack"):
+        (runs / "push2_held20" / f).write_text(f)
     lines = _dry_run(tmp_path, "m2", PUSH2_LIMIT="300", PUSH2_DIR=str(runs), PUSH2_RUNS=(
         "free:--set hold_reached=false;held20:--set rollin_failures_count=false --env-set n_substeps=20"))
     assert len(lines) == 2
@@ -43,6 +45,8 @@ def test_part_m2_runs_each_config_in_its_own_resumable_dir(tmp_path):
     assert free == f"{common} --out {runs}/push2_free --set hold_reached=false"
     assert held == (f"{common} --out {runs}/push2_held20 --resume --set rollin_failures_count=false "
                     "--env-set n_substeps=20")
+    back = tmp_path / "out" / "held20"  # each run comes back as a run directory (lsts eval / render)
+    assert (back / "summary.json").read_text() == "summary.json" and (back / "policies.msgpack").is_file()
 
 
 def test_part_n_passes_the_env_options_field(tmp_path):
