@@ -41,8 +41,8 @@ class Episode:
     accepted: bool  # the episode reached an accepting node: the whole spec holds
     learned: bool  # the seed had learned a chain; without one a chain episode is edge 0's policy (PPO) or empty
     edge: int | None = None  # the edge this episode plays (None: the learned chain)
-    outcome: str = ""  # how it ended: "accepted" / "not accepted" (chain); an edge's "success", "broken"
-    # (reach-avoid), "timeout" or "roll-in failed"
+    outcome: str = ""  # how it ended: "accepted" / "not accepted" (chain); for an edge one of OUTCOMES:
+    # "success", "broken" (a constraint), "timeout", "rollin_failed"
 
 
 @dataclass
@@ -107,20 +107,21 @@ class SavedRun:
             return self._her_episode(s, key, learned, edge)
         from lsts_jax.evaluate import chain_episode
 
-        run, cfg = self.run, self.config
-        ep = jax.jit(lambda p, t, k: chain_episode(self.env, self.env_params, run.arrays, cfg.task, run.learner,
-                                                   p, t, k, greedy=greedy, edge=edge))(s.learner.params, s.teacher, key)
+        fns = self.__dict__.setdefault("_chain_fns", {})  # one compile per (greedy, edge), not per episode
+        if (greedy, edge) not in fns:
+            run, cfg = self.run, self.config
+            fns[greedy, edge] = jax.jit(lambda p, t, k: chain_episode(
+                self.env, self.env_params, run.arrays, cfg.task, run.learner, p, t, k, greedy=greedy, edge=edge))
+        ep = jax.device_get(fns[greedy, edge](s.learner.params, s.teacher, key))
         n = int(ep.length)
         states = [ep.initial] + [jax.tree.map(lambda x, t=t: x[t], ep.states) for t in range(n)]
         accepted, success = bool(ep.accepted), bool(ep.success)
         nodes = _nodes_along(self.run.arrays, np.asarray(ep.edge[:n]), accepted if edge is None else success)
         if edge is None:
             outcome = "accepted" if accepted else "not accepted"
-        elif success:
-            outcome = "success"
         else:
-            ran = np.asarray(ep.edge[:n]) == edge
-            outcome = "timeout" if ran.any() else "roll-in failed"
+            own = int((np.asarray(ep.edge[:n]) == edge).sum())  # the edge's own steps (the rest: roll-in)
+            outcome = OUTCOMES[int(_ppo_outcome(success, own, self.config.task.edge_budget))]
         return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned, edge=edge, outcome=outcome)
 
     def _her_episode(self, s: Any, key: jax.Array, learned: bool, edge: int | None) -> Episode:
@@ -141,7 +142,7 @@ class SavedRun:
                            outcome="accepted" if accepted else "not accepted")
         if not arrived:
             return Episode(states=states, nodes=nodes, accepted=False, learned=learned, edge=edge,
-                           outcome="roll-in failed")
+                           outcome="rollin_failed")
         start = jax.tree.map(lambda x: x[None], states[-1])
         etraj, estatus = jax.jit(run.edge_trajectory)(s.learner, s.teacher, start, jnp.int32(edge), k_edge)
         st = np.asarray(estatus[:, 0])
@@ -197,7 +198,7 @@ class SavedRun:
                                    learner.params, teacher, key, greedy=greedy, edge=edge)
                 steps = jnp.arange(ep.edge.shape[0]) < ep.length
                 own = jnp.sum(steps & (ep.edge == edge))  # the edge's own steps (the rest were roll-in)
-                return jnp.where(ep.success, 0, jnp.where(own == 0, 3, jnp.where(own < T, 1, 2)))
+                return _ppo_outcome(ep.success, own, T)
 
             def codes(learner, teacher, edge, key):
                 return jax.vmap(one, in_axes=(None, None, None, 0))(learner, teacher, edge,
@@ -210,6 +211,12 @@ class SavedRun:
         """RGB uint8 pictures of ``episode``'s states and the view drawn (:func:`render_states`): gridworld
         tiles, the nav arena from above, the Panda scene through mujoco's renderer or as a GL-free sketch."""
         return render_states(self.env, self.env_params, episode.states, tile_size=tile_size, size=size, view=view)
+
+
+def _ppo_outcome(success: Any, own_steps: Any, budget: int) -> Any:
+    """Index into OUTCOMES of a PPO edge episode: success; else no step of its own (the roll-in failed);
+    else ended before its budget (a constraint broke it: lava, another edge's proposition); else timeout."""
+    return jnp.where(success, 0, jnp.where(own_steps == 0, 3, jnp.where(own_steps < budget, 1, 2)))
 
 
 def _nodes_along(arrays: Any, edges: np.ndarray, arrived: bool) -> list[int]:
