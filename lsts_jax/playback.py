@@ -269,19 +269,16 @@ def render_states(env: Any, params: Any, states: list[Any], tile_size: int = 16,
 
 
 def _nav_frame(env: Any, state: Any) -> np.ndarray:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     from envs_jax.nav.render import render_topdown
 
-    fig, ax = plt.subplots(figsize=(3.2, 3.2), dpi=80)
-    render_topdown(env, state, ax=ax)
-    fig.canvas.draw()
-    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    plt.close(fig)
-    return img
+    fig = Figure(figsize=(3.2, 3.2), dpi=80)  # off pyplot: whatever backend is active stays untouched
+    canvas = FigureCanvasAgg(fig)
+    render_topdown(env, state, ax=fig.add_subplot())
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
 def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = None) -> SavedRun:

@@ -70,19 +70,18 @@ def draw(env: Any, state: Any, axes: tuple[Any, Any], title: str | None = None) 
 
 def sketch_frames(env: Any, states: list[Any], titles: list[str] | None = None) -> list[np.ndarray]:
     """RGB uint8 frames (one figure per state, top and side view side by side) of unbatched states."""
-    import matplotlib
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
+    fig = Figure(figsize=(6.4, 3.0), dpi=80)  # off pyplot: any backend (a notebook's, a headless one) is fine
+    canvas = FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2)
     frames = []
-    fig, axes = plt.subplots(1, 2, figsize=(6.4, 3.0), dpi=80)
     for t, s in enumerate(states):
         for ax in axes:
             ax.clear()
         draw(env, s, tuple(axes), titles[t] if titles else None)
         fig.tight_layout()
-        fig.canvas.draw()
-        frames.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
-    plt.close(fig)
+        canvas.draw()
+        frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
     return frames
