@@ -144,15 +144,17 @@ def test_policies_of_another_run_are_refused(saved_dir):
 
 
 def test_cli_eval_and_render(tmp_path, capsys):
-    """``lsts eval`` / ``lsts render`` on a registry env (Door-Key, TINY: not converged, so edge 0 acts)."""
-    from envs_jax.registry import make
-
-    env, params = make("doorkey")
-    cfg = LSTSConfig(ppo=TINY.ppo, teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8),
-                     budget=8 * 8 * 3, chunk_iterations=3)
+    """``lsts train`` -> ``lsts eval`` / ``lsts render`` on Door-Key (tiny: not converged, so edge 0 acts); the
+    run's ``--env-set`` options come back with it."""
     run_dir = tmp_path / "dk"
-    train(env, params, "doorkey", parse_spec(env.default_spec), cfg, seeds=[3], out=str(run_dir), eval_episodes=4,
-          progress=False)
+    tiny = ["ppo.num_envs=8", "ppo.num_steps=8", "ppo.update_epochs=1", "ppo.num_minibatches=2",
+            "ppo.network.hidden=16", "teacher.episodes_per_step=8", "teacher.window=8", "budget=192",
+            "chunk_iterations=3"]
+    assert main(["train", "--env", "doorkey", "--seeds", "3,", "--eval-episodes", "4", "--no-progress",
+                 "--no-checkpoint", "--env-set", "max_steps_in_episode=321", "--out", str(run_dir)]
+                + [x for kv in tiny for x in ("--set", kv)]) == 0
+    capsys.readouterr()
+    assert load_run(run_dir).env_params.max_steps_in_episode == 321
     assert main(["eval", str(run_dir)]) == 0
     text = capsys.readouterr().out
     assert "every rate reproduced" in text and "4 episodes per seed" in text
