@@ -37,6 +37,13 @@
 #   2. single-cube Push at 2 ms, to test whether the finer step also gets Push to 0.9 sooner than the
 #      1.29e6 env steps it needs at 8 ms (SB3: ~1e6):
 #      PUSH_RUNS='d20:200:1:num_envs=304,n_batches=320,batch_size=4864,target_every=10:n_substeps=20' bash bench/device.sh n
+#   3. Push in fewer env steps through more updates per env step. SB3's ~1e6 is rl-zoo's tuned TQC: one
+#      gradient step of batch 2048 per env step, tau 0.05 per step, gamma 0.95. Session 29's 1.29e6 used
+#      0.021 updates per env step (run b, 0.2 per step, left chance level sooner but was at 0.39 / 0.52
+#      after 8.2e5 steps). At 0.5 per step (32 envs, 800 updates of 2048, a polyak 0.95 sync per update):
+#      PUSH_RUNS='z:420:1:num_envs=32,n_batches=800,batch_size=2048,target_every=1,gamma=0.95,eval_every=20' bash bench/device.sh n
+#      5e5 updates for 1e6 env steps: at session 29's ~2 ms per update that is more than one call, so
+#      repeat the call at once (part n now checkpoints each run in /tmp/push_<name> and continues it).
 # Parts b-k ran before session 29 with one polyak sync per cycle: add --push-set target_every=0 (or --set
 # ddpg.target_every=0) to rerun them as they were; the default is now a sync every 40 updates.
 # Before a call, `python bench/preflight.py` here traces every program of parts g and k on the CPU (~1 min).
@@ -227,8 +234,11 @@ elif [ "$part" = n ]; then  # session 29: Push configs one after another, each w
     for x in "${kv[@]}"; do args+=(--push-set "$x"); done
     IFS=',' read -ra kv <<< "${envsets:-}"
     for x in "${kv[@]}"; do args+=(--env-set "$x"); done
+    # each run checkpoints in $PUSH_DIR/push_<name> (default /tmp, kept by a warm machine): the same call
+    # again continues it
     step "push_$name" $((cap + 135)) python3 bench/panda_bench.py --stages push --push-cap "$cap" \
-      --deadline $((cap + 130)) --push-seeds "$seeds" "${args[@]}" --json "$W/push_$name.json"
+      --deadline $((cap + 130)) --push-seeds "$seeds" "${args[@]}" --push-ckpt "${PUSH_DIR:-/tmp}/push_$name" \
+      --json "$W/push_$name.json"
   done
 else  # issues 5 and 10, and the bf16 variant
   step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \

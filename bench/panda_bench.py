@@ -74,11 +74,17 @@ def block(x):
 
 
 def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float, seed: int = 0,
-             seeds: int = 1) -> dict:
+             seeds: int = 1, ckpt_dir: str | None = None, ckpt_every: float = 60.0,
+             max_chunks: int | None = None) -> dict:
     """Run chunks of ``eval_every`` cycles until eval success >= threshold or ``cap_s`` of run time.
 
     ``seeds`` > 1 runs that many independent seeds vmapped in one program; each seed's first evaluation at
     or above the threshold is recorded, and the run stops when every seed has one (or at the cap).
+    ``ckpt_dir``: save the trainer's carry (replay included) and the curve there every ``ckpt_every``
+    seconds and when the run stops, and continue from it when it holds a checkpoint of the same config: a
+    run longer than one device call goes on in the next call on the same (warm) machine. ``cap_s`` is this
+    call's share; the curve's ``wall_s`` counts every call's run time. ``max_chunks``: stop after that many
+    chunks in this call (tests).
     """
     tr = make_trainer(env, cfg, seeds if seeds > 1 else 0)
     t = time.time()
@@ -89,15 +95,50 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
     compile_s = time.time() - t
     carry = block(tr.init(jax.random.PRNGKey(seed)))
     curve, run_s = [], 0.0
-    config = dataclasses.asdict(cfg)
+    config = json.loads(json.dumps(dataclasses.asdict(cfg)))  # as a checkpoint's JSON meta gives it back
     res = {"config": config, "seeds": seeds, "threshold": threshold, "compile_s": round(compile_s, 1),
            "reached": None, "curve": curve, "final_eval": None}
     per_seed: list[dict | None] = [None] * seeds
-    while run_s < cap_s:
+    ckpt, chunks = None, 0
+    if ckpt_dir:
+        from lsts_jax.checkpoint import RunCheckpointer
+
+        ckpt = RunCheckpointer(ckpt_dir)
+        if ckpt.latest_step() is not None:
+            meta = ckpt.meta()
+            want = {"config": config, "seeds": seeds, "seed": seed, "env": type(env).__name__}
+            got = {k: meta.get(k) for k in want}
+            if got != want:
+                raise SystemExit(f"--push-ckpt {ckpt_dir} holds another run ({got} vs {want}): use a new folder")
+            carry, meta = ckpt.restore(carry)
+            curve.extend(meta["curve"])
+            run_s, per_seed, chunks = float(meta["run_s"]), list(meta["per_seed"]), int(meta["chunks"])
+            res["resumed_at_env_steps"] = curve[-1]["env_steps"] if curve else 0
+            print(f"  {name}: resumed from {ckpt_dir} at {res['resumed_at_env_steps']} env steps, "
+                  f"{run_s:.1f}s of earlier run time", flush=True)
+
+    def save_ckpt() -> None:
+        meta = {"config": config, "seeds": seeds, "seed": seed, "env": type(env).__name__, "curve": curve,
+                "run_s": run_s, "per_seed": per_seed, "chunks": chunks}
+        ckpt.save(chunks, carry, meta)
+
+    def reached() -> dict | None:
+        if seeds == 1:
+            return per_seed[0]
+        res["reached_per_seed"] = per_seed
+        if not all(per_seed):
+            return None
+        return {"env_steps_median": float(np.median([r["env_steps"] for r in per_seed])),
+                "env_steps_max": max(r["env_steps"] for r in per_seed), "wall_s": round(run_s, 2)}
+
+    res["reached"] = reached()
+    call_s, last_save, this_call = 0.0, time.time(), 0
+    while call_s < cap_s and not res["reached"] and (max_chunks is None or this_call < max_chunks):
         t = time.time()
         carry, m = tr.run(carry, chunk)
         m = jax.tree.map(lambda x: np.asarray(x).reshape(seeds, -1), block(m))
-        run_s += time.time() - t
+        dt = time.time() - t
+        run_s, call_s, chunks, this_call = run_s + dt, call_s + dt, chunks + 1, this_call + 1
         ev = [float(v) for v in m["eval_success"][:, -1]]
         shown = ev[0] if seeds == 1 else ev  # a number for one seed (the JSON of earlier sessions), else a list
         steps = int(m["env_steps"][0, -1])
@@ -120,20 +161,17 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
         for i, v in enumerate(ev):
             if per_seed[i] is None and v >= threshold:
                 per_seed[i] = {"env_steps": steps, "wall_s": round(run_s, 2), "eval_success": v}
-        if seeds == 1:
-            res["reached"] = per_seed[0]
-        else:
-            res["reached_per_seed"] = per_seed
-            if all(per_seed):
-                res["reached"] = {
-                    "env_steps_median": float(np.median([r["env_steps"] for r in per_seed])),
-                    "env_steps_max": max(r["env_steps"] for r in per_seed),
-                    "wall_s": round(run_s, 2),
-                }
+        res["reached"] = reached()
         RESULTS[name] = res  # saved after every chunk: a run killed by its step limit keeps its curve
         save()
-        if res["reached"]:
-            break
+        if ckpt is not None and time.time() - last_save >= ckpt_every:
+            save_ckpt()
+            last_save = time.time()
+    if ckpt is not None:
+        if this_call:
+            save_ckpt()
+        ckpt.close()
+    RESULTS[name] = res
     return res
 
 
@@ -310,6 +348,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--env-set", action="append", default=[], metavar="KEY=VALUE",
                    help="PandaReach/PandaPush constructor option (learning and physics stages), e.g. n_substeps=20")
     p.add_argument("--push-seeds", type=int, default=1, help="independent Push seeds vmapped in one program")
+    p.add_argument("--push-ckpt", default=None, metavar="DIR",
+                   help="checkpoint the push run in DIR (every --push-ckpt-every s and at its end) and continue "
+                        "it from there: the same command in the next call on a warm machine goes on")
+    p.add_argument("--push-ckpt-every", type=float, default=60.0, metavar="SECONDS")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     global REACH, PUSH, T0, RESULTS, JSON_PATH
@@ -355,7 +397,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if "push" in stages:
         cap = min(a.push_cap, left(a.deadline) - 60)
         RESULTS["push"] = (
-            train_to("push", PandaPush(**env_options), PUSH, 0.9, cap, seeds=a.push_seeds) if cap > 20
+            train_to("push", PandaPush(**env_options), PUSH, 0.9, cap, seeds=a.push_seeds, ckpt_dir=a.push_ckpt,
+                     ckpt_every=a.push_ckpt_every) if cap > 20
             else "skipped (deadline)"
         )
         save()

@@ -59,6 +59,45 @@ def test_panda_bench_push_overrides_are_typed_and_checked():
         ddpg_overrides(PUSH, ["env_batch=pmap"])
 
 
+def test_push_run_continues_from_its_checkpoint(tmp_path):
+    """``panda_bench --push-ckpt``: a push run cut after 2 chunks and continued gives the uninterrupted run's
+    curve (a goal-conditioned toy in place of PandaPush: the same trainer, seconds to compile)."""
+    from dataclasses import replace
+
+    import jax
+    import jax.numpy as jnp
+
+    sys.path.insert(0, str(ROOT))
+    from bench import panda_bench as pb
+    from lsts_jax.agents.ddpg_her import DDPGHERConfig
+    from tests.test_lsts_her import TwoPoints
+
+    class Toy(TwoPoints):  # a single goal: both points on their targets (point 2 starts 0.3 off)
+        episode_length, observation_size, goal_size = 5, 12, 4
+
+        def state(self, points, targets):
+            s = super().state(points, targets)
+            return s.replace(info={"is_success": jnp.all(self.labels(s)).astype(jnp.float32)})
+
+        def reset(self, key):
+            g = jax.random.uniform(key, (2, 2), minval=-0.5, maxval=0.5)
+            return self.state(jnp.stack([g[0], g[1] + 0.3]), g)
+
+    cfg = DDPGHERConfig(num_envs=4, n_batches=2, batch_size=32, eval_envs=4, eval_every=1, buffer_episodes=64,
+                        hidden=(16,))
+    full = pb.train_to("push", Toy(), cfg, 2.0, 1e9, max_chunks=4)  # threshold 2: never reached
+    ckpt = str(tmp_path / "ckpt")
+    first = pb.train_to("push", Toy(), cfg, 2.0, 1e9, ckpt_dir=ckpt, max_chunks=2)
+    assert len(first["curve"]) == 2 and "resumed_at_env_steps" not in first
+    second = pb.train_to("push", Toy(), cfg, 2.0, 1e9, ckpt_dir=ckpt, max_chunks=2)
+    assert second["resumed_at_env_steps"] == first["curve"][-1]["env_steps"] == 40
+    drop = lambda curve: [{k: v for k, v in row.items() if k != "wall_s"} for row in curve]
+    assert drop(second["curve"]) == drop(full["curve"]) and len(full["curve"]) == 4
+    assert second["curve"][-1]["wall_s"] >= first["curve"][-1]["wall_s"]  # run time adds up over calls
+    with pytest.raises(SystemExit, match="holds another run"):
+        pb.train_to("push", Toy(), replace(cfg, n_batches=3), 2.0, 1e9, ckpt_dir=ckpt, max_chunks=1)
+
+
 def test_panda_bench_learning_rows_are_one_markdown_row():
     sys.path.insert(0, str(ROOT))
     from bench.panda_bench import learning_row

@@ -53,6 +53,7 @@ def test_part_n_passes_the_env_options_field(tmp_path):
     (line,) = _dry_run(tmp_path, "n", PUSH_RUNS="d20:150:1:num_envs=304,target_every=10:n_substeps=20")
     assert line.startswith("bench/panda_bench.py --stages push --push-cap 150 --deadline 280 --push-seeds 1 ")
     assert "--push-set num_envs=304 --push-set target_every=10 --env-set n_substeps=20" in line
+    assert "--push-ckpt /tmp/push_d20 " in line  # resumable: the same call again on a warm machine goes on
 
 
 def test_part_ph_times_each_physics_step(tmp_path):
