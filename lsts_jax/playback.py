@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import os
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import jax
@@ -24,7 +24,7 @@ import numpy as np
 
 from lsts_jax import policies
 from lsts_jax import teacher as teacher_lib
-from lsts_jax.curricula.lsts_her import OUTCOMES  # how an edge's episode ends: the columns of edge_outcomes
+from lsts_jax.curricula.lsts_her import OUTCOMES, LSTSHERRun  # OUTCOMES: how an edge's episode ends
 from lsts_jax.results import edge_label as results_label
 
 
@@ -58,6 +58,7 @@ class SavedRun:
     run: Any
     state: Any
     source: str  # the file the policies came from
+    _compiled: dict = field(default_factory=dict, repr=False, compare=False)  # jitted players, by signature
 
     @property
     def seeds(self) -> list[int]:
@@ -65,9 +66,7 @@ class SavedRun:
 
     @property
     def her(self) -> bool:
-        from lsts_jax.curricula import lsts_her
-
-        return isinstance(self.run, lsts_her.LSTSHERRun)
+        return isinstance(self.run, LSTSHERRun)
 
     def index(self, seed: int) -> int:
         """Position of ``seed`` in the run's seed axis; a seed the run did not train is a RunLoadError."""
@@ -107,12 +106,12 @@ class SavedRun:
             return self._her_episode(s, key, learned, edge)
         from lsts_jax.evaluate import chain_episode
 
-        fns = self.__dict__.setdefault("_chain_fns", {})  # one compile per (greedy, edge), not per episode
-        if (greedy, edge) not in fns:
+        sig = ("chain", greedy, edge)  # one compile per signature, not per episode
+        if sig not in self._compiled:
             run, cfg = self.run, self.config
-            fns[greedy, edge] = jax.jit(lambda p, t, k: chain_episode(
+            self._compiled[sig] = jax.jit(lambda p, t, k: chain_episode(
                 self.env, self.env_params, run.arrays, cfg.task, run.learner, p, t, k, greedy=greedy, edge=edge))
-        ep = jax.device_get(fns[greedy, edge](s.learner.params, s.teacher, key))
+        ep = jax.device_get(self._compiled[sig](s.learner.params, s.teacher, key))
         n = int(ep.length)
         states = [ep.initial] + [jax.tree.map(lambda x, t=t: x[t], ep.states) for t in range(n)]
         accepted, success = bool(ep.accepted), bool(ep.success)
@@ -130,7 +129,8 @@ class SavedRun:
         states0 = run._reset(k_reset[None])
         src = int(np.asarray(run.arrays.edge_src)[edge]) if edge is not None else None
         goal = jnp.maximum(s.teacher.final_node, 0) if edge is None else jnp.int32(src)
-        traj, node, status, length = jax.jit(run.drive_trajectory)(s.learner, s.teacher, states0, goal, k_drive)
+        traj, node, status, length = self._jitted("drive", run.drive_trajectory)(s.learner, s.teacher, states0,
+                                                                                 goal, k_drive)
         n = int(length[0])
         states = [jax.tree.map(lambda x: x[0], states0)] + [jax.tree.map(lambda x, t=t: x[t, 0], traj)
                                                              for t in range(n)]
@@ -144,7 +144,8 @@ class SavedRun:
             return Episode(states=states, nodes=nodes, accepted=False, learned=learned, edge=edge,
                            outcome="rollin_failed")
         start = jax.tree.map(lambda x: x[None], states[-1])
-        etraj, estatus = jax.jit(run.edge_trajectory)(s.learner, s.teacher, start, jnp.int32(edge), k_edge)
+        etraj, estatus = self._jitted("edge", run.edge_trajectory)(s.learner, s.teacher, start, jnp.int32(edge),
+                                                                   k_edge)
         st = np.asarray(estatus[:, 0])
         m = int(np.argmax(st != 0)) + 1 if (st != 0).any() else st.shape[0]
         states += [jax.tree.map(lambda x, t=t: x[t, 0], etraj) for t in range(m)]
@@ -153,6 +154,11 @@ class SavedRun:
         nodes += [src] * (m - 1) + [dst if outcome == "success" else src]
         accepted = outcome == "success" and bool(np.asarray(run.arrays.accepting)[dst])
         return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned, edge=edge, outcome=outcome)
+
+    def _jitted(self, name: str, fn: Any) -> Any:
+        if name not in self._compiled:
+            self._compiled[name] = jax.jit(fn)
+        return self._compiled[name]
 
     def edge_outcomes(self, seed: int, episodes: int = 100, greedy: bool = False) -> list[dict[str, int] | None]:
         """Per edge, how ``episodes`` of its episodes from S0 end with ``seed``'s final policies, as training
@@ -176,9 +182,9 @@ class SavedRun:
 
     def _edge_outcome_fn(self, episodes: int, greedy: bool):
         """A jitted ``(learner, teacher, edge, key) -> i32[episodes]`` outcome codes (OUTCOMES)."""
-        cache = self.__dict__.setdefault("_outcome_fns", {})
-        if (episodes, greedy) in cache:
-            return cache[episodes, greedy]
+        sig = ("outcomes", episodes, greedy)
+        if sig in self._compiled:
+            return self._compiled[sig]
         run = self.run
         if self.her:
             def codes(learner, teacher, edge, key):
@@ -203,8 +209,8 @@ class SavedRun:
             def codes(learner, teacher, edge, key):
                 return jax.vmap(one, in_axes=(None, None, None, 0))(learner, teacher, edge,
                                                                     jax.random.split(key, episodes))
-        cache[episodes, greedy] = jax.jit(codes)
-        return cache[episodes, greedy]
+        self._compiled[sig] = jax.jit(codes)
+        return self._compiled[sig]
 
     def frames(self, episode: Episode, tile_size: int = 16, size: tuple[int, int] = (240, 320),
                view: str = "auto") -> tuple[list[np.ndarray], str]:
