@@ -202,7 +202,8 @@ elif [ "$part" = m ]; then  # session 28: LSTS on PandaPush2 continued over seve
 elif [ "$part" = m2 ]; then  # session 32: PandaPush2 runs side by side on one GPU, each resumed like part m
   # PUSH2_RUNS='name:extra lsts train args;name:...'; each run lives in $PUSH2_DIR/push2_<name> (default /tmp,
   # which a warm machine keeps) and its summary, curves and learned policies come back in $OUT/<name>/
-  # (summary.json, curves.csv, curves.png, policies.msgpack): a run directory for `lsts eval` / `lsts render`.
+  # (summary.json, curves.csv, policies.msgpack): a run directory for `lsts eval` / `lsts render`. Three
+  # files per run and s.tgz: two runs stay inside the device tool's 8 files.
   export XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-0.3}
   IFS=';' read -ra runs <<< "${PUSH2_RUNS:?set PUSH2_RUNS=name:args;...}"
   for r in "${runs[@]}"; do
@@ -212,7 +213,7 @@ elif [ "$part" = m2 ]; then  # session 32: PandaPush2 runs side by side on one G
     # shellcheck disable=SC2086
     ( push2_train "push2_$name" "$P" "${NENVS2:-304}" $sets
       mkdir -p "$OUT/$name"
-      for f in summary.json curves.csv curves.png policies.msgpack; do cp "$P/$f" "$OUT/$name/" 2>/dev/null; done
+      for f in summary.json curves.csv policies.msgpack; do cp "$P/$f" "$OUT/$name/" 2>/dev/null; done
       true ) &
     sleep 2
   done

@@ -34,8 +34,10 @@ def _dry_run(tmp_path: Path, part: str, **env: str) -> list[str]:
 def test_part_m2_runs_each_config_in_its_own_resumable_dir(tmp_path):
     runs = tmp_path / "runs"
     (runs / "push2_held20" / "checkpoints").mkdir(parents=True)  # an earlier call's run: resumed
-    for f in ("summary.json", "policies.msgpack"):
-        (runs / "push2_held20" / f).write_text(f)
+    for run in ("push2_held20", "push2_free"):  # what lsts train leaves in a run directory
+        (runs / run).mkdir(exist_ok=True)
+        for f in ("summary.json", "curves.csv", "curves.png", "policies.msgpack"):
+            (runs / run / f).write_text(f)
     lines = _dry_run(tmp_path, "m2", PUSH2_LIMIT="300", PUSH2_DIR=str(runs), PUSH2_RUNS=(
         "free:--set hold_reached=false;held20:--set rollin_failures_count=false --env-set n_substeps=20"))
     assert len(lines) == 2
@@ -47,6 +49,7 @@ def test_part_m2_runs_each_config_in_its_own_resumable_dir(tmp_path):
                     "--env-set n_substeps=20")
     back = tmp_path / "out" / "held20"  # each run comes back as a run directory (lsts eval / render)
     assert (back / "summary.json").read_text() == "summary.json" and (back / "policies.msgpack").is_file()
+    assert len([p for p in (tmp_path / "out").rglob("*") if p.is_file()]) <= 8  # the device tool's limit
 
 
 def test_part_n_passes_the_env_options_field(tmp_path):
