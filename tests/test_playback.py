@@ -135,6 +135,16 @@ def test_panda_frames_without_gl_fall_back_to_the_sketch(monkeypatch):
         render_states(NoGL(), None, [object()], view="gl")
 
 
+def test_nav_frames_are_the_arena_from_above():
+    from envs_jax.registry import make
+
+    env, params = make("nav")
+    _, s = env.reset(jax.random.PRNGKey(0), params)
+    frames, view = render_states(env, params, [s, s])
+    assert view == "nav" and len(frames) == 2 and frames[0].shape == (256, 256, 3) and frames[0].dtype == np.uint8
+    assert frames[0].std() > 0 and np.array_equal(frames[0], frames[1])  # a picture, the same for one state
+
+
 def test_policies_of_another_run_are_refused(saved_dir):
     out, _, host = saved_dir
     data = (out / "policies.msgpack").read_bytes()
