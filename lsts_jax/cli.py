@@ -419,7 +419,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         from lsts_jax.results import edge_label
 
         what = f"edge {args.edge} ({edge_label(saved.spec, args.edge)}): {ep.outcome}"
-    print(f"seed {seed}, episode {args.episode}: {len(ep.states) - 1} steps, {path_text(saved.spec, ep.nodes)}, "
+    print(f"seed {seed}, episode {args.episode}: {len(ep.states) - 1} steps, {path_text(ep.nodes)}, "
           f"{what}; wrote {out} ({len(frames)} frames, {view} view)")
     return 0
 

@@ -94,10 +94,10 @@ class SavedRun:
         their most likely actions); DDPG's policy is deterministic either way."""
         s = self.seed_state(seed)
         learned = bool(s.teacher.done)
-        if edge is not None and not 0 <= edge < self.spec.num_edges:
-            labels = ", ".join(f"{e} ({results_label(self.spec, e)})" for e in range(self.spec.num_edges))
-            raise RunLoadError(f"edge must be one of {labels}; got {edge}")
         if edge is not None:
+            if not 0 <= edge < self.spec.num_edges:
+                labels = ", ".join(f"{e} ({results_label(self.spec, e)})" for e in range(self.spec.num_edges))
+                raise RunLoadError(f"edge must be one of {labels}; got {edge}")
             src = int(np.asarray(self.run.arrays.edge_src)[edge])
             if src != 0 and int(np.asarray(teacher_lib.rollin_route(s.teacher, self.run.arrays))[0, src]) < 0:
                 raise RunLoadError(f"edge {edge} ({results_label(self.spec, edge)}) cannot be played in seed "
@@ -149,7 +149,7 @@ class SavedRun:
         st = np.asarray(estatus[:, 0])
         m = int(np.argmax(st != 0)) + 1 if (st != 0).any() else st.shape[0]
         states += [jax.tree.map(lambda x, t=t: x[t, 0], etraj) for t in range(m)]
-        outcome = {0: "timeout", 1: "success", 2: "broken"}[int(st[m - 1])]
+        outcome = OUTCOMES[int(_her_outcome(True, st[m - 1]))]
         dst = int(np.asarray(run.arrays.edge_dst)[edge])
         nodes += [src] * (m - 1) + [dst if outcome == "success" else src]
         accepted = outcome == "success" and bool(np.asarray(run.arrays.accepting)[dst])
@@ -192,8 +192,7 @@ class SavedRun:
                 states = run._reset(jax.random.split(k_reset, episodes))
                 states, reached, _, _ = run.drive(learner, teacher, states, run.arrays.edge_src[edge], k_drive)
                 _, status = run.edge_trajectory(learner, teacher, states, edge, k_edge)
-                final = status[-1]  # decided statuses persist: 1 success, 2 broken, 0 still running (timeout)
-                return jnp.where(~reached, 3, jnp.where(final == 1, 0, jnp.where(final == 2, 1, 2)))
+                return _her_outcome(reached, status[-1])  # decided statuses persist to the last step
         else:
             from lsts_jax.evaluate import chain_episode
 
@@ -223,6 +222,12 @@ def _ppo_outcome(success: Any, own_steps: Any, budget: int) -> Any:
     """Index into OUTCOMES of a PPO edge episode: success; else no step of its own (the roll-in failed);
     else ended before its budget (a constraint broke it: lava, another edge's proposition); else timeout."""
     return jnp.where(success, 0, jnp.where(own_steps == 0, 3, jnp.where(own_steps < budget, 1, 2)))
+
+
+def _her_outcome(rolled_in: Any, status: Any) -> Any:
+    """Index into OUTCOMES of a DDPG + HER edge episode from its roll-in and its decided
+    ``edge_trajectory`` status (1 success, 2 broken, 0 still running at the end: timeout)."""
+    return jnp.where(~jnp.asarray(rolled_in), 3, jnp.where(status == 1, 0, jnp.where(status == 2, 1, 2)))
 
 
 def _nodes_along(arrays: Any, edges: np.ndarray, arrived: bool) -> list[int]:
@@ -324,32 +329,34 @@ def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = No
     seeds = [int(s["seed"]) for s in summary["seeds"]]
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     policy_file = os.path.join(directory, "policies.msgpack")
+    ckpt = None
     if os.path.exists(policy_file):
         if her:  # the replay ring is not restored: keep the template small (1 cycle's episodes)
             config = replace(config, ddpg=replace(config.ddpg, buffer_episodes=config.ddpg.num_envs))
-        run = (lsts_her.make_run if her else make_run)(config, env, env_params, spec)
-        template = jax.jit(jax.vmap(run._init))(keys)
-        with open(policy_file, "rb") as f:
-            state = policies.restore(template, f.read())
-        source = policy_file
-    else:
+    else:  # a run saved before policies.msgpack existed: its latest checkpoint (the exact state shape)
         from lsts_jax.checkpoint import RunCheckpointer
 
         ckpt_dir = os.path.join(directory, "checkpoints")
         ckpt = RunCheckpointer(ckpt_dir) if os.path.isdir(ckpt_dir) else None
         if ckpt is None or ckpt.latest_step() is None:
             raise RunLoadError(f"{directory} has neither policies.msgpack nor a checkpoint: nothing to load")
-        run = (lsts_her.make_run if her else make_run)(config, env, env_params, spec)
-        template = jax.jit(jax.vmap(run._init))(keys)
+    run = (lsts_her.make_run if her else make_run)(config, env, env_params, spec)
+    template = jax.jit(jax.vmap(run._init))(keys)
+    if ckpt is None:
+        with open(policy_file, "rb") as f:
+            state = policies.restore(template, f.read())
+        source = policy_file
+    else:
+        source = f"{ckpt.directory} (step {ckpt.latest_step()})"
         restored = ckpt.restore(template)
         ckpt.close()
         assert restored is not None
-        state, source = restored[0], f"{ckpt_dir} (step {ckpt.latest_step()})"
+        state = restored[0]
     return SavedRun(directory=directory, summary=summary, env=env, env_params=env_params, spec=spec,
                     config=config, run=run, state=state, source=source)
 
 
-def path_text(spec: Any, nodes: list[int]) -> str:
+def path_text(nodes: list[int]) -> str:
     """``q0 -> q2 -> q4`` for the distinct nodes of an episode."""
     seen = [nodes[0]] + [b for a, b in zip(nodes, nodes[1:], strict=False) if b != a]
     return " -> ".join(f"q{n}" for n in seen)

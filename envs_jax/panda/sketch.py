@@ -27,7 +27,7 @@ def _arrays(env: Any, state: Any) -> dict[str, np.ndarray]:
         "arm": np.asarray(d.xpos)[ids],
         "ee": np.asarray(env.ee_pos(d)),
         "cubes": np.asarray(env.object_pos(d)).reshape(-1, 3),
-        "goals": np.asarray(env._desired(d)).reshape(-1, 3),
+        "goals": np.asarray(state.obs[env.goal_slices["desired_goal"]]).reshape(-1, 3),
         "labels": np.asarray(env.labels(state)).reshape(-1),
     }
 
