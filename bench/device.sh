@@ -227,7 +227,13 @@ elif [ "$part" = ph ]; then  # session 32: PandaPush physics rates at several ph
       --env-set n_substeps="$n" --json "$W/physics_sub$n.json"
   done
 elif [ "$part" = n ]; then  # session 29: Push configs one after another, each with its own cap and seeds
+  # PUSH_PARALLEL=1 (session 34): all runs at once, side by side on the one GPU (their compiles overlap on
+  # the host's cores; their train times then share the card, so time a winner again alone); each process
+  # gets MEM_FRACTION of the GPU memory (default: 0.9 / the number of runs)
   IFS=';' read -ra runs <<< "${PUSH_RUNS:?set PUSH_RUNS=name:cap_s:seeds:k=v,k=v;...}"
+  if [ "${PUSH_PARALLEL:-0}" = 1 ]; then
+    export XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-$(awk "BEGIN { printf \"%.3f\", 0.9 / ${#runs[@]} }")}
+  fi
   for r in "${runs[@]}"; do
     IFS=':' read -r name cap seeds sets envsets <<< "$r"
     args=()
@@ -237,10 +243,19 @@ elif [ "$part" = n ]; then  # session 29: Push configs one after another, each w
     for x in "${kv[@]}"; do args+=(--env-set "$x"); done
     # each run checkpoints in $PUSH_DIR/push_<name> (default /tmp, kept by a warm machine): the same call
     # again continues it
-    step "push_$name" $((cap + 135)) python3 bench/panda_bench.py --stages push --push-cap "$cap" \
-      --deadline $((cap + 130)) --push-seeds "$seeds" "${args[@]}" --push-ckpt "${PUSH_DIR:-/tmp}/push_$name" \
-      --json "$W/push_$name.json"
+    cmd=(step "push_$name" $((cap + 135)) python3 bench/panda_bench.py --stages push --push-cap "$cap"
+      --deadline $((cap + 130)) --push-seeds "$seeds" "${args[@]}" --push-ckpt "${PUSH_DIR:-/tmp}/push_$name"
+      --json "$W/push_$name.json")
+    if [ "${PUSH_PARALLEL:-0}" = 1 ]; then
+      "${cmd[@]}" &
+      sleep 1
+    else
+      "${cmd[@]}"
+    fi
   done
+  wait
+  tar -czf "$OUT/s.tgz.tmp" -C "$(dirname "$W")" "$(basename "$W")" && mv "$OUT/s.tgz.tmp" "$OUT/s.tgz"
+  true
 else  # issues 5 and 10, and the bf16 variant
   step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \
     --push-set num_envs=38 --push-set n_batches=40 --push-set batch_size=4864 --json "$W/push.json"

@@ -17,7 +17,7 @@ def _dry_run(tmp_path: Path, part: str, **env: str) -> list[str]:
     """The argument lines the fake python3 printed, one per program the part ran."""
     fake = tmp_path / "bin"
     fake.mkdir()
-    (fake / "python3").write_text('#!/bin/sh\necho "ARGS: $*"\n')
+    (fake / "python3").write_text('#!/bin/sh\necho "ARGS: $*"\necho "MEM: $XLA_PYTHON_CLIENT_MEM_FRACTION"\n')
     (fake / "python3").chmod(0o755)
     out, work = tmp_path / "out", tmp_path / "work"
     out.mkdir()
@@ -62,3 +62,13 @@ def test_part_n_passes_the_env_options_field(tmp_path):
 def test_part_ph_times_each_physics_step(tmp_path):
     lines = _dry_run(tmp_path, "ph", PH_SUBSTEPS="5,20")
     assert [x.split("--env-set ")[1].split()[0] for x in lines] == ["n_substeps=20", "n_substeps=5"]
+
+
+def test_part_n_runs_side_by_side_with_a_memory_share_each(tmp_path):
+    lines = _dry_run(tmp_path, "n", PUSH_PARALLEL="1",
+                     PUSH_RUNS="t10:300:1:target_every=10;t1:300:1:target_every=1;s20:300:1:x=1:n_substeps=20")
+    assert sorted(x.split("--push-ckpt ")[1].split()[0] for x in lines) == [
+        "/tmp/push_s20", "/tmp/push_t1", "/tmp/push_t10"]
+    mems = {line for log in (tmp_path / "work").glob("push_*.log") for line in log.read_text().splitlines()
+            if line.startswith("MEM: ")}
+    assert mems == {"MEM: 0.300"}  # three processes share the card's memory
