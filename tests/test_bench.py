@@ -50,8 +50,8 @@ def test_panda_bench_push_overrides_are_typed_and_checked():
     sys.path.insert(0, str(ROOT))
     from bench.panda_bench import PUSH, ddpg_overrides
 
-    cfg = ddpg_overrides(PUSH, ["num_envs=38", "batch_size=4864", "gamma=0.95", "hidden=64,64", "env_batch=map"])
-    assert (cfg.num_envs, cfg.batch_size, cfg.gamma, cfg.hidden, cfg.env_batch) == (38, 4864, 0.95, (64, 64), "map")
+    cfg = ddpg_overrides(PUSH, ["num_envs=38", "batch_size=4864", "gamma=0.9", "hidden=64,64", "env_batch=map"])
+    assert (cfg.num_envs, cfg.batch_size, cfg.gamma, cfg.hidden, cfg.env_batch) == (38, 4864, 0.9, (64, 64), "map")
     assert isinstance(cfg.num_envs, int) and isinstance(cfg.gamma, float)
     with pytest.raises(ValueError, match="unknown config field 'n_batch'"):
         ddpg_overrides(PUSH, ["n_batch=40"])
