@@ -22,30 +22,24 @@
 # Session 32 (H100, one call, 277 s of training): LSTS on PandaPush2 converged in both seeds with
 #   PUSH2_LIMIT=420 PUSH2_RUNS='free:--set hold_reached=false --set rollin_failures_count=false' bash bench/device.sh m2
 # (304 envs per seed: 21,600 interactions per seed per second, twice session 30's 152-env rate; 5.96e6 per
-# seed; composed 0.82 / 0.84). Next (issue 5), each call about 570 s, and each repeated at once on the warm
-# machine to resume (idle release is 30 s):
-#   1. the default hold_reached (the placed cube must stay), at 8 ms, which session 32 could not measure
-#      (its machine was taken back):
-#      PUSH2_LIMIT=420 PUSH2_RUNS='held:--set rollin_failures_count=false' bash bench/device.sh m2
-#      Session 31 (CPU, bench/placed_cube_drift.py) found that at the 8 ms step 8-36 % of just-placed cubes
-#      leave their ball by themselves, and 0-3 % at 2 ms. If the second edges end mostly `broken`, rerun
-#      with `--env-set n_substeps=20` added: 3.75x the physics per env step (part ph), so expect about 2.5x
-#      the wall time per interaction. Part m2 returns each run as a run directory, $OUT/<name>/: on the
-#      CPU, `lsts eval <files_at>/held --edges` counts each edge's own episodes by outcome (broken = the
-#      placed cube moved) and `lsts render <files_at>/held --edge E` shows one (GL-free sketch), with no
-#      device time.
-#   2. single-cube Push at 2 ms, to test whether the finer step also gets Push to 0.9 sooner than the
-#      1.29e6 env steps it needs at 8 ms (SB3: ~1e6):
-#      PUSH_RUNS='d20:200:1:num_envs=304,n_batches=320,batch_size=4864,target_every=10:n_substeps=20' bash bench/device.sh n
-#   3. Push in fewer env steps through more updates per env step. SB3's ~1e6 is rl-zoo's tuned TQC: one
-#      gradient step of batch 2048 per env step, tau 0.05 per step, gamma 0.95. Session 29's 1.29e6 used
-#      0.021 updates per env step (run b, 0.2 per step, left chance level sooner but was at 0.39 / 0.52
-#      after 8.2e5 steps). At 0.5 per step (32 envs, 800 updates of 2048, a polyak 0.95 sync per update):
-#      PUSH_RUNS='z:420:1:num_envs=32,n_batches=800,batch_size=2048,target_every=1,gamma=0.95,eval_every=20' bash bench/device.sh n
-#      5e5 updates for 1e6 env steps: at session 29's ~2 ms per update that is more than one call, so
-#      repeat the call at once (part n now checkpoints each run in /tmp/push_<name> and continues it).
+# seed; composed 0.82 / 0.84).
+# Session 34 (H100, two calls): Push beats SB3's ~1e6 steps. Four configs side by side, then two alone:
+#   PUSH_PARALLEL=1 PUSH_RUNS='t10:250:1:num_envs=304,n_batches=640,batch_size=4864,target_every=10;t1:...,target_every=1;
+#     t1g:...,target_every=1,gamma=0.95;t10s20:...,target_every=10:n_substeps=20' bash bench/device.sh n
+#   PUSH_RUNS='t1g2:130:2:num_envs=304,n_batches=640,batch_size=4864,target_every=1,gamma=0.95;t1gs20:80:1:<same>:n_substeps=20' bash bench/device.sh n
+# t1g2 (now panda_bench's PUSH default): both seeds >= 0.9 at 7.6e5 env steps, 53.5 s; t1gs20 (2 ms physics,
+# panda-gym's own 20 x 2 ms): 0.95 at 3.04e5 env steps, 33.6 s. Next, each about 570 s:
+#   1. the default hold_reached on PandaPush2, at 2 ms (the placed cube stays far more often there, session 31)
+#      with session 34's DDPG settings:
+#      PUSH2_LIMIT=420 PUSH2_RUNS='held20:--set rollin_failures_count=false --set ddpg.target_every=1 --set ddpg.gamma=0.95 --env-set n_substeps=20' bash bench/device.sh m2
+#      then on the CPU `lsts eval <files_at>/held20 --edges` (broken = the placed cube moved) and
+#      `lsts render <files_at>/held20 --edge E`.
+#   2. Push at 2 ms for 2 more seeds, and Reach at 2 ms, before n_substeps=20 can become the envs' default:
+#      PUSH_RUNS='s20x2:150:2:num_envs=304,n_batches=640,batch_size=4864,target_every=1,gamma=0.95:n_substeps=20' bash bench/device.sh n
 # Parts b-k ran before session 29 with one polyak sync per cycle: add --push-set target_every=0 (or --set
-# ddpg.target_every=0) to rerun them as they were; the default is now a sync every 40 updates.
+# ddpg.target_every=0) to rerun them as they were; DDPGHERConfig's default is a sync every 40 updates, and
+# panda_bench's PUSH (the push stage's base config) is session 34's target_every=1, gamma=0.95: add
+# --push-set target_every=40 --push-set gamma=0.98 to rerun a push from before session 34.
 # Before a call, `python bench/preflight.py` here traces every program of parts g and k on the CPU (~1 min).
 # Needs the stack's cp312 wheels in .whl/ (device README); writes logs and JSON under $W=/tmp/s and packs
 # them into $OUT/s.tgz after every step (the device tool returns at most 8 files, and what a killed command
