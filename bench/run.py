@@ -3,8 +3,9 @@
 Names: ``env`` (Door-Key env steps/s vs MiniGrid), ``train`` (PPO training env steps/s: ours vs a
 PureJaxRL-style PPO), ``roofline`` (FLOPs/bytes per env step vs the device's measured limits), ``lsts``
 (time to result and interactions of LSTS), ``panda`` (MJX physics and DDPG+HER steps/s, PyBullet anchor),
-and ``all``. Every script prints a table, writes JSON (``--json PATH``, rewritten after every row) and
-returns its rows; ``<name> --help`` lists a script's flags.
+``sb3`` (time to PandaPush 0.9 here: SB3's tuned TQC on panda-gym against our push config; needs torch and
+SB3 in ``--sb3-python``), and ``all`` (every one but ``sb3``). Every script prints a table, writes JSON
+(``--json PATH``, rewritten after every row) and returns its rows; ``<name> --help`` lists a script's flags.
 
     python -m bench.run train --nets mlp --num-envs 1024,4096 --json out/train.json
     python -m bench.run all --ci --out /tmp/bench     # every benchmark at CPU smoke size
@@ -30,6 +31,7 @@ MODULES = {
     "roofline": "bench.roofline",
     "lsts": "bench.lsts_runs",
     "panda": "bench.panda_bench",
+    "sb3": "bench.sb3_push_anchor",  # needs a Python with torch + SB3 (--sb3-python); not part of ``all``
 }
 ORDER = ("env", "train", "roofline", "lsts", "panda")
 

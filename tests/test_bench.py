@@ -7,6 +7,7 @@ skips most XLA compiles; checks that each script wrote its JSON and that its row
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -176,3 +177,24 @@ def test_gsrs_probe_tiny():
     for r in rows:
         assert r["success"] + r["lava"] + r["timeout"] == pytest.approx(1.0)  # every first episode ends
         assert 0.0 <= r["door"] <= r["key"] <= 1.0 and r["len"] > 0
+
+
+def test_sb3_push_anchor_table_and_clear_errors(tmp_path):
+    """``bench/sb3_push_anchor.py``: time to 0.9 = steps / rate per side, the ratio, and a clear error where the
+    SB3 side cannot run (this test's Python has no torch / sb3; a missing interpreter is named)."""
+    sys.path.insert(0, str(ROOT))
+    from bench import sb3_push_anchor as anchor
+
+    rows = [{"side": "sb3", "env_steps_per_s": 2.0, "updates_per_env_step": 1.0, "steps_to_0.9": 1e6},
+            {"side": "ours", "env_steps_per_s": 200.0, "updates_per_env_step": 0.042, "steps_to_0.9": 7.6e5}]
+    text = anchor.table(rows)
+    assert rows[0]["time_to_0.9_s"] == 5e5 and rows[1]["time_to_0.9_s"] == 3800.0
+    assert "| sb3 | 2.0 | 1.000 | 1e+06 | 500,000 s (138.9 h) |" in text
+    assert "132x less for ours" in text
+    with pytest.raises(SystemExit, match="cannot run it"):
+        anchor.main(["--sb3-python", str(tmp_path / "no-python")])
+    if importlib.util.find_spec("sb3_contrib") is None:  # where SB3 is installed this would train it instead
+        with pytest.raises(SystemExit, match="the SB3 side failed"):
+            anchor.main(["--sb3-python", sys.executable, "--sb3-steps", "1", "--learning-starts", "2"])
+    with pytest.raises(SystemExit):
+        anchor.main(["--cycles", "0"])
