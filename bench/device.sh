@@ -27,7 +27,8 @@
 #   PUSH_PARALLEL=1 PUSH_RUNS='t10:250:1:num_envs=304,n_batches=640,batch_size=4864,target_every=10;t1:...,target_every=1;
 #     t1g:...,target_every=1,gamma=0.95;t10s20:...,target_every=10:n_substeps=20' bash bench/device.sh n
 #   PUSH_RUNS='t1g2:130:2:num_envs=304,n_batches=640,batch_size=4864,target_every=1,gamma=0.95;t1gs20:80:1:<same>:n_substeps=20' bash bench/device.sh n
-# t1g2 (now panda_bench's PUSH default): both seeds >= 0.9 at 7.6e5 env steps, 53.5 s; t1gs20 (2 ms physics,
+# (rerun side by side with PUSH_MARGIN=200: the 4 parallel compiles took up to 187 s, and the default 135 s
+# margin cut t10s20.) t1g2 (now panda_bench's PUSH default): both seeds >= 0.9 at 7.6e5 env steps, 53.5 s; t1gs20 (2 ms physics,
 # panda-gym's own 20 x 2 ms): 0.95 at 3.04e5 env steps, 33.6 s. Next, each about 570 s:
 #   1. the default hold_reached on PandaPush2, at 2 ms (the placed cube stays far more often there, session 31)
 #      with session 34's DDPG settings:
@@ -237,8 +238,11 @@ elif [ "$part" = n ]; then  # session 29: Push configs one after another, each w
     for x in "${kv[@]}"; do args+=(--env-set "$x"); done
     # each run checkpoints in $PUSH_DIR/push_<name> (default /tmp, kept by a warm machine): the same call
     # again continues it
-    cmd=(step "push_$name" $((cap + 135)) python3 bench/panda_bench.py --stages push --push-cap "$cap"
-      --deadline $((cap + 130)) --push-seeds "$seeds" "${args[@]}" --push-ckpt "${PUSH_DIR:-/tmp}/push_$name"
+    # PUSH_MARGIN: seconds for imports and the compile on top of the cap (4 compiles at once took 142-187 s
+    # in session 34, and the 135 s default cut a 2 ms run short)
+    margin=${PUSH_MARGIN:-135}
+    cmd=(step "push_$name" $((cap + margin)) python3 bench/panda_bench.py --stages push --push-cap "$cap"
+      --deadline $((cap + margin - 5)) --push-seeds "$seeds" "${args[@]}" --push-ckpt "${PUSH_DIR:-/tmp}/push_$name"
       --json "$W/push_$name.json")
     if [ "${PUSH_PARALLEL:-0}" = 1 ]; then
       "${cmd[@]}" &

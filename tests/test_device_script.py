@@ -72,3 +72,6 @@ def test_part_n_runs_side_by_side_with_a_memory_share_each(tmp_path):
     mems = {line for log in (tmp_path / "work").glob("push_*.log") for line in log.read_text().splitlines()
             if line.startswith("MEM: ")}
     assert mems == {"MEM: 0.300"}  # three processes share the card's memory
+    (tmp_path / "margin").mkdir()
+    (line,) = _dry_run(tmp_path / "margin", "n", PUSH_MARGIN="200", PUSH_RUNS="t1:300:1:target_every=1")
+    assert "--push-cap 300 --deadline 495 " in line  # room for compiles that share the host
