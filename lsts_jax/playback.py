@@ -106,12 +106,10 @@ class SavedRun:
             return self._her_episode(s, key, learned, edge)
         from lsts_jax.evaluate import chain_episode
 
-        sig = ("chain", greedy, edge)  # one compile per signature, not per episode
-        if sig not in self._compiled:
-            run, cfg = self.run, self.config
-            self._compiled[sig] = jax.jit(lambda p, t, k: chain_episode(
-                self.env, self.env_params, run.arrays, cfg.task, run.learner, p, t, k, greedy=greedy, edge=edge))
-        ep = jax.device_get(self._compiled[sig](s.learner.params, s.teacher, key))
+        run, cfg = self.run, self.config
+        play = self._jitted(("chain", greedy, edge), lambda p, t, k: chain_episode(  # one compile per signature
+            self.env, self.env_params, run.arrays, cfg.task, run.learner, p, t, k, greedy=greedy, edge=edge))
+        ep = jax.device_get(play(s.learner.params, s.teacher, key))
         n = int(ep.length)
         states = [ep.initial] + [jax.tree.map(lambda x, t=t: x[t], ep.states) for t in range(n)]
         accepted, success = bool(ep.accepted), bool(ep.success)
@@ -155,10 +153,11 @@ class SavedRun:
         accepted = outcome == "success" and bool(np.asarray(run.arrays.accepting)[dst])
         return Episode(states=states, nodes=nodes, accepted=accepted, learned=learned, edge=edge, outcome=outcome)
 
-    def _jitted(self, name: str, fn: Any) -> Any:
-        if name not in self._compiled:
-            self._compiled[name] = jax.jit(fn)
-        return self._compiled[name]
+    def _jitted(self, key: Any, fn: Any) -> Any:
+        """``jax.jit(fn)``, compiled once per ``key`` (a name or a signature) for this run."""
+        if key not in self._compiled:
+            self._compiled[key] = jax.jit(fn)
+        return self._compiled[key]
 
     def edge_outcomes(self, seed: int, episodes: int = 100, greedy: bool = False) -> list[dict[str, int] | None]:
         """Per edge, how ``episodes`` of its episodes from S0 end with ``seed``'s final policies, as training
@@ -182,9 +181,6 @@ class SavedRun:
 
     def _edge_outcome_fn(self, episodes: int, greedy: bool):
         """A jitted ``(learner, teacher, edge, key) -> i32[episodes]`` outcome codes (OUTCOMES)."""
-        sig = ("outcomes", episodes, greedy)
-        if sig in self._compiled:
-            return self._compiled[sig]
         run = self.run
         if self.her:
             def codes(learner, teacher, edge, key):
@@ -208,8 +204,7 @@ class SavedRun:
             def codes(learner, teacher, edge, key):
                 return jax.vmap(one, in_axes=(None, None, None, 0))(learner, teacher, edge,
                                                                     jax.random.split(key, episodes))
-        self._compiled[sig] = jax.jit(codes)
-        return self._compiled[sig]
+        return self._jitted(("outcomes", episodes, greedy), codes)
 
     def frames(self, episode: Episode, tile_size: int = 16, size: tuple[int, int] = (240, 320),
                view: str = "auto") -> tuple[list[np.ndarray], str]:
