@@ -120,7 +120,7 @@ def ours_rate(cycles: int, env_batch: str | None) -> dict:
     return {
         "side": "ours",
         "algo": "DDPG + HER (lsts_jax.agents.ddpg_her), bench/panda_bench.py's PUSH",
-        "env": f"PandaPush (MJX, {env.n_substeps} substeps of {1000 * 0.04 / env.n_substeps:g} ms)",
+        "env": f"PandaPush (MJX, {env.n_substeps} substeps of {1000 * env.mj_model.opt.timestep:g} ms)",
         "device": str(jax.devices()[0].device_kind),
         "jax": jax.__version__,
         "env_batch": env_batch,
