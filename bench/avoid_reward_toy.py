@@ -1,7 +1,7 @@
 """Does the HER learner of a second edge learn to spare the placed object? ``avoid_reward`` on vs off, CPU.
 
-Session 30's PandaPush2 run found every second edge stuck near 0.4 success from S0: its HER reward was the
-moving cube's goal reward only, so pushing straight through the placed cube cost the learner nothing.
+Without ``avoid_reward`` a PandaPush2 run had every second edge stuck near 0.4 success from S0: its HER
+reward was the moving cube's goal reward only, so pushing straight through the placed cube cost the learner nothing.
 This toy isolates that: ``Detour`` has two points on a plane, point 1 already on its target (p1 holds at
 reset) and point 2 on the far side of point 1 from its own target, so the straight path to target 2
 runs through point 1; point 2 drags point 1 along when it comes within ``contact``. The spec ``p1 ; p2``

@@ -1,6 +1,6 @@
 """Env steps/s of the Nav (TurtleBot-style) environment: jit(vmap(step)) inside lax.scan, random actions.
 
-Usage: ``python bench/nav_throughput.py [--quick] [--obs-mode camera|state] [--batch 1 64 1024 ...]``.
+Usage: ``python -m bench.run nav [--quick | --ci] [--obs-mode camera|state] [--batch 1 64 1024 ...] [--json PATH]``.
 Counts env steps only (auto-reset included, no policy); the first call (compile) is timed separately.
 """
 
@@ -8,12 +8,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 import time
 
-import jax
-import jax.numpy as jnp
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from envs_jax.nav.nav import OBS_MODES, Nav
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from bench._common import dump_rows  # noqa: E402
+from envs_jax.nav.nav import OBS_MODES, Nav  # noqa: E402
 
 
 def make_rollout(env: Nav, n: int, steps: int):
@@ -64,14 +69,17 @@ def bench(batch: int, steps: int, repeats: int, obs_mode: str) -> dict:
 def main(argv: list[str] | None = None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, < 30 s on a 2-core CPU")
+    ap.add_argument("--ci", action="store_true", help="smoke size (batches 4 and 64, 20 steps), a few seconds")
     ap.add_argument("--obs-mode", default="camera", choices=OBS_MODES)
     ap.add_argument("--batch", type=int, nargs="+", default=None, help="batch sizes (default by mode)")
     ap.add_argument("--steps", type=int, default=None, help="scan length per rollout")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", default=None, help="write the rows here")
     args = ap.parse_args(argv)
-    batches = args.batch or ([1, 64, 1024] if args.quick else [1, 64, 1024, 4096, 16384])
-    steps = args.steps or (100 if args.quick else 500)
-    repeats = 1 if args.quick else args.repeats
+    small = [4, 64] if args.ci else [1, 64, 1024]
+    batches = args.batch or (small if args.quick or args.ci else [1, 64, 1024, 4096, 16384])
+    steps = args.steps or (20 if args.ci else 100 if args.quick else 500)
+    repeats = 1 if args.quick or args.ci else args.repeats
     if min(batches) < 1 or steps < 1 or repeats < 1:
         raise SystemExit("--batch, --steps and --repeats must be positive")
     device = jax.devices()[0]
@@ -81,6 +89,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         row = bench(b, steps, repeats, args.obs_mode) | {"device": device.device_kind}
         print(json.dumps(row), flush=True)
         rows.append(row)
+        dump_rows(args.json, "nav_throughput", rows)
     return rows
 
 

@@ -42,10 +42,10 @@ RESULTS: dict = {"device": str(jax.devices()[0].device_kind), "jax": jax.__versi
 
 # the measured Reach run (0.957 at 115,200 steps) synced once per cycle (target_every=0)
 REACH = DDPGHERConfig(num_envs=64, n_batches=50, batch_size=256, eval_envs=256, eval_every=2, target_every=0)
-# session 34's t1g2 (bench/RESULTS.md, Panda): both seeds >= 0.9 after 7.6e5 env steps, 53.5 s of training
-# (2 seeds vmapped, H100). Against session 29's run a (0.90 after 1.29e6: n_batches=320, target_every=40,
-# gamma=0.98): twice the updates per cycle, a polyak-0.95 sync after every update (rl-zoo's tau 0.05 per
-# step) and gamma 0.95 (rl-zoo's her-defaults); DDPGHERConfig's own defaults stay baselines'.
+# bench/RESULTS.md, Panda: both seeds >= 0.9 after 7.6e5 env steps, 53.5 s of training (2 seeds vmapped,
+# H100). Against the earlier push config (0.90 after 1.29e6: n_batches=320, target_every=40, gamma=0.98):
+# twice the updates per cycle, a polyak-0.95 sync after every update (rl-zoo's tau 0.05 per step) and
+# gamma 0.95 (rl-zoo's her-defaults); DDPGHERConfig's own defaults stay baselines'.
 PUSH = DDPGHERConfig(num_envs=304, n_batches=640, batch_size=4864, target_every=1, gamma=0.95, eval_envs=256,
                      eval_every=5)
 

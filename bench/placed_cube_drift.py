@@ -8,7 +8,7 @@ failure no second-edge policy can prevent. This script pushes cube 1 with the en
 holds it either holds the arm still (zero action) or lifts it straight up, and it reports how often p1 is
 lost in the next ``--hold`` steps.
 
-    python bench/placed_cube_drift.py --episodes 64 --json bench/cpu_session31/placed_cube_drift.json
+    python bench/placed_cube_drift.py --episodes 64 --json placed_cube_drift.json
     python bench/placed_cube_drift.py --episodes 32 --after still --substeps 5,10,20   # against the timestep
 """
 

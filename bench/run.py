@@ -1,15 +1,23 @@
-"""One entry point for the benchmarks: ``python -m bench.run <name> [args]`` (run from the repository root).
+"""The maintained benchmarks: ``python -m bench.run <name> [args]`` (``lsts bench <name>`` from a checkout).
 
-Names: ``env`` (Door-Key env steps/s vs MiniGrid), ``train`` (PPO training env steps/s: ours vs a
-PureJaxRL-style PPO), ``roofline`` (FLOPs/bytes per env step vs the device's measured limits), ``lsts``
-(time to result and interactions of LSTS), ``panda`` (MJX physics and DDPG+HER steps/s, PyBullet anchor),
-``sb3`` (time to PandaPush 0.9 here: SB3's tuned TQC on panda-gym against our push config; needs torch and
-SB3 in ``--sb3-python``), and ``all`` (every one but ``sb3``). Every script prints a table, writes JSON
-(``--json PATH``, rewritten after every row) and returns its rows; ``<name> --help`` lists a script's flags.
+Benchmarks (each prints a markdown table, writes JSON with ``--json PATH``, rewritten after every row, and
+returns its rows; ``<name> --help`` lists its flags; ``--ci`` is a CPU smoke size):
+
+  env       Door-Key / Search-and-Rescue env steps/s against navix, gymnax and MiniGrid (env_throughput.py)
+  train     PPO training env steps/s: the LSTS edge learner against a PureJaxRL-style PPO (train_throughput.py)
+  roofline  FLOPs and bytes per training env step against the device's measured limits (roofline.py)
+  lsts      time to result: LSTS / LSTS^ct interactions, success and seconds over vmapped seeds (lsts_runs.py)
+  panda     MJX Panda physics and DDPG + HER rates, Push learning curves, PyBullet anchor (panda_bench.py)
+  nav       env steps/s of the continuous navigation env (nav_throughput.py)
+  sb3       time to PandaPush 0.9 on this machine: SB3's tuned TQC on panda-gym against our push config
+            (sb3_push_anchor.py; needs a Python with torch and SB3 in --sb3-python; not part of ``all``)
+  all       every benchmark but sb3, each writing OUT/<name>.json
 
     python -m bench.run train --nets mlp --num-envs 1024,4096 --json out/train.json
     python -m bench.run all --ci --out /tmp/bench     # every benchmark at CPU smoke size
     python -m bench.run all --out $OUT                # every benchmark at its default size
+
+Published numbers and the command of each are in bench/RESULTS.md, their raw JSON in bench/results/.
 """
 
 from __future__ import annotations
@@ -31,9 +39,10 @@ MODULES = {
     "roofline": "bench.roofline",
     "lsts": "bench.lsts_runs",
     "panda": "bench.panda_bench",
+    "nav": "bench.nav_throughput",
     "sb3": "bench.sb3_push_anchor",  # needs a Python with torch + SB3 (--sb3-python); not part of ``all``
 }
-ORDER = ("env", "train", "roofline", "lsts", "panda")
+ORDER = ("env", "train", "roofline", "lsts", "panda", "nav")
 
 
 def _env_ci_args(mod: Any) -> list[str]:

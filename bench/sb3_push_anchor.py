@@ -11,12 +11,12 @@ the end takes days on a small CPU, so both sides are timed at their steady train
   640 updates of 4,864) after its compile; on a CPU the envs run under ``lax.map`` (``env_batch=map``: XLA:CPU
   runs vmapped MJX slowly), the same algorithm.
 
-Time to 0.9 = the env steps each needs (SB3: the ~1e6 its users report; ours: the 7.6e5 that session 34
-measured on an H100, which do not depend on the device) / its rate here. torch and our JAX stack live in
+Time to 0.9 = the env steps each needs (SB3: the ~1e6 its users report; ours: the 7.6e5 measured on an
+H100 (bench/RESULTS.md, Panda), which do not depend on the device) / its rate here. torch and our JAX stack live in
 different environments, so the SB3 side runs in ``--sb3-python`` (a Python with torch, stable-baselines3,
 sb3-contrib, panda-gym and pybullet installed) as a subprocess::
 
-    python bench/sb3_push_anchor.py --sb3-python /tmp/sb3venv/bin/python --json bench/cpu_session34/sb3_push_anchor.json
+    python bench/sb3_push_anchor.py --sb3-python PATH/TO/SB3/python --json sb3_push_anchor.json
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import sys
 import tempfile
 import time
 
-OURS_STEPS_TO_09 = 7.6e5  # session 34, t1g2: both seeds >= 0.9 (bench/RESULTS.md, Panda)
+OURS_STEPS_TO_09 = 7.6e5  # panda_bench.PUSH on an H100: both seeds >= 0.9 (bench/RESULTS.md, Panda)
 SB3_STEPS_TO_09 = 1.0e6  # panda-gym + rl-zoo TQC, as its users report it (issue 5)
 
 
@@ -131,7 +131,7 @@ def ours_rate(cycles: int, env_batch: str | None) -> dict:
         "env_steps_per_s": per_cycle / median(times),
         "updates_per_env_step": cfg.n_batches / per_cycle,
         "steps_to_0.9": OURS_STEPS_TO_09,
-        "steps_to_0.9_source": "session 34 on an H100 (bench/RESULTS.md, Panda): both seeds >= 0.9 at 7.6e5",
+        "steps_to_0.9_source": "panda_bench.PUSH on an H100 (bench/RESULTS.md, Panda): both seeds >= 0.9 at 7.6e5",
     }
 
 

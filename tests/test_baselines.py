@@ -389,7 +389,7 @@ def test_table_and_ttest():
 
 
 def test_ttest_on_interactions_picks_the_cheapest_baseline():
-    """Session 24's Door-Key case: flat PPO ends at success 1.00 (best on success) but needs ~6x LSTS's
+    """The Door-Key case at the paper's budget: flat PPO ends at success 1.00 (best on success) but needs ~6x LSTS's
     interactions; the second test compares LSTS with the baseline that needs the fewest interactions."""
     from lsts_jax.experiment import ttest_interactions
 
@@ -555,7 +555,7 @@ def test_table_resume_reruns_rows_whose_config_changed(doorkey, tmp_path, monkey
 
 
 def test_table_resume_reruns_rows_from_before_the_start_ordered_window(doorkey, tmp_path, monkeypatch):
-    """A stored TSCL row without ``window_order`` ran the completion-ordered window (before session 8), so
+    """A stored TSCL row without ``window_order`` ran the completion-ordered window (the old default), so
     --resume runs it again; a missing field whose default keeps the old behaviour (``ppo.target_kl`` here,
     DiRL's ``focus_updates`` in the real file) still reuses the row, and one the settings set to another value
     than its default does not (``budget``: the stored row counts as run at the default budget)."""
@@ -574,30 +574,33 @@ def test_table_resume_reruns_rows_from_before_the_start_ordered_window(doorkey, 
     assert ran == ["tscl", "dirl"]
 
 
-def _stale_rows_at_the_device_call(table_dir: str) -> tuple[dict, dict[str, list[str]]]:
-    """A stored table (``table_dir`` in the repo) and, per row, the config fields in which the prepared
-    device call's settings (``bench/device.sh g``) differ from it ([]: the call reuses the row)."""
+LEGACY_TABLE = "tests/data/doorkey_table_legacy.json"  # an H100 table stored before the KL rollback and value init
+
+
+def _stale_rows(table_file: str, extra: str = "") -> tuple[dict, dict[str, list[str]]]:
+    """A stored table (``table_file`` in the repo: a results.json) and, per row, the config fields in which the
+    settings of the paper-budget table command (plus ``extra``) differ from it ([]: a resume reuses the row)."""
     import json
     import pathlib
 
     from lsts_jax import cli, experiment
 
-    old = json.loads((pathlib.Path(__file__).parents[1] / table_dir / "results.json").read_text())
+    old = json.loads((pathlib.Path(__file__).parents[1] / table_file).read_text())
     args = cli.build_parser().parse_args(
-        "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --dirl-envs 128 --resume --out x"
-        " --algos lsts,lsts_ct,scratch,qrm,dirl_c,dirl,tscl,gsrs".split())
+        ("table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --dirl-envs 128 --resume --out x"
+         " --algos lsts,lsts_ct,scratch,qrm,dirl_c,dirl,tscl,gsrs" + extra).split())
     _, _, settings = cli.table_plan(args)
     return old, {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
 
 
-def test_stale_fields_of_the_session7_h100_table():
-    """The real resumed file at the prepared device call's settings: every PPO row ran before the update
-    rollback (on by default since session 20) and with the value head at gain 1 (0.01 since session 21), and
-    is rerun for both; DiRL^c also for its env batch, and TSCL and GSRS also for their completion-ordered
-    windows (no ``window_order`` stored). With both set back, the LSTS rows are reused as before."""
+def test_stale_fields_of_a_table_stored_before_the_rollback_and_value_init():
+    """A stored table whose PPO rows ran before the update rollback (``ppo.rollback_kl``, now on by default)
+    and with the value head at gain 1 (now 0.01) is rerun for both; DiRL^c also for its env batch, and TSCL
+    and GSRS also for their completion-ordered windows (no ``window_order`` stored). With both set back, the
+    LSTS rows are reused."""
     from lsts_jax import cli, experiment
 
-    old, stale = _stale_rows_at_the_device_call("bench/h100_session7/table")
+    old, stale = _stale_rows(LEGACY_TABLE)
     rb, vi = "ppo.rollback_kl", "ppo.network.value_init_gain"
     assert stale == {"lsts": [vi, rb], "lsts_ct": [vi, rb], "dirl_c": [vi, "ppo.num_envs", rb],
                      "tscl": [vi, rb, "window_order"], "gsrs": [vi, rb, "window_order"]}
@@ -609,23 +612,6 @@ def test_stale_fields_of_the_session7_h100_table():
     for extra, want in (("", []), (" --set ppo.target_kl=0.02", ["ppo.target_kl"])):
         _, _, settings = cli.table_plan(cli.build_parser().parse_args((base + extra).split()))
         assert experiment._stale_fields("lsts", old["results"]["lsts"], old, settings, "doorkey") == want
-
-
-def test_session28_h100_table_is_complete_and_current():
-    """The session 28 H100 table (README and bench/RESULTS.md quote it) has all eight rows, and each was run at
-    the current defaults: ``lsts table --resume`` at the device call's settings reuses every row. A default
-    changed since makes its rows stale here, which says the stored table no longer shows what the code does."""
-    from lsts_jax import cli, experiment
-
-    old, stale = _stale_rows_at_the_device_call("bench/h100_session28/table")
-    assert old["complete"] and old["interrupted"] is None
-    assert stale == {a: [] for a in experiment.ALGOS}
-    assert all(len(row["seeds"]) == 10 for row in old["results"].values())
-    # A changed setting still makes a row stale.
-    _, _, settings = cli.table_plan(cli.build_parser().parse_args(
-        "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --resume --out x --set ppo.lr=3e-4"
-        .split()))
-    assert experiment._stale_fields("lsts", old["results"]["lsts"], old, settings, "doorkey") == ["ppo.lr"]
 
 
 def test_table_overrides_reach_every_ppo_algorithm(doorkey):
@@ -654,8 +640,6 @@ def test_table_overrides_scoped_to_one_algorithm(capsys):
     """``--set gsrs.shaping_terminal=zero`` / ``--set qrm.lr=...``: a key that starts with an algorithm's name
     sets that algorithm's own config only; it makes a stored row of that algorithm stale and no other; a bad
     scoped key is a one-line error that names the algorithm, before anything is traced."""
-    import json
-    import pathlib
     from dataclasses import replace
 
     from lsts_jax import cli, experiment
@@ -668,13 +652,11 @@ def test_table_overrides_scoped_to_one_algorithm(capsys):
     assert experiment.algo_config("qrm", s).lr == 0.0002
     assert experiment.algo_config("qrm", experiment.Settings.quick(12_345)).lr != 0.0002
     assert s.base_config().budget == 12_345  # scoped keys never reach the shared LSTSConfig
-    # the stored H100 table at the device call's settings plus a scoped key: only GSRS reruns
-    old = json.loads((pathlib.Path(__file__).parents[1] / "bench/h100_session28/table/results.json").read_text())
-    _, _, settings = cli.table_plan(cli.build_parser().parse_args(
-        "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --dirl-envs 128 --resume --out x"
-        " --set gsrs.shaping_terminal=zero".split()))
-    stale = {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
-    assert stale["gsrs"] == ["shaping_terminal"] and all(v == [] for a, v in stale.items() if a != "gsrs")
+    # a stored table plus a scoped key: only the GSRS row gains a stale field
+    _, before = _stale_rows(LEGACY_TABLE)
+    _, after = _stale_rows(LEGACY_TABLE, " --set gsrs.shaping_terminal=zero")
+    assert {a: sorted(set(after[a]) - set(before[a])) for a in after} == {
+        a: (["shaping_terminal"] if a == "gsrs" else []) for a in after}
     for bad, needle in (("gsrs.shaping_terminl=zero", "gsrs: unknown config field 'shaping_terminl'"),
                         ("gsrs.shaping_terminal=none", "gsrs: shaping_terminal must be one of 'keep', 'zero'")):
         assert cli.main(["table", "--quick", "--algos", "lsts", "--out", "x", "--set", bad]) == 2

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # the throughput field of each benchmark's rows
 RATE = {"env": "steps_per_s", "train": "steps_per_s", "roofline": "steps_per_s", "lsts": "steps_per_s",
-        "panda": "env_steps_per_s"}
+        "panda": "env_steps_per_s", "nav": "steps_per_s"}
 
 
 def test_every_benchmark_runs_at_ci_size(tmp_path):
@@ -113,13 +113,11 @@ def test_panda_bench_learning_rows_are_one_markdown_row():
     assert learning_row(med) == "| push | 1,200,000 | 50.0 | - | 0.910, 0.950 | 80.0 |"
 
 
-def test_nav_scripts_run_tiny():
-    """The nav env-rate and exploration diagnostics (not in ``bench.run all``) still run."""
+def test_nav_explore_runs_tiny():
+    """The nav exploration diagnostic (bench/RESULTS.md, Findings) still runs, and its fractions add up."""
     sys.path.insert(0, str(ROOT))
-    from bench import nav_explore, nav_throughput
+    from bench import nav_explore
 
-    rows = nav_throughput.main(["--batch", "4", "--steps", "5", "--repeats", "1"])
-    assert rows and all(r["steps_per_s"] > 0 for r in rows)
     rows = nav_explore.main(["--episodes", "256", "--horizons", "60", "--policies", "uniform"])
     (row,) = rows
     fractions = [row["key1_first"], row["key2_first"], row["lava_first"]]
@@ -139,30 +137,6 @@ def test_doorkey_explore_tiny():
     assert row["any_key"] > 0.0 and row["lava"] > 0.0  # both lie within a few steps of random walks
     with pytest.raises(SystemExit):
         doorkey_explore.main(["--policies", "greedy"])
-
-
-def test_preflight_traces_the_table_rows_and_reports_a_failing_program():
-    sys.path.insert(0, str(ROOT))
-    import jax
-    import jax.numpy as jnp
-
-    from bench.preflight import main, state_bytes, trace
-
-    rows = main(["--parts", "table", "--algos", "scratch,dirl", "--seeds", "2", "--full-task-envs", "4",
-                 "--dirl-envs", "4"])
-    assert [r["program"] for r in rows] == ["table:scratch", "table:dirl"]
-    assert all(r["ok"] and r["state_MiB"] > 0 for r in rows), rows
-
-    def bad_chunk(x):
-        return jnp.zeros(3) + x  # (2,) + (3,): a shape error at trace time
-
-    row = trace("bad", lambda k: jnp.zeros(2), bad_chunk, jax.random.PRNGKey(0))
-    assert not row["ok"] and "TypeError" in row["error"]
-    assert state_bytes({"a": jax.ShapeDtypeStruct((4, 2), jnp.float32), "b": jnp.zeros(3, jnp.int8)}) == 35
-    with pytest.raises(SystemExit):
-        main(["--parts", "tabel"])
-    with pytest.raises(SystemExit):
-        main(["--parts", "table", "--algos", "lsts,dirll"])
 
 
 @pytest.mark.slow

@@ -82,7 +82,7 @@ def test_value_init_gain_scales_only_the_initial_values(arch):
 def test_a_zero_value_head_leaves_an_untrained_policy_alone_without_reward():
     """Why the value head starts small: before any reward, a critic at V = +c makes every terminating step
     look like a loss of c, and PPO's normalised advantages then push down whatever action terminates
-    (on Door-Key: ``forward`` into lava, bench/RESULTS.md session 21). Here action 2 ends the segment, every
+    (on Door-Key: ``forward`` into lava, bench/RESULTS.md, Findings). Here action 2 ends the segment, every
     reward is 0, no entropy bonus. With the head at 0 the update has zero advantages and leaves the policy
     exactly as it was; with gain 1 the same batch moves it and changes action 2's probability."""
     from lsts_jax.agents.ppo import PPO, PPOConfig, Transition
