@@ -30,13 +30,34 @@ def test_notebook_is_clean_and_checks_its_figures(path):
     for c in code:
         assert c.outputs == [] and c.execution_count is None, f"{path.name}: commit notebooks with outputs cleared"
     text = "\n".join(c.source for c in code)
-    assert 'os.environ.get("LSTS_NB_SIZE", "full")' in text
+    assert "from lsts_jax.notebook import FigureCheck" in text  # the size knob and the figure check
     assert "google.colab" in code[0].source  # the Colab install cell comes first
-    assert "figures not shown" in code[-1].source  # ... and the figure check last
-    figures = re.search(r"^FIGURES = (\[.*\])", text, re.M)
-    assert figures, "the plumbing cell declares FIGURES"
+    assert code[-1].source.strip().endswith("figs.check()")  # ... and the figure check last
+    figures = re.search(r"^figs = FigureCheck\((\[.*?\])\)", text, re.M)
+    assert figures, "the plumbing cell declares its figures"
     for name in eval(figures.group(1)):  # noqa: S307  (a literal list written by us)
         assert f'"{name}")' in text, f"{path.name}: no show(..., {name!r}) for a declared figure"
+
+
+def test_figure_check_reads_the_size_and_fails_on_a_missing_figure(monkeypatch):
+    """``lsts_jax.notebook.FigureCheck`` outside a kernel: the size knob is checked, a declared figure that was
+    never shown fails the last cell, and at ci size a front end that cannot count images fails too."""
+    from lsts_jax.notebook import FigureCheck
+
+    monkeypatch.setenv("LSTS_NB_SIZE", "huge")
+    with pytest.raises(ValueError, match="LSTS_NB_SIZE must be one of ci, full"):
+        FigureCheck(["a"])
+    monkeypatch.setenv("LSTS_NB_SIZE", "full")
+    figs = FigureCheck(["a", "b"])
+    assert (figs.size, figs.ci, figs.hooked) == ("full", False, False)
+    figs.show("not a figure", "a")  # no kernel: displayed as text, nothing to count
+    with pytest.raises(AssertionError, match=r"figures not shown: \['b'\]"):
+        figs.check()
+    figs.expected.remove("b")
+    figs.check()
+    monkeypatch.setenv("LSTS_NB_SIZE", "ci")
+    with pytest.raises(AssertionError, match="display hook"):
+        FigureCheck([]).check()
 
 
 def test_readme_test_command_runs_the_notebooks():
