@@ -48,7 +48,7 @@ class DDPGHERConfig:
     # per cycle. Baselines syncs once per cycle of 40 steps: 40 keeps that ratio when n_batches grows
     # (identical for n_batches <= 40). A per-cycle sync with many steps per cycle makes the targets lag
     # by cycles (PandaPush, 320 steps per cycle: 0.90 after 6.16e6 env steps, 1.29e6 with 40). rl-zoo's
-    # sync after every step (1) with gamma 0.95 and 640 steps per cycle: 7.6e5 (session 34, bench's PUSH).
+    # sync after every step (1) with gamma 0.95 and 640 steps per cycle: 7.6e5 (bench/panda_bench.py's PUSH).
     target_every: int = 40
     action_l2: float = 1.0
     clip_return: bool = True

@@ -42,7 +42,7 @@ class NetworkConfig:
     # compute dtype of the paper network's convs and dense layers (parameters, heads' outputs and the
     # loss stay float32); bfloat16 doubles the matmul rate on tensor-core GPUs
     dtype: str = "float32"
-    # gain of the value head's init (PureJaxRL: 1.0, ours since session 21: 0.01 like the policy head); see
+    # gain of the value head's init (PureJaxRL: 1.0, ours: 0.01 like the policy head); see
     # ``_value_init`` for why it matters on sparse-reward edges
     value_init_gain: float = 0.01
 
@@ -78,7 +78,7 @@ def _value_init(gain: float) -> nn.initializers.Initializer:
     Why it matters on sparse-reward edges: before the first success every return is 0, so a critic that
     starts at V(s) = +c makes every terminating step look like a loss of c. On Door-Key the step that ends an
     edge episode early is almost always ``forward`` into lava, so the normalised advantages push ``forward`` to
-    ~0 % within ~15 updates and the policy can no longer move to find a reward (bench/RESULTS.md, session 21).
+    ~0 % within ~15 updates and the policy can no longer move to find a reward (bench/RESULTS.md, Findings).
     A critic that starts near 0 predicts the reward-free return and leaves the untrained policy alone.
     """
     return nn.initializers.zeros_init() if gain == 0 else _init(gain)

@@ -50,9 +50,9 @@ class PPOConfig:
     target_kl: float | None = None
     # Per-edge update rollback: an edge whose policy moved by more than this KL (old || new, averaged over
     # its own samples, measured after the whole update) keeps its parameters and Adam state from before the update,
-    # as if the update had not happened; None = off. On by default since session 20: it costs LSTS nothing
+    # as if the update had not happened; None = off. On by default: it costs LSTS nothing
     # (10 of 10 Door-Key seeds identical) and turns DiRL's dead ends from 8 of 10 seeds into 1 of 10
-    # (bench/RESULTS.md, sessions 18-20).
+    # (bench/RESULTS.md, Findings).
     rollback_kl: float | None = 0.3
     network: NetworkConfig = field(default_factory=NetworkConfig)
 

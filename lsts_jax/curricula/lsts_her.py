@@ -33,7 +33,7 @@ reward of cube i (relabellable) and, with ``avoid_reward`` (default), -1 in ever
 reach-avoid constraints (``tasks.edge_constraints_hold``: a cube placed earlier left its target, or
 another out-edge of q triggered). Relabelling changes the goal, never these constraints. Without it the
 learner of a second edge is never told that the first cube must stay, and its success from S0
-plateaus (session 30: q2 -p1-> q3 at 0.33-0.52 from S0 for the last 3e6-4e6 interactions of a seed).
+plateaus (measured on an H200: q2 -p1-> q3 at 0.33-0.52 from S0 for the last 3e6-4e6 interactions of a seed).
 Per-edge outcome counts of the teacher's episodes (``edge_outcomes``: success, broken constraint,
 time-out, failed roll-in) go to summary.json.
 """
@@ -72,7 +72,7 @@ class LSTSHERConfig:
     ddpg: DDPGHERConfig = field(default_factory=DDPGHERConfig)
     # reach-avoid: propositions reached on the way to q must keep holding (PandaPush2: the cube placed first
     # stays placed). False: the automaton's own semantics, where q1 -p2-> q3 reads only p2 (F(p1) & F(p2));
-    # session 32's H100 run converged with it
+    # the converged H100 run of bench/RESULTS.md used it
     hold_reached: bool = True
     rollin_failures_count: bool = True  # a failed roll-in is a failure of the target edge
     # The teacher's signal. 0: every edge episode, all of them exploring (Gaussian noise + random actions),
