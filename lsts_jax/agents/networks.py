@@ -9,7 +9,7 @@ evaluated by ``apply_stack`` in one of two ways:
 * ``"gather"``: gather each sample's parameters and vmap over samples (per-sample mat-vecs). Fewer FLOPs,
   but it reads one weight copy per sample; kept for large E.
 
-``bench/edge_apply.py`` measures both (numbers in bench/RESULTS.md).
+``python -m bench.run train --set ppo.network.edge_apply=gather`` times the second against the default.
 """
 
 from __future__ import annotations
