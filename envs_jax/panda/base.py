@@ -15,6 +15,14 @@ Goal-conditioned layout (for HER): ``state.obs = concat(observation, achieved_go
 and ``env.compute_reward`` / ``env.goal_success`` are pure functions of (achieved, desired), so a learner
 can relabel goals without the simulator. Goals live in the simulator's mocap bodies (the visible
 markers), so the physics state is the single source of truth for labels.
+
+Brax's training wrappers apply (``brax.envs.wrappers.training.wrap``): ``step`` updates a copy of the
+incoming ``state.info`` and ``state.metrics`` instead of rebuilding them, so the keys the wrappers add
+survive ``jit`` and ``lax.scan``. The env keeps no step counter of its own: ``info["steps"]`` and the time
+limit belong to brax's ``EpisodeWrapper`` (``episode_length``, here ``EPISODE_LENGTH``), and a learner
+that runs the bare env counts steps itself. After brax's auto-reset ``info``'s goal entries still describe
+the finished episode for one step (as for every brax env: the wrapper resets ``obs`` and the physics
+state); read goals from ``obs`` (``goal_slices``) or the physics state.
 """
 
 from __future__ import annotations
@@ -184,7 +192,7 @@ class PandaEnv(Env):
         )
         d = self._refresh(d)
         zero = jnp.zeros(())
-        return self._make_state(d, zero, zero, steps=jnp.zeros((), jnp.int32))
+        return self._make_state(d, zero, zero)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One 0.04 s control step: IK towards ee + 0.05 * action, physics substeps, obs, reward, labels."""
@@ -198,9 +206,7 @@ class PandaEnv(Env):
         achieved, desired = self._achieved(d), self._desired(d)
         success = jnp.all(goal_distance(achieved, desired) < self.distance_threshold)
         reward = self.compute_reward(achieved, desired)
-        return self._make_state(
-            d, reward, success.astype(jnp.float32), steps=state.info["steps"] + 1, metrics=state.metrics
-        )
+        return self._make_state(d, reward, success.astype(jnp.float32), info=state.info, metrics=state.metrics)
 
     # ---- goals, rewards, labels ----------------------------------------------------------------------
     def goal_success(self, achieved: jax.Array, desired: jax.Array) -> jax.Array:
@@ -277,17 +283,21 @@ class PandaEnv(Env):
         return jnp.concatenate(parts)
 
     def _make_state(
-        self, d: mjx.Data, reward: jax.Array, done: jax.Array, steps: jax.Array, metrics: dict | None = None
+        self, d: mjx.Data, reward: jax.Array, done: jax.Array, info: dict | None = None, metrics: dict | None = None
     ) -> State:
+        """The State of ``d``. The env's own ``info`` keys (goals, ``is_success``) are written over a copy of
+        the incoming ``info``, so keys that wrappers added (brax's ``steps``, ``truncation``, ``first_obs``,
+        ``first_pipeline_state``, ...) pass through unchanged and the pytree keeps its structure across
+        steps, as ``lax.scan`` carries need."""
         achieved, desired = self._achieved(d), self._desired(d)
         obs = jnp.concatenate([self._observation(d), achieved, desired])
-        info = {
+        own = {
             "achieved_goal": achieved,
             "desired_goal": desired,
-            "steps": steps,
             "is_success": self.goal_success(achieved, desired).astype(jnp.float32),
         }
-        return State(pipeline_state=d, obs=obs, reward=reward, done=done, metrics=metrics or {}, info=info)
+        info = {**(info or {}), **own}
+        return State(pipeline_state=d, obs=obs, reward=reward, done=done, metrics=dict(metrics or {}), info=info)
 
     # ---- sampling (panda-gym ranges) -----------------------------------------------------------------
     def _sample_objects(self, key: jax.Array) -> jax.Array:
