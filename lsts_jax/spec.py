@@ -39,6 +39,7 @@ indexes the resulting arrays.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import re
@@ -51,6 +52,10 @@ import numpy as np
 
 __all__ = [
     "KEYWORDS",
+    "MAX_DEPTH",
+    "MAX_EDGES",
+    "MAX_POSITIONS",
+    "MAX_TEXT",
     "NO_PATH",
     "SpecArrays",
     "SpecError",
@@ -61,6 +66,18 @@ __all__ = [
 KEYWORDS = frozenset({"X", "G", "ensuring"})
 #: ``hops_to_accept`` of a node from which no accepting node is reachable.
 NO_PATH = 1 << 20
+
+# Limits of what the compiler accepts: beyond them a spec is refused with a SpecError naming the limit,
+# instead of a RecursionError (the parser recurses once per parenthesis) or a program of thousands of
+# stacked edge policies that no device holds.
+#: characters of specification text
+MAX_TEXT = 10_000
+#: levels of nested parentheses
+MAX_DEPTH = 64
+#: step occurrences (nodes of the position automaton besides q0)
+MAX_POSITIONS = 512
+#: edges of the compiled DAG (one learner per edge)
+MAX_EDGES = 1024
 
 
 class SpecError(ValueError):
@@ -158,6 +175,7 @@ class _Parser:
         self.text = text
         self.toks = _tokenize(text)
         self.i = 0
+        self.depth = 0
         self.atom_offsets: dict[str, int] = {}
 
     # helpers
@@ -183,6 +201,17 @@ class _Parser:
             )
         where = f" after {after.describe()} at position {after.pos}" if after is not None else ""
         return SpecError(t.pos, f"expected {expected}{where} but found {t.describe()}")
+
+    @contextlib.contextmanager
+    def _nested(self, lp: _Tok):
+        """One more level of parentheses (each is a few Python frames of this recursive parser)."""
+        if self.depth >= MAX_DEPTH:
+            raise SpecError(lp.pos, f"parentheses nested deeper than {MAX_DEPTH} levels (MAX_DEPTH)")
+        self.depth += 1
+        try:
+            yield
+        finally:
+            self.depth -= 1
 
     def _atom(self, after: _Tok | None = None) -> _Tok:
         if self.tok.kind != "atom":
@@ -218,7 +247,8 @@ class _Parser:
         """``!a & !b ...`` (optionally parenthesised) after G / ensuring."""
         if self.tok.kind == "(":
             lp = self._next()
-            self._avoid_list(avoid, lp)
+            with self._nested(lp):
+                self._avoid_list(avoid, lp)
             if self.tok.kind != ")":
                 raise SpecError(
                     self.tok.pos,
@@ -306,7 +336,8 @@ class _Parser:
             return _Step(frozenset(), frozenset({a.text}), t.pos)
         if t.kind == "(":
             lp = self._next()
-            inner = self._choice_in_parens(lp)
+            with self._nested(lp):
+                inner = self._choice_in_parens(lp)
             if self.tok.kind != ")":
                 raise SpecError(
                     self.tok.pos,
@@ -661,9 +692,14 @@ def parse_spec(text: str, *, minimise: bool = True) -> SpecGraph:
     """
     if not isinstance(text, str):
         raise TypeError(f"spec must be a str, got {type(text).__name__}")
+    if len(text) > MAX_TEXT:
+        raise SpecError(MAX_TEXT, f"specification longer than {MAX_TEXT} characters (MAX_TEXT): {len(text)}")
     parser = _Parser(text)
     expr, avoid = parser.parse()
     steps, first, last, follow = _glushkov(expr)
+    if len(steps) > MAX_POSITIONS:
+        raise SpecError(steps[MAX_POSITIONS].offset, f"more than {MAX_POSITIONS} steps (MAX_POSITIONS): "
+                        f"{len(steps)}")
     for s in steps:
         clash = sorted(s.pos & set(avoid))
         if clash:
@@ -687,6 +723,8 @@ def parse_spec(text: str, *, minimise: bool = True) -> SpecGraph:
         node_step = [node_step[r] for r in rep]  # a merged sink: the step of its first position
         accepting = {node_of[n] for n in accepting}
         num_nodes = k
+    if len(edges) > MAX_EDGES:
+        raise SpecError(0, f"the spec compiles to {len(edges)} edges, more than {MAX_EDGES} (MAX_EDGES)")
     offsets = dict(parser.atom_offsets)
     for a, off in avoid.items():
         offsets.setdefault(a, off)
