@@ -1,0 +1,85 @@
+"""The memory estimate: shapes from eval_shape, times seeds and the factor, and a refusal that says what fits."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from lsts_jax import memory
+from lsts_jax.memory import (
+    MemoryEstimateError,
+    check_fits,
+    device_memory_bytes,
+    estimate_run_bytes,
+    state_bytes_per_seed,
+)
+
+
+def fake_init(key):
+    """A run state of known size: 1000 f32 + 10 x 10 i32 + a key (2 u32) = 4408 bytes."""
+    return {"w": jax.random.normal(key, (1000,)), "n": jnp.zeros((10, 10), jnp.int32), "key": key}
+
+
+KEY = jax.random.PRNGKey(0)
+
+
+def test_estimate_from_shapes():
+    assert state_bytes_per_seed(fake_init, KEY) == 4000 + 400 + 8
+    assert estimate_run_bytes(fake_init, KEY, 5, factor=3.0) == 3 * 5 * 4408
+    assert estimate_run_bytes(fake_init, KEY, 1, factor=1.0) == 4408
+
+
+def test_estimate_matches_the_vmapped_state():
+    keys = jax.random.split(KEY, 7)
+    real = memory.tree_bytes(jax.vmap(fake_init)(keys))
+    assert real == estimate_run_bytes(fake_init, KEY, 7, factor=1.0)
+
+
+def test_check_fits_passes_and_refuses_with_the_seeds_that_fit():
+    per = 4408 * 3
+    assert check_fits(fake_init, KEY, 10, available=10 * per) == 10 * per
+    with pytest.raises(MemoryEstimateError) as e:
+        check_fits(fake_init, KEY, 100, available=10 * per + 5)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith("100 seeds need about")
+    assert "at most 10 seed(s) fit; use --seeds 10" in msg
+    with pytest.raises(MemoryEstimateError, match="at most 20 seed"):  # 2 devices, 10 each
+        check_fits(fake_init, KEY, 100, devices=2, available=10 * per + 5)
+    assert check_fits(fake_init, KEY, 20, devices=2, available=10 * per) == 10 * per
+    with pytest.raises(MemoryEstimateError, match="not even one seed fits"):
+        check_fits(fake_init, KEY, 1, available=100)
+
+
+def test_unknown_memory_refuses_nothing():
+    class Unknown:
+        platform = "tpu"
+
+        def memory_stats(self):
+            return None
+
+    assert device_memory_bytes(Unknown()) is None
+    assert check_fits(fake_init, KEY, 10**6, device=Unknown()) > 0
+
+
+def test_device_memory_from_allocator_stats_and_host():
+    class GPU:
+        platform = "gpu"
+
+        def memory_stats(self):
+            return {"bytes_limit": 80 * 2**30, "bytes_in_use": 2**30}
+
+    assert device_memory_bytes(GPU()) == 79 * 2**30
+    cpu = jax.devices("cpu")[0]
+    free = device_memory_bytes(cpu)
+    assert free is not None and 0 < free
+    with open("/proc/meminfo") as f:
+        total = int(next(ln for ln in f if ln.startswith("MemTotal:")).split()[1]) * 1024
+    assert free <= total
+
+
+def test_nothing_is_computed():
+    big = lambda key: jnp.zeros((2**20, 2**20), jnp.float32)  # noqa: E731  4 TiB if it were allocated
+    assert state_bytes_per_seed(big, KEY) == 2**42
+    with pytest.raises(MemoryEstimateError):
+        check_fits(big, KEY, 2)
