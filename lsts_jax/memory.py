@@ -4,7 +4,9 @@ Many seeds (``--seeds 1000``) otherwise compile for a minute and then die inside
 allocator. The run state's size is known without computing anything: ``jax.eval_shape`` of one seed's
 ``init`` gives every leaf's shape and dtype (learner stack, teacher, env batch, replay buffers), and vmapping
 over seeds multiplies it by the seed count. A chunk holds its input state, its output state and the
-rollout's temporaries at once, hence the default factor of 3 on top.
+rollout's temporaries at once: XLA's ``memory_analysis`` of the compiled Door-Key quick-preset chunk on CPU
+puts arguments + outputs + temporaries at 3.2x the state for one seed and 4.0x for four, hence the default
+factor of 5.
 """
 
 from __future__ import annotations
@@ -17,8 +19,9 @@ from typing import Any
 import jax
 import numpy as np
 
-#: live copies of the state while a chunk runs: its input, its output, the rollout's temporaries
-DEFAULT_FACTOR = 3.0
+#: device bytes of a running chunk per byte of state (input, output, the rollout's temporaries; measured
+#: 3.2x-4.0x, see the module docstring)
+DEFAULT_FACTOR = 5.0
 
 
 class MemoryEstimateError(ValueError):

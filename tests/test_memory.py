@@ -37,7 +37,7 @@ def test_estimate_matches_the_vmapped_state():
 
 
 def test_check_fits_passes_and_refuses_with_the_seeds_that_fit():
-    per = 4408 * 3
+    per = int(4408 * memory.DEFAULT_FACTOR)
     assert check_fits(fake_init, KEY, 10, available=10 * per) == 10 * per
     with pytest.raises(MemoryEstimateError) as e:
         check_fits(fake_init, KEY, 100, available=10 * per + 5)
