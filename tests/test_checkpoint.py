@@ -31,8 +31,24 @@ def make_state(step: int) -> State:
                  count=np.array([step, 2 * step], np.int32), nan=np.zeros(2, bool))
 
 
+OPEN: list[RunCheckpointer] = []
+
+
+@pytest.fixture(autouse=True)
+def close_checkpointers():
+    """Close every manager a test opened (orbax's event loop otherwise complains at garbage collection)."""
+    yield
+    while OPEN:
+        OPEN.pop().close()
+
+
+def checkpointer(directory, **kwargs) -> RunCheckpointer:
+    OPEN.append(RunCheckpointer(directory, **kwargs))
+    return OPEN[-1]
+
+
 def saved(tmp_path, steps=(1, 2)) -> RunCheckpointer:
-    ckpt = RunCheckpointer(tmp_path / "checkpoints", max_to_keep=3)
+    ckpt = checkpointer(tmp_path / "checkpoints", max_to_keep=3)
     for s in steps:
         ckpt.save(s, make_state(s), {"chunks": s})
     return ckpt
@@ -59,7 +75,6 @@ def test_roundtrip_verified_and_checksum_hidden(tmp_path):
     assert ckpt.latest_intact_step(make_state(0)) == 2
     with pytest.raises(ValueError, match=CHECKSUM_KEY):
         ckpt.save(3, make_state(3), {CHECKSUM_KEY: "x"})
-    ckpt.close()
 
 
 def test_checksum_sees_values_dtypes_and_shapes():
@@ -109,7 +124,7 @@ def test_random_bytes_in_latest_step_detected(tmp_path):
 def test_a_swapped_state_is_caught_by_the_checksum(tmp_path):
     """Well-formed files of another state under step 2: orbax restores them happily, the checksum does not."""
     ckpt = saved(tmp_path)
-    other = RunCheckpointer(tmp_path / "other", max_to_keep=3)
+    other = checkpointer(tmp_path / "other", max_to_keep=3)
     other.save(2, make_state(7), {"chunks": 2})
     shutil.rmtree(os.path.join(ckpt.directory, "2", "state"))
     shutil.copytree(os.path.join(other.directory, "2", "state"), os.path.join(ckpt.directory, "2", "state"))
@@ -124,7 +139,7 @@ def test_nan_guard_names_a_verified_step(tmp_path):
     for f in array_files(ckpt, 3):
         with open(f, "r+b") as fh:
             fh.write(b"\xff" * 16)
-    fresh = RunCheckpointer(tmp_path / "checkpoints", max_to_keep=3)
+    fresh = checkpointer(tmp_path / "checkpoints", max_to_keep=3)
     assert fresh.latest_step() == 3 and fresh.verified_step is None
     assert fresh.latest_intact_step(make_state(0)) == 2
 
@@ -153,6 +168,6 @@ def test_missing_item_names_the_file(tmp_path):
 
 
 def test_empty_directory_restores_none(tmp_path):
-    ckpt = RunCheckpointer(tmp_path / "empty")
+    ckpt = checkpointer(tmp_path / "empty")
     assert ckpt.latest_step() is None and ckpt.meta() is None and ckpt.restore(make_state(0)) is None
     assert ckpt.latest_intact_step(make_state(0)) is None
