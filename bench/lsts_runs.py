@@ -24,7 +24,8 @@ import numpy as np  # noqa: E402
 
 from bench._common import Report, csv_ints  # noqa: E402
 from envs_jax import make  # noqa: E402
-from lsts_jax.config import apply_overrides, preset  # noqa: E402
+from lsts_jax.algorithms import make_algo  # noqa: E402
+from lsts_jax.config import load_config  # noqa: E402
 from lsts_jax.spec import parse_spec  # noqa: E402
 from lsts_jax.train import device_description, train  # noqa: E402
 
@@ -60,10 +61,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     over = dict(kv.split("=", 1) for kv in args.set) | {"task.start": start}
                     if args.budget:
                         over["budget"] = str(int(args.budget))
-                    cfg = apply_overrides(preset(pre), over)
+                    cfg = load_config(algo, "doorkey", pre, over)
                     t = time.time()
-                    s = train(env, params, "doorkey", spec, cfg, algo=algo, seeds=list(range(n_seeds)),
-                              out=None, progress=False, eval_episodes=args.eval_episodes)
+                    s = train(make_algo(algo, cfg, env, params, spec), list(range(n_seeds)), env_name="doorkey",
+                              progress=False, eval_episodes=args.eval_episodes)
                     conv = [x for x in s["seeds"] if x["converged"]]
                     inter = np.array([x["interactions"] for x in s["seeds"]], float)
                     total_steps = inter.sum()

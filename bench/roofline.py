@@ -119,8 +119,8 @@ def piece_costs(learner: str, net: str, B: int, T: int, overrides: dict[str, str
     key = _sds((2,), jnp.uint32)
     keys = _sds((B, 2), jnp.uint32)
     if learner == "ours":
-        run, L = prog.run, prog.run.learner
-        s = jax.eval_shape(run._init, jax.random.PRNGKey(0))
+        run, L = prog.run, prog.run.agent
+        s = jax.eval_shape(run.init, jax.random.PRNGKey(0))
         obs, edge = s.envs.obs, s.envs.state.exec_edge
         E = run.num_edges
         focus = getattr(prog.config, "train_edges", "all") == "current"

@@ -1,6 +1,6 @@
 """Training throughput on Door-Key: our LSTS learner vs a PureJaxRL-style single-task PPO, env steps/s.
 
-* ``ours``: the real LSTS program, ``jit(vmap(LSTSRun._chunk))`` exactly as ``lsts train`` runs it (edge
+* ``ours``: the real LSTS program, ``jit(vmap(LSTSRun.chunk))`` exactly as ``lsts train`` runs it (edge
   tasks, teacher bookkeeping, PPO over the stack of E = 5 edge policies, masked per-edge update), for
   ``--iters`` PPO iterations per call, seeds vmapped.
 * ``anchor``: PureJaxRL's PPO written out compactly below (one network, no edge axis, no teacher), on the
@@ -65,8 +65,8 @@ class Ours:
         self.ppo = self.config.ppo
         self.run = make_run(self.config, self.env, self.env_params, self.spec)
         self.num_edges = self.run.num_edges
-        self.init = jax.jit(jax.vmap(self.run._init))
-        self.step = jax.jit(jax.vmap(self.run._chunk))
+        self.init = jax.jit(jax.vmap(self.run.init))
+        self.step = jax.jit(jax.vmap(self.run.chunk))
 
     @staticmethod
     def steps_done(state: Any) -> int:

@@ -1,4 +1,4 @@
-"""The ``lsts`` command line: ``lsts train | table | eval | render | bench``.
+"""The ``lsts`` command line: ``lsts train | table | eval | render | config | bench``.
 
 ``eval`` and ``render`` load a finished run directory (summary.json + policies.msgpack,
 :mod:`lsts_jax.playback`); ``bench`` runs the benchmark scripts of a source checkout (``bench/run.py``).
@@ -14,16 +14,25 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import Any
 
 from envs_jax.registry import _ENTRIES
 
-if TYPE_CHECKING:
-    from lsts_jax.experiment import Settings
-
 ENV_NAMES = tuple(e.cli_name for e in _ENTRIES)
-TRAIN_ENVS = ("doorkey", "search_rescue", "nav", "panda_push2")
-TABLE_ENVS = ("doorkey", "search_rescue", "nav")
+#: The algorithms, as ``lsts_jax.algorithms.ALGOS`` (repeated so ``lsts --help`` imports no JAX; tested equal).
+ALGO_NAMES = ("lsts", "lsts_ct", "dirl", "dirl_c", "tscl", "qrm", "gsrs", "scratch")
+PRESET_NAMES = ("quick", "paper")
+
+#: Flags that duplicated a config field, and what to write instead (they exit 2 with this line).
+RETIRED_TRAIN_FLAGS = {"--budget": "--set budget={}", "--start": "--set task.start={}"}
+RETIRED_TABLE_FLAGS = {
+    "--budget": "--set budget={}",
+    "--eval-budget": "--set train_until={}",
+    "--dirl-k": "--set edge_interactions={}",
+    "--full-task-envs": "--set scratch.ppo.num_envs={0} --set gsrs.ppo.num_envs={0} --set tscl.ppo.num_envs={0} "
+                        "--set qrm.num_envs={0}",
+    "--dirl-envs": "--set dirl.ppo.num_envs={0} --set dirl_c.ppo.num_envs={0}",
+}
 
 
 class CLIError(Exception):
@@ -46,14 +55,18 @@ def _parse_seeds(text: str) -> list[int]:
     return list(range(n))
 
 
-def _budget(text: str) -> int:
-    try:
-        v = int(float(text))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of interactions (e.g. 3e6), got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
+def _retired(parser: argparse.ArgumentParser, flags: dict[str, str]) -> None:
+    """Hidden flags that only say what to write instead (``_check_retired``)."""
+    for flag in flags:
+        parser.add_argument(flag, dest="retired_" + flag.strip("-").replace("-", "_"), default=None,
+                            help=argparse.SUPPRESS)
+
+
+def _check_retired(args: argparse.Namespace, flags: dict[str, str]) -> None:
+    for flag, instead in flags.items():
+        value = getattr(args, "retired_" + flag.strip("-").replace("-", "_"), None)
+        if value is not None:
+            raise CLIError(f"{flag} is a config field now: write {instead.format(value)}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,15 +74,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lsts", description="LSTS curriculum RL in pure JAX")
     sub = p.add_subparsers(dest="command", required=True)
 
-    t = sub.add_parser("train", help="train LSTS / LSTS^ct on an environment")
-    t.add_argument("--env", default="doorkey", choices=TRAIN_ENVS)
-    t.add_argument("--algo", default="lsts", choices=("lsts", "lsts_ct"))
+    t = sub.add_parser("train", help="train LSTS / LSTS^ct (or any registered algorithm) on an environment")
+    t.add_argument("--env", default="doorkey", choices=ENV_NAMES, help="one of " + ", ".join(ENV_NAMES))
+    t.add_argument("--algo", default="lsts", choices=ALGO_NAMES,
+                   help="one of " + ", ".join(ALGO_NAMES) + " (lsts on panda_push2: LSTS + DDPG/HER)")
     t.add_argument("--seeds", default="2", help="count (4), list (3,7,9) or range (10:20); vmapped in one run")
-    t.add_argument("--budget", type=_budget, default=None, help="interactions per seed (default: preset's)")
     t.add_argument("--spec", default=None, help="override the env's default specification")
-    t.add_argument("--preset", default="quick", choices=("quick", "paper"))
-    t.add_argument("--start", default=None, choices=("rollin", "reset"), help="edge-episode start mode")
-    t.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, e.g. ppo.lr=3e-4")
+    t.add_argument("--preset", default="quick", choices=PRESET_NAMES)
+    t.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="config override, e.g. ppo.lr=3e-4, budget=3e6, task.start=reset (lsts config show "
+                        "lists every key)")
     t.add_argument("--env-set", action="append", metavar="KEY=VALUE",
                    help="environment constructor option, e.g. n_substeps=20 (panda: 2 ms physics steps)")
     t.add_argument("--eval-episodes", type=int, default=100)
@@ -84,29 +98,21 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="start no new chunk after this many seconds: the run saves, evaluates, writes its "
                         "summary (finished: false) and exits 3; --resume continues it. SIGTERM does the same")
+    _retired(t, RETIRED_TRAIN_FLAGS)
 
     tb = sub.add_parser("table", help="algorithms x seeds: the paper's comparison table, t-test, curves")
-    tb.add_argument("--env", default="doorkey", choices=TABLE_ENVS)
-    tb.add_argument("--algos", default="lsts,lsts_ct,dirl,dirl_c,tscl,qrm,gsrs,scratch",
-                    help="comma-separated subset of lsts,lsts_ct,dirl,dirl_c,tscl,qrm,gsrs,scratch")
+    tb.add_argument("--env", default="doorkey", choices=ENV_NAMES, help="one of " + ", ".join(ENV_NAMES))
+    tb.add_argument("--algos", default=",".join(ALGO_NAMES), help="comma-separated subset of " + ",".join(ALGO_NAMES))
     tb.add_argument("--seeds", default=None, help="count, list or range (default: 2 quick, 10 otherwise)")
-    tb.add_argument("--budget", type=_budget, default=None,
-                    help="shared interaction budget per seed (default: 4e5 quick, 5e7 otherwise)")
-    tb.add_argument("--eval-budget", type=_budget, default=None, metavar="N",
-                    help="evaluate every algorithm at N interactions (paper: 1e7): runs that converge earlier "
-                         "train on until N (LSTS: its learned path's edges); default: each where it stops")
-    tb.add_argument("--dirl-k", type=_budget, default=None, help="DiRL's per-edge budget K (interactions)")
-    tb.add_argument("--quick", action="store_true", help="CPU-sized: small MLP, small budgets")
-    tb.add_argument("--preset", default=None, choices=("quick", "paper"),
+    tb.add_argument("--quick", action="store_true",
+                    help="CPU-sized: small MLP, budget 4e5 and DiRL's K 4e4 (else budget 5e7, K 2e6)")
+    tb.add_argument("--preset", default=None, choices=PRESET_NAMES,
                     help="network/PPO preset of every algorithm (default: quick with --quick, else paper)")
-    tb.add_argument("--full-task-envs", type=int, default=None,
-                    help="env batch of the full-task baselines (scratch, gsrs, tscl, qrm); default: preset's")
-    tb.add_argument("--dirl-envs", type=int, default=None,
-                    help="env batch of DiRL and DiRL^c; default: the preset's")
     tb.add_argument("--set", action="append", metavar="KEY=VALUE",
-                    help="override of the preset's LSTS config for every PPO algorithm, e.g. ppo.ent_coef=0.001; "
-                         "a key starting with an algorithm's name sets only that one's config, e.g. "
-                         "gsrs.shaping_terminal=zero or qrm.lr=1e-4")
+                    help="config override of every algorithm that has the field, e.g. budget=3e6, "
+                         "ppo.ent_coef=0.001, train_until=1e7 (evaluate every algorithm at 1e7 interactions), "
+                         "edge_interactions=2e6 (DiRL's K); a key starting with an algorithm's name sets only "
+                         "that one's config, e.g. gsrs.shaping_terminal=zero, dirl.ppo.num_envs=256, qrm.lr=1e-4")
     tb.add_argument("--eval-episodes", type=int, default=100)
     tb.add_argument("--out", default="runs/table")
     tb.add_argument("--no-progress", action="store_true")
@@ -124,6 +130,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="where the running row keeps its checkpoints (default: --out/checkpoints)")
     tb.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                     help="stop between two chunks once SECONDS have passed, saving the running row (exit 3)")
+    _retired(tb, RETIRED_TABLE_FLAGS)
+
+    cf = sub.add_parser("config", help="show a configuration: every key, its value and its meaning")
+    cf_sub = cf.add_subparsers(dest="config_command", required=True)
+    show = cf_sub.add_parser("show", help="every key of an algorithm's config with its value and meaning")
+    show.add_argument("--env", default="doorkey", choices=ENV_NAMES)
+    show.add_argument("--algo", default="lsts", choices=ALGO_NAMES)
+    show.add_argument("--preset", default="quick", choices=PRESET_NAMES)
+    show.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, e.g. ppo.lr=3e-4")
     ev = sub.add_parser("eval", help="re-evaluate a saved run's learned policy chains (summary.json's success)")
     ev.add_argument("run", help="a run directory written by lsts train --out")
     ev.add_argument("--episodes", type=int, default=None,
@@ -152,19 +167,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", add_help=False,
                        help="the benchmarks of a source checkout: lsts bench <name> [args] (= python -m bench.run)")
-    b.add_argument("bench_args", nargs=argparse.REMAINDER)
+    b.add_argument("bench_args", nargs=argparse.REMAINDER,
+                   help="NAME [ARGS]: lsts bench --help lists the names, lsts bench NAME --help its flags")
     return p
 
 
-def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], Settings]:
-    """The algorithms, seeds and ``experiment.Settings`` that ``lsts table`` runs for ``args``, validated.
-
-    Shared with ``bench/preflight.py`` so that the preflight traces exactly what the table command runs."""
-    from dataclasses import replace
-
+def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], dict[str, Any], dict[str, Any]]:
+    """The algorithms, seeds, per-algorithm configs and plan (preset, sizes, overrides) that ``lsts table``
+    runs for ``args``, validated (every config is built now, so a bad key fails before any tracing)."""
     from lsts_jax.config import parse_set_args
-    from lsts_jax.experiment import ALGOS, Settings, algo_config
+    from lsts_jax.experiment import ALGOS, table_configs
 
+    _check_retired(args, RETIRED_TABLE_FLAGS)
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     bad = [a for a in algos if a not in ALGOS]
     if bad or not algos:
@@ -172,60 +186,43 @@ def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], Settings
     if args.eval_episodes < 1:
         raise CLIError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
     seeds = _parse_seeds(args.seeds or ("2" if args.quick else "10"))
-    settings = Settings.quick(args.budget) if args.quick else Settings.paper(args.budget)
-    if args.dirl_k is not None:
-        settings = replace(settings, dirl_edge_interactions=args.dirl_k)
-    if args.preset is not None:
-        settings = replace(settings, preset=args.preset)
-    if args.full_task_envs is not None:
-        if args.full_task_envs < 1:
-            raise CLIError(f"--full-task-envs must be >= 1, got {args.full_task_envs}")
-        settings = replace(settings, full_task_envs=args.full_task_envs)
-    if args.eval_budget is not None:
-        try:
-            settings = replace(settings, eval_budget=args.eval_budget)
-        except ValueError as e:
-            raise CLIError(f"--eval-budget: {e}") from None
-    if args.dirl_envs is not None:
-        if args.dirl_envs < 1:
-            raise CLIError(f"--dirl-envs must be >= 1, got {args.dirl_envs}")
-        settings = replace(settings, dirl_envs=args.dirl_envs)
-    if args.set:
-        try:
-            settings = replace(settings, overrides=tuple(parse_set_args(args.set).items()))
-            settings.base_config(args.env)  # a bad key or value is reported here, before any tracing
-            for a in ALGOS:  # the algorithm-scoped overrides (gsrs.shaping_terminal=zero), also checked now
-                algo_config(a, settings, args.env)
-        except ValueError as e:
-            raise CLIError(f"--set: {e}") from None
-    return algos, seeds, settings
+    sizes = "quick" if args.quick else "paper"
+    preset = args.preset or sizes
+    try:
+        overrides = parse_set_args(args.set)
+        configs = table_configs(algos, args.env, preset, sizes, overrides)
+    except ValueError as e:
+        raise CLIError(f"--set: {e}") from None
+    plan = {"preset": preset, "sizes": sizes, "overrides": overrides}
+    return algos, seeds, configs, plan
 
 
 def cmd_table(args: argparse.Namespace) -> int:
     """``lsts table``: run the comparison table; returns the exit status."""
     from envs_jax.registry import make
-    from lsts_jax.experiment import PAPER_ROWS, format_ttests, run_table
+    from lsts_jax.experiment import format_ttests, run_table
     from lsts_jax.spec import parse_spec
 
-    algos, seeds, settings = table_plan(args)
+    algos, seeds, configs, plan = table_plan(args)
     if args.time_limit is not None and not args.time_limit > 0:
         raise CLIError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
     deadline = None if args.time_limit is None else time.time() + args.time_limit
     env, env_params = make(args.env)
     spec = parse_spec(env.default_spec)
     try:
-        summary = run_table(env, env_params, args.env, spec, algos, seeds, settings, out=args.out,
+        summary = run_table(env, env_params, args.env, spec, configs, seeds, out=args.out,
                             eval_episodes=args.eval_episodes, progress=not args.no_progress, resume=args.resume,
                             compact_seeds=args.compact_seeds, checkpoint_every=args.checkpoint_every,
-                            deadline=deadline, checkpoint_root=args.checkpoint_dir)
+                            deadline=deadline, checkpoint_root=args.checkpoint_dir, plan=plan)
     except ValueError as e:
         raise CLIError(str(e)) from None
-    print(f"{args.env}: {spec.text}  seeds {seeds}  budget {settings.budget:.3g}  ({summary['device']}, "
+    budget = max(c.budget for c in configs.values())
+    print(f"{args.env}: {spec.text}  seeds {seeds}  budget {budget:.3g}  ({summary['device']}, "
           f"wall {summary['wall_seconds']:.0f}s)")
     print(summary["table_markdown"])
     print(format_ttests(summary))
     if summary["paper_rows"]:
-        print(f"paper rows: lsts_facts.md section 4 ({len(PAPER_ROWS)} approaches, 10 seeds, 5e7 budget)")
+        print("paper columns: the paper's Table 1 (10 seeds, 5e7 budget)")
     else:
         print("no paper columns: the paper's Table 1 is the Door-Key gridworld's")
     print(f"wrote {os.path.join(args.out, 'results.json')}, table.md, curves.png")
@@ -241,10 +238,12 @@ def cmd_table(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     """``lsts train``: validate the arguments, train, print the final table; returns the exit status."""
     from envs_jax.registry import make
-    from lsts_jax.config import HER_ENVS, apply_overrides, parse_env_options, parse_set_args, preset
+    from lsts_jax.algorithms import learner_kind, make_algo
+    from lsts_jax.config import load_config, parse_env_options, parse_set_args
     from lsts_jax.spec import SpecError, parse_spec
     from lsts_jax.train import TrainingError, train
 
+    _check_retired(args, RETIRED_TRAIN_FLAGS)
     seeds = _parse_seeds(args.seeds)
     if args.eval_episodes < 1:
         raise CLIError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
@@ -252,10 +251,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise CLIError(f"--checkpoint-every must be >= 0 seconds, got {args.checkpoint_every}")
     if args.time_limit is not None and not args.time_limit > 0:
         raise CLIError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
-    if args.env in HER_ENVS and args.algo != "lsts":
-        raise CLIError(f"--algo {args.algo} is not supported on {args.env} (DDPG + HER edges); use --algo lsts")
-    if args.env in HER_ENVS and args.start == "reset":
-        raise CLIError(f"--start reset is not supported on {args.env} (no hand-built node starts); use rollin")
+    try:
+        config = load_config(args.algo, args.env, args.preset, parse_set_args(args.set))
+    except ValueError as e:
+        raise CLIError(str(e)) from None
     try:
         raw_options = parse_set_args(args.env_set, flag="--env-set")
     except ValueError as e:
@@ -265,31 +264,23 @@ def cmd_train(args: argparse.Namespace) -> int:
         env, env_params = make(args.env, **env_options)
     except ValueError as e:
         raise CLIError(f"--env-set: {e}") from None
+    if getattr(config.task, "start", "rollin") == "reset" and learner_kind(args.algo, args.env) == "ddpg_her":
+        raise CLIError(f"task.start=reset is not supported on {args.env} (no hand-built node starts); use rollin")
     text = args.spec if args.spec is not None else env.default_spec
     try:
         spec = parse_spec(text)
         spec.validate(env.propositions)
     except SpecError as e:
         raise CLIError(f"--spec {text!r}: {e}") from None
-    try:
-        config = preset(args.preset, args.env)
-        overrides = parse_set_args(args.set)
-        if args.budget is not None:
-            overrides["budget"] = args.budget
-        if args.start is not None:
-            overrides["task.start"] = args.start
-        config = apply_overrides(config, overrides)
-    except ValueError as e:
-        raise CLIError(str(e)) from None
     if args.resume and not os.path.isdir(os.path.join(args.out, "checkpoints")):
         raise CLIError(f"--resume: no checkpoint under {args.out}/checkpoints")
     deadline = None if args.time_limit is None else time.time() + args.time_limit
     try:
+        algo = make_algo(args.algo, config, env, env_params, spec)
         summary = train(
-            env, env_params, args.env, spec, config, algo=args.algo, seeds=seeds, out=args.out,
-            resume=args.resume, eval_episodes=args.eval_episodes, progress=not args.no_progress,
-            devices=args.devices, checkpoint=not args.no_checkpoint, checkpoint_every=args.checkpoint_every,
-            deadline=deadline, env_options=env_options,
+            algo, seeds, args.out, env_name=args.env, env_options=env_options, resume=args.resume,
+            eval_episodes=args.eval_episodes, progress=not args.no_progress, devices=args.devices,
+            checkpoint=not args.no_checkpoint, checkpoint_every=args.checkpoint_every, deadline=deadline,
         )
     except (TrainingError, ValueError) as e:
         raise CLIError(str(e)) from None
@@ -313,12 +304,12 @@ def _print_final_table(summary: dict) -> None:
     for col in ("seed", "converged", "interactions", "roll-in", "success", "greedy", "path", "learned",
                 "discarded"):
         t.add_column(col, justify="right")
-    for s in summary["seeds"]:
+    for s in summary["seeds"]:  # a baseline's seeds have no roll-ins, path or edge statuses: "-"
         t.add_row(
             str(s["seed"]), "yes" if s["converged"] else "no", f"{s['interactions']:,}",
-            f"{s['rollin_interactions']:,}", f"{s['success_rate']:.2f}", f"{s['success_rate_greedy']:.2f}",
-            " -> ".join(s["path"]) or "-",
-            str(s["learned_edges"]), str(s["discarded_edges"]),
+            f"{s['rollin_interactions']:,}" if "rollin_interactions" in s else "-", f"{s['success_rate']:.2f}",
+            f"{s['success_rate_greedy']:.2f}", " -> ".join(s.get("path", [])) or "-",
+            str(s.get("learned_edges", "-")), str(s.get("discarded_edges", "-")),
         )
     # Piped or logged output has no terminal width; rich would then squeeze the table into 80 columns and
     # cut every header ("conve…"), so off a terminal the table gets the width it needs.
@@ -443,7 +434,24 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"train": cmd_train, "table": cmd_table, "eval": cmd_eval, "render": cmd_render, "bench": cmd_bench}
+def cmd_config(args: argparse.Namespace) -> int:
+    """``lsts config show``: every key of the config ``lsts train`` would run, its value and its meaning."""
+    from lsts_jax.config import describe, format_value, load_config, parse_set_args
+
+    try:
+        config = load_config(args.algo, args.env, args.preset, parse_set_args(args.set))
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    rows = [(k, format_value(v), doc) for k, v, doc in describe(config)]
+    wk, wv = max(len(r[0]) for r in rows), max(len(r[1]) for r in rows)
+    print(f"# {type(config).__name__}: --algo {args.algo} --env {args.env} --preset {args.preset}")
+    for k, v, doc in rows:
+        print(f"{k:<{wk}}  {v:<{wv}}  # {doc}")
+    return 0
+
+
+COMMANDS = {"train": cmd_train, "table": cmd_table, "eval": cmd_eval, "render": cmd_render, "config": cmd_config,
+            "bench": cmd_bench}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,13 +1,17 @@
-"""Presets and dotted overrides for run configurations (``--preset quick --set ppo.lr=3e-4``).
+"""The one config system: presets as data, dotted overrides, scoped overrides (``--set ppo.lr=3e-4``).
 
-Configs are nested frozen dataclasses validated in ``__post_init__``; overrides are applied on the host
-before anything is traced, so a bad name or value fails with a message that names the field.
+``load_config(algo, env, preset, overrides)`` gives any registered algorithm's config. Configs are nested
+frozen dataclasses validated in ``__post_init__``; overrides are applied on the host before anything is
+traced, so a bad name or value fails with a message that names the field. Every field carries a one-line
+meaning (``field_doc``), which ``lsts config show`` prints beside its value.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -22,14 +26,10 @@ from lsts_jax.teacher import TeacherConfig
 PRESETS = ("quick", "paper")
 
 #: The quick preset on ``nav``: the 2.4-4.4 m sparse edges need more exploration than Door-Key's. With
-#: these (2-core CPU, 2 seeds, 2026-12-15) both seeds converged at 4.3e6 / 4.8e6 interactions with composed
-#: success 0.97 / 0.90 and the long Key1 -> Goal edge discarded; with the Door-Key quick settings and a 5e6
-#: budget only 2/10 and 6/10 seeds converged on an H100 (bench/RESULTS.md, "Continuous navigation").
+#: these (2-core CPU, 2 seeds) both seeds converged at 4.3e6 / 4.8e6 interactions with composed success
+#: 0.97 / 0.90 and the long Key1 -> Goal edge discarded; with the Door-Key quick settings and a 5e6 budget
+#: only 2/10 and 6/10 seeds converged on an H100.
 NAV_QUICK = {"ppo.num_envs": 64, "ppo.num_minibatches": 8, "ppo.ent_coef": 0.01, "budget": 20_000_000}
-
-
-#: Envs whose edges are learned by DDPG + HER (``curricula.lsts_her``) instead of PPO.
-HER_ENVS = ("panda_push2",)
 
 
 def her_preset(name: str) -> LSTSHERConfig:
@@ -43,8 +43,8 @@ def her_preset(name: str) -> LSTSHERConfig:
       'future' k = 4, 20 000-episode (1e6-transition) ring per edge; the reference run's teacher (eps 0.5,
       alpha 0.1, progress, x = 200 episodes, window 100, threshold 0.93); budget 2e7 per seed; 50 cycles
       per chunk; polyak syncs every 40 updates (``ddpg.target_every``: one per cycle here, and still one
-      per 40 updates when ``num_envs`` / ``n_batches`` are scaled up: session 29 measured PandaPush at 0.90
-      after 1.29e6 steps with it, 6.16e6 with one sync per 320-update cycle); a quarter of each cycle's
+      per 40 updates when ``num_envs`` / ``n_batches`` are scaled up: PandaPush reached 0.90 after 1.29e6
+      steps with it, after 6.16e6 with one sync per 320-update cycle); a quarter of each cycle's
       episodes (``greedy_fraction``) run the deterministic policy and are the teacher's signal (exploring
       episodes saturate below the 0.93 threshold).
     Both: 50-step edge episodes and roll-in segments (panda-gym), reach-avoid on (another out-edge of q
@@ -66,7 +66,7 @@ def her_preset(name: str) -> LSTSHERConfig:
 
 
 def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
-    """Named configurations (for the DDPG + HER envs in ``HER_ENVS`` see :func:`her_preset`).
+    """Named LSTS configurations (for the DDPG + HER envs, ``algorithms.HER_ENVS``, see :func:`her_preset`).
 
     * ``quick``: a small MLP and 32 envs; converges on Door-Key on a 2-core CPU in about a minute.
     * ``paper``: the appendix-E network (2 conv [64, 64] + 2 dense) and a GPU-sized env batch.
@@ -77,7 +77,9 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
     Both keep the paper's/reference run's teacher (eps 0.5, alpha 0.1, progress signal, x = 200 episodes,
     window 100, threshold 0.93) and PPO table (gamma 0.99, lr 1e-3, clip 0.2, GAE 0.95, entropy 0.001).
     """
-    if env in HER_ENVS:
+    from lsts_jax.algorithms import uses_her
+
+    if uses_her(env):
         return her_preset(name)
     if name not in PRESETS:
         raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
@@ -101,6 +103,9 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
     return LSTSConfig(
         teacher=teacher, task=task, ppo=ppo, budget=10_000_000, chunk_iterations=64, train_edges="current"
     )
+
+
+_preset = preset  # load_config's argument ``preset`` shadows the function
 
 
 def _coerce(value: Any, current: Any, path: str, optional: bool = False) -> Any:
@@ -230,3 +235,136 @@ def from_dict(template: Any, data: Mapping[str, Any], path: str = "") -> Any:
 def _tuples(v: Any) -> Any:
     """JSON lists (of lists) as the tuples a frozen config holds."""
     return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
+
+
+def _scope(key: str) -> str | None:
+    """The algorithm an override key is scoped to (its first dotted part, if that names one), else None."""
+    from lsts_jax.algorithms import ALGOS
+
+    head, dot, _ = key.partition(".")
+    return head if dot and head in ALGOS else None
+
+
+def has_field(config: Any, path: str) -> bool:
+    """Whether the dotted ``path`` names a (leaf or group) field of ``config``."""
+    obj = config
+    for part in path.split("."):
+        if not dataclasses.is_dataclass(obj) or part not in {f.name for f in dataclasses.fields(obj)}:
+            return False
+        obj = getattr(obj, part)
+    return True
+
+
+def load_config(algo: str = "lsts", env: str = "doorkey", preset: str = "quick",
+                overrides: Mapping[str, Any] | None = None) -> Any:
+    """Algorithm ``algo``'s config on ``env`` under ``preset`` with dotted ``overrides`` applied.
+
+    The preset's LSTS config (``preset(preset, env)``) is the base: a shared key it has (``ppo.lr``,
+    ``budget``, ``teacher.threshold``) is set there, so it reaches every algorithm built from it (DiRL's
+    PPO, the full-task baselines' window and threshold). Then the algorithm's own config is derived
+    (``lsts_jax.algorithms``), a shared key only it has is set on it (``edge_interactions``: DiRL's K), and
+    last the keys scoped to it (``gsrs.shaping_terminal=zero``, ``qrm.lr=1e-4``). Keys scoped to other
+    algorithms, and shared keys only other algorithms have, are ignored. A key no algorithm has, or a bad
+    value, raises a ValueError naming the field.
+    """
+    from lsts_jax import algorithms
+
+    algorithms.entry(algo, env)  # a bad name, or an algorithm the env's learner does not support
+    overrides = dict(overrides or {})
+    shared = {k: v for k, v in overrides.items() if _scope(k) is None}
+    own = {k.split(".", 1)[1]: v for k, v in overrides.items() if _scope(k) == algo}
+    base = _preset(preset, env)
+    on_base = {k: v for k, v in shared.items() if has_field(base, k)}
+    cfg = algorithms.derive_config(algo, apply_overrides(base, on_base), preset, env)
+    rest = {k: v for k, v in shared.items() if k not in on_base}
+    unknown = [k for k in rest if not any(has_field(c, k) for c in _all_defaults(env, preset))]
+    if unknown:
+        apply_overrides(base, {unknown[0]: rest[unknown[0]]})  # raises: unknown field, allowed ones listed
+    cfg = apply_overrides(cfg, {k: v for k, v in rest.items() if has_field(cfg, k)})
+    try:
+        return apply_overrides(cfg, own)
+    except ValueError as e:  # e.g. "gsrs: unknown config field 'shaping_terminl'; allowed at this level: ..."
+        raise ValueError(f"{algo}: {e}") from None
+
+
+def _all_defaults(env: str, preset_name: str) -> list[Any]:
+    """Every algorithm's default config on ``env`` (those the env's learner supports)."""
+    from lsts_jax import algorithms
+
+    base = preset(preset_name, env)
+    out = []
+    for a in algorithms.ALGOS:
+        try:
+            out.append(algorithms.derive_config(a, base, preset_name, env))
+        except ValueError:  # not supported on this env (DDPG + HER: lsts only)
+            pass
+    return out
+
+
+def check_overrides(overrides: Mapping[str, Any], env: str = "doorkey", preset_name: str = "quick") -> None:
+    """Validate overrides for every algorithm at once (a table's ``--set``): each key and value must be
+    accepted by every algorithm it reaches. ValueError names the field (and the algorithm)."""
+    from lsts_jax import algorithms
+
+    for a in algorithms.ALGOS:
+        try:
+            algorithms.entry(a, env)
+        except ValueError:
+            continue
+        load_config(a, env, preset_name, overrides)
+
+
+_FIELD_LINE = re.compile(r"^    (\w+)\s*:[^=]*?(?:=.*?)?(?:\s+#\s*(.*))?$")
+
+
+@functools.cache
+def _source_docs(cls: type) -> dict[str, str]:
+    """Field name -> the comment that documents it in ``cls``'s source (and its dataclass bases): the
+    comment at the end of the field's line, else the comment lines right above it."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            lines = inspect.getsource(klass).splitlines()
+        except (OSError, TypeError):
+            continue
+        above: list[str] = []
+        for line in lines[1:]:
+            stripped = line.strip()
+            if line.startswith("    #") and not line.startswith("     "):
+                above.append(stripped.lstrip("#").strip())
+                continue
+            m = _FIELD_LINE.match(line) if not stripped.startswith(("def ", "@", '"')) else None
+            if m and m.group(1) in {f.name for f in dataclasses.fields(klass)}:
+                docs[m.group(1)] = (m.group(2) or " ".join(above)).strip()
+            above = []
+    return docs
+
+
+def field_doc(cls: type, name: str) -> str:
+    """The one-line meaning of field ``name`` of config class ``cls``: ``field(metadata={"doc": ...})`` if
+    given, else the comment beside (or above) the field in the source; "" when there is none."""
+    f = {f.name: f for f in dataclasses.fields(cls)}[name]
+    return str(f.metadata.get("doc") or _source_docs(cls).get(name, ""))
+
+
+def describe(config: Any, prefix: str = "") -> list[tuple[str, Any, str]]:
+    """(dotted key, value, meaning) of every leaf field of ``config``, groups flattened in field order."""
+    out: list[tuple[str, Any, str]] = []
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            out += describe(value, f"{prefix}{f.name}.")
+        else:
+            out.append((prefix + f.name, value, field_doc(type(config), f.name)))
+    return out
+
+
+def format_value(value: Any) -> str:
+    """A value as ``--set`` takes it (tuples comma-separated, None as none)."""
+    if value is None:
+        return "none"
+    if isinstance(value, tuple):
+        return ",".join(str(v) for v in value)
+    return str(value).lower() if isinstance(value, bool) else str(value)

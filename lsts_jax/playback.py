@@ -24,7 +24,7 @@ import numpy as np
 
 from lsts_jax import policies
 from lsts_jax import teacher as teacher_lib
-from lsts_jax.curricula.lsts_her import OUTCOMES, LSTSHERRun  # OUTCOMES: how an edge's episode ends
+from lsts_jax.curricula.lsts_her import OUTCOMES  # OUTCOMES: how an edge's episode ends
 from lsts_jax.results import edge_label as results_label
 
 
@@ -66,7 +66,8 @@ class SavedRun:
 
     @property
     def her(self) -> bool:
-        return isinstance(self.run, LSTSHERRun)
+        """An LSTS + DDPG/HER run (its learner kind, ``lsts_jax.algorithms``)."""
+        return self.run.learner == "ddpg_her"
 
     def index(self, seed: int) -> int:
         """Position of ``seed`` in the run's seed axis; a seed the run did not train is a RunLoadError."""
@@ -108,7 +109,7 @@ class SavedRun:
 
         run, cfg = self.run, self.config
         play = self._jitted(("chain", greedy, edge), lambda p, t, k: chain_episode(  # one compile per signature
-            self.env, self.env_params, run.arrays, cfg.task, run.learner, p, t, k, greedy=greedy, edge=edge))
+            self.env, self.env_params, run.arrays, cfg.task, run.agent, p, t, k, greedy=greedy, edge=edge))
         ep = jax.device_get(play(s.learner.params, s.teacher, key))
         n = int(ep.length)
         states = [ep.initial] + [jax.tree.map(lambda x, t=t: x[t], ep.states) for t in range(n)]
@@ -195,7 +196,7 @@ class SavedRun:
             T = self.config.task.edge_budget
 
             def one(learner, teacher, edge, key):
-                ep = chain_episode(self.env, self.env_params, run.arrays, self.config.task, run.learner,
+                ep = chain_episode(self.env, self.env_params, run.arrays, self.config.task, run.agent,
                                    learner.params, teacher, key, greedy=greedy, edge=edge)
                 steps = jnp.arange(ep.edge.shape[0]) < ep.length
                 own = jnp.sum(steps & (ep.edge == edge))  # the edge's own steps (the rest were roll-in)
@@ -295,9 +296,8 @@ def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = No
     rebuild from summary.json's name (your own ``from_ascii`` grid, say); default: ``make(env, **env_options)``.
     """
     from envs_jax.registry import make
+    from lsts_jax import algorithms
     from lsts_jax.config import from_dict
-    from lsts_jax.curricula import lsts_her
-    from lsts_jax.curricula.lsts import LSTSConfig, make_run
     from lsts_jax.spec import parse_spec
 
     directory = os.fspath(directory)
@@ -319,8 +319,13 @@ def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = No
     elif env_params is None:
         env_params = getattr(env, "default_params", None)  # brax-style envs take none
     spec = parse_spec(summary["spec"])
-    her = "ddpg" in summary["config"]  # an LSTS + DDPG/HER run (LSTSHERConfig), else PPO (LSTSConfig)
-    config = from_dict(lsts_her.LSTSHERConfig() if her else LSTSConfig(), summary["config"])
+    algo_name = summary.get("algo", "lsts")
+    try:
+        entry = algorithms.entry(algo_name, env_name)
+    except ValueError as e:
+        raise RunLoadError(f"{path}: {e}") from None
+    her = entry.learner == "ddpg_her"
+    config = from_dict(entry.config_class(), summary["config"])
     seeds = [int(s["seed"]) for s in summary["seeds"]]
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     policy_file = os.path.join(directory, "policies.msgpack")
@@ -335,8 +340,8 @@ def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = No
         ckpt = RunCheckpointer(ckpt_dir) if os.path.isdir(ckpt_dir) else None
         if ckpt is None or ckpt.latest_step() is None:
             raise RunLoadError(f"{directory} has neither policies.msgpack nor a checkpoint: nothing to load")
-    run = (lsts_her.make_run if her else make_run)(config, env, env_params, spec)
-    template = jax.jit(jax.vmap(run._init))(keys)
+    run = algorithms.make_algo(algo_name, config, env, env_params, spec)
+    template = jax.jit(jax.vmap(run.init))(keys)
     if ckpt is None:
         with open(policy_file, "rb") as f:
             state = policies.restore(template, f.read())

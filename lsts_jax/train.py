@@ -1,12 +1,13 @@
-"""The host driver of a training run: seeds vmapped, chunked, checkpointed, reported.
+"""The host driver of every run: seeds vmapped, chunked, checkpointed, stopped, evaluated, reported.
 
-``train(...)`` compiles the curriculum's chunk function once for all seeds (ahead of time, so compile time
-is measured separately), runs chunks until every seed has finished or spent its budget, saves a
-checkpoint after each chunk, evaluates the composed policy chain, and writes summary.json, curves.csv,
-curves.png and policies.msgpack (the learned policies and teacher alone, ``lsts_jax.policies``: what
-``lsts render`` and ``lsts eval`` load). ``resume=True`` restores the latest checkpoint in
-``out/checkpoints`` and continues; the result is identical to an uninterrupted run with the same seeds on
-the same device.
+``train(algo, seeds, out)`` serves every registered algorithm (``lsts_jax.algorithms``). It compiles the
+algorithm's chunk function once for all seeds (ahead of time, so compile time is measured separately),
+runs chunks until every seed has finished or spent its budget, saves a checkpoint after each chunk,
+evaluates the final policies, and writes summary.json, curves.csv, curves.png and policies.msgpack (the
+learned policies and teacher alone, ``lsts_jax.policies``: what ``lsts render`` and ``lsts eval`` load).
+``resume=True`` restores the latest checkpoint in ``out/checkpoints`` and continues; the result is
+identical to an uninterrupted run with the same seeds on the same device. ``lsts table`` runs each of its
+rows through the same function (``table_row=True``, see :func:`train`).
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,17 +29,24 @@ import numpy as np
 from lsts_jax import policies, results
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.config import to_dict
-from lsts_jax.curricula import lsts_her
-from lsts_jax.curricula.lsts import LSTSConfig, make_run
-from lsts_jax.spec import SpecGraph
 from lsts_jax.stopping import StopRequest, sigterm_sets
 from lsts_jax.validation import require_positive_int
 
-ALGOS = ("lsts", "lsts_ct")
+COMPACT_SEEDS = ("auto", "on", "off")
 
 
 class TrainingError(RuntimeError):
     """A run that cannot go on (NaN losses, a checkpoint that does not match the configuration)."""
+
+
+class RowInterrupted(Exception):
+    """A table row stopped before its end (deadline or SIGTERM) after saving its state; ``--resume``
+    continues it."""
+
+    def __init__(self, algo: str, interactions_mean: float, checkpoint_dir: str | None):
+        where = f"its state is in {checkpoint_dir}" if checkpoint_dir else "no checkpoint was kept"
+        super().__init__(f"{algo} stopped at {interactions_mean:,.0f} interactions per seed (mean); {where}")
+        self.algo, self.interactions_mean, self.checkpoint_dir = algo, interactions_mean, checkpoint_dir
 
 
 @dataclass
@@ -70,6 +79,9 @@ class Progress:
         """Show the seeds' teacher steps, interactions, learned / discarded edges and state."""
         if not self.enabled:
             return
+        if not hasattr(state, "teacher_steps"):  # a baseline: no teacher steps to show
+            self.line(seeds, state, budget)
+            return
         inter = np.asarray(state.interactions)
         steps = np.asarray(state.teacher_steps)
         status = np.asarray(state.teacher.status)
@@ -101,6 +113,16 @@ class Progress:
                 file=sys.stderr,
                 flush=True,
             )
+
+    def line(self, seeds: list[int], state: Any, budget: int, converged: Any = None, batch: int | None = None,
+             label: str = "") -> None:
+        """One line: mean interactions, share of the budget, converged seeds (a table row's progress)."""
+        inter = np.asarray(state.interactions)
+        conv = np.asarray(state.finished if converged is None else converged)
+        in_batch = f", {batch} in the batch" if batch is not None and batch < len(seeds) else ""
+        print(f"  [{label}{' ' if label else ''}{time.time() - self._t0:6.0f}s] interactions {inter.mean():,.0f} "
+              f"({100 * min(inter.mean() / budget, 1):.0f}% of budget), converged "
+              f"{int(conv.sum())}/{len(seeds)}{in_batch}", file=sys.stderr, flush=True)
 
     def edge_text(self, state: Any) -> str:
         """``; edges: <label> <success> L<n> D<n>, ...`` (empty without edge labels or a teacher config)."""
@@ -159,7 +181,8 @@ def eval_key(seed: int) -> jax.Array:
 def evaluate_seeds(run: Any, state: Any, seeds: list[int], episodes: int, sharding: Any = None) -> tuple[Any, Any]:
     """The final evaluation of every seed, as summary.json reports it: (main, greedy) ``EvalResult``s on the
     host, seeds stacked. LSTS's main mode samples its policies, DDPG + HER's is its deterministic policy
-    (then both are the same). ``lsts eval`` reruns exactly this on a saved run."""
+    and the baselines' the one they train with (then both are the same). ``lsts eval`` reruns exactly this
+    on a saved run."""
     keys = jnp.stack([eval_key(s) for s in seeds])
     if sharding is not None:
         keys = jax.device_put(keys, sharding)
@@ -170,48 +193,86 @@ def evaluate_seeds(run: Any, state: Any, seeds: list[int], episodes: int, shardi
     # One compile for every policy mode (greedy is traced).
     evaluate_fn = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
     evs = {greedy: jax.device_get(evaluate_fn(state, keys, jnp.asarray(greedy))) for greedy in run.eval_modes}
-    return evs.get(False, evs[True]), evs[True]
+    main = evs.get(False, evs.get(True))
+    return main, evs.get(True, main)
+
+
+def _take(state: Any, idx: np.ndarray) -> Any:
+    return jax.tree.map(lambda x: x[idx], state)
+
+
+def _put(state: Any, idx: np.ndarray, sub: Any) -> Any:
+    return jax.tree.map(lambda x, y: x.at[idx].set(y), state, sub)
+
+
+def _compacting(compact_seeds: str) -> bool:
+    if compact_seeds not in COMPACT_SEEDS:
+        raise ValueError(f"compact_seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
+    return compact_seeds == "on" or (compact_seeds == "auto" and jax.default_backend() == "cpu")
+
+
+#: The checkpoint metadata that must match for ``resume`` to continue a run (a table row: its first three).
+RESUME_KEYS = ("algo", "config", "seeds", "env", "spec", "env_options")
+
+
+def seed_entry(algo: Any, host: Any, i: int, seed: int, converged: np.ndarray, ev: Any) -> dict[str, Any]:
+    """summary.json's per-seed entry of an algorithm without a teacher (a baseline run by ``train``)."""
+    conv = bool(converged[i])
+    return {"seed": int(seed), "converged": conv, "interactions": int(host.interactions[i]),
+            "converged_at": int(host.converged_at[i]) if conv else None,
+            "success_rate": float(ev.success_rate[i]), "eval_episodes": int(ev.episodes[i]),
+            "nan": bool(host.nan[i])}
 
 
 def train(
-    env: Any,
-    env_params: Any,
-    env_name: str,
-    spec: SpecGraph,
-    config: LSTSConfig | lsts_her.LSTSHERConfig,
-    algo: str = "lsts",
-    seeds: list[int] | None = None,
+    algo: Any,
+    seeds: Sequence[int] = (0, 1),
     out: str | None = None,
+    *,
+    env_name: str | None = None,
+    env_options: Mapping[str, Any] | None = None,
     resume: bool = False,
     eval_episodes: int = 100,
     progress: bool = True,
-    max_chunks: int | None = None,
     devices: int | str | None = None,
-    return_state: bool = False,
     checkpoint: bool = True,
     checkpoint_every: float = 0.0,
     deadline: float | None = None,
     stop: Callable[[], bool] | None = None,
-    env_options: Mapping[str, Any] | None = None,
+    max_chunks: int | None = None,
+    return_state: bool = False,
+    compact_seeds: str = "off",
+    checkpoint_dir: str | None = None,
+    table_row: bool = False,
 ) -> dict[str, Any] | tuple[dict[str, Any], Any]:
-    """Run ``algo`` for every seed in one vmapped program; returns the summary dict (see DESIGN.md).
+    """Run ``algo`` (an ``Algorithm``, :func:`lsts_jax.make_algo`) for every seed in one vmapped program;
+    returns the summary dict (summary.json).
 
     ``max_chunks`` stops early after that many chunks (used by tests to simulate an interrupted run).
     ``return_state=True`` returns ``(summary, state)`` instead, with ``state`` the final run state on the host
-    (leading seed axis; ``state.log`` holds the learning curves, ``state.learner.params`` / ``state.teacher``
-    the policies and the teacher, e.g. for :func:`lsts_jax.evaluate.chain_episode`).
+    (leading seed axis; for LSTS ``state.log`` holds the learning curves, ``state.learner.params`` /
+    ``state.teacher`` the policies and the teacher, e.g. for :func:`lsts_jax.evaluate.chain_episode`).
     ``checkpoint=False`` writes the summary and curves under ``out`` but no orbax checkpoints (no resume).
     ``checkpoint_every``: seconds of running between checkpoints (0: after every chunk; a run whose state is
     large, e.g. DDPG + HER's replay buffers, saves less often). The last chunk is always saved.
     ``deadline`` (a ``time.time()``) or SIGTERM (``timeout``, a scheduler) stop the run after its current
     chunk; ``stop`` replaces both with the caller's own test. A stopped run saves its state, evaluates and
     writes its summary with ``finished: false``, and ``resume=True`` continues it.
-    ``env_options``: the constructor options ``env`` was built with (``lsts train --env-set``); they go into
+    ``env_options``: the constructor options the env was built with (``lsts train --env-set``); they go into
     the checkpoint metadata and the summary, and a resume with other options is refused.
+    ``compact_seeds`` ("on", "off", "auto": on CPU backends only): once at most half of the seeds in the batch
+    still run, continue with only those (one more compile per batch size, at most log2(seeds) of them). Under
+    ``vmap`` a stopped seed still costs a full share of every chunk; every seed's computation is independent
+    of the others', but XLA may pick other kernels for another batch size, so a seed's float round-off can
+    differ from the uncompacted run's. The summary's ``batch_sizes`` records the sizes used.
+    ``checkpoint_dir``: where checkpoints go (default ``out/checkpoints``).
+
+    ``table_row=True`` runs one row of ``lsts table``: checkpoints (if ``checkpoint_dir``) keep only the
+    newest step and are deleted when the row finishes; a checkpoint of another algorithm, config or seed list
+    is discarded (the row starts over) instead of refused; a NaN stops only its seed; a stop raises
+    :class:`RowInterrupted` after saving; nothing is evaluated or written (the table does that).
     """
-    if algo not in ALGOS:
-        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    seeds = list(range(2)) if seeds is None else list(seeds)
+    seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("need at least one seed")
     if resume and not checkpoint:
@@ -219,153 +280,214 @@ def train(
     if not checkpoint_every >= 0:  # also catches NaN
         raise ValueError(f"checkpoint_every must be >= 0 seconds, got {checkpoint_every}")
     require_positive_int("eval_episodes", eval_episodes)  # else it fails only after the whole training run
-    her = isinstance(config, lsts_her.LSTSHERConfig)
-    if algo == "lsts_ct":
-        if her:
-            raise ValueError("--algo lsts_ct is not supported with DDPG + HER (panda envs); use --algo lsts")
-        config = config.with_ct(True)
+    compact = _compacting(compact_seeds)
+    name, config, spec = algo.name, algo.config, algo.spec
     t_start = time.time()
+    ckpt_dir = checkpoint_dir or (os.path.join(out, "checkpoints") if out else None)
     ckpt = None
-    if out and checkpoint:
+    if ckpt_dir and checkpoint:
         from lsts_jax.checkpoint import RunCheckpointer  # orbax only when checkpoints are written
 
-        ckpt = RunCheckpointer(os.path.join(out, "checkpoints"))
+        if table_row and not resume and os.path.isdir(ckpt_dir):
+            shutil.rmtree(ckpt_dir)  # a fresh row: an old row's state must not be continued later
+        ckpt = RunCheckpointer(ckpt_dir, **({"max_to_keep": 1} if table_row else {}))
     meta_expected = json.loads(json.dumps(  # JSON round trip: tuples become lists, as after a restore
-        {"env": env_name, "algo": algo, "spec": spec.text, "seeds": seeds, "config": to_dict(config),
+        {"env": env_name, "algo": name, "spec": spec.text, "seeds": seeds, "config": to_dict(config),
          "env_options": dict(env_options or {})}
     ))
-    resuming = resume and ckpt is not None and ckpt.latest_step() is not None
-    if resuming:  # before compiling: a mismatch is refused at once
-        meta = ckpt.meta()
-        assert meta is not None
-        meta.setdefault("env_options", {})  # checkpoints written before the field existed: default options
-        for k in ("env", "algo", "spec", "seeds", "config", "env_options"):
-            if meta.get(k) != meta_expected[k]:
-                raise TrainingError(
-                    f"--resume: the checkpoint in {ckpt.directory} was made with a different {k} "
-                    f"({meta.get(k)!r} vs {meta_expected[k]!r}); use a new --out or drop --resume"
-                )
-    run = (lsts_her.make_run if her else make_run)(config, env, env_params, spec)
+    saved_meta = ckpt.meta() if resume and ckpt is not None else None
+    if saved_meta is not None:  # before compiling: a mismatch is refused (a row: started over) at once
+        saved_meta.setdefault("env_options", {})  # checkpoints written before the field existed: default options
+        keys = RESUME_KEYS[:3] if table_row else RESUME_KEYS
+        bad = next((k for k in keys if saved_meta.get(k) != meta_expected[k]), None)
+        if bad is not None and not table_row:
+            raise TrainingError(
+                f"--resume: the checkpoint in {ckpt.directory} was made with a different {bad} "
+                f"({saved_meta.get(bad)!r} vs {meta_expected[bad]!r}); use a new --out or drop --resume"
+            )
+        if bad is not None:
+            if progress:
+                print(f"  [{name}] the checkpoint in {ckpt_dir} is for another algorithm, config or seed list; "
+                      "starting the row over", file=sys.stderr, flush=True)
+            ckpt.close()
+            shutil.rmtree(ckpt_dir)
+            ckpt = RunCheckpointer(ckpt_dir, max_to_keep=1)
+            saved_meta = None
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     sharding = seed_sharding(len(seeds), devices)
+    if sharding is not None and compact:
+        raise ValueError("compact_seeds cannot be combined with sharding the seeds over devices")
     if sharding is None:
-        init_fn = jax.jit(jax.vmap(run._init))
-        chunk_fn = jax.jit(jax.vmap(run._chunk))
+        init_fn = jax.jit(jax.vmap(algo.init))
+        chunk_fn = jax.jit(jax.vmap(algo.chunk))
     else:
         keys = jax.device_put(keys, sharding)
-        init_fn = jax.jit(jax.vmap(run._init), in_shardings=sharding, out_shardings=sharding)
-        chunk_fn = jax.jit(jax.vmap(run._chunk), in_shardings=sharding, out_shardings=sharding)
+        init_fn = jax.jit(jax.vmap(algo.init), in_shardings=sharding, out_shardings=sharding)
+        chunk_fn = jax.jit(jax.vmap(algo.chunk), in_shardings=sharding, out_shardings=sharding)
 
     t0 = time.time()
     state = init_fn(keys)
-    compiled_chunk = chunk_fn.lower(state).compile()
+    compiled = {len(seeds): chunk_fn.lower(state).compile()}  # the compiled chunk per batch size
     compile_seconds = time.time() - t0
 
     chunks = 0
+    batch = np.arange(len(seeds))  # the seeds each chunk steps (all of them unless compacted)
     # the earlier calls of a resumed run (their shares of the *_total fields of the summary)
-    before = {"run_seconds": 0.0, "compile_seconds": 0.0, "wall_seconds": 0.0, "calls": 0, "chunks": 0}
-    if resuming:
+    before = {"run_seconds": 0.0, "compile_seconds": 0.0, "wall_seconds": 0.0, "calls": 0, "chunks": 0,
+              "batch_sizes": []}
+    recompile_seconds = 0.0
+
+    def compile_for(n: int, st: Any) -> None:
+        nonlocal recompile_seconds
+        if n not in compiled:
+            t_c = time.time()
+            compiled[n] = chunk_fn.lower(_take(st, batch)).compile()
+            recompile_seconds += time.time() - t_c
+
+    if saved_meta is not None:
         restored = ckpt.restore(state)
         assert restored is not None
         state, meta = restored
         if sharding is not None:
             state = jax.device_put(state, sharding)
         chunks = int(meta["chunks"])
-        # checkpoints written before these fields existed count as one call of unknown time
-        before = {"run_seconds": float(meta.get("run_seconds_total", 0.0)),
-                  "compile_seconds": float(meta.get("compile_seconds_total", 0.0)),
-                  "wall_seconds": float(meta.get("wall_seconds_total", 0.0)),
-                  "calls": int(meta.get("calls", 1)), "chunks": chunks}
-        print(f"resumed from checkpoint step {chunks} in {ckpt.directory}", file=sys.stderr)
+        # checkpoints written before these fields existed count as one call of unknown time (a table row's
+        # older checkpoints name them without "_total")
+        before = {k: float(meta.get(f"{k}_total", meta.get(k, 0.0)))
+                  for k in ("run_seconds", "compile_seconds", "wall_seconds")}
+        before |= {"calls": int(meta.get("calls", 1)), "chunks": chunks,
+                   "batch_sizes": list(meta.get("batch_sizes", []))}
+        batch = np.asarray(meta.get("batch", range(len(seeds))), int)
+        compile_for(len(batch), state)
+        compile_seconds, recompile_seconds = compile_seconds + recompile_seconds, 0.0
+        if table_row:
+            if progress:
+                print(f"  [{name}] resumed from {ckpt_dir} at {np.asarray(state.interactions).mean():,.0f} "
+                      f"interactions per seed, {len(batch)} seeds in the batch", file=sys.stderr, flush=True)
+        else:
+            print(f"resumed from checkpoint step {chunks} in {ckpt.directory}", file=sys.stderr)
+    sizes_used = {len(seeds), len(batch), *before["batch_sizes"]}
 
-    running_fn = jax.jit(jax.vmap(run._running))  # the run's own loop condition (``train_until`` included)
+    running_fn = jax.jit(jax.vmap(algo.running))  # the run's own loop condition (``train_until`` included)
+    conv_fn = jax.jit(jax.vmap(algo.converged))
 
-    def running(st: Any) -> bool:
-        return bool(np.any(np.asarray(running_fn(st))))
+    def active(st: Any) -> np.ndarray:
+        return np.asarray(running_fn(st))
 
-    bar = Progress(enabled=progress, edge_labels=[results.edge_label(spec, e) for e in range(spec.num_edges)],
-                   teacher=config.teacher)
+    teacher = getattr(config, "teacher", None) if hasattr(state, "teacher_steps") else None
+    bar = Progress(enabled=progress and not table_row, teacher=teacher,
+                   edge_labels=[results.edge_label(spec, e) for e in range(spec.num_edges)] if teacher else None)
     stop_request = stop if stop is not None else StopRequest(deadline)
     on_sigterm = contextlib.nullcontext() if stop is not None else sigterm_sets(
         stop_request, "SIGTERM: training stops after its current chunk" + (" and saves it" if ckpt else ""))
     t_run = last_save = time.time()
-    saved = chunks
+    saved = ckpt.latest_step() if ckpt is not None and table_row else chunks
 
-    def totals(run_seconds: float) -> dict:
+    def run_so_far() -> float:
+        return time.time() - t_run - recompile_seconds
+
+    def totals() -> dict:
         """This call's times added to the earlier calls' (checkpoint meta and summary alike)."""
         return {
             "calls": before["calls"] + 1,
-            "run_seconds_total": before["run_seconds"] + run_seconds,
-            "compile_seconds_total": before["compile_seconds"] + compile_seconds,
+            "run_seconds_total": before["run_seconds"] + run_so_far(),
+            "compile_seconds_total": before["compile_seconds"] + compile_seconds + recompile_seconds,
             "wall_seconds_total": before["wall_seconds"] + time.time() - t_start,
         }
 
-    def save_meta() -> dict:
-        return meta_expected | {"chunks": chunks} | totals(time.time() - t_run)
+    def save() -> None:
+        nonlocal saved, last_save
+        ckpt.save(chunks, state, meta_expected | {"chunks": chunks, "batch": [int(b) for b in batch],
+                                                  "batch_sizes": sorted(sizes_used)} | totals())
+        saved, last_save = chunks, time.time()
 
     def stopping() -> bool:
         return (max_chunks is not None and chunks >= max_chunks) or stop_request()
 
+    stopped = False
     with on_sigterm:
         try:
-            while running(state) and not stopping():
-                new_state = compiled_chunk(state)
+            while (act := active(state)).any():
+                if stopping():
+                    stopped = True
+                    break
+                if compact and act.sum() <= len(batch) // 2:
+                    batch = np.flatnonzero(act)
+                    compile_for(len(batch), state)
+                    sizes_used.add(len(batch))
+                if len(batch) == len(seeds):
+                    new_state = compiled[len(batch)](state)
+                else:
+                    new_state = _put(state, batch, compiled[len(batch)](_take(state, batch)))
                 jax.block_until_ready(new_state)
-                if bool(np.any(np.asarray(new_state.nan))):
+                if not table_row and bool(np.any(np.asarray(new_state.nan))):
                     bad = [s for s, n in zip(seeds, np.asarray(new_state.nan), strict=True) if n]
                     where = f"; last good checkpoint: {ckpt.directory} (step {saved})" if ckpt and saved else ""
                     raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
                 state = new_state
                 chunks += 1
                 if ckpt is not None and time.time() - last_save >= checkpoint_every:
-                    ckpt.save(chunks, state, save_meta())
-                    saved, last_save = chunks, time.time()
-                bar.update(seeds, state, config.budget)
+                    save()
+                if table_row and progress:
+                    bar.line(seeds, state, config.budget, conv_fn(state), len(batch), label=name)
+                else:
+                    bar.update(seeds, state, config.budget)
         finally:
             bar.close()
-    if ckpt is not None and saved != chunks:  # the last chunk, whatever ended the loop (done, limit, SIGTERM)
-        ckpt.save(chunks, state, save_meta())
-    run_seconds = time.time() - t_run
-
-    ev_main, ev_greedy = evaluate_seeds(run, state, seeds, eval_episodes, sharding)
-    host = jax.device_get(state)
-
-    per_seed = []
-    for i, s in enumerate(seeds):
-        entry = results.seed_summary(spec, s, host, ev_main, i)
-        entry["success_rate_greedy"] = float(ev_greedy.success_rate[i])
-        per_seed.append(entry)
+    finished = not active(state).any()
+    if ckpt is not None and saved != chunks and not (table_row and finished):
+        save()  # the last chunk, whatever ended the loop (done, limit, SIGTERM); a finished row keeps none
+    if ckpt is not None:
+        ckpt.close()
+        if table_row and finished:
+            shutil.rmtree(ckpt_dir, ignore_errors=True)
+    if table_row and stopped:
+        raise RowInterrupted(name, float(np.asarray(state.interactions).mean()), ckpt_dir if ckpt else None)
+    run_seconds = run_so_far()
+    converged = np.asarray(conv_fn(state))
     summary = {
         "env": env_name,
         "env_options": meta_expected["env_options"],
-        "algo": algo,
+        "algo": name,
+        "learner": algo.learner,
         "spec": spec.text,
         "edges": [results.edge_label(spec, e) for e in range(spec.num_edges)],
         "config": to_dict(config),
         "device": device_description(),
         "devices_used": 1 if sharding is None else int(sharding.mesh.size),
         "jax_version": jax.__version__,
-        "compile_seconds": compile_seconds,
+        "compile_seconds": compile_seconds + recompile_seconds,
         "run_seconds": run_seconds,
         "wall_seconds": time.time() - t_start,
         "chunks": chunks,
         # a run continued with --resume: the *_seconds above are this call's; these add the earlier calls'
         # (their wall time as measured up to each call's last checkpoint)
         "resumed_chunks": before["chunks"],
-        **totals(run_seconds),
-        "finished": not running(state),
-        "seeds": per_seed,
-        "aggregate": results.aggregate(per_seed),
+        **totals(),
+        "batch_sizes": sorted(sizes_used, reverse=True),  # seeds per chunk: more than one size = compacted
+        "finished": finished,
     }
+    host = jax.device_get(state)
+    if table_row:  # the table evaluates and reports its rows itself
+        summary["converged"] = [bool(c) for c in converged]
+        return summary, host
+    ev_main, ev_greedy = evaluate_seeds(algo, state, seeds, eval_episodes, sharding)
+    per_seed = []
+    for i, s in enumerate(seeds):
+        entry = (results.seed_summary(spec, s, host, ev_main, i) if hasattr(host, "teacher_steps")
+                 else seed_entry(algo, host, i, s, converged, ev_main))
+        entry["success_rate_greedy"] = float(ev_greedy.success_rate[i])
+        per_seed.append(entry)
+    summary["seeds"] = per_seed
+    summary["aggregate"] = results.aggregate(per_seed)
     if out:
         os.makedirs(out, exist_ok=True)
         results.write_summary(os.path.join(out, "summary.json"), summary)
-        results.write_curves_csv(os.path.join(out, "curves.csv"), spec, seeds, host.log)
-        results.plot_curves(
-            os.path.join(out, "curves.png"), spec, seeds, host.log, title=f"{algo} on {env_name}: {spec.text}"
-        )
-        with open(os.path.join(out, "policies.msgpack"), "wb") as f:  # small: copied off a GPU, rendered
-            f.write(policies.to_bytes(host))
-    if ckpt is not None:
-        ckpt.close()
+        if hasattr(host, "log"):
+            results.write_curves_csv(os.path.join(out, "curves.csv"), spec, seeds, host.log)
+            results.plot_curves(os.path.join(out, "curves.png"), spec, seeds, host.log,
+                                title=f"{name} on {env_name}: {spec.text}")
+        if hasattr(host, "teacher"):
+            with open(os.path.join(out, "policies.msgpack"), "wb") as f:  # small: copied off a GPU, rendered
+                f.write(policies.to_bytes(host))
     return (summary, host) if return_state else summary

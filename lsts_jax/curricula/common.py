@@ -32,7 +32,7 @@ class EdgeCurriculum:
         self.arrays = spec.arrays_for(env.propositions)
         self.num_edges = spec.num_edges
         self.task_env = EdgeTaskEnv(env, env_params, self.arrays, config.task, config.teacher)
-        self.learner = PPO(config.ppo, self.task_env.num_actions, self.num_edges)
+        self.agent = PPO(config.ppo, self.task_env.num_actions, self.num_edges)
 
 
 def run_iterations(running: Callable[[S], jax.Array], iteration: Callable[[S], S], state: S, k: int) -> S:

@@ -41,6 +41,7 @@ from flax import struct
 
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPOConfig, PPOState
+from lsts_jax.curricula.base import ChunkedRun, SuccessEvaluation
 from lsts_jax.curricula.common import (
     EdgeCurriculum,
     EnvBatch,
@@ -163,8 +164,11 @@ class DiRLState:
         return self.teacher.done | self.stuck | self.nan
 
 
-class DiRLRun(EdgeCurriculum):
+class DiRLRun(ChunkedRun, SuccessEvaluation, EdgeCurriculum):
     """The compiled pieces of a DiRL / DiRL^c configuration on one env and spec."""
+
+    name = "dirl"
+    learner = "ppo"
 
     def __init__(self, config: DiRLConfig, env: Any, env_params: Any, spec: SpecGraph):
         super().__init__(config, env, env_params, spec)
@@ -174,8 +178,6 @@ class DiRLRun(EdgeCurriculum):
         # result: edges without learning samples are left untouched by the masked update either way).
         out_degree = np.asarray(self.arrays.out_edges).sum(axis=1)
         self.focus_size = int(max(1, out_degree.max())) if config.focus_updates else None
-        self.init = jax.jit(self._init)
-        self.chunk = jax.jit(self._chunk)
 
     def _focus(self, s_teacher: teacher_lib.TeacherState) -> jax.Array | None:
         """int32[K] distinct edges for the update: the ACTIVE ones first, padded with inactive edges."""
@@ -189,7 +191,7 @@ class DiRLRun(EdgeCurriculum):
         active = s_teacher.status == teacher_lib.ACTIVE
         return jnp.argmin(jnp.where(active, edge_interactions, jnp.iinfo(jnp.int32).max)).astype(jnp.int32)
 
-    def _init(self, key: jax.Array) -> DiRLState:
+    def init(self, key: jax.Array) -> DiRLState:
         cfg, E, N = self.config, self.num_edges, self.arrays.num_nodes
         k_learner, k_env, key = jax.random.split(key, 3)
         teacher = teacher_lib.init(self.arrays, cfg.teacher)  # q0's out-edges ACTIVE = q0 expanded
@@ -199,7 +201,7 @@ class DiRLRun(EdgeCurriculum):
         return DiRLState(
             key=key,
             teacher=teacher,
-            learner=self.learner.init(k_learner, envs.obs[0]),
+            learner=self.agent.init(k_learner, envs.obs[0]),
             envs=envs,
             expanded=jnp.zeros(N, bool).at[0].set(True),
             dist=jnp.full(N, jnp.inf, jnp.float32).at[0].set(0.0),
@@ -214,7 +216,7 @@ class DiRLRun(EdgeCurriculum):
             curve=curve_init(cfg.log_capacity),
         )
 
-    def _running(self, s: DiRLState) -> jax.Array:
+    def running(self, s: DiRLState) -> jax.Array:
         return ~s.finished & (s.interactions < self.config.budget)
 
     def _iteration(self, s: DiRLState) -> DiRLState:
@@ -223,7 +225,7 @@ class DiRLRun(EdgeCurriculum):
         ctx = make_context(s.teacher, self.arrays, self._target(s.teacher, s.edge_interactions))
         trainable = s.teacher.status == teacher_lib.ACTIVE
         envs, teacher, learner, infos, nan = learn_iteration(
-            self.learner, self.task_env, s.learner, s.envs, s.teacher, ctx, k_roll, k_upd, cfg.ppo.num_steps, s.nan,
+            self.agent, self.task_env, s.learner, s.envs, s.teacher, ctx, k_roll, k_upd, cfg.ppo.num_steps, s.nan,
             focus=self._focus(s.teacher),
         )
         episodes, _ = per_edge_outcomes(infos, E)
@@ -283,9 +285,9 @@ class DiRLRun(EdgeCurriculum):
             stuck=~ok,
         )
 
-    def _chunk(self, s: DiRLState) -> DiRLState:
+    def chunk(self, s: DiRLState) -> DiRLState:
         """At most ``chunk_iterations`` more iterations, then one learning-curve row."""
-        s = run_iterations(self._running, self._iteration, s, self.config.chunk_iterations)
+        s = run_iterations(self.running, self._iteration, s, self.config.chunk_iterations)
         sr = teacher_lib.success_rate(s.teacher, self.config.teacher)
         est = chain_success(sr, self.arrays, self.edge_order, usable=s.teacher.hist_count > 0)
         return s.replace(curve=curve_append(s.curve, s.interactions, est))
@@ -300,7 +302,7 @@ class DiRLRun(EdgeCurriculum):
 
     def make_evaluate(self, episodes: int = 100):
         """``evaluate(state, key) -> success rate`` of the chosen path's policy chain from S0."""
-        ev = make_evaluator(self.env, self.env_params, self.arrays, self.config.task, self.learner, episodes)
+        ev = make_evaluator(self.env, self.env_params, self.arrays, self.config.task, self.agent, episodes)
         return lambda s, key: ev(s.learner.params, s.teacher, key).success_rate
 
 

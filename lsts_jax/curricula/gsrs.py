@@ -45,6 +45,9 @@ def shaping_reward(phi: jax.Array, node: jax.Array, next_node: jax.Array, gamma:
 
 class GSRSRun(FullTaskRun):
     """PPO on the full task with potential-based shaping from the spec automaton (GSRS baseline)."""
+
+    name = "gsrs"
+
     def __init__(self, config: FullTaskConfig, env: Any, env_params: Any, spec: SpecGraph):
         super().__init__(config, env, env_params, spec)
         self.phi = potential(self.arrays, config.shaping_scale)

@@ -276,28 +276,28 @@ def still_training(s: TeacherStepState, budget: int, train_until: int) -> jax.Ar
 
 
 class LSTSRun(EdgeCurriculum):
-    """The compiled pieces of one LSTS configuration on one env and spec (see module docstring)."""
+    """The pieces of one LSTS configuration on one env and spec (see module docstring)."""
+
+    name = "lsts"
+    learner = "ppo"
 
     def __init__(self, config: LSTSConfig, env: Any, env_params: Any, spec: SpecGraph):
         super().__init__(config, env, env_params, spec)
-        self.run = jax.jit(self._run)
-        self.chunk = jax.jit(self._chunk)
-        self.init = jax.jit(self._init)
 
     # -- construction ----------------------------------------------------------------------------
-    def _init(self, key: jax.Array) -> RunState:
+    def init(self, key: jax.Array) -> RunState:
         cfg, E = self.config, self.num_edges
         k_learner, k_sample, k_env, key = jax.random.split(key, 4)
         teacher = teacher_lib.init(self.arrays, cfg.teacher)
         cur = teacher_lib.sample(teacher, k_sample, cfg.teacher)
         envs = reset_batch(self.task_env, k_env, make_context(teacher, self.arrays, cur), cfg.ppo.num_envs)
-        learner = self.learner.init(k_learner, envs.obs[0])
+        learner = self.agent.init(k_learner, envs.obs[0])
         return RunState(
             key=key, teacher=teacher, learner=learner, envs=envs, cur_edge=cur, **fresh_counters(E, cfg.log_capacity)
         )
 
     # -- the loop --------------------------------------------------------------------------------
-    def _running(self, s: RunState) -> jax.Array:
+    def running(self, s: RunState) -> jax.Array:
         return still_training(s, self.config.budget, self.config.train_until)
 
     def _iteration(self, s: RunState) -> RunState:
@@ -310,7 +310,7 @@ class LSTSRun(EdgeCurriculum):
             active = s.teacher.status == teacher_lib.ACTIVE
             trainable = jnp.where(s.teacher.done, learned_path_mask(s.teacher, self.arrays, E), active)
         envs, teacher, learner, infos, nan = learn_iteration(
-            self.learner,
+            self.agent,
             self.task_env,
             s.learner,
             s.envs,
@@ -358,8 +358,12 @@ class LSTSRun(EdgeCurriculum):
         """Hook: see the iteration's step reports ([T, B]) before the teacher step may end (LSTS: nothing)."""
         return s
 
-    def _run(self, key: jax.Array) -> RunState:
-        return jax.lax.while_loop(self._running, self._iteration, self._init(key))
+    def run(self, key: jax.Array) -> RunState:
+        return jax.lax.while_loop(self.running, self._iteration, self.init(key))
+
+    def converged(self, s: RunState) -> jax.Array:
+        """bool: an accepting node was reached by learned edges."""
+        return s.teacher.done
 
     #: the policy modes ``lsts_jax.train`` evaluates: sampled (False) and greedy (True)
     eval_modes = (False, True)
@@ -369,13 +373,13 @@ class LSTSRun(EdgeCurriculum):
         from lsts_jax.evaluate import make_evaluator
 
         ev = make_evaluator(
-            self.env, self.env_params, self.arrays, self.config.task, self.learner, episodes=episodes, greedy=greedy
+            self.env, self.env_params, self.arrays, self.config.task, self.agent, episodes=episodes, greedy=greedy
         )
         return lambda s, key: ev(s.learner.params, s.teacher, key)
 
-    def _chunk(self, s: RunState) -> RunState:
+    def chunk(self, s: RunState) -> RunState:
         """At most ``chunk_iterations`` more iterations (the host checkpoints between chunks)."""
-        return run_iterations(self._running, self._iteration, s, self.config.chunk_iterations)
+        return run_iterations(self.running, self._iteration, s, self.config.chunk_iterations)
 
 
 def make_run(config: LSTSConfig, env: Any, env_params: Any, spec: SpecGraph) -> LSTSRun:

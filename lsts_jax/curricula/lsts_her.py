@@ -151,6 +151,9 @@ class LSTSHERRun:
     ``edge_goal_from_goals(achieved, desired, i)`` (envs_jax.panda.push2.PandaPush2 does).
     """
 
+    name = "lsts"
+    learner = "ddpg_her"
+
     #: train.py evaluates only the deterministic policy (DDPG has no stochastic one).
     eval_modes = (True,)
 
@@ -173,14 +176,11 @@ class LSTSHERRun:
         sl = env.goal_slices
         probe = jnp.zeros(sl["achieved_goal"].stop - sl["achieved_goal"].start)
         self.goal_size = int(jax.eval_shape(lambda a: env.edge_goal_from_goals(a, a, 0)[0], probe).shape[-1])
-        self.learner = ddpg_her.DDPGHER(config.ddpg, self.obs_size, self.goal_size, self.act_size, self.num_edges)
+        self.agent = ddpg_her.DDPGHER(config.ddpg, self.obs_size, self.goal_size, self.act_size, self.num_edges)
         batched = lambda f: env_batched(f, config.ddpg.env_batch)
         self._reset = batched(env.reset)
         self._step = batched(env.step)
         self._labels = batched(lambda s: env.labels(s, env_params))
-        self.run = jax.jit(self._run)
-        self.chunk = jax.jit(self._chunk)
-        self.init = jax.jit(self._init)
 
     # -- views of an env state ----------------------------------------------------------------------
     def _views(self, states: Any, prop: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -355,14 +355,14 @@ class LSTSHERRun:
         return traj, status
 
     # -- construction ----------------------------------------------------------------------------
-    def _init(self, key: jax.Array) -> RunState:
+    def init(self, key: jax.Array) -> RunState:
         cfg, E = self.config, self.num_edges
         k_learner, k_sample, key = jax.random.split(key, 3)
         teacher = teacher_lib.init(self.arrays, cfg.teacher)
         return RunState(
             key=key,
             teacher=teacher,
-            learner=self.learner.init(k_learner),
+            learner=self.agent.init(k_learner),
             buffer=init_buffer(E, cfg.ddpg.buffer_episodes, self.T, self.obs_size, self.goal_size, self.act_size),
             cur_edge=teacher_lib.sample(teacher, k_sample, cfg.teacher),
             edge_outcomes=jnp.zeros((E, len(OUTCOMES)), jnp.int32),
@@ -370,7 +370,7 @@ class LSTSHERRun:
         )
 
     # -- the loop --------------------------------------------------------------------------------
-    def _running(self, s: RunState) -> jax.Array:
+    def running(self, s: RunState) -> jax.Array:
         return ~s.finished & (s.interactions < self.config.budget)
 
     def _iteration(self, s: RunState) -> RunState:
@@ -408,12 +408,12 @@ class LSTSHERRun:
         )
         return maybe_end_teacher_step(s, k_sample, self.arrays, cfg.teacher, cfg.log_capacity)
 
-    def _run(self, key: jax.Array) -> RunState:
-        return jax.lax.while_loop(self._running, self._iteration, self._init(key))
+    def run(self, key: jax.Array) -> RunState:
+        return jax.lax.while_loop(self.running, self._iteration, self.init(key))
 
-    def _chunk(self, s: RunState) -> RunState:
+    def chunk(self, s: RunState) -> RunState:
         """At most ``chunk_iterations`` more cycles (the host checkpoints between chunks)."""
-        return run_iterations(self._running, self._iteration, s, self.config.chunk_iterations)
+        return run_iterations(self.running, self._iteration, s, self.config.chunk_iterations)
 
     # -- composed evaluation -------------------------------------------------------------------------
     def converged(self, s: RunState) -> jax.Array:

@@ -22,6 +22,7 @@ from flax import struct
 
 from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.curricula.base import ChunkedRun, SuccessEvaluation
 from lsts_jax.curricula.scratch import (
     Outcomes,
     SuccessCurve,
@@ -184,8 +185,11 @@ class QRMState:
         return self.done | self.nan
 
 
-class QRMRun:
+class QRMRun(ChunkedRun, SuccessEvaluation):
     """The compiled pieces of QRM on one env and spec (one Q-head per automaton node)."""
+
+    name = "qrm"
+    learner = "dqn"
     def __init__(self, config: QRMConfig, env: Any, env_params: Any, spec: SpecGraph):
         spec.validate(env.propositions)
         self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
@@ -193,13 +197,11 @@ class QRMRun:
         self.task_env = FullTaskEnv(env, env_params, self.arrays, budget=config.episode_budget)
         self.net = QNetwork(self.arrays.num_nodes, self.task_env.num_actions, config.hidden)
         self.tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.lr))
-        self.init = jax.jit(self._init)
-        self.chunk = jax.jit(self._chunk)
 
     def _reset(self, key, n):
         return jax.vmap(self.task_env.reset)(jax.random.split(key, n))
 
-    def _init(self, key: jax.Array) -> QRMState:
+    def init(self, key: jax.Array) -> QRMState:
         cfg = self.config
         k_net, k_env, key = jax.random.split(key, 3)
         obs, es = self._reset(k_env, cfg.num_envs)
@@ -250,7 +252,7 @@ class QRMRun:
         w = valid.astype(jnp.float32)
         return jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
 
-    def _running(self, s: QRMState) -> jax.Array:
+    def running(self, s: QRMState) -> jax.Array:
         learning = ~s.done | (s.interactions < self.config.train_until)
         return learning & ~s.nan & (s.interactions < self.config.budget)
 
@@ -291,7 +293,7 @@ class QRMRun:
             completion_passed_at=first_pass(s.completion_passed_at, by_completion, interactions),
         )
 
-    def _chunk(self, s: QRMState) -> QRMState:
+    def chunk(self, s: QRMState) -> QRMState:
         return full_task_chunk(self, s)
 
     def converged(self, s: QRMState) -> jax.Array:

@@ -23,6 +23,7 @@ from flax import struct
 from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState, Transition
+from lsts_jax.curricula.base import ChunkedRun, SuccessEvaluation
 from lsts_jax.curricula.common import run_iterations
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
@@ -117,9 +118,9 @@ def full_task_success(config: Any, s: Any) -> jax.Array:
 
 
 def full_task_chunk(run: Any, s: Any) -> Any:
-    """``run._chunk`` of a full-task baseline (scratch, GSRS, QRM): at most ``chunk_iterations`` more
+    """``run.chunk`` of a full-task baseline (scratch, GSRS, QRM): at most ``chunk_iterations`` more
     iterations, then one learning-curve row with the full task's windowed success."""
-    s = run_iterations(run._running, run._iteration, s, run.config.chunk_iterations)
+    s = run_iterations(run.running, run._iteration, s, run.config.chunk_iterations)
     return s.replace(curve=curve_append(s.curve, s.interactions, full_task_success(run.config, s)))
 
 
@@ -193,17 +194,18 @@ class FullTaskRunState:
         return self.done | self.nan
 
 
-class FullTaskRun:
+class FullTaskRun(ChunkedRun, SuccessEvaluation):
     """PPO (E = 1) on ``FullTaskEnv``; ``shaping`` adds a reward term per automaton transition (0 here)."""
+
+    name = "scratch"
+    learner = "ppo"
 
     def __init__(self, config: FullTaskConfig, env: Any, env_params: Any, spec: SpecGraph):
         spec.validate(env.propositions)
         self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
         self.arrays = spec.arrays_for(env.propositions)
         self.task_env = FullTaskEnv(env, env_params, self.arrays, budget=config.episode_budget)
-        self.learner = PPO(config.ppo, self.task_env.num_actions, 1)
-        self.init = jax.jit(self._init)
-        self.chunk = jax.jit(self._chunk)
+        self.agent = PPO(config.ppo, self.task_env.num_actions, 1)
 
     def shaping(self, node: jax.Array, next_node: jax.Array, done: jax.Array) -> jax.Array:
         """Extra reward of the automaton transition node -> next_node, ``done`` where the step ends the
@@ -213,14 +215,14 @@ class FullTaskRun:
     def _reset(self, key: jax.Array, n: int) -> tuple[jax.Array, FullTaskState]:
         return jax.vmap(self.task_env.reset)(jax.random.split(key, n))
 
-    def _init(self, key: jax.Array) -> FullTaskRunState:
+    def init(self, key: jax.Array) -> FullTaskRunState:
         cfg = self.config
         k_learner, k_env, key = jax.random.split(key, 3)
         obs, env_state = self._reset(k_env, cfg.ppo.num_envs)
         z = jnp.zeros((), jnp.int32)
         return FullTaskRunState(
             key=key,
-            learner=self.learner.init(k_learner, obs[0]),
+            learner=self.agent.init(k_learner, obs[0]),
             obs=obs,
             env=env_state,
             outcomes=outcomes_init(1, cfg.outcome_config),
@@ -247,7 +249,7 @@ class FullTaskRun:
         def one(carry, k):
             obs, es = carry
             k_act, k_env = jax.random.split(k)
-            action, logp, value = self.learner.act(params, obs, edge, k_act, greedy=greedy)
+            action, logp, value = self.agent.act(params, obs, edge, k_act, greedy=greedy)
             obs2, es2, reward, done, info = step(jax.random.split(k_env, num_envs), es, action)
             tr = Transition(
                 obs=obs, edge=edge, learn=jnp.ones(num_envs, bool), action=action, logp=logp, value=value,
@@ -257,7 +259,7 @@ class FullTaskRun:
 
         return jax.lax.scan(one, (obs, env_state), jax.random.split(key, num_steps))
 
-    def _running(self, s: FullTaskRunState) -> jax.Array:
+    def running(self, s: FullTaskRunState) -> jax.Array:
         return ~s.nan & (s.interactions < self.config.budget) & (~s.done | (s.interactions < self.config.train_until))
 
     def _iteration(self, s: FullTaskRunState) -> FullTaskRunState:
@@ -265,8 +267,8 @@ class FullTaskRun:
         key, k_roll, k_upd = jax.random.split(s.key, 3)
         (obs, env_state), (traj, success, length) = self.rollout(s.learner.params, s.obs, s.env, k_roll,
                                                                  cfg.ppo.num_steps)
-        _, last_value = self.learner.apply(s.learner.params, obs, jnp.zeros(obs.shape[0], jnp.int32))
-        learner, metrics = self.learner.update(s.learner, traj, last_value, k_upd)
+        _, last_value = self.agent.apply(s.learner.params, obs, jnp.zeros(obs.shape[0], jnp.int32))
+        learner, metrics = self.agent.update(s.learner, traj, last_value, k_upd)
         nan = jnp.isnan(metrics["loss"]) | s.nan
         learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), learner, s.learner)
         outcomes, cohorts, conv, by_completion = full_task_observe(cfg, s, traj.done, success, length, env_state.t)
@@ -289,7 +291,7 @@ class FullTaskRun:
             completion_passed_at=first_pass(s.completion_passed_at, by_completion, interactions),
         )
 
-    def _chunk(self, s: FullTaskRunState) -> FullTaskRunState:
+    def chunk(self, s: FullTaskRunState) -> FullTaskRunState:
         return full_task_chunk(self, s)
 
     # -- what the experiment driver needs ----------------------------------------------------------

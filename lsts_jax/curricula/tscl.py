@@ -28,6 +28,7 @@ from flax import struct
 from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ppo import PPO, PPOConfig
+from lsts_jax.curricula.base import ChunkedRun, SuccessEvaluation
 from lsts_jax.curricula.lsts import LSTSConfig, LSTSRun, RunState
 from lsts_jax.curricula.scratch import SuccessCurve, curve_append, curve_init, first_pass
 from lsts_jax.evaluate import make_evaluator
@@ -109,16 +110,19 @@ class TSCLState(RunState):
     completion_passed_at: jax.Array  # i32: when the completion-ordered Goal test would have passed (-1: never)
 
 
-class TSCLRun(LSTSRun):
+class TSCLRun(ChunkedRun, SuccessEvaluation, LSTSRun):
     """TSCL on the LSTS machinery: independent tasks from S0, one shared policy, a bandit teacher."""
+
+    name = "tscl"
+    learner = "ppo"
     def __init__(self, config: TSCLConfig, env: Any, env_params: Any, spec: SpecGraph):
         self.tscl = config
         super().__init__(config.lsts_config(), env, env_params, task_spec(config, spec))
         self.target = len(config.tasks) - 1
-        self.learner = SharedPPO(self.config.ppo, self.task_env.num_actions)
+        self.agent = SharedPPO(self.config.ppo, self.task_env.num_actions)
 
-    def _init(self, key: jax.Array) -> TSCLState:
-        base = super()._init(key)
+    def init(self, key: jax.Array) -> TSCLState:
+        base = super().init(key)
         ppo, tscl = self.config.ppo, self.tscl
         buckets = cohorts_lib.buckets_needed(tscl.window, tscl.episode_budget, ppo.num_envs, ppo.num_steps,
                                              share=1.0 / len(tscl.tasks))
@@ -133,7 +137,7 @@ class TSCLRun(LSTSRun):
                                 infos.record, infos.seg_len, st.exec_edge, st.learning, st.seg_t)
         return s.replace(cohorts=c)
 
-    def _running(self, s: RunState) -> jax.Array:
+    def running(self, s: RunState) -> jax.Array:
         learning = (s.converged_at < 0) | (s.interactions < self.tscl.train_until)
         return ~s.nan & learning & (s.interactions < self.config.budget)
 
@@ -152,8 +156,8 @@ class TSCLRun(LSTSRun):
         """f32: the Goal task's windowed training success, in the configured window order."""
         return self._goal_test(s)[0]
 
-    def _chunk(self, s: TSCLState) -> TSCLState:
-        s = super()._chunk(s)
+    def chunk(self, s: TSCLState) -> TSCLState:
+        s = super().chunk(s)
         return s.replace(curve=curve_append(s.curve, s.interactions, self.goal_success(s)))
 
     # -- what the experiment driver needs ----------------------------------------------------------
@@ -163,7 +167,7 @@ class TSCLRun(LSTSRun):
 
     def make_evaluate(self, episodes: int = 100):
         """``evaluate(state, key)``: the target task from S0 (the learned 'path' = the target edge)."""
-        ev = make_evaluator(self.env, self.env_params, self.arrays, replace(self.config.task), self.learner,
+        ev = make_evaluator(self.env, self.env_params, self.arrays, replace(self.config.task), self.agent,
                             episodes)
         e = self.target
         dst = self.arrays.edge_dst[e]
