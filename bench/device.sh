@@ -9,7 +9,7 @@
 #   bash bench/device.sh c     # session 4's first call: a + nav env rate + bf16, with tighter limits
 #   bash bench/device.sh g     # session 5: the Door-Key table (10 seeds, paper budgets) into $OUT/table; WITH_RATES=1: learner rates
 #                              # resume: TABLE_IN=bench/h100_session28/table (all eight rows, current defaults: a rerun reuses them; rows run with other configs rerun)
-#                              # TABLE_ARGS='--dirl-envs 128': extra lsts table arguments (the device call's DiRL setting)
+#                              # TABLE_ARGS='--set dirl.ppo.num_envs=128': extra lsts table arguments (the device call's DiRL setting)
 #                              # TABLE_CKPT_IN=<a returned table_ckpt.tgz>: continue the row the last call cut
 #   bash bench/device.sh h     # session 5: PandaPush at 4x / 8x the env batch (same updates per env step)
 #   bash bench/device.sh i     # session 5: LSTS with DDPG + HER on PandaPush2 (paper preset, wide batch)
@@ -127,11 +127,11 @@ elif [ "$part" = d ]; then  # session 4's second call: paper preset in bf16, Pus
     --set ppo.network.dtype=bfloat16 --json "$W/lsts_paper10_bf16.json"
   step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \
     --push-set num_envs=38 --push-set n_batches=40 --push-set batch_size=4864 --json "$W/push.json"
-  step nav 170 python3 -m lsts_jax.cli train --env nav --seeds 10 --budget 3e7 --set ppo.num_envs=64 \
+  step nav 170 python3 -m lsts_jax.cli train --env nav --seeds 10 --set budget=3e7 --set ppo.num_envs=64 \
     --set ppo.num_minibatches=8 --set ppo.ent_coef=0.01 --no-progress --no-checkpoint --out "$W/nav"
 elif [ "$part" = e ]; then  # session 4's third call: nav with a larger budget beside a longer Push run (GPU shared)
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
-  step nav80 430 python3 -m lsts_jax.cli train --env nav --seeds 10 --budget 8e7 --set ppo.num_envs=64 \
+  step nav80 430 python3 -m lsts_jax.cli train --env nav --seeds 10 --set budget=8e7 --set ppo.num_envs=64 \
     --set ppo.num_minibatches=8 --set ppo.ent_coef=0.01 --no-progress --no-checkpoint --out "$W/nav80" &
   step push_long 430 python3 bench/panda_bench.py --stages push --push-cap 400 --deadline 425 \
     --push-set num_envs=38 --push-set n_batches=40 --push-set batch_size=4864 --json "$W/push_long.json"
@@ -139,9 +139,9 @@ elif [ "$part" = e ]; then  # session 4's third call: nav with a larger budget b
   tar -czf "$OUT/s.tgz.tmp" -C "$(dirname "$W")" "$(basename "$W")" && mv "$OUT/s.tgz.tmp" "$OUT/s.tgz"
 elif [ "$part" = f ]; then  # session 4's last call: two nav variants side by side (GPU shared), 10 seeds each
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
-  step nav_envs256 255 python3 -m lsts_jax.cli train --env nav --seeds 10 --budget 4e7 --set ppo.num_envs=256 \
+  step nav_envs256 255 python3 -m lsts_jax.cli train --env nav --seeds 10 --set budget=4e7 --set ppo.num_envs=256 \
     --no-progress --no-checkpoint --out "$W/nav_envs256" &
-  step nav_T200 255 python3 -m lsts_jax.cli train --env nav --seeds 10 --budget 4e7 --set task.edge_budget=200 \
+  step nav_T200 255 python3 -m lsts_jax.cli train --env nav --seeds 10 --set budget=4e7 --set task.edge_budget=200 \
     --no-progress --no-checkpoint --out "$W/nav_T200"
   wait
   tar -czf "$OUT/s.tgz.tmp" -C "$(dirname "$W")" "$(basename "$W")" && mv "$OUT/s.tgz.tmp" "$OUT/s.tgz"
@@ -156,7 +156,8 @@ elif [ "$part" = g ]; then  # session 5: issue 6's table; TABLE_IN=dir with a re
   mkdir -p "$C"
   [ -n "${TABLE_CKPT_IN:-}" ] && tar -xzf "$TABLE_CKPT_IN" -C "$C"
   step table "${TABLE_LIMIT:-440}" python3 -m lsts_jax.cli table --env doorkey --preset quick --seeds 10 \
-    --full-task-envs "${FULL_ENVS:-256}" --algos "${ALGOS:-lsts,lsts_ct,dirl_c,dirl,scratch,gsrs,tscl,qrm}" \
+    --set scratch.ppo.num_envs="${FULL_ENVS:-256}" --set gsrs.ppo.num_envs="${FULL_ENVS:-256}" \
+    --set tscl.ppo.num_envs="${FULL_ENVS:-256}" --set qrm.num_envs="${FULL_ENVS:-256}" --algos "${ALGOS:-lsts,lsts_ct,dirl_c,dirl,scratch,gsrs,tscl,qrm}" \
     --resume --out "$T" --checkpoint-dir "$C" --checkpoint-every 60 ${TABLE_ARGS:-}
   if [ -n "$(ls -A "$C")" ]; then
     tar -czf "$W/table_ckpt.tgz" -C "$C" .
@@ -257,7 +258,7 @@ elif [ "$part" = n ]; then  # session 29: Push configs one after another, each w
 else  # issues 5 and 10, and the bf16 variant
   step push 250 python3 bench/panda_bench.py --stages push --push-cap 190 --deadline 245 \
     --push-set num_envs=38 --push-set n_batches=40 --push-set batch_size=4864 --json "$W/push.json"
-  step nav 150 python3 -m lsts_jax.cli train --env nav --seeds 10 --budget 3e7 --set ppo.num_envs=64 \
+  step nav 150 python3 -m lsts_jax.cli train --env nav --seeds 10 --set budget=3e7 --set ppo.num_envs=64 \
     --set ppo.num_minibatches=8 --set ppo.ent_coef=0.01 --no-progress --no-checkpoint --out "$W/nav"
   step train_paper_bf16 70 python3 bench/train_throughput.py --nets paper --num-envs 256 --seeds 10 --iters 2 \
     --learners ours --set ppo.network.dtype=bfloat16 --json "$W/train_paper_bf16.json"

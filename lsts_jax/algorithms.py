@@ -137,10 +137,16 @@ def uses_her(env_name: str | None) -> bool:
         return env_name in HER_ENVS
 
 
-def entry(name: str, env_name: str | None = None) -> AlgoEntry:
-    """The registry entry of algorithm ``name`` on environment ``env_name`` (ValueError lists the allowed)."""
+def entry(name: str, env_name: str | None = None, learner: str | None = None) -> AlgoEntry:
+    """The registry entry of algorithm ``name`` on environment ``env_name`` (ValueError lists the allowed).
+
+    ``learner`` (a saved run's recorded kind, summary.json's ``learner``) replaces the decision by env name,
+    for an environment the registry does not know.
+    """
     _check_name(name)
-    her = uses_her(env_name)
+    if learner is not None and learner not in LEARNERS:
+        raise ValueError(f"learner must be one of {', '.join(LEARNERS)}, got {learner!r}")
+    her = learner == "ddpg_her" if learner is not None else uses_her(env_name)
     if her and name != "lsts":
         raise ValueError(f"algo {name!r} is not supported on {env_name} (DDPG + HER edges); use lsts")
     return next(e for e in _ENTRIES if e.name == name and (e.learner == "ddpg_her") == her)

@@ -346,7 +346,8 @@ def field_doc(cls: type, name: str) -> str:
     """The one-line meaning of field ``name`` of config class ``cls``: ``field(metadata={"doc": ...})`` if
     given, else the comment beside (or above) the field in the source; "" when there is none."""
     f = {f.name: f for f in dataclasses.fields(cls)}[name]
-    return str(f.metadata.get("doc") or _source_docs(cls).get(name, ""))
+    doc = str(f.metadata.get("doc") or _source_docs(cls).get(name, ""))
+    return doc.split(". ")[0].rstrip(".")  # the first sentence of a longer comment
 
 
 def describe(config: Any, prefix: str = "") -> list[tuple[str, Any, str]]:

@@ -321,7 +321,8 @@ def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = No
     spec = parse_spec(summary["spec"])
     algo_name = summary.get("algo", "lsts")
     try:
-        entry = algorithms.entry(algo_name, env_name)
+        # the learner the run recorded; a summary written before that field: the registry's choice for its env
+        entry = algorithms.entry(algo_name, env_name, summary.get("learner"))
     except ValueError as e:
         raise RunLoadError(f"{path}: {e}") from None
     her = entry.learner == "ddpg_her"

@@ -32,10 +32,10 @@ START_MODES = ("rollin", "reset")
 class TaskConfig:
     """Edge-episode semantics. Defaults: the paper's (roll-in starts, reach-avoid, T = 100)."""
 
-    edge_budget: int = 100
-    start: str = "rollin"
-    avoid_other_edges: bool = True
-    continue_tasks: bool = False
+    edge_budget: int = 100  # T: steps of an edge episode (and of each roll-in segment)
+    start: str = "rollin"  # where edge episodes start: roll-in from S0, or reset to the node
+    avoid_other_edges: bool = True  # reach-avoid: triggering another out-edge ends the episode as a failure
+    continue_tasks: bool = False  # LSTS^ct: a finished edge episode continues with a next edge
 
     def __post_init__(self) -> None:
         if self.start not in START_MODES:

@@ -45,22 +45,22 @@ SIGNALS = ("progress", "return")
 
 @dataclasses.dataclass(frozen=True)
 class TeacherConfig:
-    """Teacher hyper-parameters; defaults = the authors' reference run (lsts_facts.md section 2).
+    """Teacher hyper-parameters; defaults = the authors' reference run.
 
     Convergence: more than ``min_episodes`` (default ``window``) outcomes recorded and the mean of the last
     ``window`` strictly above ``threshold``; with ``plateau`` also ``mean(last window) - mean(window before)
     <= plateau_tol`` (needs 2 * window outcomes; the ring buffer then holds 2 * window).
     """
 
-    eps: float = 0.5
-    alpha: float = 0.1
-    signal: str = "progress"
-    episodes_per_step: int = 200
-    window: int = 100
-    threshold: float = 0.93
-    min_episodes: int | None = None
-    plateau: bool = False
-    plateau_tol: float = 0.01
+    eps: float = 0.5  # epsilon of the teacher's epsilon-greedy edge choice
+    alpha: float = 0.1  # step size of the teacher's Q update
+    signal: str = "progress"  # what the teacher's Q tracks: learning progress or success
+    episodes_per_step: int = 200  # edge episodes per teacher step (fewer if the edge converges)
+    window: int = 100  # outcomes in the convergence window
+    threshold: float = 0.93  # an edge converges when its windowed success is above this
+    min_episodes: int | None = None  # outcomes needed before the test can pass (None: window)
+    plateau: bool = False  # also require the windowed success to have stopped rising
+    plateau_tol: float = 0.01  # largest rise between two windows that counts as a plateau
 
     def __post_init__(self):
         def num(name: str) -> float:

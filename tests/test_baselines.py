@@ -12,7 +12,10 @@ from lsts_jax import cohorts
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.networks import NetworkConfig
 from lsts_jax.agents.ppo import PPOConfig
+from lsts_jax.algorithms import ALGOS
+from lsts_jax.config import load_config
 from lsts_jax.curricula import dirl, gsrs, qrm, scratch, tscl
+from lsts_jax.curricula.base import SuccessEvaluation
 from lsts_jax.experiment import format_ttest, markdown_table, ttest
 from lsts_jax.spec import parse_spec
 from lsts_jax.tasks import FullTaskEnv
@@ -161,8 +164,8 @@ def test_qrm_replay_ring():
 # ------------------------------------------------------------------------------ runs on Door-Key
 def _run_chunks(run, chunks, seeds=(0, 1)):
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    state = jax.jit(jax.vmap(run._init))(keys)
-    chunk = jax.jit(jax.vmap(run._chunk))
+    state = jax.jit(jax.vmap(run.init))(keys)
+    chunk = jax.jit(jax.vmap(run.chunk))
     for _ in range(chunks):
         state = chunk(state)
     return jax.device_get(state)
@@ -210,7 +213,8 @@ def test_dirl_expands_and_counts(doorkey):
         assert bool(s.stuck[i]) and bool(s.finished[i]) and int(s.converged_at[i]) == -1
         assert int(s.iteration[i]) < 12 and int(s.expanded[i].sum()) == 1
     # the evaluation of a DiRL run that popped no accepting node is 0
-    ev = jax.jit(jax.vmap(run.make_evaluate(4)))(s, jnp.stack([jax.random.PRNGKey(0)] * 2))
+    evaluate = run.evaluator(4)
+    ev = jax.jit(jax.vmap(lambda st, k: evaluate(st, k).success_rate))(s, jnp.stack([jax.random.PRNGKey(0)] * 2))
     np.testing.assert_array_equal(np.asarray(ev), [0.0, 0.0])
 
 
@@ -278,7 +282,7 @@ def test_dirl_pop_on_a_failing_path_ends_but_does_not_converge(doorkey, stop_on_
                           stop_on_converge=stop_on_converge)
     run = dirl.make_run(cfg, env, params, spec)
     arr = spec.arrays
-    s0 = run.init(jax.random.PRNGKey(0))
+    s0 = jax.jit(run.init)(jax.random.PRNGKey(0))
     # every edge trained, every non-accepting node expanded: Dijkstra's next pop is an accepting node
     base = s0.replace(teacher=s0.teacher.replace(status=jnp.full(spec.num_edges, teacher_lib.LEARNED, jnp.int32)),
                       expanded=~arr.accepting, interactions=jnp.asarray(1234, jnp.int32))
@@ -307,7 +311,7 @@ def test_dirl_does_not_expand_a_node_behind_never_successful_edges(doorkey, stop
     door = spec.edges[into_door[0]][1]
     goal_edges = [i for i, (src, _, _) in enumerate(spec.edges) if src == door]
     assert len(into_door) == 2 and goal_edges and not bool(arr.accepting[door])
-    s0 = run.init(jax.random.PRNGKey(0))
+    s0 = jax.jit(run.init)(jax.random.PRNGKey(0))
     status = np.full(spec.num_edges, teacher_lib.INACTIVE, np.int32)
     status[[k1, k2, *into_door]] = teacher_lib.LEARNED
     expanded = np.zeros(arr.num_nodes, bool)
@@ -424,7 +428,19 @@ def test_table_cli_rejects_unknown_algo(capsys):
     assert "unknown foo" in capsys.readouterr().err
 
 
-def test_run_algorithm_stops_finished_seeds_and_reports_edge_interactions(doorkey, monkeypatch):
+class _FakeAlgo(SuccessEvaluation):
+    """The ``Algorithm`` surface ``run_algorithm`` needs, around a hand-written state (tests of the driver)."""
+
+    learner = "ppo"
+
+    def __init__(self, spec, name="scratch", budget=10_000):
+        self.name, self.spec, self.config = name, spec, scratch.FullTaskConfig(budget=budget)
+
+    def running(self, s):  # a run without ``train_until``: it stops at convergence, a NaN or the budget
+        return ~self.converged(s) & ~s.finished & (s.interactions < self.config.budget)
+
+
+def test_run_algorithm_stops_finished_seeds_and_reports_edge_interactions(doorkey):
     """A seed that ends without converging (DiRL on a failing path) stops the driver's loop; per-seed entries
     carry ``edge_interactions`` where the state counts them."""
     from flax import struct
@@ -445,12 +461,12 @@ def test_run_algorithm_stops_finished_seeds_and_reports_edge_interactions(doorke
         def finished(self):
             return self.done | self.nan
 
-    class Run:  # ends at 300 interactions, not converged; keeps counting if stepped on (the old loop did)
-        def _init(self, key):
+    class Run(_FakeAlgo):  # ends at 300 interactions, not converged; keeps counting if stepped on
+        def init(self, key):
             z = jnp.zeros((), jnp.int32)
             return State(z, jnp.array(False), jnp.array(False), z - 1, jnp.zeros(2, jnp.int32), curve_init(8))
 
-        def _chunk(self, s):
+        def chunk(self, s):
             i = s.interactions + 100
             return s.replace(interactions=i, done=i >= 300, edge_interactions=s.edge_interactions + jnp.array([60, 40]),
                              curve=curve_append(s.curve, i, jnp.float32(0.0)))
@@ -461,14 +477,18 @@ def test_run_algorithm_stops_finished_seeds_and_reports_edge_interactions(doorke
         def make_evaluate(self, episodes):
             return lambda s, key: jnp.float32(0.0)
 
-    monkeypatch.setattr(experiment, "build", lambda *a, **k: (Run(), experiment.Settings()))
-    env, params, spec = doorkey
-    r = experiment.run_algorithm("dirl", experiment.Settings.quick(10_000), env, params, spec, [0, 1],
-                                 progress=False)
+    _, _, spec = doorkey
+    r = experiment.run_algorithm(Run(spec, "dirl"), [0, 1], progress=False)
     for seed in r["seeds"]:
         assert seed["interactions"] == 300 and not seed["converged"] and seed["converged_at"] is None
         assert seed["edge_interactions"] == [180, 120]
     assert experiment.seed_extras(object(), 0) == {}  # no invented numbers for edge-less algorithms
+
+
+def _configs(algos, **overrides):
+    from lsts_jax import experiment
+
+    return experiment.table_configs(algos, "doorkey", "quick", "quick", {"budget": 10_000, **overrides})
 
 
 def test_table_writes_after_each_algorithm_and_resumes(doorkey, tmp_path, monkeypatch):
@@ -476,48 +496,47 @@ def test_table_writes_after_each_algorithm_and_resumes(doorkey, tmp_path, monkey
     import json
 
     from lsts_jax import experiment
+    from lsts_jax.config import to_dict
 
     env, params, spec = doorkey
     ran = []
 
     def fake_run(algo, *args, **kwargs):
-        ran.append(algo)
-        return _fake([0.9, 0.95], conv_at=1000) if algo == "lsts" else _fake([0.0, 0.1])
+        ran.append(algo.name)
+        row = _fake([0.9, 0.95], conv_at=1000) if algo.name == "lsts" else _fake([0.0, 0.1])
+        return row | {"config": json.loads(json.dumps(to_dict(algo.config)))}
 
     monkeypatch.setattr(experiment, "run_algorithm", fake_run)
     monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
-    settings = experiment.Settings.quick(10_000)
     out = str(tmp_path / "t")
-    experiment.run_table(env, params, "doorkey", spec, ["lsts", "scratch"], [0, 1], settings, out=out,
+    experiment.run_table(env, params, "doorkey", spec, _configs(["lsts", "scratch"]), [0, 1], out=out,
                          progress=False)
     first = json.loads((tmp_path / "t" / "results.json").read_text())
     assert first["complete"] and list(first["results"]) == ["lsts", "scratch"]
     ran.clear()
-    s = experiment.run_table(env, params, "doorkey", spec, ["lsts", "scratch", "gsrs"], [0, 1], settings,
+    s = experiment.run_table(env, params, "doorkey", spec, _configs(["lsts", "scratch", "gsrs"]), [0, 1],
                              out=out, progress=False, resume=True)
     assert ran == ["gsrs"] and list(s["results"]) == ["lsts", "scratch", "gsrs"] and s["ttest"] is not None
     with pytest.raises(ValueError, match="different seeds"):
-        experiment.run_table(env, params, "doorkey", spec, ["lsts"], [0, 1, 2], settings, out=out,
+        experiment.run_table(env, params, "doorkey", spec, _configs(["lsts"]), [0, 1, 2], out=out,
                              progress=False, resume=True)
 
 
-def _fake_table_runs(monkeypatch, doorkey, drop: dict[str, tuple[str, ...]]) -> list[str]:
-    """Replace ``run_algorithm`` by a fake whose rows store the config the settings build, less the fields
-    ``drop`` names per algorithm (``"*"``: every one), as a row written before those fields existed would;
-    returns the list of algorithms the fake is asked to run."""
+def _fake_table_runs(monkeypatch, drop: dict[str, tuple[str, ...]]) -> list[str]:
+    """Replace ``run_algorithm`` by a fake whose rows store the row's config, less the fields ``drop`` names
+    per algorithm, as a row written before those fields existed would; returns the algorithms it ran."""
     import json
 
     from lsts_jax import experiment
     from lsts_jax.config import to_dict
 
-    env, params, spec = doorkey
     ran: list[str] = []
 
-    def fake_run(algo, s, *args, **kwargs):
-        ran.append(algo)
+    def fake_run(algo, *args, **kwargs):
+        ran.append(algo.name)
         row = _fake([0.9, 0.95], conv_at=1000)
-        row["config"] = json.loads(json.dumps(to_dict(experiment.build(algo, s, env, params, spec)[1])))
-        for field in (*drop.get("*", ()), *drop.get(algo, ())):  # dotted paths reach nested fields
+        row["config"] = json.loads(json.dumps(to_dict(algo.config)))
+        for field in drop.get(algo.name, ()):  # dotted paths reach nested fields
             *parents, leaf = field.split(".")
             node = row["config"]
             for p in parents:
@@ -530,151 +549,61 @@ def _fake_table_runs(monkeypatch, doorkey, drop: dict[str, tuple[str, ...]]) -> 
     return ran
 
 
-def test_table_resume_reruns_rows_whose_config_changed(doorkey, tmp_path, monkeypatch):
-    """--resume keeps a row whose stored config the new settings rebuild, and runs a changed row again:
-    --dirl-envs reaches DiRL's config only, so the LSTS row stays and the DiRL row is rerun."""
-    from dataclasses import replace
-
+def test_table_resume_reuses_a_row_only_when_its_config_equals_todays(doorkey, tmp_path, monkeypatch):
+    """--resume keeps a row whose stored config equals today's and runs a changed row again: a DiRL-scoped
+    override reaches DiRL's config only, so the LSTS row stays and the DiRL row is rerun; a stored config that
+    lacks a field (written before it existed) is a different config too."""
     from lsts_jax import experiment
 
     env, params, spec = doorkey
-    settings = experiment.Settings.quick(10_000)
-    # a field a stored config lacks (added later with a default that keeps the old behaviour) is not a
-    # difference
-    ran = _fake_table_runs(monkeypatch, doorkey, {"*": ("ppo.target_kl",)})
-    out = str(tmp_path / "t")
-    experiment.run_table(env, params, "doorkey", spec, ["lsts", "dirl"], [0, 1], settings, out=out, progress=False)
+    ran = _fake_table_runs(monkeypatch, {"tscl": ("window_order",)})
+    kw = dict(out=str(tmp_path / "t"), progress=False)
+    algos = ["lsts", "dirl", "tscl"]
+    experiment.run_table(env, params, "doorkey", spec, _configs(algos), [0, 1], **kw)
+    assert ran == algos
     ran.clear()
-    experiment.run_table(env, params, "doorkey", spec, ["lsts", "dirl"], [0, 1], settings, out=out,
-                         progress=False, resume=True)
-    assert ran == []
-    s = experiment.run_table(env, params, "doorkey", spec, ["lsts", "dirl"], [0, 1],
-                             replace(settings, dirl_envs=8), out=out, progress=False, resume=True)
-    assert ran == ["dirl"] and list(s["results"]) == ["lsts", "dirl"]
+    experiment.run_table(env, params, "doorkey", spec, _configs(algos), [0, 1], resume=True, **kw)
+    assert ran == ["tscl"]  # its stored config lacks window_order
+    ran.clear()
+    s = experiment.run_table(env, params, "doorkey", spec, _configs(algos, **{"dirl.ppo.num_envs": 8}), [0, 1],
+                             resume=True, **kw)
+    assert ran == ["dirl", "tscl"] and list(s["results"]) == algos
     assert s["results"]["lsts"]["device"]  # resumed rows keep (or inherit) the device they ran on
+    lsts_cfg = _configs(["lsts"])["lsts"]
+    assert experiment.stale_fields(s["results"]["lsts"], lsts_cfg) == []
+    assert experiment.stale_fields(s["results"]["lsts"], _configs(["lsts"], **{"ppo.lr": 3e-4})["lsts"]) == ["ppo.lr"]
 
 
-def test_table_resume_reruns_rows_from_before_the_start_ordered_window(doorkey, tmp_path, monkeypatch):
-    """A stored TSCL row without ``window_order`` ran the completion-ordered window (before session 8), so
-    --resume runs it again; a missing field whose default keeps the old behaviour (``ppo.target_kl`` here,
-    DiRL's ``focus_updates`` in the real file) still reuses the row, and one the settings set to another value
-    than its default does not (``budget``: the stored row counts as run at the default budget)."""
-    from lsts_jax import experiment
-
-    env, params, spec = doorkey
-    settings = experiment.Settings.quick(10_000)
-    ran = _fake_table_runs(monkeypatch, doorkey, {"*": ("ppo.target_kl",), "tscl": ("window_order",),
-                                                  "dirl": ("budget",)})
-    out = str(tmp_path / "t")
-    kw = dict(out=out, progress=False)
-    experiment.run_table(env, params, "doorkey", spec, ["lsts", "tscl", "dirl"], [0, 1], settings, **kw)
-    ran.clear()
-    experiment.run_table(env, params, "doorkey", spec, ["lsts", "tscl", "dirl"], [0, 1], settings, resume=True,
-                         **kw)
-    assert ran == ["tscl", "dirl"]
-
-
-def _stale_rows_at_the_device_call(table_dir: str) -> tuple[dict, dict[str, list[str]]]:
-    """A stored table (``table_dir`` in the repo) and, per row, the config fields in which the prepared
-    device call's settings (``bench/device.sh g``) differ from it ([]: the call reuses the row)."""
-    import json
-    import pathlib
-
-    from lsts_jax import cli, experiment
-
-    old = json.loads((pathlib.Path(__file__).parents[1] / table_dir / "results.json").read_text())
-    args = cli.build_parser().parse_args(
-        "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --dirl-envs 128 --resume --out x"
-        " --algos lsts,lsts_ct,scratch,qrm,dirl_c,dirl,tscl,gsrs".split())
-    _, _, settings = cli.table_plan(args)
-    return old, {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
-
-
-def test_stale_fields_of_the_session7_h100_table():
-    """The real resumed file at the prepared device call's settings: every PPO row ran before the update
-    rollback (on by default since session 20) and with the value head at gain 1 (0.01 since session 21), and
-    is rerun for both; DiRL^c also for its env batch, and TSCL and GSRS also for their completion-ordered
-    windows (no ``window_order`` stored). With both set back, the LSTS rows are reused as before."""
-    from lsts_jax import cli, experiment
-
-    old, stale = _stale_rows_at_the_device_call("bench/h100_session7/table")
-    rb, vi = "ppo.rollback_kl", "ppo.network.value_init_gain"
-    assert stale == {"lsts": [vi, rb], "lsts_ct": [vi, rb], "dirl_c": [vi, "ppo.num_envs", rb],
-                     "tscl": [vi, rb, "window_order"], "gsrs": [vi, rb, "window_order"]}
-    # The other PPO fields added since (ppo.target_kl, ppo.adam_eps) default to the old behaviour, so with the
-    # rollback off and the old value init the stored LSTS rows, which lack all four, are reusable; setting one
-    # makes them stale.
-    base = ("table --env doorkey --preset quick --seeds 10 --resume --out x --set ppo.rollback_kl=none"
-            " --set ppo.network.value_init_gain=1.0")
-    for extra, want in (("", []), (" --set ppo.target_kl=0.02", ["ppo.target_kl"])):
-        _, _, settings = cli.table_plan(cli.build_parser().parse_args((base + extra).split()))
-        assert experiment._stale_fields("lsts", old["results"]["lsts"], old, settings, "doorkey") == want
-
-
-def test_session28_h100_table_is_complete_and_current():
-    """The session 28 H100 table (README and bench/RESULTS.md quote it) has all eight rows, and each was run at
-    the current defaults: ``lsts table --resume`` at the device call's settings reuses every row. A default
-    changed since makes its rows stale here, which says the stored table no longer shows what the code does."""
-    from lsts_jax import cli, experiment
-
-    old, stale = _stale_rows_at_the_device_call("bench/h100_session28/table")
-    assert old["complete"] and old["interrupted"] is None
-    assert stale == {a: [] for a in experiment.ALGOS}
-    assert all(len(row["seeds"]) == 10 for row in old["results"].values())
-    # A changed setting still makes a row stale.
-    _, _, settings = cli.table_plan(cli.build_parser().parse_args(
-        "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --resume --out x --set ppo.lr=3e-4"
-        .split()))
-    assert experiment._stale_fields("lsts", old["results"]["lsts"], old, settings, "doorkey") == ["ppo.lr"]
-
-
-def test_table_overrides_reach_every_ppo_algorithm(doorkey):
-    """``lsts table --set``: Settings.overrides change the PPO of LSTS, DiRL and the full-task baselines, keep
-    the shared budget, and leave QRM's own config alone."""
-    from dataclasses import replace
-
-    from lsts_jax import experiment
-
-    env, params, spec = doorkey
-    s = replace(experiment.Settings.quick(12_345), overrides=(("ppo.ent_coef", "0.02"), ("ppo.gae_lambda", "1.0")))
-    assert s.base_config().budget == 12_345
-    for algo in ("lsts", "dirl_c", "scratch", "gsrs", "tscl"):
-        _, cfg = experiment.build(algo, s, env, params, spec)
-        assert cfg.ppo.ent_coef == 0.02 and cfg.ppo.gae_lambda == 1.0 and cfg.budget == 12_345, algo
-    _, plain = experiment.build("scratch", experiment.Settings.quick(12_345), env, params, spec)
+def test_table_overrides_reach_every_ppo_algorithm():
+    """``lsts table --set``: shared overrides change the PPO of LSTS, DiRL and the full-task baselines, keep
+    the shared budget, and leave QRM's own config alone; scoped ones set one algorithm's env batch."""
+    cfgs = _configs(["lsts", "dirl_c", "scratch", "gsrs", "tscl", "qrm"], budget=12_345,
+                    **{"ppo.ent_coef": "0.02", "ppo.gae_lambda": "1.0"})
+    for algo, cfg in cfgs.items():
+        assert cfg.budget == 12_345, algo
+        if algo != "qrm":
+            assert cfg.ppo.ent_coef == 0.02 and cfg.ppo.gae_lambda == 1.0, algo
+    plain = _configs(["scratch"])["scratch"]
     assert plain.ppo.ent_coef != 0.02
-    wide = replace(experiment.Settings.quick(12_345), dirl_envs=48, full_task_envs=40)
-    assert experiment.build("dirl", wide, env, params, spec)[1].ppo.num_envs == 48
-    assert experiment.build("dirl_c", wide, env, params, spec)[1].ppo.num_envs == 48
-    assert experiment.build("scratch", wide, env, params, spec)[1].ppo.num_envs == 40
-    assert experiment.build("lsts", wide, env, params, spec)[1].ppo.num_envs == plain.ppo.num_envs
+    wide = _configs(["lsts", "dirl", "dirl_c", "scratch"],
+                    **{"dirl.ppo.num_envs": 48, "dirl_c.ppo.num_envs": 48, "scratch.ppo.num_envs": 40})
+    assert wide["dirl"].ppo.num_envs == wide["dirl_c"].ppo.num_envs == 48
+    assert wide["scratch"].ppo.num_envs == 40 and wide["lsts"].ppo.num_envs == plain.ppo.num_envs
+    # the table's sizes: DiRL's K is preset data, set by a shared key only DiRL has
+    assert _configs(["dirl"])["dirl"].edge_interactions == 40_000
+    assert _configs(["dirl"], edge_interactions=1000)["dirl"].edge_interactions == 1000
 
 
 def test_table_overrides_scoped_to_one_algorithm(capsys):
     """``--set gsrs.shaping_terminal=zero`` / ``--set qrm.lr=...``: a key that starts with an algorithm's name
-    sets that algorithm's own config only; it makes a stored row of that algorithm stale and no other; a bad
-    scoped key is a one-line error that names the algorithm, before anything is traced."""
-    import json
-    import pathlib
-    from dataclasses import replace
+    sets that algorithm's own config only; a bad scoped key is a one-line error that names the algorithm,
+    before anything is traced."""
+    from lsts_jax import cli
 
-    from lsts_jax import cli, experiment
-
-    s = replace(experiment.Settings.quick(12_345),
-                overrides=(("gsrs.shaping_terminal", "zero"), ("qrm.lr", "0.0002"), ("ppo.ent_coef", "0.02")))
-    gsrs_cfg, scratch_cfg = experiment.algo_config("gsrs", s), experiment.algo_config("scratch", s)
-    assert gsrs_cfg.shaping_terminal == "zero" and scratch_cfg.shaping_terminal == "keep"
-    assert gsrs_cfg.ppo.ent_coef == scratch_cfg.ppo.ent_coef == 0.02  # the shared key still reaches both
-    assert experiment.algo_config("qrm", s).lr == 0.0002
-    assert experiment.algo_config("qrm", experiment.Settings.quick(12_345)).lr != 0.0002
-    assert s.base_config().budget == 12_345  # scoped keys never reach the shared LSTSConfig
-    # the stored H100 table at the device call's settings plus a scoped key: only GSRS reruns
-    old = json.loads((pathlib.Path(__file__).parents[1] / "bench/h100_session28/table/results.json").read_text())
-    _, _, settings = cli.table_plan(cli.build_parser().parse_args(
-        "table --env doorkey --preset quick --seeds 10 --full-task-envs 512 --dirl-envs 128 --resume --out x"
-        " --set gsrs.shaping_terminal=zero".split()))
-    stale = {a: experiment._stale_fields(a, row, old, settings, "doorkey") for a, row in old["results"].items()}
-    assert stale["gsrs"] == ["shaping_terminal"] and all(v == [] for a, v in stale.items() if a != "gsrs")
+    cfgs = _configs(list(ALGOS), **{"gsrs.shaping_terminal": "zero", "qrm.lr": "0.0002", "ppo.ent_coef": "0.02"})
+    assert cfgs["gsrs"].shaping_terminal == "zero" and cfgs["scratch"].shaping_terminal == "keep"
+    assert cfgs["gsrs"].ppo.ent_coef == cfgs["scratch"].ppo.ent_coef == 0.02  # the shared key still reaches both
+    assert cfgs["qrm"].lr == 0.0002 and _configs(["qrm"])["qrm"].lr != 0.0002
     for bad, needle in (("gsrs.shaping_terminl=zero", "gsrs: unknown config field 'shaping_terminl'"),
                         ("gsrs.shaping_terminal=none", "gsrs: shaping_terminal must be one of 'keep', 'zero'")):
         assert cli.main(["table", "--quick", "--algos", "lsts", "--out", "x", "--set", bad]) == 2
@@ -685,13 +614,7 @@ def test_table_overrides_scoped_to_one_algorithm(capsys):
 def test_table_convergence_test_is_shared_by_every_algorithm():
     """``--set teacher.threshold=`` / ``teacher.window=`` set the one convergence test of the whole table:
     LSTS's edges, DiRL^c's edges and the full-task success test of every baseline, QRM included."""
-    from dataclasses import replace
-
-    from lsts_jax import experiment
-
-    s = replace(experiment.Settings.quick(12_345), overrides=(("teacher.threshold", "0.97"), ("teacher.window", "50")))
-    for algo in experiment.ALGOS:
-        cfg = experiment.algo_config(algo, s)
+    for algo, cfg in _configs(list(ALGOS), **{"teacher.threshold": "0.97", "teacher.window": "50"}).items():
         test = cfg.teacher if hasattr(cfg, "teacher") else cfg  # full-task baselines keep their own fields
         assert (test.threshold, test.window) == (0.97, 50), algo
 
@@ -704,8 +627,8 @@ def test_table_cli_rejects_bad_override(capsys):
     assert "--set" in err and "ppo.entropy" in err and "ent_coef" in err
     assert main(["table", "--quick", "--set", "ppo.ent_coef"]) == 2
     assert "key=value" in capsys.readouterr().err
-    assert main(["table", "--quick", "--dirl-envs", "0"]) == 2
-    assert "--dirl-envs" in capsys.readouterr().err
+    assert main(["table", "--quick", "--set", "dirl.ppo.num_envs=0"]) == 2
+    assert "dirl: ppo.num_envs" in capsys.readouterr().err
 
 
 def test_plot_curves_log_axis_at_paper_budgets(tmp_path, monkeypatch):
@@ -774,16 +697,57 @@ def _staggered_run():
     return Run()
 
 
-def test_run_algorithm_compacts_stopped_seeds_without_changing_results(doorkey, monkeypatch):
+def _staggered_run(spec):
+    """A fake run whose seed s stops at 100 * STOPS[s] interactions and then stays put, as real runs do."""
+    from flax import struct
+
+    from lsts_jax.curricula.scratch import curve_append, curve_init
+
+    @struct.dataclass
+    class State:
+        interactions: jax.Array
+        target: jax.Array
+        acc: jax.Array  # seed-specific history: a mixed-up batch would show here
+        nan: jax.Array
+        converged_at: jax.Array
+        curve: object
+
+        @property
+        def finished(self):
+            return self.nan
+
+    class Run(_FakeAlgo):
+        def init(self, key):
+            z = jnp.zeros((), jnp.int32)
+            seed = jax.random.key_data(key)[-1].astype(jnp.int32) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) \
+                else key[-1].astype(jnp.int32)
+            return State(z, 100 * jnp.asarray(STOPS)[seed], seed, jnp.array(False), z - 1, curve_init(8))
+
+        def chunk(self, s):
+            live = s.converged_at < 0
+            i = jnp.where(live, s.interactions + 100, s.interactions)
+            return s.replace(interactions=i, acc=jnp.where(live, 3 * s.acc + 1, s.acc),
+                             converged_at=jnp.where(live & (i >= s.target), i, s.converged_at),
+                             curve=curve_append(s.curve, i, jnp.float32(0.0)))
+
+        def converged(self, s):
+            return s.converged_at >= 0
+
+        def make_evaluate(self, episodes):
+            return lambda s, key: s.acc.astype(jnp.float32)
+
+    return Run(spec)
+
+
+def test_run_algorithm_compacts_stopped_seeds_without_changing_results(doorkey):
     """``compact_seeds='on'`` steps only the running seeds once half have stopped (6 -> 3 -> 1 seeds per
     chunk here), and every seed ends exactly where the uncompacted loop leaves it."""
     from lsts_jax import experiment
 
-    monkeypatch.setattr(experiment, "build", lambda *a, **k: (_staggered_run(), experiment.Settings()))
-    env, params, spec = doorkey
+    _, _, spec = doorkey
     seeds = [0, 1, 2, 3, 4, 5]
-    rows = {mode: experiment.run_algorithm("scratch", experiment.Settings.quick(10_000), env, params, spec, seeds,
-                                           progress=False, compact_seeds=mode) for mode in ("on", "off")}
+    rows = {mode: experiment.run_algorithm(_staggered_run(spec), seeds, progress=False, compact_seeds=mode)
+            for mode in ("on", "off")}
     assert rows["on"]["batch_sizes"] == [6, 3, 1] and rows["off"]["batch_sizes"] == [6]
     for mode in ("on", "off"):
         got = [(e["interactions"], e["converged_at"], e["success_rate"]) for e in rows[mode]["seeds"]]
@@ -795,26 +759,24 @@ def test_run_algorithm_compacts_stopped_seeds_without_changing_results(doorkey, 
             want.append((100 * STOPS[s], 100 * STOPS[s], float(acc)))
         assert got == want, mode
     with pytest.raises(ValueError, match="compact_seeds must be one of auto, on, off"):
-        experiment.run_algorithm("scratch", experiment.Settings.quick(), env, params, spec, seeds, compact_seeds="yes")
+        experiment.run_algorithm(_staggered_run(spec), seeds, compact_seeds="yes")
 
 
 def test_scratch_chunk_of_a_seed_subset_equals_the_full_batch(doorkey):
     """What compaction relies on: a real algorithm's vmapped chunk gives each seed the same result whether it
     runs with all seeds or a subset (bit-identical at these tiny shapes; at 512 envs XLA:CPU's kernels for
     another batch size can change the round-off, hence the tolerance)."""
-    from dataclasses import replace
-
-    from lsts_jax import experiment
+    from lsts_jax.algorithms import make_algo
+    from lsts_jax.train import _take
 
     env, params, spec = doorkey
-    s = experiment.Settings.quick(4_000)
-    tiny = (("ppo.num_envs", "4"), ("ppo.num_steps", "8"), ("ppo.num_minibatches", "1"), ("ppo.update_epochs", "1"),
-            ("chunk_iterations", "2"))
-    run, _ = experiment.build("scratch", replace(s, overrides=tiny), env, params, spec)
-    state = jax.jit(jax.vmap(run._init))(jnp.stack([jax.random.PRNGKey(i) for i in range(4)]))
-    step = jax.jit(jax.vmap(run._chunk))
+    tiny = {"budget": 4_000, "ppo.num_envs": "4", "ppo.num_steps": "8", "ppo.num_minibatches": "1",
+            "ppo.update_epochs": "1", "chunk_iterations": "2"}
+    run = make_algo("scratch", load_config("scratch", "doorkey", "quick", tiny), env, params, spec)
+    state = jax.jit(jax.vmap(run.init))(jnp.stack([jax.random.PRNGKey(i) for i in range(4)]))
+    step = jax.jit(jax.vmap(run.chunk))
     full = step(step(state))
     idx = np.array([1, 3])
-    sub = step(step(experiment._take(state, idx)))
-    for a, b in zip(jax.tree.leaves(experiment._take(full, idx)), jax.tree.leaves(sub), strict=True):
+    sub = step(step(_take(state, idx)))
+    for a, b in zip(jax.tree.leaves(_take(full, idx)), jax.tree.leaves(sub), strict=True):
         np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-5, atol=1e-6)

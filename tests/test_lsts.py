@@ -18,6 +18,7 @@ from envs_jax import make
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.networks import NetworkConfig
 from lsts_jax.agents.ppo import PPO, PPOConfig, Transition, gae
+from lsts_jax.algorithms import make_algo
 from lsts_jax.config import apply_overrides, preset
 from lsts_jax.curricula.lsts import LSTSConfig, make_run
 from lsts_jax.spec import parse_spec
@@ -231,7 +232,7 @@ def test_other_out_edge_fails_reach_avoid(doorkey):
 
 # ------------------------------------------------------------------------------------------ the run
 def test_run_counts_interactions_exactly(tiny_run):
-    s = tiny_run.chunk(tiny_run.init(jax.random.PRNGKey(0)))
+    s = jax.jit(tiny_run.chunk)(jax.jit(tiny_run.init)(jax.random.PRNGKey(0)))
     assert int(s.iteration) == 3
     assert int(s.interactions) == 3 * 8 * 8
     assert int(s.edge_interactions.sum()) + int(s.rollin_interactions) <= int(s.interactions)
@@ -240,7 +241,7 @@ def test_run_counts_interactions_exactly(tiny_run):
 
 def test_one_compiled_evaluation_serves_both_policy_modes(tiny_run):
     """``train`` traces ``greedy``: each mode's result equals the evaluator built for that mode alone."""
-    state = tiny_run.chunk(tiny_run.init(jax.random.PRNGKey(0)))
+    state = jax.jit(tiny_run.chunk)(jax.jit(tiny_run.init)(jax.random.PRNGKey(0)))
     # A finished teacher, so that the success rate is measured, not masked to 0.
     state = state.replace(teacher=state.teacher.replace(done=jnp.bool_(True)))
     key = jax.random.PRNGKey(7)
@@ -258,9 +259,9 @@ def test_one_compiled_evaluation_serves_both_policy_modes(tiny_run):
 
 def test_vmap_over_seeds_equals_single_runs(tiny_run):
     keys = jnp.stack([jax.random.PRNGKey(i) for i in range(4)])
-    batched = jax.jit(jax.vmap(lambda k: tiny_run._run(k)))(keys)
+    batched = jax.jit(jax.vmap(tiny_run.run))(keys)
     for i in range(4):
-        single = tiny_run.run(keys[i])
+        single = jax.jit(tiny_run.run)(keys[i])
         assert int(single.interactions) == int(batched.interactions[i])
         np.testing.assert_array_equal(np.asarray(single.teacher.status), np.asarray(batched.teacher.status[i]))
         np.testing.assert_array_equal(np.asarray(single.edge_episodes), np.asarray(batched.edge_episodes[i]))
@@ -277,6 +278,11 @@ def _strip_timing(summary):
     return {k: v for k, v in summary.items() if k not in drop}
 
 
+def _train(env, params, spec, config=TINY, algo="lsts", **kw):
+    """``train`` of a freshly built algorithm on Door-Key."""
+    return train(make_algo(algo, config, env, params, spec), env_name="doorkey", **kw)
+
+
 RESUME_KW = dict(seeds=[0, 1], eval_episodes=8, progress=False)
 
 
@@ -284,16 +290,16 @@ RESUME_KW = dict(seeds=[0, 1], eval_episodes=8, progress=False)
 def full_tiny_run(doorkey, tmp_path_factory):
     """The uninterrupted TINY run that the interrupted-and-resumed runs must reproduce."""
     env, params, spec = doorkey
-    return train(env, params, "doorkey", spec, TINY, out=str(tmp_path_factory.mktemp("full")), **RESUME_KW)
+    return _train(env, params, spec, out=str(tmp_path_factory.mktemp("full")), **RESUME_KW)
 
 
 def test_resume_reproduces_uninterrupted_run(doorkey, full_tiny_run, tmp_path):
     env, params, spec = doorkey
     kw = RESUME_KW
     full = full_tiny_run
-    part = train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "cut"), max_chunks=2, **kw)
+    part = _train(env, params, spec, out=str(tmp_path / "cut"), max_chunks=2, **kw)
     assert part["chunks"] == 2 and not part["finished"]
-    resumed = train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "cut"), resume=True, **kw)
+    resumed = _train(env, params, spec, out=str(tmp_path / "cut"), resume=True, **kw)
     assert resumed["chunks"] == full["chunks"]
     assert _strip_timing(resumed) == _strip_timing(full)
     # timing over both calls: the *_total fields add the first call's share
@@ -319,7 +325,7 @@ def test_resume_reproduces_uninterrupted_run(doorkey, full_tiny_run, tmp_path):
     assert on_disk["env_options"] == {}
     # a resume with other environment options is refused before anything compiles
     with pytest.raises(TrainingError, match="different env_options"):
-        train(env, params, "doorkey", spec, TINY, out=str(tmp_path / "cut"), resume=True,
+        _train(env, params, spec, out=str(tmp_path / "cut"), resume=True,
               env_options={"max_steps_in_episode": 100}, **kw)
 
 
@@ -345,13 +351,13 @@ def test_sigterm_stops_training_after_the_chunk_and_resume_finishes_it(doorkey, 
     before = signal.getsignal(signal.SIGTERM)
     monkeypatch.setattr(jax, "block_until_ready", block_and_signal)
     cut = str(tmp_path / "cut")
-    part = train(env, params, "doorkey", spec, TINY, out=cut, checkpoint_every=1e9, **kw)
+    part = _train(env, params, spec, out=cut, checkpoint_every=1e9, **kw)
     monkeypatch.setattr(jax, "block_until_ready", real)
     assert signal.getsignal(signal.SIGTERM) == before
     assert part["chunks"] == 1 and not part["finished"]
     assert RunCheckpointer(os.path.join(cut, "checkpoints")).latest_step() == 1
     assert json.loads((tmp_path / "cut" / "summary.json").read_text())["finished"] is False
-    resumed = train(env, params, "doorkey", spec, TINY, out=cut, resume=True, checkpoint_every=1e9, **kw)
+    resumed = _train(env, params, spec, out=cut, resume=True, checkpoint_every=1e9, **kw)
     assert _strip_timing(resumed) == _strip_timing(full)
     # with checkpoint_every the chunks in between are not saved, the last one is
     assert RunCheckpointer(os.path.join(cut, "checkpoints")).latest_step() == full["chunks"]
@@ -360,10 +366,10 @@ def test_sigterm_stops_training_after_the_chunk_and_resume_finishes_it(doorkey, 
 def test_train_deadline_stops_before_a_new_chunk(doorkey):
     """``deadline`` in the past: no chunk runs, and the summary says the run is not finished."""
     env, params, spec = doorkey
-    s = train(env, params, "doorkey", spec, TINY, seeds=[0], eval_episodes=4, progress=False, deadline=0.0)
+    s = _train(env, params, spec, seeds=[0], eval_episodes=4, progress=False, deadline=0.0)
     assert s["chunks"] == 0 and not s["finished"]
     with pytest.raises(ValueError, match="checkpoint_every must be >= 0 seconds"):
-        train(env, params, "doorkey", spec, TINY, seeds=[0], progress=False, checkpoint_every=-1.0)
+        _train(env, params, spec, seeds=[0], progress=False, checkpoint_every=-1.0)
 
 
 # ------------------------------------------------------------------------------------------ config
@@ -397,16 +403,17 @@ def test_bad_eval_episodes_fails_before_training(doorkey, monkeypatch, bad):
     import lsts_jax.train as train_mod
 
     def no_build(*a, **k):
-        raise AssertionError("built a run before checking eval_episodes")
+        raise AssertionError("started a run before checking eval_episodes")
 
-    monkeypatch.setattr(train_mod, "make_run", no_build)
-    monkeypatch.setattr(experiment, "run_algorithm", no_build)
     env, params, spec = doorkey
+    algo = make_algo("lsts", TINY, env, params, spec)
+    monkeypatch.setattr(algo, "init", no_build)
+    monkeypatch.setattr(train_mod, "seed_sharding", no_build)
+    monkeypatch.setattr(experiment, "run_algorithm", no_build)
     with pytest.raises(ValueError, match="eval_episodes must be an integer >= 1"):
-        train(env, params, "doorkey", spec, TINY, seeds=[0], eval_episodes=bad, progress=False)
+        train(algo, env_name="doorkey", seeds=[0], eval_episodes=bad, progress=False)
     with pytest.raises(ValueError, match="eval_episodes must be an integer >= 1"):
-        experiment.run_table(env, params, "doorkey", spec, ["lsts"], [0], experiment.Settings(), eval_episodes=bad,
-                             progress=False)
+        experiment.run_table(env, params, "doorkey", spec, {"lsts": TINY}, [0], eval_episodes=bad, progress=False)
 
 
 def test_positive_int_checks_keep_configs_to_python_ints():

@@ -133,10 +133,10 @@ def test_second_edge_outcomes_on_hand_set_push2_states():
 
 # ---- (b) the jitted program: counting, focus, roll-in, evaluation ------------------------------------
 def test_one_cycle_counts_and_trains_only_the_sampled_edge(run):
-    s0 = run.init(jax.random.PRNGKey(0))
+    s0 = jax.jit(run.init)(jax.random.PRNGKey(0))
     e = int(s0.cur_edge)
     assert e in (0, 1)
-    s1 = run.chunk(s0)
+    s1 = jax.jit(run.chunk)(s0)
     assert int(s1.iteration) == 1
     T, M = TINY.task.edge_budget, TINY.ddpg.num_envs
     assert int(s1.rollin_interactions) == 0  # q0 edges: no roll-in
@@ -154,9 +154,9 @@ def test_one_cycle_counts_and_trains_only_the_sampled_edge(run):
 
 def test_second_edge_rolls_in_with_the_learned_edge(run):
     arrays = run.arrays
-    s = run.init(jax.random.PRNGKey(1))
+    s = jax.jit(run.init)(jax.random.PRNGKey(1))
     s = s.replace(teacher=_learned(s.teacher, [0], arrays), cur_edge=jnp.int32(2))
-    s2 = run.chunk(s)
+    s2 = jax.jit(run.chunk)(s)
     T, M = TINY.task.edge_budget, TINY.ddpg.num_envs
     # roll-in: e0's deterministic policy, p1 holds after one step; then T steps of e2 (p2 is out of reach)
     assert int(s2.rollin_interactions) == M
@@ -175,9 +175,9 @@ def test_failed_rollin_is_a_failure_of_the_target_edge(run):
     """q3 -p1-> q4 after q0 -p2-> q3: the roll-in fails at its first step (p1 holds there, so q0's other
     out-edge triggers: reach-avoid); the episodes are failures of e3, e3's phase is skipped (no data, no
     steps), and only the roll-in steps are counted."""
-    s = run.init(jax.random.PRNGKey(3))
+    s = jax.jit(run.init)(jax.random.PRNGKey(3))
     s = s.replace(teacher=_learned(s.teacher, [1], run.arrays), cur_edge=jnp.int32(3))
-    s2 = run.chunk(s)
+    s2 = jax.jit(run.chunk)(s)
     M = TINY.ddpg.num_envs
     assert int(s2.rollin_interactions) == M and int(s2.interactions) == M
     assert int(s2.edge_interactions.sum()) == 0 and int(s2.buffer.size[3]) == 0
@@ -194,9 +194,9 @@ def test_greedy_fraction_gives_the_teacher_only_deterministic_episodes():
     cfg = replace(TINY, greedy_fraction=0.5, avoid_reward=False, ddpg=replace(TINY.ddpg, num_envs=4, random_eps=1.0))
     r = lsts_her.make_run(cfg, TwoPoints(), None, parse_spec(SPEC))
     assert r.greedy_envs == 2
-    s0 = r.init(jax.random.PRNGKey(0))
+    s0 = jax.jit(r.init)(jax.random.PRNGKey(0))
     e = int(s0.cur_edge)
-    s1 = r.chunk(s0)
+    s1 = jax.jit(r.chunk)(s0)
     T = TINY.task.edge_budget
     assert int(s1.edge_interactions[e]) == 4 * T and int(s1.buffer.size[e]) == 4
     assert int(s1.teacher.hist_count[e]) == 2 and float(s1.step_episodes[e]) == 2.0
@@ -227,9 +227,9 @@ def test_avoid_reward_stores_the_hold_constraint_and_the_outcomes_are_counted():
     M = 8
     cfg = replace(TINY, ddpg=replace(TINY.ddpg, num_envs=M, random_eps=1.0, buffer_episodes=M))
     r = lsts_her.make_run(cfg, FastTwoPoints(), None, parse_spec(SPEC))
-    s = r.init(jax.random.PRNGKey(4))
+    s = jax.jit(r.init)(jax.random.PRNGKey(4))
     s = s.replace(teacher=_learned(s.teacher, [0], r.arrays), cur_edge=jnp.int32(2))
-    s2 = r.chunk(s)
+    s2 = jax.jit(r.chunk)(s)
     assert int(s2.buffer.size[2]) == M and int(s2.rollin_interactions) == M
     # the targets of this cycle's resets (collect: reset key = first of split(k_roll, 3))
     k_roll = jax.random.split(s.key, 4)[1]
@@ -249,12 +249,12 @@ def test_policies_travel_without_the_replay_and_drive_the_same(run):
     """policies.to_bytes -> policies.restore into a fresh state of the same run: same actors, normalisers and
     teacher, so the chain drives the same; far smaller than the state; a mismatched run is refused.
     drive_trajectory takes drive's steps one by one."""
-    s = run.chunk(run.init(jax.random.PRNGKey(0)))
+    s = jax.jit(run.chunk)(jax.jit(run.init)(jax.random.PRNGKey(0)))
     s = s.replace(teacher=_learned(s.teacher, [0, 2], run.arrays))  # a learned route q0 -> q1 -> q3
     data = policies.to_bytes(s)
     state_bytes = sum(x.nbytes for x in jax.tree.leaves(s))
     assert len(data) < state_bytes / 3
-    fresh = run.init(jax.random.PRNGKey(1))
+    fresh = jax.jit(run.init)(jax.random.PRNGKey(1))
     back = policies.restore(fresh, data)
     for a, b in ((back.learner.actor, s.learner.actor), (back.learner.actor_target, s.learner.actor),
                  (back.learner.obs_norm, s.learner.obs_norm), (back.teacher, s.teacher)):
@@ -289,11 +289,12 @@ def test_policies_travel_without_the_replay_and_drive_the_same(run):
 
 @pytest.mark.slow  # ~56 s cold on the 2-core CPU (the vmapped init / chunk / evaluator compiles)
 def test_train_driver_writes_the_summary(tmp_path):
+    from lsts_jax.algorithms import make_algo
     from lsts_jax.train import train
 
-    summary = train(TwoPoints(), None, "two_points", parse_spec(SPEC), replace(TINY, chunk_iterations=2),
-                    seeds=[0, 1], out=str(tmp_path), eval_episodes=2, progress=False, max_chunks=2,
-                    checkpoint=False)
+    algo = make_algo("lsts", replace(TINY, chunk_iterations=2), TwoPoints(), None, parse_spec(SPEC))
+    summary = train(algo, env_name="two_points", seeds=[0, 1], out=str(tmp_path), eval_episodes=2, progress=False,
+                    max_chunks=2, checkpoint=False)
     assert (tmp_path / "summary.json").exists() and (tmp_path / "curves.csv").exists()
     assert (tmp_path / "policies.msgpack").stat().st_size > 0
     from lsts_jax.playback import load_run
@@ -313,8 +314,9 @@ def test_train_driver_writes_the_summary(tmp_path):
         assert s["eval_episodes"] == 2 and s["success_rate"] == s["success_rate_greedy"]
         assert len(s["edge_outcomes"]) == 4 and list(s["edge_outcomes"][0]) == list(lsts_her.OUTCOMES)
         assert sum(sum(o.values()) for o in s["edge_outcomes"]) == sum(s["edge_episodes"])
-    with pytest.raises(ValueError, match="lsts_ct is not supported"):
-        train(TwoPoints(), None, "two_points", parse_spec(SPEC), TINY, algo="lsts_ct", progress=False)
+    assert summary["learner"] == "ddpg_her"
+    with pytest.raises(ValueError, match="'lsts_ct' needs a LSTSConfig"):
+        make_algo("lsts_ct", TINY, TwoPoints(), None, parse_spec(SPEC))
 
 
 def test_config_and_spec_validation():
@@ -331,7 +333,7 @@ def test_config_and_spec_validation():
     "args, needle",
     [
         (["--algo", "lsts_ct"], "not supported on panda_push2"),
-        (["--start", "reset"], "--start reset is not supported"),
+        (["--set", "task.start=reset"], "task.start=reset is not supported"),
         (["--set", "ddpg.nope=1"], "unknown config field 'ddpg.nope'"),
         (["--set", "ddpg.num_envs=0"], "ddpg.num_envs"),
         (["--spec", "p1 ; p3"], "cannot label 'p3'"),
@@ -372,8 +374,8 @@ def test_push2_program_smoke():
 
     cfg = replace(TINY, task=TaskConfig(edge_budget=3), ddpg=replace(TINY.ddpg, env_batch="map"))
     r = lsts_her.make_run(cfg, PandaPush2(), None, parse_spec(SPEC))
-    s0 = r.init(jax.random.PRNGKey(0))
-    s1 = r.chunk(s0)
+    s0 = jax.jit(r.init)(jax.random.PRNGKey(0))
+    s1 = jax.jit(r.chunk)(s0)
     e = int(s0.cur_edge)
     assert int(s1.interactions) == 2 * 3 == int(s1.edge_interactions[e])
     np.testing.assert_array_equal(_changed(s0.learner, s1.learner), np.arange(4) == e)
@@ -413,13 +415,15 @@ def test_avoid_reward_teaches_the_second_edge_to_spare_the_placed_point(tmp_path
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from bench.avoid_reward_toy import Detour, config
+    from lsts_jax.algorithms import make_algo
     from lsts_jax.train import train
 
     last = {}
     for avoid in (False, True):
         out = tmp_path / str(avoid)
-        s = train(Detour(), None, "detour", parse_spec("p1 ; p2"), replace(config(60_000), avoid_reward=avoid),
-                  seeds=[0, 1], out=str(out), eval_episodes=50, progress=False, checkpoint=False)
+        algo = make_algo("lsts", replace(config(60_000), avoid_reward=avoid), Detour(), None, parse_spec("p1 ; p2"))
+        s = train(algo, env_name="detour", seeds=[0, 1], out=str(out), eval_episodes=50, progress=False,
+                  checkpoint=False)
         with open(out / "curves.csv") as f:
             last[avoid] = {int(r["seed"]): float(r["success_rate"]) for r in csv.DictReader(f) if r["edge"] == "1"}
         broken = [x["edge_outcomes"][1]["broken"] / max(sum(x["edge_outcomes"][1].values()), 1) for x in s["seeds"]]

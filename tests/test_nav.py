@@ -305,7 +305,7 @@ def test_lsts_train_cli_smoke_on_nav(tmp_path):
     from lsts_jax.cli import main
 
     out = tmp_path / "nav"
-    rc = main(["train", "--env", "nav", "--seeds", "1", "--budget", "1024", "--eval-episodes", "4",
+    rc = main(["train", "--env", "nav", "--seeds", "1", "--set", "budget=1024", "--eval-episodes", "4",
                "--set", "ppo.num_envs=8", "--set", "ppo.num_steps=16", "--set", "ppo.num_minibatches=2",
                "--no-progress", "--no-checkpoint", "--out", str(out)])
     assert rc == 0

@@ -16,6 +16,7 @@ from lsts_jax import policies
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.networks import NetworkConfig
 from lsts_jax.agents.ppo import PPOConfig
+from lsts_jax.algorithms import make_algo
 from lsts_jax.cli import main
 from lsts_jax.config import from_dict, preset, to_dict
 from lsts_jax.curricula.lsts import LSTSConfig
@@ -45,7 +46,8 @@ def corridor():
 def saved_dir(tmp_path_factory):
     env = corridor()
     out = tmp_path_factory.mktemp("corridor")
-    summary, host = train(env, env.default_params, "corridor", parse_spec("Goal"), TINY, seeds=[0, 1],
+    algo = make_algo("lsts", TINY, env, env.default_params, parse_spec("Goal"))
+    summary, host = train(algo, env_name="corridor", seeds=[0, 1],
                           out=str(out), eval_episodes=32, progress=False, return_state=True)
     return out, summary, host
 

@@ -18,6 +18,7 @@ SCRIPT = textwrap.dedent(
     from lsts_jax.agents.ppo import PPOConfig
     from lsts_jax.curricula.lsts import LSTSConfig
     from lsts_jax.spec import parse_spec
+    from lsts_jax.algorithms import make_algo
     from lsts_jax.train import train
 
     assert jax.device_count() == 4, jax.devices()
@@ -28,11 +29,11 @@ SCRIPT = textwrap.dedent(
     spec = parse_spec(env.default_spec)
     out = {}
     for devices in (1, 4):
-        s = train(env, params, "doorkey", spec, cfg, seeds=[0, 1, 2, 3], eval_episodes=8, progress=False,
-                  devices=devices)
+        s = train(make_algo("lsts", cfg, env, params, spec), seeds=[0, 1, 2, 3], env_name="doorkey",
+                  eval_episodes=8, progress=False, devices=devices)
         out[devices] = {"seeds": s["seeds"], "used": s["devices_used"]}
     try:
-        train(env, params, "doorkey", spec, cfg, seeds=[0, 1, 2], devices=4, progress=False)
+        train(make_algo("lsts", cfg, env, params, spec), seeds=[0, 1, 2], devices=4, progress=False)
     except ValueError as e:
         out["error"] = str(e)
     print("RESULT" + json.dumps(out))

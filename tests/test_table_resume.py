@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-from dataclasses import replace
 
 import jax
 import jax.numpy as jnp
@@ -14,9 +13,11 @@ import pytest
 
 from envs_jax.registry import make
 from lsts_jax import experiment
+from lsts_jax.algorithms import ALGOS, make_algo
 from lsts_jax.checkpoint import RunCheckpointer
+from lsts_jax.config import load_config
 from lsts_jax.spec import parse_spec
-from tests.test_baselines import STOPS, _staggered_run
+from tests.test_baselines import STOPS, _configs, _staggered_run
 
 SEEDS = [0, 1, 2, 3, 4, 5]
 
@@ -29,8 +30,14 @@ def doorkey():
 
 @pytest.fixture
 def staggered(monkeypatch):
-    """``build`` returns the fake staggered run (seed s stops after STOPS[s] chunks); no real compile."""
-    monkeypatch.setattr(experiment, "build", lambda *a, **k: (_staggered_run(), experiment.Settings()))
+    """``make_algo`` returns the fake staggered run (seed s stops after STOPS[s] chunks); no real compile."""
+
+    def fake_make(name, config, env, env_params, spec):
+        run = _staggered_run(spec)
+        run.name, run.config = name, config
+        return run
+
+    monkeypatch.setattr(experiment, "make_algo", fake_make)
     monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
 
 
@@ -56,15 +63,14 @@ def test_an_interrupted_row_resumes_to_the_uninterrupted_result(doorkey, stagger
     RowInterrupted, and resuming gives exactly the uninterrupted row: same seeds' interactions, convergence
     and the seed-specific history, same batch sizes; the finished row removes its checkpoint."""
     env, params, spec = doorkey
-    settings = experiment.Settings.quick(10_000)
     kw = dict(progress=False, compact_seeds="on")
-    whole = experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, **kw)
+    whole = experiment.run_algorithm(_staggered_run(spec), SEEDS, **kw)
     ckpt = str(tmp_path / "ckpt")
     with pytest.raises(experiment.RowInterrupted, match="stopped at"):
-        experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, checkpoint_dir=ckpt,
+        experiment.run_algorithm(_staggered_run(spec), SEEDS, checkpoint_dir=ckpt,
                                  checkpoint_every=1e9, stop=StopAfter(stop_at), **kw)
     assert RunCheckpointer(ckpt).latest_step() == stop_at
-    resumed = experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, checkpoint_dir=ckpt,
+    resumed = experiment.run_algorithm(_staggered_run(spec), SEEDS, checkpoint_dir=ckpt,
                                        resume=True, **kw)
     assert _outcome(resumed) == _outcome(whole)
     assert resumed["batch_sizes"] == whole["batch_sizes"] == [6, 3, 1]
@@ -76,27 +82,26 @@ def test_periodic_checkpoints_and_a_checkpoint_of_another_row_is_not_continued(d
     """checkpoint_every=0 saves after every chunk (max_to_keep=1 keeps the latest); a checkpoint written for
     another seed list is ignored on resume (the row starts over), and without resume it is deleted first."""
     env, params, spec = doorkey
-    settings = experiment.Settings.quick(10_000)
     ckpt = str(tmp_path / "ckpt")
     with pytest.raises(experiment.RowInterrupted):
-        experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, progress=False, compact_seeds="off",
+        experiment.run_algorithm(_staggered_run(spec), SEEDS, progress=False, compact_seeds="off",
                                  checkpoint_dir=ckpt, checkpoint_every=0.0, stop=StopAfter(4))
     assert RunCheckpointer(ckpt).latest_step() == 4
-    row = experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS[:4], progress=False,
+    row = experiment.run_algorithm(_staggered_run(spec), SEEDS[:4], progress=False,
                                    compact_seeds="off", checkpoint_dir=ckpt, resume=True)  # another state shape
     assert row["resumed_chunks"] == 0 and [e["interactions"] for e in row["seeds"]] == [100, 200, 300, 400]
     with pytest.raises(experiment.RowInterrupted):
-        experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, progress=False, compact_seeds="off",
+        experiment.run_algorithm(_staggered_run(spec), SEEDS, progress=False, compact_seeds="off",
                                  checkpoint_dir=ckpt, checkpoint_every=0.0, stop=StopAfter(4))
     other = list(reversed(SEEDS))
-    row = experiment.run_algorithm("scratch", settings, env, params, spec, other, progress=False,
+    row = experiment.run_algorithm(_staggered_run(spec), other, progress=False,
                                    compact_seeds="off", checkpoint_dir=ckpt, resume=True)
     assert row["resumed_chunks"] == 0
     assert [e["interactions"] for e in row["seeds"]] == [100 * STOPS[s] for s in other]
     with pytest.raises(experiment.RowInterrupted):
-        experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, progress=False, compact_seeds="off",
+        experiment.run_algorithm(_staggered_run(spec), SEEDS, progress=False, compact_seeds="off",
                                  checkpoint_dir=ckpt, checkpoint_every=1e9, stop=StopAfter(3))
-    row = experiment.run_algorithm("scratch", settings, env, params, spec, SEEDS, progress=False,
+    row = experiment.run_algorithm(_staggered_run(spec), SEEDS, progress=False,
                                    compact_seeds="off", checkpoint_dir=ckpt, resume=False)
     assert row["resumed_chunks"] == 0
 
@@ -106,32 +111,30 @@ def test_table_stops_at_its_deadline_and_resumes_the_row(doorkey, staggered, tmp
     ``complete`` false and ``interrupted`` naming the row; --resume finishes both rows, adding the row's earlier
     wall time to its own and to the table's."""
     env, params, spec = doorkey
-    settings = experiment.Settings.quick(10_000)
     out = str(tmp_path / "t")
     kw = dict(out=out, progress=False, compact_seeds="on")
-    s = experiment.run_table(env, params, "doorkey", spec, ["gsrs", "scratch"], SEEDS, settings, deadline=0.0, **kw)
+    s = experiment.run_table(env, params, "doorkey", spec, _configs(["gsrs", "scratch"]), SEEDS, deadline=0.0, **kw)
     assert not s["complete"] and s["results"] == {}
     assert s["interrupted"]["algo"] == "gsrs" and s["interrupted"]["checkpoint"] == os.path.join(out, "checkpoints",
                                                                                                    "gsrs")
     on_disk = json.loads((tmp_path / "t" / "results.json").read_text())
     assert on_disk["interrupted"]["algo"] == "gsrs" and not on_disk["complete"]
-    s = experiment.run_table(env, params, "doorkey", spec, ["gsrs", "scratch"], SEEDS, settings, resume=True, **kw)
+    s = experiment.run_table(env, params, "doorkey", spec, _configs(["gsrs", "scratch"]), SEEDS, resume=True, **kw)
     assert s["complete"] and s["interrupted"] is None and list(s["results"]) == ["gsrs", "scratch"]
     assert s["results"]["gsrs"]["resumed_chunks"] == 0  # stopped before its first chunk
     assert _outcome(s["results"]["gsrs"]) == _outcome(s["results"]["scratch"])
     assert not os.path.exists(os.path.join(out, "checkpoints", "gsrs"))
     with pytest.raises(ValueError, match="checkpoint-every"):
-        experiment.run_table(env, params, "doorkey", spec, ["gsrs"], SEEDS, settings, checkpoint_every=-1, **kw)
+        experiment.run_table(env, params, "doorkey", spec, _configs(["gsrs"]), SEEDS, checkpoint_every=-1, **kw)
 
 
 def test_sigterm_stops_the_row_after_its_chunk_and_resume_continues(doorkey, staggered, tmp_path, monkeypatch):
     """SIGTERM (what ``timeout`` sends) during the third chunk: the row finishes that chunk, saves and stops;
     the previous SIGTERM handler is restored; --resume gives the uninterrupted row."""
     env, params, spec = doorkey
-    settings = experiment.Settings.quick(10_000)
     out = str(tmp_path / "t")
     kw = dict(out=out, progress=False, compact_seeds="on")
-    whole = experiment.run_table(env, params, "doorkey", spec, ["scratch"], SEEDS, settings,
+    whole = experiment.run_table(env, params, "doorkey", spec, _configs(["scratch"]), SEEDS,
                                  out=str(tmp_path / "whole"), progress=False, compact_seeds="on")
     calls = {"n": 0}
     real = jax.block_until_ready
@@ -144,12 +147,12 @@ def test_sigterm_stops_the_row_after_its_chunk_and_resume_continues(doorkey, sta
 
     before = signal.getsignal(signal.SIGTERM)
     monkeypatch.setattr(jax, "block_until_ready", block_and_signal)
-    s = experiment.run_table(env, params, "doorkey", spec, ["scratch"], SEEDS, settings, **kw)
+    s = experiment.run_table(env, params, "doorkey", spec, _configs(["scratch"]), SEEDS, **kw)
     monkeypatch.setattr(jax, "block_until_ready", real)
     assert signal.getsignal(signal.SIGTERM) == before
     assert s["interrupted"]["algo"] == "scratch"
     assert RunCheckpointer(s["interrupted"]["checkpoint"]).latest_step() == 3
-    s = experiment.run_table(env, params, "doorkey", spec, ["scratch"], SEEDS, settings, resume=True, **kw)
+    s = experiment.run_table(env, params, "doorkey", spec, _configs(["scratch"]), SEEDS, resume=True, **kw)
     assert _outcome(s["results"]["scratch"]) == _outcome(whole["results"]["scratch"])
     assert s["results"]["scratch"]["resumed_chunks"] == 3
 
@@ -165,7 +168,7 @@ def test_table_cli_time_limit_exits_3_and_resume_finishes(doorkey, staggered, tm
     assert main([*args, "--resume"]) == 0
     assert json.loads((tmp_path / "t" / "results.json").read_text())["complete"]
     assert not os.path.exists(os.path.join(out, "checkpoints", "scratch"))
-    elsewhere = ["--algos", "gsrs", "--checkpoint-dir", str(tmp_path / "c")]  # device.sh keeps them out of $OUT
+    elsewhere = ["--algos", "gsrs", "--checkpoint-dir", str(tmp_path / "c")]  # checkpoints outside --out
     assert main([*args, *elsewhere, "--time-limit", "1e-6"]) == 3
     assert os.path.isdir(tmp_path / "c" / "gsrs") and not os.path.exists(os.path.join(out, "checkpoints", "gsrs"))
     assert main([*args, *elsewhere, "--resume"]) == 0 and not os.path.exists(tmp_path / "c" / "gsrs")
@@ -175,18 +178,17 @@ def test_table_cli_time_limit_exits_3_and_resume_finishes(doorkey, staggered, tm
     assert "--checkpoint-every" in capsys.readouterr().err
 
 
-TINY = (("ppo.num_envs", "4"), ("ppo.num_steps", "8"), ("ppo.num_minibatches", "1"), ("ppo.update_epochs", "1"),
-        ("chunk_iterations", "2"))
+TINY = {"budget": 4_000, "ppo.num_envs": "4", "ppo.num_steps": "8", "ppo.num_minibatches": "1",
+        "ppo.update_epochs": "1", "chunk_iterations": "2", "qrm.num_envs": "4"}
 
 
-@pytest.mark.parametrize("algo", experiment.ALGOS)
+@pytest.mark.parametrize("algo", ALGOS)
 def test_every_algorithms_run_state_survives_a_checkpoint(doorkey, tmp_path, algo):
     """The real run states (learners, teachers, replay buffers, cohort windows, PRNG keys) of every table
     algorithm round-trip through the row checkpoint with their shapes, dtypes and values."""
     env, params, spec = doorkey
-    s = replace(experiment.Settings.quick(4_000), overrides=TINY, full_task_envs=4, dirl_envs=4)
-    run, _ = experiment.build(algo, s, env, params, spec)
-    state = jax.jit(jax.vmap(run._init))(jnp.stack([jax.random.PRNGKey(i) for i in range(2)]))
+    run = make_algo(algo, load_config(algo, "doorkey", "quick", TINY), env, params, spec)
+    state = jax.jit(jax.vmap(run.init))(jnp.stack([jax.random.PRNGKey(i) for i in range(2)]))
     ckpt = RunCheckpointer(tmp_path / algo)
     ckpt.save(0, state, {"algo": algo})
     back, meta = ckpt.restore(state)

@@ -1,4 +1,4 @@
-"""Training on after convergence to a fixed evaluation budget (``train_until`` / ``lsts table --eval-budget``).
+"""Training on after convergence to a fixed evaluation budget (``train_until`` / ``lsts table --set train_until=N``).
 
 The paper's t-test compares success "after 1e7 interactions"; Algorithm 1 stops at convergence. With
 ``train_until`` a converged LSTS run keeps training its learned path's edges (weakest first), a converged
@@ -21,6 +21,7 @@ from lsts_jax.agents.networks import NetworkConfig
 from lsts_jax.agents.ppo import PPOConfig
 from lsts_jax.curricula.lsts import LSTSConfig, learned_path_mask, make_run, train_on_edge
 from lsts_jax.spec import parse_spec
+from tests.test_baselines import _FakeAlgo
 
 TINY = LSTSConfig(
     ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
@@ -57,9 +58,9 @@ def test_train_on_trains_only_the_learned_path_until_train_until(runs):
     s = _learned(train_on, train_on.chunk(train_on.init(jax.random.PRNGKey(0))))
     assert bool(s.teacher.done) and [int(e) for e in teacher_lib.learned_path(s.teacher, train_on.arrays)
                                      if e >= 0] == list(PATH)
-    assert not bool(algo1._running(s))  # Algorithm 1 stops at the accepting node
-    assert bool(train_on._running(s))
-    end = jax.jit(lambda st: jax.lax.while_loop(train_on._running, train_on._iteration, st))(s)
+    assert not bool(algo1.running(s))  # Algorithm 1 stops at the accepting node
+    assert bool(train_on.running(s))
+    end = jax.jit(lambda st: jax.lax.while_loop(train_on.running, train_on._iteration, st))(s)
     assert int(end.interactions) == train_on.config.train_until
     # convergence bookkeeping is frozen: when, what was learned, what was discarded
     assert int(end.converged_at) == int(s.converged_at)
@@ -77,7 +78,7 @@ def test_train_on_trains_only_the_learned_path_until_train_until(runs):
 
 def test_train_on_draws_path_edges_by_their_failure_rate(runs):
     _, run = runs
-    s = _learned(run, run.init(jax.random.PRNGKey(0)))
+    s = _learned(run, jax.jit(run.init)(jax.random.PRNGKey(0)))
     tcfg = run.config.teacher
     # windows full of outcomes: Key2 always succeeds (1 % floor), Door fails 30 %, Goal 10 %
     rates = {1: 1.0, 3: 0.7, 4: 0.9}
@@ -111,23 +112,23 @@ def test_train_on_is_validated_and_off_by_default(doorkey):
 def test_eval_budget_reaches_every_algorithm_that_can_train_on():
     from lsts_jax import experiment
 
-    s = experiment.Settings.quick(2_000_000)
-    with_eval = dataclasses.replace(s, eval_budget=1_000_000)
+    sizes = {"budget": 2_000_000}
+    with_eval = experiment.table_configs(experiment.ALGOS, overrides={**sizes, "train_until": 1_000_000})
+    plain = experiment.table_configs(experiment.ALGOS, overrides=sizes)
     for algo in experiment.ALGOS:
-        cfg = experiment.algo_config(algo, with_eval)
         want = 0 if algo in ("dirl", "dirl_c") else 1_000_000  # DiRL ends when Dijkstra pops F
-        assert getattr(cfg, "train_until", 0) == want, algo
-        assert getattr(experiment.algo_config(algo, s), "train_until", 0) == 0, algo
-    with pytest.raises(ValueError, match="eval_budget .* must not exceed the budget"):
-        dataclasses.replace(s, eval_budget=3_000_000)
+        assert getattr(with_eval[algo], "train_until", 0) == want, algo
+        assert getattr(plain[algo], "train_until", 0) == 0, algo
+    with pytest.raises(ValueError, match=r"train_until \(3000000\) must not exceed budget"):
+        experiment.table_configs(experiment.ALGOS, overrides={**sizes, "train_until": 3_000_000})
 
 
 def test_eval_budget_cli_errors_are_one_line(capsys):
     from lsts_jax.cli import main
 
-    assert main(["table", "--quick", "--budget", "1e5", "--eval-budget", "2e5"]) == 2
-    err = capsys.readouterr().err
-    assert "--eval-budget" in err and "must not exceed the budget" in err and "Traceback" not in err
+    assert main(["table", "--quick", "--set", "budget=1e5", "--set", "train_until=2e5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--set" in err and "train_until (200000) must not exceed budget" in err and len(err.splitlines()) == 1
 
 
 def test_flat_baseline_trains_on_after_convergence(doorkey):
@@ -141,8 +142,8 @@ def test_flat_baseline_trains_on_after_convergence(doorkey):
     off = scratch.make_run(cfg, env, params, spec)
     s = on.init(jax.random.PRNGKey(0))
     s = s.replace(done=jnp.bool_(True), converged_at=s.interactions)
-    assert not bool(off._running(s)) and bool(on._running(s))
-    end = jax.jit(lambda st: jax.lax.while_loop(on._running, on._iteration, st))(s)
+    assert not bool(off.running(s)) and bool(on.running(s))
+    end = jax.jit(lambda st: jax.lax.while_loop(on.running, on._iteration, st))(s)
     assert int(end.interactions) == 256 and int(end.converged_at) == 0
 
 
@@ -165,15 +166,15 @@ def test_table_reads_interactions_to_converge_from_converged_at(doorkey, monkeyp
         def finished(self):
             return self.nan
 
-    class Run:  # converges at 200 interactions, trains on to 500 (its own loop condition says so)
-        def _init(self, key):
+    class Run(_FakeAlgo):  # converges at 200 interactions, trains on to 500 (its own loop condition says so)
+        def init(self, key):
             z = jnp.zeros((), jnp.int32)
             return State(z, jnp.array(False), z - 1, jnp.array(False), curve_init(8))
 
-        def _running(self, s):
+        def running(self, s):
             return s.interactions < 500
 
-        def _chunk(self, s):
+        def chunk(self, s):
             i = s.interactions + 100
             done = i >= 200
             return s.replace(interactions=i, done=done,
@@ -186,10 +187,8 @@ def test_table_reads_interactions_to_converge_from_converged_at(doorkey, monkeyp
         def make_evaluate(self, episodes):
             return lambda s, key: jnp.float32(1.0)
 
-    monkeypatch.setattr(experiment, "build", lambda *a, **k: (Run(), experiment.Settings()))
-    env, params, spec = doorkey
-    r = experiment.run_algorithm("lsts", experiment.Settings.quick(10_000), env, params, spec, [0, 1],
-                                 progress=False)
+    _, _, spec = doorkey
+    r = experiment.run_algorithm(Run(spec, "lsts"), [0, 1], progress=False)
     for seed in r["seeds"]:
         assert seed["interactions"] == 500 and seed["converged_at"] == 200
         assert seed["interactions_to_converge"] == 200

@@ -38,33 +38,33 @@ from lsts_jax.validation import require_positive_ints, require_unit_interval
 class DDPGHERConfig:
     """Hyper-parameters (baselines HER defaults) and the single-task driver's schedule."""
 
-    hidden: tuple[int, ...] = (256, 256, 256)
-    actor_lr: float = 1e-3
-    critic_lr: float = 1e-3
-    batch_size: int = 256
-    gamma: float = 0.98
-    polyak: float = 0.95
+    hidden: tuple[int, ...] = (256, 256, 256)  # hidden layer widths of actor and critic
+    actor_lr: float = 1e-3  # actor Adam learning rate
+    critic_lr: float = 1e-3  # critic Adam learning rate
+    batch_size: int = 256  # transitions per gradient step
+    gamma: float = 0.98  # discount factor
+    polyak: float = 0.95  # target networks' polyak averaging factor
     # gradient steps between polyak syncs of the targets, and one more at the end of the cycle; 0 = once
     # per cycle. Baselines syncs once per cycle of 40 steps: 40 keeps that ratio when n_batches grows
     # (identical for n_batches <= 40). A per-cycle sync with many steps per cycle makes the targets lag
     # by cycles (PandaPush, 320 steps per cycle: 0.90 after 6.16e6 env steps, 1.29e6 with 40). rl-zoo's
     # sync after every step (1) with gamma 0.95 and 640 steps per cycle: 7.6e5 (session 34, bench's PUSH).
     target_every: int = 40
-    action_l2: float = 1.0
-    clip_return: bool = True
-    noise_eps: float = 0.2
-    random_eps: float = 0.3
+    action_l2: float = 1.0  # L2 penalty on the actor's actions
+    clip_return: bool = True  # clip critic targets to the return range
+    noise_eps: float = 0.2  # std of the Gaussian exploration noise
+    random_eps: float = 0.3  # probability of a uniformly random action
     future_p: float = 0.8  # replay_k = 4
-    clip_obs: float = 200.0
-    norm_clip: float = 5.0
-    norm_eps: float = 0.01
+    clip_obs: float = 200.0  # observation clip before normalisation
+    norm_clip: float = 5.0  # clip of the normalised observations
+    norm_eps: float = 0.01  # floor of the normaliser's std
     buffer_episodes: int = 20_000  # 1e6 transitions at T = 50
     # driver: one cycle = collect num_envs episodes, store, n_batches gradient steps, polyak
     num_envs: int = 2
-    n_batches: int = 40
-    num_cycles: int = 50
-    eval_envs: int = 10
-    eval_every: int = 10
+    n_batches: int = 40  # gradient steps per cycle
+    num_cycles: int = 50  # cycles per epoch of the single-task driver
+    eval_envs: int = 10  # evaluation episodes of the single-task driver
+    eval_every: int = 10  # cycles between the single-task driver's evaluations
     # how the driver batches its envs: "vmap" (accelerators) or "map" (lax.map, a loop over single envs:
     # XLA:CPU runs vmapped MJX ~30x slower than such a loop)
     env_batch: str = "vmap"

@@ -32,10 +32,10 @@ DTYPES = ("float32", "bfloat16")
 class NetworkConfig:
     """Which network: ``mlp`` (small, fast on CPU) or ``paper`` (appendix E: 2 conv [64, 64] + 2 dense)."""
 
-    arch: str = "mlp"
-    hidden: int = 64
-    conv_channels: tuple[int, ...] = (64, 64)
-    edge_apply: str = "select"
+    arch: str = "mlp"  # mlp (small, fast on CPU) or paper (2 conv + 2 dense)
+    hidden: int = 64  # width of the dense layers
+    conv_channels: tuple[int, ...] = (64, 64)  # channels of the paper network's convs
+    edge_apply: str = "select"  # how the per-edge networks are applied to a batch of edges
     # "matmul": convs as patch einsums (batched matmuls under the edge/seed vmaps; fast on GPU and CPU);
     # "xla": flax's nn.Conv (grouped convolutions under those vmaps). Same parameters and outputs.
     conv_impl: str = "matmul"

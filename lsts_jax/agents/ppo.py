@@ -31,20 +31,20 @@ from lsts_jax.validation import require_positive_ints, require_unit_interval
 class PPOConfig:
     """PPO hyper-parameters; defaults follow the paper's table (appendix E) where it gives one."""
 
-    num_envs: int = 32
-    num_steps: int = 32
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    lr: float = 1e-3
-    clip_eps: float = 0.2
-    ent_coef: float = 0.001
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
+    num_envs: int = 32  # parallel envs per seed
+    num_steps: int = 32  # steps per env per rollout (one PPO iteration)
+    gamma: float = 0.99  # discount factor
+    gae_lambda: float = 0.95  # GAE lambda
+    lr: float = 1e-3  # Adam learning rate
+    clip_eps: float = 0.2  # PPO's clipping range
+    ent_coef: float = 0.001  # entropy bonus coefficient
+    vf_coef: float = 0.5  # value loss coefficient
+    max_grad_norm: float = 0.5  # global gradient norm clip
     adam_eps: float = 1e-5  # PureJaxRL's; Adam's step is ~lr per coordinate for gradients much larger than this
-    update_epochs: int = 4
-    num_minibatches: int = 4
-    norm_adv: bool = True
-    adv_std_floor: float = 0.01
+    update_epochs: int = 4  # epochs over each rollout
+    num_minibatches: int = 4  # minibatches per epoch
+    norm_adv: bool = True  # normalise advantages per minibatch
+    adv_std_floor: float = 0.01  # smallest advantage std used in that normalisation
     # Per-edge KL early stop (SB3's target_kl): an edge whose approximate KL to the rollout policy exceeds
     # 1.5 x target_kl before a minibatch step takes no more steps in this update; None = off.
     target_kl: float | None = None

@@ -1,4 +1,4 @@
-"""DiRL and DiRL^c (lsts_facts.md section 7) as one jitted, seed-vmappable program, like ``lsts.py``.
+"""DiRL and DiRL^c (Jothimurugan et al., 2021) as one jitted, seed-vmappable program, like ``lsts.py``.
 
 DiRL runs Dijkstra over the spec DAG with edge cost -log(success rate). Expanding a node trains ALL of its
 out-edges, each for ``edge_interactions`` learning steps (paper: 20000 episodes x 100 steps); DiRL^c
@@ -70,9 +70,9 @@ class DiRLConfig:
     min_success: float = 1e-3  # success floor inside -log (an untrained-to-0 edge keeps a finite cost)
     # update only a stack of max-out-degree edges (the expanded node's out-edges); False = all E edges
     focus_updates: bool = True
-    budget: int = 10_000_000
-    log_capacity: int = 1024
-    chunk_iterations: int = 64
+    budget: int = 10_000_000  # env interactions per seed, roll-ins included
+    log_capacity: int = 1024  # rows kept for learning curves
+    chunk_iterations: int = 64  # PPO iterations per host round-trip
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("edge_interactions", "budget", "log_capacity", "chunk_iterations"), "dirl.")

@@ -56,7 +56,7 @@ class LSTSConfig:
     train_edges: str = "all"
     # Train on after the spec is learned (0: stop there, Algorithm 1): until this many interactions the
     # learned path's edges keep training, each teacher step on one of them drawn with probability
-    # proportional to its windowed failure rate (``train_on_step``). The table's ``--eval-budget``: the
+    # proportional to its windowed failure rate (``train_on_step``). The table's ``--set train_until=``: the
     # paper's t-test compares success "after 1e7 interactions", not at each method's convergence.
     train_until: int = 0
 

@@ -86,7 +86,7 @@ class LSTSHERConfig:
     # the plain goal-reaching reward of e's cube (sessions <= 29).
     avoid_reward: bool = True
     budget: int = 20_000_000  # env interactions per seed, roll-ins included
-    log_capacity: int = 1024
+    log_capacity: int = 1024  # teacher steps kept for learning curves
     chunk_iterations: int = 50  # DDPG cycles per host round-trip
 
     def __post_init__(self) -> None:

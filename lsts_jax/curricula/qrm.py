@@ -41,30 +41,30 @@ from lsts_jax.validation import require_choice, require_positive_ints, require_t
 @dataclass(frozen=True)
 class QRMConfig:
     """Q-learning for reward machines (QRM baseline): DQN sizes, exploration, replay, budgets."""
-    num_envs: int = 32
+    num_envs: int = 32  # parallel envs per seed
     num_steps: int = 8  # env steps per iteration (per env)
-    updates_per_iteration: int = 2
-    batch_size: int = 128
-    buffer_capacity: int = 50_000
+    updates_per_iteration: int = 2  # gradient steps per iteration
+    batch_size: int = 128  # transitions per gradient step
+    buffer_capacity: int = 50_000  # replay buffer size (transitions)
     learning_starts: int = 5_000  # transitions in the buffer before learning
     target_every: int = 250  # iterations between target-network copies
-    lr: float = 5e-4
-    gamma: float = 0.99
-    max_grad_norm: float = 10.0
-    eps_start: float = 1.0
-    eps_end: float = 0.05
+    lr: float = 5e-4  # Adam learning rate
+    gamma: float = 0.99  # discount factor
+    max_grad_norm: float = 10.0  # global gradient norm clip
+    eps_start: float = 1.0  # initial exploration epsilon
+    eps_end: float = 0.05  # final exploration epsilon
     eps_decay: int = 500_000  # interactions of linear decay
-    eval_eps: float = 0.05
-    hidden: int = 128
-    episode_budget: int = 500
-    window: int = 100
-    threshold: float = 0.93
+    eval_eps: float = 0.05  # exploration epsilon of the evaluation
+    hidden: int = 128  # width of the Q network's hidden layers
+    episode_budget: int = 500  # T of a full-task episode
+    window: int = 100  # full-task episodes in the convergence window
+    threshold: float = 0.93  # converged when the windowed success is above this
     window_order: str = "start"  # the convergence window's episodes, as in FullTaskConfig
-    budget: int = 50_000_000
-    log_capacity: int = 1024
-    chunk_iterations: int = 64
+    budget: int = 50_000_000  # env interactions per seed
+    log_capacity: int = 1024  # rows kept for learning curves
+    chunk_iterations: int = 64  # iterations per host round-trip
     # Keep training after convergence until this many interactions (0: stop at convergence): the table's
-    # --eval-budget, the fixed budget at which every algorithm is evaluated.
+    # --set train_until=, the fixed budget at which every algorithm is evaluated.
     train_until: int = 0
 
     def __post_init__(self) -> None:

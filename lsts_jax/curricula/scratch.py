@@ -133,8 +133,8 @@ class FullTaskConfig:
 
     ppo: PPOConfig = field(default_factory=PPOConfig)
     episode_budget: int = 500  # T of a full-task episode (paper)
-    window: int = 100
-    threshold: float = 0.93
+    window: int = 100  # full-task episodes in the convergence window
+    threshold: float = 0.93  # converged when the windowed success is above this
     # Which episodes the convergence window holds: the last ``window`` by "start" (complete start cohorts,
     # as one sequential env sees them; default) or by "completion" (biased to quick episodes, see cohorts).
     window_order: str = "start"
@@ -142,11 +142,11 @@ class FullTaskConfig:
     # GSRS only: Phi(q') at the step that ends an episode: "keep" (the appendix's F as written) or "zero"
     # (Ng et al.'s terminal Phi = 0, which makes the shaping's return the same for every episode).
     shaping_terminal: str = "keep"
-    budget: int = 50_000_000
-    log_capacity: int = 1024
-    chunk_iterations: int = 64
+    budget: int = 50_000_000  # env interactions per seed
+    log_capacity: int = 1024  # rows kept for learning curves
+    chunk_iterations: int = 64  # PPO iterations per host round-trip
     # Keep training after convergence until this many interactions (0: stop at convergence): the table's
-    # --eval-budget, the fixed budget at which every algorithm is evaluated.
+    # --set train_until=, the fixed budget at which every algorithm is evaluated.
     train_until: int = 0
 
     def __post_init__(self) -> None:

@@ -56,19 +56,19 @@ class SharedPPO(PPO):
 class TSCLConfig:
     """Teacher-Student curriculum learning baseline: task list (the last is the target), budgets."""
     tasks: tuple[str, ...] = ("Key1", "Key2", "Door", "Goal")  # the last one is the target task
-    eps: float = 0.1
-    alpha: float = 0.1
+    eps: float = 0.1  # epsilon of the bandit teacher
+    alpha: float = 0.1  # step size of the bandit teacher's Q update
     episodes_per_step: int = 10  # episodes of the sampled task per teacher step (online: small)
-    episode_budget: int = 500
-    window: int = 100
+    episode_budget: int = 500  # T of a task episode
+    window: int = 100  # target-task episodes in the convergence window
     threshold: float = 0.93  # the Goal task's convergence test (reporting/stopping only)
     window_order: str = "start"  # which Goal episodes that test reads: by "start" or by "completion"
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    budget: int = 50_000_000
-    log_capacity: int = 1024
-    chunk_iterations: int = 64
+    budget: int = 50_000_000  # env interactions per seed
+    log_capacity: int = 1024  # rows kept for learning curves
+    chunk_iterations: int = 64  # PPO iterations per host round-trip
     # Keep training after convergence until this many interactions (0: stop at convergence): the table's
-    # --eval-budget, the fixed budget at which every algorithm is evaluated.
+    # --set train_until=, the fixed budget at which every algorithm is evaluated.
     train_until: int = 0
 
     def __post_init__(self) -> None:
