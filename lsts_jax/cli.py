@@ -238,7 +238,7 @@ def cmd_table(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     """``lsts train``: validate the arguments, train, print the final table; returns the exit status."""
     from envs_jax.registry import make
-    from lsts_jax.algorithms import learner_kind, make_algo
+    from lsts_jax.algorithms import make_algo
     from lsts_jax.config import load_config, parse_env_options, parse_set_args
     from lsts_jax.spec import SpecError, parse_spec
     from lsts_jax.train import TrainingError, train
@@ -264,8 +264,6 @@ def cmd_train(args: argparse.Namespace) -> int:
         env, env_params = make(args.env, **env_options)
     except ValueError as e:
         raise CLIError(f"--env-set: {e}") from None
-    if getattr(config.task, "start", "rollin") == "reset" and learner_kind(args.algo, args.env) == "ddpg_her":
-        raise CLIError(f"task.start=reset is not supported on {args.env} (no hand-built node starts); use rollin")
     text = args.spec if args.spec is not None else env.default_spec
     try:
         spec = parse_spec(text)
@@ -457,7 +455,11 @@ COMMANDS = {"train": cmd_train, "table": cmd_table, "eval": cmd_eval, "render": 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``lsts`` console script; returns the exit status (2 on a user error)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["bench"]:  # everything after ``bench`` (``--help`` included) is the benchmark's own
+        args = argparse.Namespace(command="bench", bench_args=argv[1:])
+    else:
+        args = parser.parse_args(argv)
     try:
         if args.command in COMMANDS:
             return COMMANDS[args.command](args)

@@ -419,7 +419,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
         return {
             "env": env_name,
             "spec": spec.text,
-            "settings": _jsonable(dict(plan or {})),
+            "settings": _jsonable({**dict(plan or {}), "budget": budget, "eval_budget": eval_budget}),
             "seeds": seeds,
             "device": _device_name(),
             "jax_version": jax.__version__,

@@ -333,7 +333,7 @@ def test_config_and_spec_validation():
     "args, needle",
     [
         (["--algo", "lsts_ct"], "not supported on panda_push2"),
-        (["--set", "task.start=reset"], "task.start=reset is not supported"),
+        (["--set", "task.start=reset"], "task.start='reset' is not supported with DDPG + HER"),
         (["--set", "ddpg.nope=1"], "unknown config field 'ddpg.nope'"),
         (["--set", "ddpg.num_envs=0"], "ddpg.num_envs"),
         (["--spec", "p1 ; p3"], "cannot label 'p3'"),
