@@ -178,6 +178,12 @@ def make_algo(name: str, config: Any, env: Any, env_params: Any, spec: SpecGraph
     return algo
 
 
+def config_of(algo: Algorithm) -> Any:
+    """The config ``algo`` was built with, as :func:`lsts_jax.config.load_config` gave it: its ``config``, or
+    its ``algorithm_config`` where it runs as another algorithm (TSCL on the LSTS machinery)."""
+    return getattr(algo, "algorithm_config", algo.config)
+
+
 def derive_config(name: str, base: Any, preset: str, env_name: str | None = None) -> Any:
     """Algorithm ``name``'s default config built from the preset's LSTS config ``base``."""
     if preset not in BASELINE_PRESETS:
@@ -185,5 +191,5 @@ def derive_config(name: str, base: Any, preset: str, env_name: str | None = None
     return entry(name, env_name).derive(base, preset)
 
 
-__all__ = ["ALGOS", "HER_ENVS", "LEARNERS", "LSTS_FAMILY", "AlgoEntry", "Algorithm", "derive_config", "entry",
-           "entry_for_config", "learner_kind", "make_algo", "uses_her"]
+__all__ = ["ALGOS", "HER_ENVS", "LEARNERS", "LSTS_FAMILY", "AlgoEntry", "Algorithm", "config_of", "derive_config",
+           "entry", "entry_for_config", "learner_kind", "make_algo", "uses_her"]

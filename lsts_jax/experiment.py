@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lsts_jax.algorithms import ALGOS, LSTS_FAMILY, Algorithm, make_algo
+from lsts_jax.algorithms import ALGOS, LSTS_FAMILY, Algorithm, config_of, make_algo
 from lsts_jax.config import check_overrides, load_config, to_dict
 from lsts_jax.curricula import dirl
 from lsts_jax.spec import SpecGraph
@@ -122,7 +122,7 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
     checkpoints, so a row of a long table on a CPU (hours per row) can be run over several calls.
     """
     require_positive_int("eval_episodes", eval_episodes)
-    name, cfg = algo.name, algo.config
+    name, cfg = algo.name, config_of(algo)
     t_start = time.time()
     summary, host = train(algo, seeds, env_name=env_name, resume=resume, eval_episodes=eval_episodes,
                           progress=progress, checkpoint=bool(checkpoint_dir), checkpoint_every=checkpoint_every,

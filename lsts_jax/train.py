@@ -281,7 +281,9 @@ def train(
         raise ValueError(f"checkpoint_every must be >= 0 seconds, got {checkpoint_every}")
     require_positive_int("eval_episodes", eval_episodes)  # else it fails only after the whole training run
     compact = _compacting(compact_seeds)
-    name, config, spec = algo.name, algo.config, algo.spec
+    from lsts_jax.algorithms import config_of
+
+    name, config, spec = algo.name, config_of(algo), algo.spec
     t_start = time.time()
     ckpt_dir = checkpoint_dir or (os.path.join(out, "checkpoints") if out else None)
     ckpt = None

@@ -109,6 +109,7 @@ def test_every_algorithm_has_the_protocol():
         algo = L.make_algo(a, load_config(a), env, env_params, spec)
         assert isinstance(algo, L.Algorithm), a
         assert algo.name == a and algo.learner == algorithms.learner_kind(a)
+        assert algorithms.config_of(algo) == load_config(a)  # TSCL too, which runs as an LSTS config
         assert set(algo.eval_modes) <= {False, True} and algo.eval_modes
     with pytest.raises(ValueError, match="needs a DiRLConfig"):
         L.make_algo("dirl", load_config("lsts"), env, env_params, spec)

@@ -115,6 +115,12 @@ class TSCLRun(ChunkedRun, SuccessEvaluation, LSTSRun):
 
     name = "tscl"
     learner = "ppo"
+
+    @property
+    def algorithm_config(self) -> TSCLConfig:
+        """The TSCLConfig it was built with (``config`` is the LSTS config it runs as)."""
+        return self.tscl
+
     def __init__(self, config: TSCLConfig, env: Any, env_params: Any, spec: SpecGraph):
         self.tscl = config
         super().__init__(config.lsts_config(), env, env_params, task_spec(config, spec))
