@@ -12,7 +12,7 @@ from lsts_jax import cohorts
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.networks import NetworkConfig
 from lsts_jax.agents.ppo import PPOConfig
-from lsts_jax.algorithms import ALGOS
+from lsts_jax.algorithms import ALGOS, config_of
 from lsts_jax.config import load_config
 from lsts_jax.curricula import dirl, gsrs, qrm, scratch, tscl
 from lsts_jax.curricula.base import SuccessEvaluation
@@ -504,7 +504,7 @@ def test_table_writes_after_each_algorithm_and_resumes(doorkey, tmp_path, monkey
     def fake_run(algo, *args, **kwargs):
         ran.append(algo.name)
         row = _fake([0.9, 0.95], conv_at=1000) if algo.name == "lsts" else _fake([0.0, 0.1])
-        return row | {"config": json.loads(json.dumps(to_dict(algo.config)))}
+        return row | {"config": json.loads(json.dumps(to_dict(config_of(algo))))}
 
     monkeypatch.setattr(experiment, "run_algorithm", fake_run)
     monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
@@ -535,7 +535,7 @@ def _fake_table_runs(monkeypatch, drop: dict[str, tuple[str, ...]]) -> list[str]
     def fake_run(algo, *args, **kwargs):
         ran.append(algo.name)
         row = _fake([0.9, 0.95], conv_at=1000)
-        row["config"] = json.loads(json.dumps(to_dict(algo.config)))
+        row["config"] = json.loads(json.dumps(to_dict(config_of(algo))))
         for field in drop.get(algo.name, ()):  # dotted paths reach nested fields
             *parents, leaf = field.split(".")
             node = row["config"]
