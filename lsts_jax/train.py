@@ -388,11 +388,12 @@ def train(
     def run_so_far() -> float:
         return time.time() - t_run - recompile_seconds
 
-    def totals() -> dict:
-        """This call's times added to the earlier calls' (checkpoint meta and summary alike)."""
+    def totals(run_seconds: float | None = None) -> dict:
+        """This call's times (run time so far unless given) added to the earlier calls' (checkpoint meta and
+        summary alike)."""
         return {
             "calls": before["calls"] + 1,
-            "run_seconds_total": before["run_seconds"] + run_so_far(),
+            "run_seconds_total": before["run_seconds"] + (run_so_far() if run_seconds is None else run_seconds),
             "compile_seconds_total": before["compile_seconds"] + compile_seconds + recompile_seconds,
             "wall_seconds_total": before["wall_seconds"] + time.time() - t_start,
         }
@@ -439,13 +440,13 @@ def train(
     finished = not active(state).any()
     if ckpt is not None and saved != chunks and not (table_row and finished):
         save()  # the last chunk, whatever ended the loop (done, limit, SIGTERM); a finished row keeps none
+    run_seconds = run_so_far()
     if ckpt is not None:
         ckpt.close()
         if table_row and finished:
             shutil.rmtree(ckpt_dir, ignore_errors=True)
     if table_row and stopped:
         raise RowInterrupted(name, float(np.asarray(state.interactions).mean()), ckpt_dir if ckpt else None)
-    run_seconds = run_so_far()
     converged = np.asarray(conv_fn(state))
     summary = {
         "env": env_name,
@@ -465,7 +466,7 @@ def train(
         # a run continued with --resume: the *_seconds above are this call's; these add the earlier calls'
         # (their wall time as measured up to each call's last checkpoint)
         "resumed_chunks": before["chunks"],
-        **totals(),
+        **totals(run_seconds),
         "batch_sizes": sorted(sizes_used, reverse=True),  # seeds per chunk: more than one size = compacted
         "finished": finished,
     }
