@@ -23,7 +23,7 @@ S = TypeVar("S")
 
 class EdgeCurriculum:
     """What every edge-task curriculum (LSTS, TSCL, DiRL) is built from: the validated spec's arrays, the
-    edge-task env over the user's env, and the edge-stacked PPO learner. Subclasses add their jitted
+    edge-task env over the user's env, and the edge-stacked PPO learner. Subclasses add their pure
     ``init`` / ``chunk`` (and ``run``)."""
 
     def __init__(self, config: Any, env: Any, env_params: Any, spec: SpecGraph):
@@ -38,7 +38,7 @@ class EdgeCurriculum:
 def run_iterations(running: Callable[[S], jax.Array], iteration: Callable[[S], S], state: S, k: int) -> S:
     """``iteration`` while ``running`` holds, at most ``k`` more times (``state.iteration`` counts them).
 
-    Every curriculum's ``_chunk`` is this loop: a bounded slice of its run, so the host can checkpoint and
+    Every curriculum's ``chunk`` is this loop: a bounded slice of its run, so the host can checkpoint and
     report progress between slices.
     """
     stop = state.iteration + k

@@ -307,5 +307,5 @@ class DiRLRun(ChunkedRun, SuccessEvaluation, EdgeCurriculum):
 
 
 def make_run(config: DiRLConfig, env: Any, env_params: Any, spec: SpecGraph) -> DiRLRun:
-    """Build (and jit) the DiRL program for this configuration, env and specification."""
+    """Build the DiRL program for this configuration, env and specification."""
     return DiRLRun(config, env, env_params, spec)

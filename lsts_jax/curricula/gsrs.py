@@ -60,5 +60,5 @@ class GSRSRun(FullTaskRun):
 
 
 def make_run(config: FullTaskConfig, env: Any, env_params: Any, spec: SpecGraph) -> GSRSRun:
-    """Build (and jit) the GSRS program for this configuration, env and specification."""
+    """Build the GSRS program for this configuration, env and specification."""
     return GSRSRun(config, env, env_params, spec)

@@ -383,5 +383,5 @@ class LSTSRun(EdgeCurriculum):
 
 
 def make_run(config: LSTSConfig, env: Any, env_params: Any, spec: SpecGraph) -> LSTSRun:
-    """Build (and jit) the LSTS program for this configuration, env and specification."""
+    """Build the LSTS program for this configuration, env and specification."""
     return LSTSRun(config, env, env_params, spec)

@@ -453,5 +453,5 @@ class LSTSHERRun:
 
 
 def make_run(config: LSTSHERConfig, env: Any, env_params: Any, spec: SpecGraph) -> LSTSHERRun:
-    """Build (and jit) the LSTS + DDPG/HER program for this configuration, env and specification."""
+    """Build the LSTS + DDPG/HER program for this configuration, env and specification."""
     return LSTSHERRun(config, env, env_params, spec)

@@ -316,5 +316,5 @@ class QRMRun(ChunkedRun, SuccessEvaluation):
 
 
 def make_run(config: QRMConfig, env: Any, env_params: Any, spec: SpecGraph) -> QRMRun:
-    """Build (and jit) the QRM program for this configuration, env and specification."""
+    """Build the QRM program for this configuration, env and specification."""
     return QRMRun(config, env, env_params, spec)

@@ -318,5 +318,5 @@ class ScratchRun(FullTaskRun):
 
 
 def make_run(config: FullTaskConfig, env: Any, env_params: Any, spec: SpecGraph) -> ScratchRun:
-    """Build (and jit) PPO from scratch on the full task for this configuration, env and spec."""
+    """Build PPO from scratch on the full task for this configuration, env and spec."""
     return ScratchRun(config, env, env_params, spec)

@@ -188,5 +188,5 @@ class TSCLRun(ChunkedRun, SuccessEvaluation, LSTSRun):
 
 
 def make_run(config: TSCLConfig, env: Any, env_params: Any, spec: SpecGraph) -> TSCLRun:
-    """Build (and jit) the TSCL program for this configuration, env and specification."""
+    """Build the TSCL program for this configuration, env and specification."""
     return TSCLRun(config, env, env_params, spec)
