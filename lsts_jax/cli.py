@@ -283,8 +283,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     except (TrainingError, ValueError) as e:
         raise CLIError(str(e)) from None
     _print_final_table(summary)
-    print(f"wrote {os.path.join(args.out, 'summary.json')}, curves.csv, curves.png, policies.msgpack "
-          f"(lsts eval / lsts render {args.out})")
+    written = [f for f in ("curves.csv", "curves.png", "policies.msgpack") if os.path.exists(os.path.join(args.out, f))]
+    playable = " (lsts eval / lsts render " + args.out + ")" if "policies.msgpack" in written else ""
+    print(f"wrote {', '.join([os.path.join(args.out, 'summary.json'), *written])}{playable}")
     if not summary["finished"]:
         mean = sum(s["interactions"] for s in summary["seeds"]) / len(summary["seeds"])
         where = ("the same command with --resume continues it" if not args.no_checkpoint
