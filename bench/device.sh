@@ -157,7 +157,9 @@ elif [ "$part" = g ]; then  # session 5: issue 6's table; TABLE_IN=dir with a re
   [ -n "${TABLE_CKPT_IN:-}" ] && tar -xzf "$TABLE_CKPT_IN" -C "$C"
   step table "${TABLE_LIMIT:-440}" python3 -m lsts_jax.cli table --env doorkey --preset quick --seeds 10 \
     --set scratch.ppo.num_envs="${FULL_ENVS:-256}" --set gsrs.ppo.num_envs="${FULL_ENVS:-256}" \
-    --set tscl.ppo.num_envs="${FULL_ENVS:-256}" --set qrm.num_envs="${FULL_ENVS:-256}" --algos "${ALGOS:-lsts,lsts_ct,dirl_c,dirl,scratch,gsrs,tscl,qrm}" \
+    --set tscl.ppo.num_envs="${FULL_ENVS:-256}" --set qrm.num_envs="${FULL_ENVS:-256}" \
+    --set qrm.batch_size="${FULL_ENVS:-256}" --set qrm.updates_per_iteration=8 \
+    --set qrm.buffer_capacity=$(( 64 * ${FULL_ENVS:-256} > 20000 ? 64 * ${FULL_ENVS:-256} : 20000 )) --algos "${ALGOS:-lsts,lsts_ct,dirl_c,dirl,scratch,gsrs,tscl,qrm}" \
     --resume --out "$T" --checkpoint-dir "$C" --checkpoint-every 60 ${TABLE_ARGS:-}
   if [ -n "$(ls -A "$C")" ]; then
     tar -czf "$W/table_ckpt.tgz" -C "$C" .

@@ -30,7 +30,9 @@ RETIRED_TABLE_FLAGS = {
     "--eval-budget": "--set train_until={}",
     "--dirl-k": "--set edge_interactions={}",
     "--full-task-envs": "--set scratch.ppo.num_envs={0} --set gsrs.ppo.num_envs={0} --set tscl.ppo.num_envs={0} "
-                        "--set qrm.num_envs={0}",
+                        "--set qrm.num_envs={0} --set qrm.batch_size={0} (and, to keep QRM's replay ratio, "
+                        "qrm.updates_per_iteration=8 with the quick preset, 4 with paper, and "
+                        "qrm.buffer_capacity at least 64 x {0})",
     "--dirl-envs": "--set dirl.ppo.num_envs={0} --set dirl_c.ppo.num_envs={0}",
 }
 
