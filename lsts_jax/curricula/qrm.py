@@ -22,6 +22,7 @@ from flax import struct
 
 from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.curricula.base import ChunkedRun, SuccessEvaluation
 from lsts_jax.curricula.scratch import (
     Outcomes,
     SuccessCurve,
@@ -40,30 +41,30 @@ from lsts_jax.validation import require_choice, require_positive_ints, require_t
 @dataclass(frozen=True)
 class QRMConfig:
     """Q-learning for reward machines (QRM baseline): DQN sizes, exploration, replay, budgets."""
-    num_envs: int = 32
+    num_envs: int = 32  # parallel envs per seed
     num_steps: int = 8  # env steps per iteration (per env)
-    updates_per_iteration: int = 2
-    batch_size: int = 128
-    buffer_capacity: int = 50_000
+    updates_per_iteration: int = 2  # gradient steps per iteration
+    batch_size: int = 128  # transitions per gradient step
+    buffer_capacity: int = 50_000  # replay buffer size (transitions)
     learning_starts: int = 5_000  # transitions in the buffer before learning
     target_every: int = 250  # iterations between target-network copies
-    lr: float = 5e-4
-    gamma: float = 0.99
-    max_grad_norm: float = 10.0
-    eps_start: float = 1.0
-    eps_end: float = 0.05
+    lr: float = 5e-4  # Adam learning rate
+    gamma: float = 0.99  # discount factor
+    max_grad_norm: float = 10.0  # global gradient norm clip
+    eps_start: float = 1.0  # initial exploration epsilon
+    eps_end: float = 0.05  # final exploration epsilon
     eps_decay: int = 500_000  # interactions of linear decay
-    eval_eps: float = 0.05
-    hidden: int = 128
-    episode_budget: int = 500
-    window: int = 100
-    threshold: float = 0.93
+    eval_eps: float = 0.05  # exploration epsilon of the evaluation
+    hidden: int = 128  # width of the Q network's hidden layers
+    episode_budget: int = 500  # T of a full-task episode
+    window: int = 100  # full-task episodes in the convergence window
+    threshold: float = 0.93  # converged when the windowed success is above this
     window_order: str = "start"  # the convergence window's episodes, as in FullTaskConfig
-    budget: int = 50_000_000
-    log_capacity: int = 1024
-    chunk_iterations: int = 64
+    budget: int = 50_000_000  # env interactions per seed
+    log_capacity: int = 1024  # rows kept for learning curves
+    chunk_iterations: int = 64  # iterations per host round-trip
     # Keep training after convergence until this many interactions (0: stop at convergence): the table's
-    # --eval-budget, the fixed budget at which every algorithm is evaluated.
+    # --set train_until=, the fixed budget at which every algorithm is evaluated.
     train_until: int = 0
 
     def __post_init__(self) -> None:
@@ -184,8 +185,11 @@ class QRMState:
         return self.done | self.nan
 
 
-class QRMRun:
+class QRMRun(ChunkedRun, SuccessEvaluation):
     """The compiled pieces of QRM on one env and spec (one Q-head per automaton node)."""
+
+    name = "qrm"
+    learner = "dqn"
     def __init__(self, config: QRMConfig, env: Any, env_params: Any, spec: SpecGraph):
         spec.validate(env.propositions)
         self.config, self.env, self.env_params, self.spec = config, env, env_params, spec
@@ -193,13 +197,11 @@ class QRMRun:
         self.task_env = FullTaskEnv(env, env_params, self.arrays, budget=config.episode_budget)
         self.net = QNetwork(self.arrays.num_nodes, self.task_env.num_actions, config.hidden)
         self.tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.lr))
-        self.init = jax.jit(self._init)
-        self.chunk = jax.jit(self._chunk)
 
     def _reset(self, key, n):
         return jax.vmap(self.task_env.reset)(jax.random.split(key, n))
 
-    def _init(self, key: jax.Array) -> QRMState:
+    def init(self, key: jax.Array) -> QRMState:
         cfg = self.config
         k_net, k_env, key = jax.random.split(key, 3)
         obs, es = self._reset(k_env, cfg.num_envs)
@@ -250,7 +252,7 @@ class QRMRun:
         w = valid.astype(jnp.float32)
         return jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
 
-    def _running(self, s: QRMState) -> jax.Array:
+    def running(self, s: QRMState) -> jax.Array:
         learning = ~s.done | (s.interactions < self.config.train_until)
         return learning & ~s.nan & (s.interactions < self.config.budget)
 
@@ -291,7 +293,7 @@ class QRMRun:
             completion_passed_at=first_pass(s.completion_passed_at, by_completion, interactions),
         )
 
-    def _chunk(self, s: QRMState) -> QRMState:
+    def chunk(self, s: QRMState) -> QRMState:
         return full_task_chunk(self, s)
 
     def converged(self, s: QRMState) -> jax.Array:
@@ -314,5 +316,5 @@ class QRMRun:
 
 
 def make_run(config: QRMConfig, env: Any, env_params: Any, spec: SpecGraph) -> QRMRun:
-    """Build (and jit) the QRM program for this configuration, env and specification."""
+    """Build the QRM program for this configuration, env and specification."""
     return QRMRun(config, env, env_params, spec)
