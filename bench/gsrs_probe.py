@@ -24,7 +24,6 @@ import argparse
 import os
 import sys
 import time
-from dataclasses import replace
 from typing import Any
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -34,9 +33,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench._common import dump_rows, print_table  # noqa: E402
-from lsts_jax import cli  # noqa: E402
-from lsts_jax.curricula import gsrs  # noqa: E402
-from lsts_jax.experiment import algo_config  # noqa: E402
+from lsts_jax.algorithms import make_algo  # noqa: E402
+from lsts_jax.config import load_config  # noqa: E402
 
 
 def make_diagnose(run: gsrs.GSRSRun, episodes: int):
@@ -55,7 +53,7 @@ def make_diagnose(run: gsrs.GSRSRun, episodes: int):
         def one(carry, k):
             obs, es, alive, closest, length, ent, shaped, succ, lava, timeout = carry
             k_act, k_env = jax.random.split(k)
-            logits, _ = run.learner.apply(params, obs, edge)
+            logits, _ = run.agent.apply(params, obs, edge)
             logp = jax.nn.log_softmax(logits)
             h = -jnp.sum(jnp.exp(logp) * logp, -1)
             action = jax.random.categorical(k_act, logits).astype(jnp.int32)
@@ -89,16 +87,14 @@ def probe(scale: float, terminal: str, seeds: list[int], budget: int, chunk_iter
     from envs_jax.gridworld.doorkey import DoorKey
     from lsts_jax.spec import parse_spec
 
-    args = cli.build_parser().parse_args(
-        f"table --env doorkey --preset quick --full-task-envs {envs} --budget {budget} --out x".split())
-    _, _, settings = cli.table_plan(args)
-    cfg = replace(algo_config("gsrs", settings), shaping_scale=scale, shaping_terminal=terminal,
-                  chunk_iterations=chunk_iterations)
+    overrides = {"budget": budget, "ppo.num_envs": envs, "shaping_scale": scale, "shaping_terminal": terminal,
+                 "chunk_iterations": chunk_iterations}
+    cfg = load_config("gsrs", "doorkey", "quick", overrides)
     env = DoorKey()
-    run = gsrs.GSRSRun(cfg, env, env.default_params, parse_spec(env.default_spec))
-    init = jax.jit(jax.vmap(run._init))
-    chunk = jax.jit(jax.vmap(run._chunk))
-    running = jax.jit(jax.vmap(run._running))
+    run = make_algo("gsrs", cfg, env, env.default_params, parse_spec(env.default_spec))
+    init = jax.jit(jax.vmap(run.init))
+    chunk = jax.jit(jax.vmap(run.chunk))
+    running = jax.jit(jax.vmap(run.running))
     diag = jax.jit(jax.vmap(make_diagnose(run, episodes)))
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     t0 = time.time()

@@ -36,11 +36,29 @@ __all__ = ["ALGOS", "COMPACT_SEEDS", "PAPER_ROWS", "TABLE_SIZES", "RowInterrupte
            "ttest_interactions"]
 
 #: The table's shared sizes per ``--quick`` / full run, applied as the first overrides of every row's
-#: config: the interaction budget per seed and DiRL's K (learning steps per edge).
+#: config: the interaction budget per seed and DiRL's K (learning steps per edge). The full table is a GPU
+#: job, so its baselines also get wide env batches: the full-task baselines spend the whole 5e7 budget and
+#: fixed-budget DiRL about 3.5e7, which at the presets' 32 envs would be ~1e5 latency-bound iterations (same
+#: interactions, counted the same way). QRM keeps its replay ratio (``qrm_batch_overrides``).
 TABLE_SIZES: dict[str, dict[str, int]] = {
     "quick": {"budget": 400_000, "edge_interactions": 40_000},
-    "paper": {"budget": 50_000_000, "edge_interactions": 2_000_000},
+    "paper": {"budget": 50_000_000, "edge_interactions": 2_000_000,
+              "scratch.ppo.num_envs": 512, "gsrs.ppo.num_envs": 512, "tscl.ppo.num_envs": 512,
+              "qrm.num_envs": 512, "dirl.ppo.num_envs": 128, "dirl_c.ppo.num_envs": 128},
 }
+
+
+def qrm_batch_overrides(config: Any, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """The QRM fields that keep its replay ratio (sampled per collected transition) when ``qrm.num_envs`` is set
+    and ``qrm.batch_size`` / ``updates_per_iteration`` / ``buffer_capacity`` are not: batch = envs, updates
+    scaled to the same ratio, a buffer of at least 64 x envs. ``config`` is QRM's config before the change."""
+    if "qrm.num_envs" not in overrides:
+        return {}
+    n = int(float(overrides["qrm.num_envs"]))
+    ratio = config.updates_per_iteration * config.batch_size / config.steps_per_iteration
+    derived = {"qrm.batch_size": n, "qrm.updates_per_iteration": max(1, round(ratio * config.num_steps)),
+               "qrm.buffer_capacity": max(config.buffer_capacity, 64 * n)}
+    return {k: v for k, v in derived.items() if k not in overrides}
 
 #: The paper's Table 1 (gridworld, 10 seeds, 5e7 budget): (row name, interactions, success)
 PAPER_ROWS = {
@@ -102,6 +120,10 @@ def table_configs(algos: Sequence[str], env_name: str = "doorkey", preset: str =
         if a not in ALGOS:
             raise ValueError(f"--algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
     merged = {**TABLE_SIZES[sizes], **dict(overrides or {})}
+    if "qrm" in algos:
+        plain = {k: v for k, v in merged.items() if not k.startswith("qrm.") or k == "qrm.num_envs"}
+        merged |= qrm_batch_overrides(load_config("qrm", env_name, preset, {k: v for k, v in plain.items()
+                                                                            if k != "qrm.num_envs"}), merged)
     check_overrides(merged, env_name, preset)
     return {a: load_config(a, env_name, preset, merged) for a in algos}
 

@@ -45,10 +45,11 @@ def make_car():
 
 
 def train_once(env, params, spec, out):
-    """The one call of the training API (kept in one place: its signature is changing)."""
-    from lsts_jax.train import train
+    """LSTS through the public API, as the README's own-env example runs it."""
+    import lsts_jax as L
 
-    return train(env, params, "mountaincar", spec, TINY, seeds=[0, 1], out=out, eval_episodes=4, progress=False)
+    algo = L.make_algo("lsts", TINY, env, params, spec)
+    return L.train(algo, seeds=[0, 1], out=out, env_name="mountaincar", eval_episodes=4, progress=False)
 
 
 def test_labelled_stock_gymnax_env_is_an_lsts_env():
