@@ -34,8 +34,8 @@ import numpy as np  # noqa: E402
 
 from bench._common import dump_rows, print_table  # noqa: E402
 from lsts_jax.algorithms import make_algo  # noqa: E402
-from lsts_jax.curricula import gsrs  # noqa: E402
 from lsts_jax.config import load_config  # noqa: E402
+from lsts_jax.curricula import gsrs  # noqa: E402
 
 
 def make_diagnose(run: gsrs.GSRSRun, episodes: int):
