@@ -9,7 +9,8 @@ or (flag ``avoid_other_edges``, the paper's reach-avoid) on triggering another o
 with a next task out of p chosen by the teacher's rule, until a failure or an accepting node.
 
 Each step reports which edge acted, whether the step is training data for it, the segment's reward and
-done flag, and at segment ends an outcome to record for the teacher. The same machinery evaluates the
+done flag, and at segment ends an outcome to record for the teacher (plus, for a roll-in that failed, the
+episode's target edge, whose success from S0 it spoils: appendix B's eq. 1). The same machinery evaluates the
 composed policy chain (``evaluate.py``) and serves the full-task baselines (``FullTaskEnv``).
 """
 
@@ -80,6 +81,11 @@ class StepInfo:
     accepted: jax.Array  # the episode ended by reaching an accepting node (the whole spec holds)
     rollin: jax.Array  # this step was a roll-in step
     seg_len: jax.Array  # steps of `edge`'s segment so far, this one included (its length where `done`)
+    target: jax.Array  # the edge the episode was started for
+    # a roll-in segment failed (time-out or reach-avoid failure of the rolling edge) and ended the episode:
+    # under appendix B's eq. 1 a failure of `target`, whose success is measured from S0
+    rollin_failed: jax.Array
+    continuation: jax.Array  # `edge` is an LSTS^ct continuation task (learning, not the episode's target)
 
 
 def node_seen_table(state: teacher_lib.TeacherState, arrays: SpecArrays) -> jax.Array:
@@ -266,6 +272,9 @@ class EdgeTaskEnv:
             accepted=success & at_accept,
             rollin=~state.learning,
             seg_len=seg_t,
+            target=state.target,
+            rollin_failed=seg_done & ~success & ~state.learning,
+            continuation=state.learning & (e != state.target),
         )
 
         cont = EdgeEnvState(

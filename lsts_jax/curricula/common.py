@@ -68,12 +68,17 @@ def rollout(
     num_steps: int,
     greedy: bool | jax.Array = False,
     trainable: jax.Array | None = None,
+    continuation: jax.Array | None = None,
 ) -> tuple[EnvBatch, Transition, StepInfo, jax.Array]:
     """``num_steps`` steps of every env; returns (batch, transitions [T, B], infos [T, B], last_value [B]).
 
     ``trainable`` (bool[E]) marks the edges whose samples are training data and whose segment outcomes are
     recorded; a learned edge is frozen (its policy joined the output chain), so episodes of it that were
-    still running when it converged neither train nor count.
+    still running when it converged neither train nor count. ``continuation`` (bool[E]) marks the edges
+    that are trainable too where they run as an LSTS^ct continuation task (Algorithm 1 line 19 trains
+    P[e~] on the continuation, though e~ is not active yet). A failed roll-in's outcome belongs to the
+    episode's target (``StepInfo.rollin_failed``) and is kept where the target is trainable. ``greedy``: a
+    bool, or bool[B] per env (those envs run every policy, roll-ins included, with argmax actions).
     """
     num_envs = batch.obs.shape[0]
     step_env = jax.vmap(task_env.step, in_axes=(0, 0, 0, None))
@@ -86,7 +91,10 @@ def rollout(
         obs, state, info = step_env(jax.random.split(k_env, num_envs), b.state, action, ctx)
         if trainable is not None:
             ok = trainable[edge]
-            info = info.replace(learn=info.learn & ok, record=info.record & ok)
+            if continuation is not None:
+                ok = ok | (info.continuation & continuation[edge])
+            info = info.replace(learn=info.learn & ok, record=info.record & ok,
+                                rollin_failed=info.rollin_failed & trainable[info.target])
         tr = Transition(
             obs=b.obs,
             edge=edge,
@@ -104,12 +112,30 @@ def rollout(
     return batch, traj, infos, last_value
 
 
-def per_edge_outcomes(infos: StepInfo, num_edges: int) -> tuple[jax.Array, jax.Array]:
-    """(episodes [E], successes [E]) of learning segments that ended in a [T, B] block of infos."""
-    w = infos.record.astype(jnp.float32).reshape(-1)
-    edge = infos.edge.reshape(-1)
+def teacher_outcomes(infos: StepInfo, rollin_failures_count: bool = False) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(edge, success, valid), each of the infos' shape: the outcomes a block of steps hands the teacher.
+
+    The finished learning segments, and with ``rollin_failures_count`` each failed roll-in as a failure of
+    the episode's target edge (appendix B's eq. 1: an edge's success is measured from S0, prefix included).
+    """
+    if not rollin_failures_count:
+        return infos.edge, infos.success, infos.record
+    failed = infos.rollin_failed
+    return jnp.where(failed, infos.target, infos.edge), infos.success & ~failed, infos.record | failed
+
+
+def per_edge_outcomes(
+    infos: StepInfo, num_edges: int, rollin_failures_count: bool = False, envs: jax.Array | None = None
+) -> tuple[jax.Array, jax.Array]:
+    """(episodes [E], successes [E]) of the outcomes (``teacher_outcomes``) in a [T, B] block of infos,
+    optionally of the envs marked in ``envs`` (bool[B]) only."""
+    edge, success, valid = teacher_outcomes(infos, rollin_failures_count)
+    if envs is not None:
+        valid = valid & envs[None, :]
+    w = valid.astype(jnp.float32).reshape(-1)
+    edge = edge.reshape(-1)
     episodes = jax.ops.segment_sum(w, edge, num_segments=num_edges)
-    successes = jax.ops.segment_sum(w * infos.success.reshape(-1), edge, num_segments=num_edges)
+    successes = jax.ops.segment_sum(w * success.reshape(-1), edge, num_segments=num_edges)
     return episodes, successes
 
 
@@ -132,20 +158,33 @@ def learn_iteration(
     nan: jax.Array,
     focus: jax.Array | None = None,
     trainable: jax.Array | None = None,
+    rollin_failures_count: bool = False,
+    greedy: jax.Array | None = None,
 ) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array]:
     """One edge-learning iteration shared by the edge curricula (LSTS, DiRL).
 
     Roll out with only ACTIVE edges trainable (or the given ``trainable`` bool[E]: LSTS's train-on phase
-    trains its LEARNED edges), record the finished learning segments in the teacher (time
-    order), take the masked PPO update (restricted to the ``focus`` edges if given, see ``PPO.update``), and
-    keep the old learner if a loss became NaN. Returns (envs, teacher, learner_state, infos [T, B], nan).
+    trains its LEARNED edges), plus, under LSTS^ct, the not yet learned edges that run as continuation
+    tasks; record the outcomes in the teacher (time order; ``teacher_outcomes``), take the masked PPO
+    update (restricted to the ``focus`` edges if given, see ``PPO.update``), and keep the old learner if a
+    loss became NaN. ``greedy`` (bool[B]): those envs act with argmax actions; their steps are counted but
+    are no training data, and only their outcomes go to the teacher's ring (the convergence test).
+    Returns (envs, teacher, learner_state, infos [T, B], nan).
     """
     if trainable is None:
         trainable = teacher.status == teacher_lib.ACTIVE
+    continuation = None
+    if task_env.config.continue_tasks:
+        continuation = (teacher.status == teacher_lib.ACTIVE) | (teacher.status == teacher_lib.INACTIVE)
     envs, traj, infos, last_value = rollout(
-        learner, task_env, learner_state.params, envs, ctx, k_roll, num_steps, trainable=trainable
+        learner, task_env, learner_state.params, envs, ctx, k_roll, num_steps,
+        greedy=False if greedy is None else greedy, trainable=trainable, continuation=continuation,
     )
-    teacher = teacher_lib.record(teacher, infos.edge.reshape(-1), infos.success.reshape(-1), infos.record.reshape(-1))
+    edge, success, valid = teacher_outcomes(infos, rollin_failures_count)
+    if greedy is not None:
+        traj = traj.replace(learn=traj.learn & ~greedy[None, :])
+        valid = valid & greedy[None, :]
+    teacher = teacher_lib.record(teacher, edge.reshape(-1), success.reshape(-1), valid.reshape(-1))
     new_learner, metrics = learner.update(learner_state, traj, last_value, k_upd, focus=focus)
     nan = jnp.isnan(metrics["loss"]) | nan
     new_learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), new_learner, learner_state)

@@ -59,10 +59,22 @@ class LSTSConfig:
     # proportional to its windowed failure rate (``train_on_step``). The table's ``--eval-budget``: the
     # paper's t-test compares success "after 1e7 interactions", not at each method's convergence.
     train_until: int = 0
+    # A failed roll-in is a failure of the edge being learned (appendix B's eq. 1: e's success is measured
+    # from S0, the learned prefix included); False: only e's own segments count (the reference run).
+    rollin_failures_count: bool = True
+    # This share of the env batch (at least one env when > 0) runs every policy greedily (argmax), roll-ins
+    # included: its steps are counted but kept out of the loss, and only its outcomes fill the teacher's
+    # ring, so an edge converges when its greedy policy passes the test; the sampled envs' outcomes drive
+    # the teacher's progress signal. 0: every env samples and feeds the ring (a sampled-only test).
+    greedy_fraction: float = 0.125
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
         require_train_until(self)
+        if not isinstance(self.rollin_failures_count, bool):
+            raise ValueError(f"rollin_failures_count must be a bool, got {self.rollin_failures_count!r}")
+        if isinstance(self.greedy_fraction, bool) or not 0.0 <= self.greedy_fraction < 1.0:
+            raise ValueError(f"greedy_fraction must be in [0, 1), got {self.greedy_fraction!r}")
         if self.train_edges not in TRAIN_EDGES:
             raise ValueError(f"train_edges must be one of {TRAIN_EDGES}, got {self.train_edges!r}")
         if self.train_edges == "current" and self.task.continue_tasks:
@@ -75,6 +87,13 @@ class LSTSConfig:
     def steps_per_iteration(self) -> int:
         """Env steps per PPO iteration (num_envs x num_steps)."""
         return self.ppo.num_envs * self.ppo.num_steps
+
+    @property
+    def num_greedy_envs(self) -> int:
+        """Envs of the batch that act greedily (``greedy_fraction``; at least one when it is > 0)."""
+        if self.greedy_fraction <= 0:
+            return 0
+        return min(max(1, round(self.greedy_fraction * self.ppo.num_envs)), self.ppo.num_envs - 1)
 
     def with_ct(self, on: bool = True) -> LSTSConfig:
         """The LSTS^ct variant of this configuration (which trains every edge with data)."""
@@ -280,6 +299,9 @@ class LSTSRun(EdgeCurriculum):
 
     def __init__(self, config: LSTSConfig, env: Any, env_params: Any, spec: SpecGraph):
         super().__init__(config, env, env_params, spec)
+        g = config.num_greedy_envs
+        #: bool[B] (None without a greedy share): the envs that act greedily (``greedy_fraction``)
+        self.greedy_envs = None if g == 0 else jnp.arange(config.ppo.num_envs) < g
         self.run = jax.jit(self._run)
         self.chunk = jax.jit(self._chunk)
         self.init = jax.jit(self._init)
@@ -309,6 +331,7 @@ class LSTSRun(EdgeCurriculum):
         if cfg.train_until:  # after the spec is learned, only the learned path trains on (``train_on_step``)
             active = s.teacher.status == teacher_lib.ACTIVE
             trainable = jnp.where(s.teacher.done, learned_path_mask(s.teacher, self.arrays, E), active)
+        greedy = self.greedy_envs
         envs, teacher, learner, infos, nan = learn_iteration(
             self.learner,
             self.task_env,
@@ -322,8 +345,13 @@ class LSTSRun(EdgeCurriculum):
             s.nan,
             focus=focus,
             trainable=trainable,
+            rollin_failures_count=cfg.rollin_failures_count,
+            greedy=greedy,
         )
-        episodes, successes = per_edge_outcomes(infos, E)
+        # the teacher step's score (progress signal, episodes_per_step): the sampling envs' outcomes
+        episodes, successes = per_edge_outcomes(
+            infos, E, cfg.rollin_failures_count, envs=None if greedy is None else ~greedy
+        )
 
         n_steps = cfg.steps_per_iteration
         s = s.replace(

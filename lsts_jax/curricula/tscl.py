@@ -84,7 +84,8 @@ class TSCLConfig:
         )
         task = TaskConfig(edge_budget=self.episode_budget, start="rollin", avoid_other_edges=False)
         return LSTSConfig(teacher=teacher, task=task, ppo=self.ppo, budget=self.budget,
-                          log_capacity=self.log_capacity, chunk_iterations=self.chunk_iterations)
+                          log_capacity=self.log_capacity, chunk_iterations=self.chunk_iterations,
+                          rollin_failures_count=False, greedy_fraction=0.0)
 
     @property
     def target_config(self) -> teacher_lib.TeacherConfig:

@@ -1,0 +1,157 @@
+"""The algorithms as the appendix states them: LSTS^ct trains its continuations, a failed roll-in is a failure
+of the edge being learned, greedy convergence, and baselines without implementation handicaps."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs_jax import make
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents.networks import NetworkConfig
+from lsts_jax.agents.ppo import PPO, PPOConfig
+from lsts_jax.curricula.common import learn_iteration, per_edge_outcomes, reset_batch
+from lsts_jax.spec import parse_spec
+from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
+
+# Door-Key edge ids of the default spec: 0 q0-Key1->q1, 1 q0-Key2->q2, 2 q1-Door->q3, 3 q2-Door->q3, 4 q3-Goal
+KEY2, KEY2_DOOR = 1, 3
+NORTH = 3
+
+
+@pytest.fixture(scope="module")
+def doorkey():
+    env, params = make("doorkey")
+    spec = parse_spec(env.default_spec)
+    arrays = spec.arrays_for(env.propositions)
+    assert arrays.edge_src.tolist()[KEY2] == 0 and arrays.edge_src.tolist()[KEY2_DOOR] == arrays.edge_dst.tolist()[KEY2]
+    return env, params, arrays
+
+
+class ScriptedPPO(PPO):
+    """The edge-stacked PPO with a scripted behaviour policy: its update, values and masks are the real ones.
+
+    ``script="key2"``: face north, walk up column x = 1 and pick up Key2 at (1, 1) from (1, 2) (the start is
+    (1, 7) with a random heading); ``"spin"``: turn left for ever (every segment times out).
+    """
+
+    def __init__(self, config: PPOConfig, num_actions: int, num_edges: int, script: str):
+        super().__init__(config, num_actions, num_edges)
+        self.script = script
+
+    def act(self, params, obs, edge, key, greedy=False):
+        logits, value = self.apply(params, obs, edge)
+        if self.script == "spin":
+            action = jnp.zeros(obs.shape[0], jnp.int32)
+        else:
+            heading = jnp.argmax(obs[..., 10:14].reshape(obs.shape[0], -1, 4).max(1), -1)
+            ys = jnp.argmax(obs[..., 9].max(2), -1)  # the agent's row (obs is [B, y, x, C])
+            action = jnp.where(heading != NORTH, 1, jnp.where(ys == 2, 3, 2)).astype(jnp.int32)
+        logp = jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], -1)[:, 0]
+        return action, logp, value
+
+
+def _setup(doorkey, task: TaskConfig, script: str, teacher=None, target=KEY2, num_envs=4):
+    env, params, arrays = doorkey
+    tcfg = teacher_lib.TeacherConfig()
+    teacher = teacher_lib.init(arrays, tcfg) if teacher is None else teacher
+    task_env = EdgeTaskEnv(env, params, arrays, task, tcfg)
+    cfg = PPOConfig(num_envs=num_envs, num_steps=24, update_epochs=1, num_minibatches=1,
+                    network=NetworkConfig(hidden=8), rollback_kl=None)
+    learner = ScriptedPPO(cfg, task_env.num_actions, arrays.edge_src.shape[0], script)
+    ctx = make_context(teacher, arrays, jnp.int32(target))
+    envs = reset_batch(task_env, jax.random.PRNGKey(0), ctx, num_envs)
+    state = learner.init(jax.random.PRNGKey(1), envs.obs[0])
+    return task_env, learner, state, envs, teacher, ctx
+
+
+def _iterate(setup, **kw):
+    task_env, learner, state, envs, teacher, ctx = setup
+    return learn_iteration(learner, task_env, state, envs, teacher, ctx, jax.random.PRNGKey(2),
+                           jax.random.PRNGKey(3), learner.config.num_steps, jnp.zeros((), bool), **kw)
+
+
+# ------------------------------------------------------------------------- 1. LSTS^ct continuations
+def test_continuation_samples_reach_the_continuation_edges_update_and_outcome_ring(doorkey):
+    """Key2 is learned for (active); after its success the episode goes on with Key2 -> Door (INACTIVE), whose
+    steps are training data of that edge's PPO update and whose time-out is an outcome in its ring."""
+    setup = _setup(doorkey, TaskConfig(edge_budget=10, continue_tasks=True), "key2")
+    teacher = setup[4]
+    assert int(teacher.status[KEY2_DOOR]) == teacher_lib.INACTIVE
+    envs, teacher, new_state, infos, _ = _iterate(setup)
+    cont = np.asarray(infos.edge) == KEY2_DOOR
+    assert cont.any(), "the scripted Key2 pickup should start a continuation on Key2 -> Door"
+    assert np.asarray(infos.learn)[cont].all(), "continuation steps must be training samples of their edge"
+    assert int(teacher.hist_count[KEY2_DOOR]) > 0, "the continuation's outcome must reach the teacher's ring"
+    old, new = setup[2].params, new_state.params
+    moved = any(not np.array_equal(np.asarray(a)[KEY2_DOOR], np.asarray(b)[KEY2_DOOR])
+                for a, b in zip(jax.tree.leaves(old), jax.tree.leaves(new), strict=True))
+    assert moved, "the PPO update must train Key2 -> Door on its continuation samples"
+
+
+def test_without_continue_tasks_the_success_ends_the_episode(doorkey):
+    setup = _setup(doorkey, TaskConfig(edge_budget=10), "key2")
+    _, teacher, _, infos, _ = _iterate(setup)
+    assert not (np.asarray(infos.edge) == KEY2_DOOR).any()
+    assert int(teacher.hist_count[KEY2_DOOR]) == 0 and int(teacher.hist_count[KEY2]) > 0
+
+
+# --------------------------------------------------------------------------- 2. failed roll-ins
+def _key2_learned(doorkey):
+    _, _, arrays = doorkey
+    tcfg = teacher_lib.TeacherConfig()
+    return teacher_lib.on_learned(teacher_lib.init(arrays, tcfg), jnp.int32(KEY2), arrays, tcfg)
+
+
+@pytest.mark.parametrize("count", [True, False])
+def test_a_failed_rollin_is_a_failure_of_the_target_edge(doorkey, count):
+    """Learning Key2 -> Door, the frozen Key2 policy spins and its roll-in times out: with
+    ``rollin_failures_count`` that is a recorded failure of Key2 -> Door (its success is from S0)."""
+    setup = _setup(doorkey, TaskConfig(edge_budget=10), "spin", teacher=_key2_learned(doorkey), target=KEY2_DOOR)
+    _, teacher, _, infos, _ = _iterate(setup, rollin_failures_count=count)
+    failed = int(np.asarray(infos.rollin_failed).sum())
+    assert failed >= 4  # 4 envs, 24 steps, 10-step roll-in segments
+    assert int(teacher.hist_count[KEY2]) == 0  # the frozen roll-in edge records nothing
+    if count:
+        assert int(teacher.hist_count[KEY2_DOOR]) == failed
+        assert float(np.asarray(teacher.hist[KEY2_DOOR]).sum()) == 0.0
+        episodes, successes = per_edge_outcomes(infos, 5, rollin_failures_count=True)
+        assert int(episodes[KEY2_DOOR]) == failed and int(successes[KEY2_DOOR]) == 0
+    else:
+        assert int(teacher.hist_count[KEY2_DOOR]) == 0
+
+
+def test_rollin_failures_count_is_the_lsts_default():
+    from lsts_jax.config import preset
+    from lsts_jax.curricula.lsts import LSTSConfig
+
+    assert LSTSConfig().rollin_failures_count and preset("quick").rollin_failures_count
+    with pytest.raises(ValueError, match="rollin_failures_count"):
+        LSTSConfig(rollin_failures_count=1)
+
+
+# ---------------------------------------------------------------------------------- 3. greedy share
+def test_greedy_envs_are_counted_kept_out_of_the_loss_and_fill_the_ring(doorkey):
+    """With a greedy share, only the greedy envs' outcomes reach the teacher's ring; the sampling envs' are
+    the step score; the greedy envs' steps are no training data."""
+    setup = _setup(doorkey, TaskConfig(edge_budget=10), "key2")
+    greedy = jnp.arange(4) < 1
+    _, teacher, _, infos, _ = _iterate(setup, greedy=greedy)
+    edge, rec = np.asarray(infos.edge), np.asarray(infos.record)
+    n_greedy = int((rec[:, :1] & (edge[:, :1] == KEY2)).sum())
+    assert n_greedy >= 1 and int(teacher.hist_count[KEY2]) == n_greedy
+    episodes, _ = per_edge_outcomes(infos, 5, envs=~greedy)
+    assert int(episodes[KEY2]) == int((rec[:, 1:] & (edge[:, 1:] == KEY2)).sum())
+
+
+def test_greedy_fraction_config():
+    from lsts_jax.curricula.lsts import LSTSConfig
+
+    cfg = LSTSConfig(ppo=PPOConfig(num_envs=32), greedy_fraction=0.125)
+    assert cfg.num_greedy_envs == 4
+    assert LSTSConfig(ppo=PPOConfig(num_envs=32), greedy_fraction=0.01).num_greedy_envs == 1
+    assert LSTSConfig(greedy_fraction=0.0).num_greedy_envs == 0
+    with pytest.raises(ValueError, match="greedy_fraction"):
+        LSTSConfig(greedy_fraction=1.0)
