@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from envs_jax.registry import make
-from lsts_jax import cohorts
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.networks import NetworkConfig
 from lsts_jax.agents.ppo import PPOConfig
@@ -114,7 +113,7 @@ def test_gsrs_zero_terminal_shaping_return_is_the_same_for_every_episode(doorkey
 def test_gsrs_shaping_terminal_is_validated():
     from lsts_jax.curricula.scratch import FullTaskConfig
 
-    assert FullTaskConfig().shaping_terminal == "keep"
+    assert FullTaskConfig().shaping_terminal == "zero"  # the policy-invariant form; "keep" is the literal one
     with pytest.raises(ValueError, match="shaping_terminal must be one of 'keep', 'zero'"):
         FullTaskConfig(shaping_terminal="none")
 
@@ -334,9 +333,9 @@ def test_tscl_and_qrm_run(doorkey):
     assert spec.text != run.spec.text and run.spec.num_edges == 4
     # every recorded learning episode is in the start-ordered cohorts too, under its own task
     np.testing.assert_array_equal(s.cohorts.n[0].sum(1), s.edge_episodes[0])
-    # one curve row per chunk: the Goal task's start-ordered windowed success
+    # one curve row per chunk: the Goal task's windowed success, completion-ordered (the default window)
     assert int(s.curve.length[0]) == 1 and int(s.curve.interactions[0, 0]) == int(s.interactions[0])
-    goal_rate = cohorts.window_rate(jax.tree.map(lambda x: x[0], s.cohorts), tcfg.window)[0][run.target]
+    goal_rate = teacher_lib.success_rate(jax.tree.map(lambda x: x[0], s.teacher), tcfg.target_config)[run.target]
     assert float(s.curve.success[0, 0]) == float(goal_rate)
     qcfg = qrm.QRMConfig(num_envs=4, num_steps=4, batch_size=8, buffer_capacity=64, learning_starts=16,
                          hidden=16, episode_budget=20, chunk_iterations=5, target_every=2)

@@ -155,3 +155,76 @@ def test_greedy_fraction_config():
     assert LSTSConfig(greedy_fraction=0.0).num_greedy_envs == 0
     with pytest.raises(ValueError, match="greedy_fraction"):
         LSTSConfig(greedy_fraction=1.0)
+
+
+# ------------------------------------------------------------------------------------- 4. baselines
+def test_tscl_observation_carries_the_task(doorkey):
+    """TSCL's shared student sees which task it is given: the same S0 observation under Key1 and Key2 gives
+    different network inputs and (for a random network) different action distributions."""
+    from lsts_jax.curricula import tscl
+
+    env, params, _ = doorkey
+    spec = parse_spec(env.default_spec)
+    cfg = tscl.TSCLConfig(ppo=PPOConfig(num_envs=4, num_steps=4, update_epochs=1, num_minibatches=1,
+                                        network=NetworkConfig(hidden=16)), episode_budget=20)
+    assert cfg.task_id
+    run = tscl.make_run(cfg, env, params, spec)
+    obs, _ = env.reset_env(jax.random.PRNGKey(0), params)
+    two = jnp.stack([obs, obs])
+    tasks = jnp.array([0, 1], jnp.int32)
+    seen = run.learner.observe(two, tasks)
+    assert seen.shape[-1] == obs.shape[-1] + len(cfg.tasks)
+    np.testing.assert_array_equal(np.asarray(seen[..., obs.shape[-1]:]).reshape(2, -1, 4).max(1), np.eye(4)[:2])
+    state = run.learner.init(jax.random.PRNGKey(1), obs)
+    logits, _ = run.learner.apply(state.params, two, tasks)
+    assert not np.allclose(np.asarray(logits[0]), np.asarray(logits[1]))
+    blind = tscl.make_run(tscl.TSCLConfig(ppo=cfg.ppo, episode_budget=20, task_id=False), env, params, spec)
+    bstate = blind.learner.init(jax.random.PRNGKey(1), obs)
+    blogits, _ = blind.learner.apply(bstate.params, two, tasks)
+    np.testing.assert_allclose(np.asarray(blogits[0]), np.asarray(blogits[1]))
+
+
+def test_gsrs_default_potential_is_zero_at_episode_end(doorkey):
+    """The default GSRS shaping is the policy-invariant one: Phi = 0 after the episode, so an episode that
+    ends (dies or times out) in q0 is paid -Phi(q0) once and no bonus accrues for staying alive."""
+    from lsts_jax.curricula import gsrs
+    from lsts_jax.curricula.scratch import FullTaskConfig
+
+    env, params, arrays = doorkey
+    spec = parse_spec(env.default_spec)
+    cfg = FullTaskConfig(ppo=PPOConfig(num_envs=4, num_steps=4, update_epochs=1, num_minibatches=1,
+                                       network=NetworkConfig(hidden=16)))
+    run = gsrs.make_run(cfg, env, params, spec)
+    phi = np.asarray(run.phi)
+    q0 = jnp.zeros(2, jnp.int32)
+    r = np.asarray(run.shaping(q0, q0, jnp.array([True, False])))
+    gamma = cfg.ppo.gamma
+    np.testing.assert_allclose(r, [0.0 * gamma - phi[0], gamma * phi[0] - phi[0]], rtol=1e-6)
+    literal = gsrs.make_run(FullTaskConfig(ppo=cfg.ppo, shaping_terminal="keep"), env, params, spec)
+    np.testing.assert_allclose(np.asarray(literal.shaping(q0, q0, jnp.array([True, True]))),
+                               [gamma * phi[0] - phi[0]] * 2, rtol=1e-6)
+
+
+def test_every_convergence_window_reads_completion_order():
+    """LSTS and DiRL test an edge on its last episodes to finish; the full-task baselines and TSCL do the
+    same by default. Five quick successes finish while three episodes of the same start are still running:
+    the completion-ordered window (4 episodes) passes, the start-ordered one waits for the running three."""
+    from lsts_jax.curricula import qrm, tscl
+    from lsts_jax.curricula.scratch import FullTaskConfig, Outcomes, full_task_cohorts, full_task_observe
+
+    assert FullTaskConfig().window_order == qrm.QRMConfig().window_order == "completion"
+    assert tscl.TSCLConfig().window_order == "completion"
+    T, B = 4, 8
+    done = np.zeros((T, B), bool)
+    done[0, :5] = True
+    success = jnp.asarray(done)
+    length = jnp.where(success, 1, 0)
+    elapsed = jnp.where(jnp.arange(B) < 5, 3, 4)  # envs 0-4 restarted after step 0; 5-7 still in their first
+
+    def observe(order):
+        cfg = FullTaskConfig(ppo=PPOConfig(num_envs=B, num_steps=T, num_minibatches=1), window=4, window_order=order)
+        s = Outcomes(hist=jnp.zeros((1, cfg.window)), hist_count=jnp.zeros(1, jnp.int32))
+        state = type("S", (), {"outcomes": s, "cohorts": full_task_cohorts(cfg), "iteration": jnp.int32(0)})
+        return bool(full_task_observe(cfg, state, jnp.asarray(done), success, length, elapsed)[2])
+
+    assert observe(FullTaskConfig().window_order) and observe("completion") and not observe("start")

@@ -30,7 +30,15 @@ def dk():
 
 @pytest.fixture(scope="module")
 def sr():
+    """The first ("long") layout, whose cells the mechanics tests below name; ``sr_compact`` is the default."""
+    env, params = make("search_rescue", layout="long")
+    return env, params
+
+
+@pytest.fixture(scope="module")
+def sr_compact():
     env, params = make("search_rescue")
+    assert env.layout == "compact"
     return env, params
 
 
@@ -292,6 +300,43 @@ def test_search_rescue_bfs_all_edges(sr, seen, target, lo, hi):
     env, params = sr
     lengths = edge_lengths(env, params, seen, target)
     assert (min(lengths), max(lengths)) == (lo, hi), lengths
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "seen, target, lo, hi",
+    [
+        ((), "Key", 6, 8),
+        (("Key",), "Door", 3, 5),
+        (("Key", "Door"), "Rescued", 4, 6),
+        (("Key", "Door", "Rescued"), "Extinguisher", 3, 5),
+        (("Key", "Door", "Rescued", "Extinguisher"), "Fire", 6, 8),
+        (("Key", "Door"), "Extinguisher", 3, 4),
+        (("Key", "Door", "Extinguisher"), "Fire", 18, 20),
+        (("Key", "Door", "Extinguisher", "Fire"), "Rescued", 7, 9),
+    ],
+)
+def test_search_rescue_compact_bfs_all_edges(sr_compact, seen, target, lo, hi):
+    """The default layout's edge lengths (search_rescue's docstring table): the good order's short."""
+    env, params = sr_compact
+    lengths = edge_lengths(env, params, seen, target)
+    assert (min(lengths), max(lengths)) == (lo, hi), lengths
+
+
+def test_search_rescue_compact_orders_differ(sr_compact):
+    """Default layout: after the rescue the extinguisher is 3 actions away and the fire 6; extinguisher first,
+    the survivors block the corridor and the fire is 18 away."""
+    env, params = sr_compact
+    good = bfs(env, start(env, params, "Key", "Door", "Rescued", "Extinguisher", direction=WEST), "Fire")
+    bad = bfs(env, start(env, params, "Key", "Door", "Extinguisher", direction=WEST), "Fire")
+    assert (good, bad) == (6, 18)
+    assert bfs(env, start(env, params, "Key", "Door", direction=SOUTH), "Rescued") == 4
+    assert bfs(env, start(env, params, "Key", "Door", direction=EAST), "Extinguisher") == 3
+
+
+def test_search_rescue_layout_is_validated():
+    with pytest.raises(ValueError, match="layout='x' is not supported; allowed: compact, long"):
+        SearchRescue(layout="x")
 
 
 def test_search_rescue_bfs_orders_differ(sr):

@@ -1,22 +1,28 @@
 """Search-and-Rescue (paper appendix F; layout ours, the paper publishes none): 14 x 14, same mechanics.
 
-::
+Default layout ``"compact"``::
 
        x=0123456789ABCD        (A = 10, B = 11, C = 12, D = 13)
-    y=0  ##############     K key (2,2)          D locked door (5,2)     E extinguisher (11,2)
-    y=1  #....#.......#     S survivors (6,5), (6,6) in the 1-wide corridor x = 6
-    y=2  #.K..D.....E.#     F fire (6,10) at the foot of that corridor
-    y=3  #....#.......#     L lava: beside the key, and along the detour
-    y=4  #.LL.#.#####.#     A agent start (1,6), random heading
+    y=0  ##############     K key (2,2)          D locked door (5,2)     E extinguisher (7,3)
+    y=1  #....#.......#     S survivors (6,4), (6,5) in the 1-wide corridor x = 6
+    y=2  #.K..D.......#     F fire (6,7) in that corridor, below the survivors
+    y=3  #....#.E.....#     L lava: beside the key, and along the detour
+    y=4  #.LL.#S#####.#     A agent start (1,6), random heading
     y=5  #....#S#####.#
-    y=6  #A...#S#####.#     The hub (y 1..3, x 6..12) is entered through the door. From the hub two
-    y=7  #....#.#####.#     ways lead to the fire: the short corridor x = 6, blocked by the survivors,
-    y=8  ######.#####.#     and a long lava-lined detour down x = 12 and through the snake below.
+    y=6  #A...#.#####.#     The hub (y 1..3, x 6..12) is entered through the door. From the hub two
+    y=7  #....#F#####.#     ways lead to the fire: the short corridor x = 6, blocked by the survivors,
+    y=8  ######.#####.#     and a long lava-lined detour down x = 12, through the snake and up x = 6.
     y=9  ######.#.....#
-    y=10 ######F#.LLLL#
+    y=10 ######.#.LLLL#
     y=11 ######.#.....#
     y=12 ######.......#
     y=13 ##############
+
+``layout="long"`` is the first layout: extinguisher at (11,2), survivors at (6,5), (6,6), fire at (6,10).
+Its good order has long edges (Rescued -> Extinguisher 9-11 actions, Extinguisher -> Fire 14-16), whose
+random-policy success within a 100-step edge episode is 0.9 % and 0.05 % (the learnable Door-Key edges:
+4.8 % and more); the quick preset's PPO never learned them, so LSTS never reached the accepting node.
+In ``compact`` the good order's edges are short and the bad order's Fire edge stays long.
 
 Actions: Door-Key's 0 left, 1 right, 2 forward, 3 pickup, 4 drop, 5 toggle, plus 6 extinguish (the fire
 in front disappears, only while carrying the extinguisher) and 7 rescue (the survivor in front is
@@ -26,14 +32,27 @@ One object can be carried. The key is consumed when it unlocks the door (``CONSU
 are free after the door; the extinguisher must be put down (``drop``) before a survivor can be rescued.
 This is what makes the orders differ: the survivors stand on the extinguisher -> fire path.
 
-* Good order, rescue first: Door -> Rescued (5-7 actions), Rescued -> Extinguisher (9-11), then the
-  corridor is free: Extinguisher -> Fire (14-16).
-* Bad order, extinguisher first: Door -> Extinguisher (5-7), then Extinguisher -> Fire (24-26) must either
-  juggle (drop the extinguisher, rescue both survivors, pick it up again) or take the 26-cell lava-lined
-  detour; Fire -> Rescued (9-11) then drops the extinguisher and walks back up the corridor.
+* Good order, rescue first: Door -> Rescued, Rescued -> Extinguisher, then the corridor is free:
+  Extinguisher -> Fire.
+* Bad order, extinguisher first: Door -> Extinguisher, then Extinguisher -> Fire must either juggle (drop
+  the extinguisher, rescue both survivors, pick it up again) or take the lava-lined detour; Fire -> Rescued
+  then drops the extinguisher and walks back up the corridor.
 
-(Shortest solutions over the 4 start headings from the hand-built starts, BFS over the jitted step in
-tests/test_gridworld.py.) Propositions (state predicates, ``labels`` order): Key = carrying the key,
+Shortest solutions (actions over the 4 start headings from the hand-built starts, BFS over the jitted step
+in tests/test_gridworld.py) and the random policy's success within a 100-step edge episode:
+
+=========================== ===================== =====================
+edge                        compact               long
+=========================== ===================== =====================
+Door -> Rescued             4-6, 7.7 %            5-7, 7.5 %
+Rescued -> Extinguisher     3-5, 25.7 %           9-11, 0.9 %
+Extinguisher -> Fire (good) 6-8, 1.9 %            14-16, 0.05 %
+Door -> Extinguisher        3-4, 33.8 %           5-7, 6.3 %
+Extinguisher -> Fire (bad)  18-20, 0.00 %         24-26, 0.00 %
+Fire -> Rescued             7-9, 6.8 %            9-11, 2.2 %
+=========================== ===================== =====================
+
+Propositions (state predicates, ``labels`` order): Key = carrying the key,
 Door = the door is open, Extinguisher = carrying the extinguisher, Fire = the fire is out, Rescued = no
 survivor is left, Lava = the agent is in lava. The raw reward (full-task variant) is 1 - 0.9 t / T when
 the fire is out and every survivor is rescued (the episode then terminates), 0 otherwise; lava
@@ -71,7 +90,28 @@ from envs_jax.gridworld.base import EnvParams, GridEnv, as_seen
 
 __all__ = ["SearchRescue", "EnvParams"]
 
-MAP = (
+#: The default layout: the good order's edges are short (random-policy success per 100-step edge episode
+#: 1-8 %, like Door-Key's learnable edges), the bad order's Fire edge long (survivors in the way).
+COMPACT = (
+    "##############",
+    "#....#.......#",
+    "#.K..D.......#",
+    "#....#.E.....#",
+    "#.LL.#S#####.#",
+    "#....#S#####.#",
+    "#A...#.#####.#",
+    "#....#F#####.#",
+    "######.#####.#",
+    "######.#.....#",
+    "######.#.LLLL#",
+    "######.#.....#",
+    "######.......#",
+    "##############",
+)
+#: The first layout ("long"): the good order's Rescued -> Extinguisher (9-11 actions) and Extinguisher ->
+#: Fire (14-16) edges have random-policy success 0.9 % and 0.05 % per 100-step episode, too rare for the
+#: quick preset's PPO: no seed of LSTS learned them.
+LONG = (
     "##############",
     "#....#.......#",
     "#.K..D.....E.#",
@@ -87,6 +127,8 @@ MAP = (
     "######.......#",
     "##############",
 )
+LAYOUTS = {"compact": COMPACT, "long": LONG}
+MAP = COMPACT
 LEGEND = {
     "#": g.WALL, "L": g.LAVA, "D": g.DOOR_LOCKED, "K": g.KEY1,
     "E": g.EXTINGUISHER, "F": g.FIRE, "S": g.SURVIVOR,
@@ -114,7 +156,12 @@ class SearchRescue(GridEnv):
         "Key ; Door ; ((Rescued ; Extinguisher ; Fire) | (Extinguisher ; Fire ; Rescued)) ensuring !Lava"
     )
 
-    def __init__(self, obs_mode: str = "onehot", max_steps_in_episode: int = 500, obs_impl: str = "auto"):
+    def __init__(self, obs_mode: str = "onehot", max_steps_in_episode: int = 500, obs_impl: str = "auto",
+                 layout: str = "compact"):
+        if layout not in LAYOUTS:
+            raise ValueError(f"layout={layout!r} is not supported; allowed: {', '.join(LAYOUTS)}")
+        self.layout = layout
+        self.MAP = LAYOUTS[layout]
         super().__init__(obs_mode=obs_mode, max_steps_in_episode=max_steps_in_episode, obs_impl=obs_impl)
         self.key_pos = self.cells("K")[0]
         self.door_pos = self.cells("D")[0]

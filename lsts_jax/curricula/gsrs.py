@@ -6,14 +6,14 @@ The reported success is the unshaped task's.
 
 At the step that ends an episode, ``shaping_terminal`` chooses Phi(q'):
 
-* ``"keep"`` (default; the appendix's formula as written, the table's row): Phi(q') as on any step. Over an
+* ``"keep"`` (the appendix's formula as written): Phi(q') as on any step. Over an
   episode the shaping then adds gamma^T Phi(q_T) - Phi(q_0), which with Phi <= 0 pays for ending late and
   near F, and every step in q pays (1 - gamma) |Phi(q)| for staying alive. On Door-Key that living bonus
   wins: the policy learns to stop, avoid the lava and time out (bench/gsrs_probe.py, bench/RESULTS.md
   session 28).
-* ``"zero"``: Phi = 0 after the episode (Ng, Harada and Russell 1999). The shaping's discounted return is
-  -Phi(q_0) for every episode, so it changes no policy's value; dying pays the same -Phi(q) at once
-  that living would pay later.
+* ``"zero"`` (default): Phi = 0 after the episode (Ng, Harada and Russell 1999), the policy-invariant
+  form. The shaping's discounted return is -Phi(q_0) for every episode, so it changes no policy's value;
+  dying pays the same -Phi(q) at once that living would pay later.
 """
 
 from __future__ import annotations

@@ -58,7 +58,7 @@ class QRMConfig:
     episode_budget: int = 500
     window: int = 100
     threshold: float = 0.93
-    window_order: str = "start"  # the convergence window's episodes, as in FullTaskConfig
+    window_order: str = "completion"  # the convergence window's episodes, as in FullTaskConfig
     budget: int = 50_000_000
     log_capacity: int = 1024
     chunk_iterations: int = 64

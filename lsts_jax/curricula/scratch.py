@@ -7,8 +7,9 @@ reward of a transition between automaton nodes); the reported success is always 
 
 Shared with the other baselines: ``SuccessCurve`` (one learning-curve row per chunk) and ``Outcomes`` (a
 ring buffer of episode outcomes per task that ``teacher.record`` / ``success_rate`` / ``converged`` operate
-on, duck-typed: they only touch ``hist`` and ``hist_count``), beside the start-ordered ``cohorts`` that the
-convergence test reads by default (``window_order="start"``; see ``lsts_jax.cohorts`` for why).
+on, duck-typed: they only touch ``hist`` and ``hist_count``; the convergence test reads it by default, in
+completion order as LSTS's and DiRL's edge tests do), beside the start-ordered ``cohorts`` that
+``window_order="start"`` reads instead (see ``lsts_jax.cohorts``).
 """
 
 from __future__ import annotations
@@ -134,13 +135,15 @@ class FullTaskConfig:
     episode_budget: int = 500  # T of a full-task episode (paper)
     window: int = 100
     threshold: float = 0.93
-    # Which episodes the convergence window holds: the last ``window`` by "start" (complete start cohorts,
-    # as one sequential env sees them; default) or by "completion" (biased to quick episodes, see cohorts).
-    window_order: str = "start"
+    # Which episodes the convergence window holds: the last ``window`` to finish ("completion", default: the
+    # rule of LSTS's and DiRL's edge tests, so every algorithm is judged alike) or the last complete start
+    # cohorts ("start", as one sequential env sees them; see lsts_jax.cohorts for the quick-episode bias).
+    window_order: str = "completion"
     shaping_scale: float = 1.0  # GSRS only: Phi(q) = -scale * hops_to_accept(q) / max finite hops
-    # GSRS only: Phi(q') at the step that ends an episode: "keep" (the appendix's F as written) or "zero"
-    # (Ng et al.'s terminal Phi = 0, which makes the shaping's return the same for every episode).
-    shaping_terminal: str = "keep"
+    # GSRS only: Phi(q') at the step that ends an episode: "zero" (default; Ng et al.'s terminal Phi = 0, the
+    # policy-invariant form: the shaping's return is the same for every episode) or "keep" (the appendix's F
+    # as written, which pays a bonus for staying alive).
+    shaping_terminal: str = "zero"
     budget: int = 50_000_000
     log_capacity: int = 1024
     chunk_iterations: int = 64

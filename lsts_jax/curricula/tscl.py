@@ -8,12 +8,15 @@ Q <- Q + alpha (r - r_prev - Q) (``signal="progress"``), i.e. the online slope o
 convergence threshold is set above 1 so no task is ever "learned" or discarded. So the loop is exactly
 ``LSTSRun``'s; only the learner and the stopping rule differ:
 
-* one policy shared by every task (TSCL trains one student on a task mix; the task id is not observed, as
-  in the original's single-network student), i.e. the edge-stacked PPO with E = 1;
+* one policy shared by every task (TSCL trains one student on a task mix), i.e. the edge-stacked PPO with
+  E = 1; the student observes the task id (``task_id``, default: a one-hot appended to the observation, as
+  the original's student is told its task), since Key1 and Key2 ask for different actions in the same S0;
 * the reported success is the Goal task's; the run stops when it passes the LSTS convergence test, read
-  by default over the Goal episodes in start order (``window_order="start"``, ``lsts_jax.cohorts``): with
-  hundreds of envs, the first Goal episodes to finish are the quick successes, and a completion-ordered
-  window passed the test for policies that evaluate at 0.2.
+  by default over the last Goal episodes to finish (``window_order="completion"``, the rule of LSTS's and
+  DiRL's edge tests). ``"start"`` reads complete start cohorts instead (``lsts_jax.cohorts``): with hundreds
+  of envs the first Goal episodes of a teacher step to finish are the quick successes, and a
+  completion-ordered window has passed the test for policies that evaluate at 0.2; the final evaluation
+  from S0 is the number to trust.
 """
 
 from __future__ import annotations
@@ -36,19 +39,47 @@ from lsts_jax.tasks import TaskConfig
 from lsts_jax.validation import require_choice, require_train_until
 
 
-class SharedPPO(PPO):
-    """One policy for every task: the edge-stacked learner with E = 1, whatever edge a sample is tagged with."""
+def with_task_id(obs: jax.Array, task: jax.Array, num_tasks: int) -> jax.Array:
+    """``obs`` with a one-hot of ``task`` appended on its last (channel / feature) axis.
 
-    def __init__(self, config: PPOConfig, num_actions: int):
+    ``obs`` is one observation or a batch whose leading axes match ``task``'s shape; on a grid ([.., H, W,
+    C]) the one-hot is K constant planes, on a vector ([.., D]) K more features.
+    """
+    task = jnp.asarray(task, jnp.int32)
+    onehot = jax.nn.one_hot(task, num_tasks, dtype=obs.dtype)
+    lead = task.ndim
+    onehot = onehot.reshape(task.shape + (1,) * (obs.ndim - lead - 1) + (num_tasks,))
+    return jnp.concatenate([obs, jnp.broadcast_to(onehot, obs.shape[:-1] + (num_tasks,))], axis=-1)
+
+
+class SharedPPO(PPO):
+    """One policy for every task: the edge-stacked learner with E = 1, whatever edge a sample is tagged with.
+
+    With ``task_id`` (TSCL's student, as in the original, knows which task it is given) the task's one-hot
+    is appended to the observation (``with_task_id``); without it the tasks are indistinguishable in S0.
+    """
+
+    def __init__(self, config: PPOConfig, num_actions: int, num_tasks: int = 1, task_id: bool = False):
         super().__init__(config, num_actions, 1)
+        self.num_tasks, self.task_id = num_tasks, task_id
+        self._plain = PPO(config, num_actions, 1)  # the same network on observations already augmented
+
+    def observe(self, obs: jax.Array, edge: jax.Array) -> jax.Array:
+        """What the shared policy sees: ``obs``, with the task's one-hot appended if ``task_id``."""
+        return with_task_id(obs, edge, self.num_tasks) if self.task_id else obs
+
+    def init(self, key: jax.Array, obs_example: jax.Array):
+        """Initial parameters for the (task-id augmented) observation."""
+        return self._plain.init(key, self.observe(obs_example, jnp.zeros((), jnp.int32)))
 
     def apply(self, params: Any, obs: jax.Array, edge: jax.Array):
-        """One shared policy for every task: the edge index is ignored."""
-        return super().apply(params, obs, jnp.zeros_like(edge))
+        """One shared policy for every task: the edge index selects no parameters, only the task id."""
+        return self._plain.apply(params, self.observe(obs, edge), jnp.zeros_like(edge))
 
     def loss(self, params: Any, mb: Any, adv: jax.Array, ret: jax.Array):
-        """The PPO loss with every sample on the shared policy."""
-        return super().loss(params, mb.replace(edge=jnp.zeros_like(mb.edge)), adv, ret)
+        """The PPO loss with every sample on the shared policy (each sees its own task id)."""
+        mb = mb.replace(obs=self.observe(mb.obs, mb.edge), edge=jnp.zeros_like(mb.edge))
+        return self._plain.loss(params, mb, adv, ret)
 
 
 @dataclass(frozen=True)
@@ -61,7 +92,7 @@ class TSCLConfig:
     episode_budget: int = 500
     window: int = 100
     threshold: float = 0.93  # the Goal task's convergence test (reporting/stopping only)
-    window_order: str = "start"  # which Goal episodes that test reads: by "start" or by "completion"
+    window_order: str = "completion"  # which Goal episodes that test reads: by "completion" (as LSTS) or "start"
     ppo: PPOConfig = field(default_factory=PPOConfig)
     budget: int = 50_000_000
     log_capacity: int = 1024
@@ -69,9 +100,12 @@ class TSCLConfig:
     # Keep training after convergence until this many interactions (0: stop at convergence): the table's
     # --eval-budget, the fixed budget at which every algorithm is evaluated.
     train_until: int = 0
+    task_id: bool = True  # the student observes which task it is given (a one-hot appended to the observation)
 
     def __post_init__(self) -> None:
         require_train_until(self)
+        if not isinstance(self.task_id, bool):
+            raise ValueError(f"tscl.task_id must be a bool, got {self.task_id!r}")
         if len(self.tasks) < 1 or len(set(self.tasks)) != len(self.tasks):
             raise ValueError(f"tscl.tasks must be distinct proposition names, got {self.tasks!r}")
         require_choice(self, "window_order", cohorts_lib.WINDOW_ORDERS, "tscl.")
@@ -116,7 +150,7 @@ class TSCLRun(LSTSRun):
         self.tscl = config
         super().__init__(config.lsts_config(), env, env_params, task_spec(config, spec))
         self.target = len(config.tasks) - 1
-        self.learner = SharedPPO(self.config.ppo, self.task_env.num_actions)
+        self.learner = SharedPPO(self.config.ppo, self.task_env.num_actions, self.num_edges, config.task_id)
 
     def _init(self, key: jax.Array) -> TSCLState:
         base = super()._init(key)
