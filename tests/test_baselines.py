@@ -660,9 +660,9 @@ def test_table_overrides_scoped_to_one_algorithm(capsys):
     from lsts_jax import cli, experiment
 
     s = replace(experiment.Settings.quick(12_345),
-                overrides=(("gsrs.shaping_terminal", "zero"), ("qrm.lr", "0.0002"), ("ppo.ent_coef", "0.02")))
+                overrides=(("gsrs.shaping_terminal", "keep"), ("qrm.lr", "0.0002"), ("ppo.ent_coef", "0.02")))
     gsrs_cfg, scratch_cfg = experiment.algo_config("gsrs", s), experiment.algo_config("scratch", s)
-    assert gsrs_cfg.shaping_terminal == "zero" and scratch_cfg.shaping_terminal == "keep"
+    assert gsrs_cfg.shaping_terminal == "keep" and scratch_cfg.shaping_terminal == "zero"  # "zero": the default
     assert gsrs_cfg.ppo.ent_coef == scratch_cfg.ppo.ent_coef == 0.02  # the shared key still reaches both
     assert experiment.algo_config("qrm", s).lr == 0.0002
     assert experiment.algo_config("qrm", experiment.Settings.quick(12_345)).lr != 0.0002
