@@ -56,11 +56,11 @@ def test_load_config_types_overrides_and_scopes():
     assert type(load_config("lsts", "panda_push2")).__name__ == "LSTSHERConfig"
     assert load_config("lsts_ct").task.continue_tasks and not load_config("lsts").task.continue_tasks
     # a shared key reaches every algorithm built from the LSTS base; a scoped one only its own algorithm
-    over = {"ppo.ent_coef": "0.02", "gsrs.shaping_terminal": "zero", "edge_interactions": "1000"}
+    over = {"ppo.ent_coef": "0.02", "gsrs.shaping_terminal": "keep", "edge_interactions": "1000"}
     assert load_config("dirl", overrides=over).ppo.ent_coef == 0.02
     assert load_config("dirl", overrides=over).edge_interactions == 1000
-    assert load_config("gsrs", overrides=over).shaping_terminal == "zero"
-    assert load_config("scratch", overrides=over).shaping_terminal == "keep"
+    assert load_config("gsrs", overrides=over).shaping_terminal == "keep"
+    assert load_config("scratch", overrides=over).shaping_terminal == "zero"  # the default
     with pytest.raises(ValueError, match="unknown config field 'ppo.lrr'"):
         load_config("lsts", overrides={"ppo.lrr": 1})
     with pytest.raises(ValueError, match="gsrs: .*shaping_terminal"):
