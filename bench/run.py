@@ -11,7 +11,8 @@ returns its rows; ``<name> --help`` lists its flags; ``--ci`` is a CPU smoke siz
   nav       env steps/s of the continuous navigation env (nav_throughput.py)
   sb3       time to PandaPush 0.9 on this machine: SB3's tuned TQC on panda-gym against our push config
             (sb3_push_anchor.py; needs a Python with torch and SB3 in --sb3-python; not part of ``all``)
-  all       every benchmark but sb3, each writing OUT/<name>.json
+  stale     which published results in bench/results/ no longer match today's defaults (stale.py)
+  all       every benchmark but sb3 and stale, each writing OUT/<name>.json
 
     python -m bench.run train --nets mlp --num-envs 1024,4096 --json out/train.json
     python -m bench.run all --ci --out /tmp/bench     # every benchmark at CPU smoke size
@@ -40,6 +41,7 @@ MODULES = {
     "lsts": "bench.lsts_runs",
     "panda": "bench.panda_bench",
     "nav": "bench.nav_throughput",
+    "stale": "bench.stale",  # which bench/results/ files no longer match today's defaults (no device time)
     "sb3": "bench.sb3_push_anchor",  # needs a Python with torch + SB3 (--sb3-python); not part of ``all``
 }
 ORDER = ("env", "train", "roofline", "lsts", "panda", "nav")

@@ -1,0 +1,117 @@
+"""Which published results no longer match today's defaults: ``python -m bench.run stale``.
+
+A published number comes from the code and defaults of its day. Every raw file in ``bench/results/`` that
+records a configuration is checked against the configuration today's code builds for the same command:
+
+* an ``lsts table`` results.json (``*_table.json``): each row's stored config against
+  :func:`lsts_jax.experiment.table_configs` for the table's stored plan (preset, sizes, overrides);
+* a file of ``runs``, each an ``lsts train`` command with its summary.json as ``output``: the summary's
+  config against the config that command builds today.
+
+A row whose stored config differs is stale: its numbers must be rerun or marked stale in bench/RESULTS.md
+(``tests/test_published_results.py`` checks the marking). Runs of other commands record no config here and
+are listed as ``unchecked``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import shlex
+import sys
+from collections.abc import Mapping
+from typing import Any
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from bench._common import print_table  # noqa: E402
+from lsts_jax import experiment  # noqa: E402
+from lsts_jax.config import load_config, parse_set_args  # noqa: E402
+
+RESULTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+
+
+def table_plan(data: Mapping[str, Any]) -> tuple[str, str, dict[str, Any]]:
+    """(preset, sizes, overrides) of a stored table, also for the older settings format (budget, DiRL's K
+    and the env batches as their own keys): those become the same overrides today's sizes would need."""
+    s = dict(data.get("settings") or {})
+    overrides = dict(tuple(kv) for kv in (s.get("overrides") or []))
+    if isinstance(s.get("overrides"), Mapping):
+        overrides = dict(s["overrides"])
+    sizes = s.get("sizes") or ("paper" if s.get("budget") == experiment.TABLE_SIZES["paper"]["budget"] else "quick")
+    base = experiment.TABLE_SIZES[sizes]
+    if s.get("budget") not in (None, base["budget"]):
+        overrides.setdefault("budget", s["budget"])
+    if s.get("dirl_edge_interactions") not in (None, base["edge_interactions"]):
+        overrides.setdefault("edge_interactions", s["dirl_edge_interactions"])
+    for key, algos in (("full_task_envs", ("scratch", "gsrs", "tscl")), ("dirl_envs", ("dirl", "dirl_c"))):
+        if s.get(key) is not None:
+            for a in algos:
+                overrides.setdefault(f"{a}.ppo.num_envs", s[key])
+    if s.get("full_task_envs") is not None:
+        overrides.setdefault("qrm.num_envs", s["full_task_envs"])
+    if s.get("eval_budget"):
+        overrides.setdefault("train_until", s["eval_budget"])
+    return s.get("preset", "quick"), sizes, overrides
+
+
+def table_staleness(data: Mapping[str, Any]) -> dict[str, list[str]]:
+    """Per row of a stored ``lsts table`` results.json: the dotted config fields that differ today."""
+    preset, sizes, overrides = table_plan(data)
+    rows = data["results"]
+    configs = experiment.table_configs(list(rows), data["env"], preset, sizes, overrides)
+    return {a: experiment.stale_fields(row, configs[a]) for a, row in rows.items()}
+
+
+def train_staleness(command: str, summary: Mapping[str, Any]) -> list[str] | None:
+    """The fields in which ``summary``'s config differs from what ``command`` (an ``lsts train`` line) builds
+    today; None for another command."""
+    from lsts_jax import cli
+
+    words = shlex.split(command)
+    if words[:2] != ["lsts", "train"]:
+        return None
+    args = cli.build_parser().parse_args(words[1:])
+    config = load_config(args.algo, args.env, args.preset, parse_set_args(args.set))
+    return experiment.stale_fields(summary, config)
+
+
+def check_file(path: str) -> list[dict[str, Any]]:
+    """One row per table row or run of ``path``: ``file``, ``row``, ``status`` (current / stale / unchecked)
+    and ``fields`` (the differing ones)."""
+    with open(path) as f:
+        data = json.load(f)
+    name = os.path.basename(path)
+    out = []
+    if isinstance(data, Mapping) and isinstance(data.get("results"), Mapping) and "settings" in data:
+        for algo, fields in table_staleness(data).items():
+            out.append({"file": name, "row": algo, "status": "stale" if fields else "current", "fields": fields})
+        return out
+    for i, run in enumerate(data.get("runs", []) if isinstance(data, Mapping) else []):
+        summary = run.get("output") if isinstance(run, Mapping) else None
+        fields = None
+        if isinstance(summary, Mapping) and "config" in summary and run.get("command"):
+            fields = train_staleness(run["command"], summary)
+        status = "unchecked" if fields is None else ("stale" if fields else "current")
+        out.append({"file": name, "row": f"run {i}", "status": status, "fields": fields or []})
+    return out
+
+
+def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--results", default=RESULTS_DIR, help="folder of raw result files (default: bench/results)")
+    p.add_argument("--json", default=None, help="also write the rows here")
+    a = p.parse_args(argv)
+    rows = [r for path in sorted(glob.glob(os.path.join(a.results, "*.json"))) for r in check_file(path)]
+    shown = [{**r, "fields": ", ".join(r["fields"][:4]) + (" ..." if len(r["fields"]) > 4 else "")} for r in rows]
+    print_table(shown, [("file", "file"), ("row", "row"), ("status", "status"), ("fields", "differs in")])
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(rows, f, indent=1)
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,60 @@
+"""Published numbers come from today's code and defaults, or are marked stale.
+
+``bench/stale.py`` rebuilds, for every raw result file in bench/results/ that records a config, the config
+today's code builds for the same command; a file with a stale row must be cited in a bench/RESULTS.md
+section that says so ("stale" or "to be rerun"), so a default change cannot silently leave a published
+number behind.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import re
+
+import pytest
+
+ROOT = pathlib.Path(__file__).parents[1]
+
+
+@pytest.fixture(scope="module")
+def rows():
+    from bench import stale
+
+    return stale.main(["--results", str(ROOT / "bench" / "results")])
+
+
+def _sections(text: str) -> list[str]:
+    return re.split(r"\n(?=## )", text)
+
+
+def test_every_result_file_with_a_config_is_checked(rows):
+    tables = {r["file"] for r in rows if not r["row"].startswith("run ")}
+    assert "doorkey_table.json" in tables  # an lsts table results.json is read row by row
+    assert {r["status"] for r in rows} <= {"current", "stale", "unchecked"}
+    assert any(r["status"] != "unchecked" for r in rows if r["row"].startswith("run "))  # lsts train runs too
+
+
+def test_stale_results_are_marked_stale_in_results_md(rows):
+    text = (ROOT / "bench" / "RESULTS.md").read_text()
+    stale_files = sorted({r["file"] for r in rows if r["status"] == "stale"})
+    unmarked = []
+    for name in stale_files:
+        cited = [s for s in _sections(text) if name in s]
+        assert cited, f"bench/results/{name} is not cited in bench/RESULTS.md"
+        if not any(re.search(r"stale|to be rerun", s, re.I) for s in cited):
+            unmarked.append(name)
+    assert not unmarked, f"stale results not marked stale in bench/RESULTS.md: {unmarked}"
+
+
+def test_a_changed_default_makes_a_stored_row_stale(rows):
+    """The check can fail: a stored row whose config differs in one field is reported with that field."""
+    import json
+
+    from bench import stale
+
+    data = json.loads((ROOT / "bench" / "results" / "doorkey_table.json").read_text())
+    row = data["results"]["lsts"]
+    before = stale.table_staleness(data)["lsts"]
+    row["config"]["budget"] = row["config"]["budget"] + 1
+    after = stale.table_staleness(data)["lsts"]
+    assert "budget" in after and "budget" not in before
