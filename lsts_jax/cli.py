@@ -4,12 +4,16 @@
 :mod:`lsts_jax.playback`); ``bench`` runs the benchmark scripts of a source checkout (``bench/run.py``).
 
 Arguments are validated on the host; a bad argument, an unparsable spec or a spec that names propositions
-the env cannot label ends with a one-line error (exit status 2), never a traceback.
+the env cannot label ends with a one-line error (exit status 2), never a traceback. So does anything else a
+user can cause: an occupied, locked or unwritable run directory, a damaged checkpoint or run directory, a
+run that will not fit the device's memory, an OSError while writing (a full disk). ``lsts --debug ...``
+shows the traceback instead; an unexpected internal error keeps its traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -41,20 +45,70 @@ class CLIError(Exception):
     """A user error: printed as one line, exit status 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as one line on stderr (no usage block), exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (--help lists the flags)\n")
+
+
+#: The most seeds one run takes (beyond it the seed list alone is large; the memory check refuses earlier).
+MAX_SEEDS = 1_000_000
+#: Seeds are PRNG seeds of 32 bits.
+MAX_SEED = 2**31 - 1
+#: The most evaluation episodes per seed (every episode is a row of the evaluation batch).
+MAX_EPISODES = 1_000_000
+#: What skips the memory check besides the flag.
+SKIP_MEMORY_ENV = "LSTS_SKIP_MEMORY_CHECK"
+
+
+def require_range(flag: str, v: float, low: float, high: float | None = None, low_open: bool = False) -> None:
+    """Raise :class:`CLIError` naming ``flag`` and the allowed range unless ``v`` is finite and in it."""
+    ok = math.isfinite(v) and (v > low if low_open else v >= low) and (high is None or v <= high)
+    if not ok:
+        allowed = f"{'>' if low_open else '>='} {low:g}" + (f" and <= {high:g}" if high is not None else "")
+        raise CLIError(f"{flag} must be a finite number {allowed}, got {v}")
+
+
 def _parse_seeds(text: str) -> list[int]:
     """``4`` -> [0, 1, 2, 3]; ``3,7,9`` -> [3, 7, 9]; ``10:20`` -> [10, ..., 19]."""
     try:
         if "," in text:
-            return [int(s) for s in text.split(",") if s.strip()]
-        if ":" in text:
-            a, b = text.split(":", 1)
-            return list(range(int(a), int(b)))
-        n = int(text)
+            seeds = [int(s) for s in text.split(",") if s.strip()]
+        elif ":" in text:
+            a, b = (int(x) for x in text.split(":", 1))
+            if not 0 < b - a <= MAX_SEEDS:
+                raise CLIError(f"--seeds range {text!r} must hold 1 to {MAX_SEEDS:,} seeds (A:B with A < B)")
+            seeds = list(range(a, b))
+        else:
+            n = int(text)
+            if not 1 <= n <= MAX_SEEDS:
+                raise CLIError(f"--seeds must be a count in [1, {MAX_SEEDS:,}], got {n}")
+            seeds = list(range(n))
     except ValueError:
         raise CLIError(f"--seeds expects a count (4), a list (3,7,9) or a range (10:20), got {text!r}") from None
-    if n < 1:
-        raise CLIError(f"--seeds must be >= 1, got {n}")
-    return list(range(n))
+    bad = [s for s in seeds if not 0 <= s <= MAX_SEED]
+    if bad or not seeds or len(set(seeds)) != len(seeds):
+        why = f"seeds must lie in [0, {MAX_SEED}], got {bad[0]}" if bad else "seeds must be distinct and not empty"
+        raise CLIError(f"--seeds {text!r}: {why}")
+    return seeds
+
+
+def _check_devices(text: str) -> None:
+    if text != "all" and not (text.isdigit() and int(text) >= 1):
+        raise CLIError(f"--devices must be 'all' or an integer >= 1, got {text!r}")
+
+
+def _check_run_flags(args: argparse.Namespace) -> None:
+    """The numeric flags ``train`` and ``table`` share."""
+    require_range("--eval-episodes", args.eval_episodes, 1, MAX_EPISODES)
+    require_range("--checkpoint-every", args.checkpoint_every, 0)
+    if args.time_limit is not None:
+        require_range("--time-limit", args.time_limit, 0, low_open=True)
+
+
+def _memory_check(args: argparse.Namespace) -> bool:
+    return not (args.skip_memory_check or os.environ.get(SKIP_MEMORY_ENV, "") not in ("", "0"))
 
 
 def _retired(parser: argparse.ArgumentParser, flags: dict[str, str]) -> None:
@@ -73,7 +127,9 @@ def _check_retired(args: argparse.Namespace, flags: dict[str, str]) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of ``lsts`` and its subcommands."""
-    p = argparse.ArgumentParser(prog="lsts", description="LSTS curriculum RL in pure JAX")
+    p = _Parser(prog="lsts", description="LSTS curriculum RL in pure JAX")
+    p.add_argument("--debug", action="store_true",
+                   help="show the traceback of an error instead of its one-line message")
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train LSTS / LSTS^ct (or any registered algorithm) on an environment")
@@ -89,17 +145,31 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--env-set", action="append", metavar="KEY=VALUE",
                    help="environment constructor option, e.g. n_substeps=20 (panda: 2 ms physics steps)")
     t.add_argument("--eval-episodes", type=int, default=100)
-    t.add_argument("--out", default="runs/latest")
-    t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
-    t.add_argument("--devices", default="1", help="'all' or N: shard the seeds over N devices (jax.sharding)")
+    t.add_argument("--out", default="runs/latest",
+                   help="the run directory: created and locked before compiling; refused if it holds anything, "
+                        "unless --resume or --overwrite")
+    t.add_argument("--resume", action="store_true",
+                   help="continue from the latest intact checkpoint in --out (refused if there is none)")
+    t.add_argument("--overwrite", action="store_true",
+                   help="replace the run in a non-empty --out (kept in --out/.replaced/ until the new summary "
+                        "is written)")
+    t.add_argument("--devices", default="1",
+                   help="'all' or N: shard the seeds over N devices (jax.sharding). Initial states are identical "
+                        "to one device's and agree to float rounding for about one chunk; then each seed "
+                        "continues as another sample of the same distribution (per-seed results differ, the "
+                        "statistics over seeds do not). The same seeds on the same N repeat bit for bit")
     t.add_argument("--no-progress", action="store_true")
     t.add_argument("--no-checkpoint", action="store_true", help="write summary/curves but no orbax checkpoints")
     t.add_argument("--checkpoint-every", type=float, default=0.0, metavar="SECONDS",
                    help="seconds of running between checkpoints (default 0: after every chunk); the last chunk "
                         "and a run stopped by --time-limit or SIGTERM are always saved")
     t.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
-                   help="start no new chunk after this many seconds: the run saves, evaluates, writes its "
+                   help="start no new chunk after this many seconds of running (counted after compiling; at "
+                        "least one chunk runs and is saved): the run saves, evaluates, writes its "
                         "summary (finished: false) and exits 3; --resume continues it. SIGTERM does the same")
+    t.add_argument("--skip-memory-check", action="store_true",
+                   help=f"do not refuse a run whose estimated state exceeds the device's free memory (checked "
+                        f"before compiling; {SKIP_MEMORY_ENV}=1 does the same)")
     _retired(t, RETIRED_TRAIN_FLAGS)
 
     tb = sub.add_parser("table", help="algorithms x seeds: the paper's comparison table, t-test, curves")
@@ -132,6 +202,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="where the running row keeps its checkpoints (default: --out/checkpoints)")
     tb.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                     help="stop between two chunks once SECONDS have passed, saving the running row (exit 3)")
+    tb.add_argument("--overwrite", action="store_true",
+                    help="replace the table in a non-empty --out (kept in --out/.replaced/ until the new "
+                         "results.json is written)")
+    tb.add_argument("--skip-memory-check", action="store_true",
+                    help=f"do not refuse a row whose estimated state exceeds the device's free memory "
+                         f"({SKIP_MEMORY_ENV}=1 does the same)")
     _retired(tb, RETIRED_TABLE_FLAGS)
 
     cf = sub.add_parser("config", help="show a configuration: every key, its value and its meaning")
@@ -185,8 +261,7 @@ def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], dict[str
     bad = [a for a in algos if a not in ALGOS]
     if bad or not algos:
         raise CLIError(f"--algos: unknown {', '.join(bad) or '(empty)'}; allowed: {', '.join(ALGOS)}")
-    if args.eval_episodes < 1:
-        raise CLIError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
+    _check_run_flags(args)
     seeds = _parse_seeds(args.seeds or ("2" if args.quick else "10"))
     sizes = "quick" if args.quick else "paper"
     preset = args.preset or sizes
@@ -206,8 +281,6 @@ def cmd_table(args: argparse.Namespace) -> int:
     from lsts_jax.spec import parse_spec
 
     algos, seeds, configs, plan = table_plan(args)
-    if args.time_limit is not None and not args.time_limit > 0:
-        raise CLIError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
     deadline = None if args.time_limit is None else time.time() + args.time_limit
     env, env_params = make(args.env)
     spec = parse_spec(env.default_spec)
@@ -215,7 +288,8 @@ def cmd_table(args: argparse.Namespace) -> int:
         summary = run_table(env, env_params, args.env, spec, configs, seeds, out=args.out,
                             eval_episodes=args.eval_episodes, progress=not args.no_progress, resume=args.resume,
                             compact_seeds=args.compact_seeds, checkpoint_every=args.checkpoint_every,
-                            deadline=deadline, checkpoint_root=args.checkpoint_dir, plan=plan)
+                            deadline=deadline, checkpoint_root=args.checkpoint_dir, plan=plan,
+                            overwrite=args.overwrite, memory_check=_memory_check(args))
     except ValueError as e:
         raise CLIError(str(e)) from None
     budget = max(c.budget for c in configs.values())
@@ -247,12 +321,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     _check_retired(args, RETIRED_TRAIN_FLAGS)
     seeds = _parse_seeds(args.seeds)
-    if args.eval_episodes < 1:
-        raise CLIError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
-    if not args.checkpoint_every >= 0:
-        raise CLIError(f"--checkpoint-every must be >= 0 seconds, got {args.checkpoint_every}")
-    if args.time_limit is not None and not args.time_limit > 0:
-        raise CLIError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
+    _check_run_flags(args)
+    _check_devices(args.devices)
+    if args.resume and args.overwrite:
+        raise CLIError("--resume and --overwrite exclude each other: resume continues a run, overwrite replaces it")
     try:
         config = load_config(args.algo, args.env, args.preset, parse_set_args(args.set))
     except ValueError as e:
@@ -272,15 +344,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         spec.validate(env.propositions)
     except SpecError as e:
         raise CLIError(f"--spec {text!r}: {e}") from None
-    if args.resume and not os.path.isdir(os.path.join(args.out, "checkpoints")):
-        raise CLIError(f"--resume: no checkpoint under {args.out}/checkpoints")
-    deadline = None if args.time_limit is None else time.time() + args.time_limit
     try:
         algo = make_algo(args.algo, config, env, env_params, spec)
         summary = train(
             algo, seeds, args.out, env_name=args.env, env_options=env_options, resume=args.resume,
             eval_episodes=args.eval_episodes, progress=not args.no_progress, devices=args.devices,
-            checkpoint=not args.no_checkpoint, checkpoint_every=args.checkpoint_every, deadline=deadline,
+            checkpoint=not args.no_checkpoint, checkpoint_every=args.checkpoint_every, time_limit=args.time_limit,
+            overwrite=args.overwrite, memory_check=_memory_check(args),
         )
     except (TrainingError, ValueError) as e:
         raise CLIError(str(e)) from None
@@ -290,8 +360,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     print(f"wrote {', '.join([os.path.join(args.out, 'summary.json'), *written])}{playable}")
     if not summary["finished"]:
         mean = sum(s["interactions"] for s in summary["seeds"]) / len(summary["seeds"])
-        where = ("the same command with --resume continues it" if not args.no_checkpoint
-                 else "it kept no checkpoint (--no-checkpoint)")
+        where = ("the same command with --resume continues it" if not args.no_checkpoint and summary["chunks"]
+                 else "it kept no checkpoint" + (" (--no-checkpoint)" if args.no_checkpoint else ""))
         print(f"INCOMPLETE: stopped after {summary['chunks']} chunks at {mean:,.0f} interactions per seed; {where}")
         return 3
     return 0
@@ -345,8 +415,8 @@ def _load(directory: str):
 
 def cmd_eval(args: argparse.Namespace) -> int:
     """``lsts eval RUN``: rerun the final evaluation of every seed and set it beside summary.json's."""
-    if args.episodes is not None and args.episodes < 1:
-        raise CLIError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.episodes is not None:
+        require_range("--episodes", args.episodes, 1, MAX_EPISODES)
     saved = _load(args.run)
     t0 = time.time()
     main_ev, greedy_ev = saved.evaluate(args.episodes)
@@ -388,8 +458,13 @@ def cmd_render(args: argparse.Namespace) -> int:
     out = args.out
     if out is not None and not out.lower().endswith((".gif", ".png")):
         raise CLIError(f"--out must end in .gif or .png, got {out!r}")
-    if args.tile_size < 1 or args.fps <= 0 or args.episode < 0:
-        raise CLIError("--tile-size must be >= 1, --fps > 0 and --episode >= 0")
+    require_range("--tile-size", args.tile_size, 1, 256)
+    require_range("--fps", args.fps, 0, 1000, low_open=True)
+    require_range("--episode", args.episode, 0, MAX_SEED)
+    if args.seed is not None:
+        require_range("--seed", args.seed, 0, MAX_SEED)
+    if args.edge is not None:
+        require_range("--edge", args.edge, 0)
     saved = _load(args.run)
     seed = saved.seeds[0] if args.seed is None else args.seed
     try:
@@ -455,19 +530,48 @@ COMMANDS = {"train": cmd_train, "table": cmd_table, "eval": cmd_eval, "render": 
             "bench": cmd_bench}
 
 
+#: (module, class name) of the exceptions a user can cause beyond CLIError: one line, exit status 2. Looked
+#: up in ``sys.modules`` only (a module not imported yet raised none), so ``lsts --help`` imports no JAX.
+USER_ERRORS = (("lsts_jax.rundir", "RunDirError"), ("lsts_jax.checkpoint", "CheckpointError"),
+               ("lsts_jax.memory", "MemoryEstimateError"), ("lsts_jax.spec", "SpecError"),
+               ("lsts_jax.playback", "RunLoadError"), ("lsts_jax.train", "TrainingError"))
+
+
+def user_error_message(e: BaseException) -> str | None:
+    """The one-line message of an error the user caused (see :data:`USER_ERRORS`, OSError), else None."""
+    if isinstance(e, OSError):  # unwritable paths, a full disk, a missing file
+        where = f" ({e.filename})" if e.filename else ""
+        return f"{e.strerror or e}{where}"
+    classes = [getattr(sys.modules[m], c) for m, c in USER_ERRORS if m in sys.modules]
+    if isinstance(e, (CLIError, *classes)):
+        return str(e)
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``lsts`` console script; returns the exit status (2 on a user error)."""
+    """Entry point of the ``lsts`` console script; returns the exit status (2 on a user error).
+
+    A user error ends with one line on stderr (:func:`user_error_message`); ``--debug`` (before the command)
+    raises it with its traceback instead. Other exceptions are bugs and keep their traceback.
+    """
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["bench"]:  # everything after ``bench`` (``--help`` included) is the benchmark's own
-        args = argparse.Namespace(command="bench", bench_args=argv[1:])
+    debug = argv[:1] == ["--debug"]
+    if argv[debug:debug + 1] == ["bench"]:  # everything after ``bench`` (``--help`` included) is the benchmark's
+        args = argparse.Namespace(command="bench", bench_args=argv[debug + 1:], debug=debug)
     else:
-        args = parser.parse_args(argv)
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as e:  # a bad flag (one line, _Parser.error) or --help: the status, not the exception
+            return e.code if isinstance(e.code, int) else 2
     try:
         if args.command in COMMANDS:
             return COMMANDS[args.command](args)
-    except CLIError as e:
-        print(f"lsts {args.command}: error: {e}", file=sys.stderr)
+    except Exception as e:
+        message = user_error_message(e)
+        if message is None or args.debug:
+            raise
+        print(f"lsts {args.command}: error: {' '.join(message.split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

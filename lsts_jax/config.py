@@ -22,6 +22,7 @@ from lsts_jax.curricula.lsts import LSTSConfig
 from lsts_jax.curricula.lsts_her import LSTSHERConfig
 from lsts_jax.tasks import TaskConfig
 from lsts_jax.teacher import TeacherConfig
+from lsts_jax.validation import check_config
 
 PRESETS = ("quick", "paper")
 
@@ -282,9 +283,11 @@ def load_config(algo: str = "lsts", env: str = "doorkey", preset: str = "quick",
         apply_overrides(base, {unknown[0]: rest[unknown[0]]})  # raises: unknown field, allowed ones listed
     cfg = apply_overrides(cfg, {k: v for k, v in rest.items() if has_field(cfg, k)})
     try:
-        return apply_overrides(cfg, own)
+        cfg = apply_overrides(cfg, own)
     except ValueError as e:  # e.g. "gsrs: unknown config field 'shaping_terminl'; allowed at this level: ..."
         raise ValueError(f"{algo}: {e}") from None
+    check_config(cfg)  # nan and out-of-range counters, which the fields' own checks let through
+    return cfg
 
 
 def _all_defaults(env: str, preset_name: str) -> list[Any]:

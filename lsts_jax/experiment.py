@@ -26,6 +26,8 @@ import numpy as np
 from lsts_jax.algorithms import ALGOS, LSTS_FAMILY, Algorithm, config_of, make_algo
 from lsts_jax.config import check_overrides, load_config, to_dict
 from lsts_jax.curricula import dirl
+from lsts_jax.results import figure_png_bytes
+from lsts_jax.rundir import atomic_write_bytes, prepare_run_dir
 from lsts_jax.spec import SpecGraph
 from lsts_jax.stopping import StopRequest, sigterm_sets
 from lsts_jax.train import COMPACT_SEEDS, RowInterrupted, eval_key, train
@@ -131,7 +133,7 @@ def table_configs(algos: Sequence[str], env_name: str = "doorkey", preset: str =
 def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", eval_episodes: int = 100,
                   progress: bool = True, compact_seeds: str = "auto", checkpoint_dir: str | None = None,
                   checkpoint_every: float = 300.0, resume: bool = False,
-                  stop: StopRequest | None = None) -> dict[str, Any]:
+                  stop: StopRequest | None = None, memory_check: bool = True) -> dict[str, Any]:
     """One row: ``algo`` for every seed through :func:`lsts_jax.train.train` (``table_row=True``), then
     ``eval_episodes`` evaluation episodes per seed; returns the row's results entry.
 
@@ -149,7 +151,7 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
     summary, host = train(algo, seeds, env_name=env_name, resume=resume, eval_episodes=eval_episodes,
                           progress=progress, checkpoint=bool(checkpoint_dir), checkpoint_every=checkpoint_every,
                           stop=stop if stop is not None else (lambda: False), compact_seeds=compact_seeds,
-                          checkpoint_dir=checkpoint_dir, table_row=True)
+                          checkpoint_dir=checkpoint_dir, table_row=True, memory_check=memory_check)
     eval_keys = jnp.stack([eval_key(s) for s in seeds])
     ev = algo.evaluator(episodes=eval_episodes, greedy=False)
     success = np.asarray(jax.jit(jax.vmap(lambda st, k: ev(st, k).success_rate))(host, eval_keys))
@@ -343,8 +345,7 @@ def plot_curves(path: str, results: dict[str, dict[str, Any]], budget: int, titl
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    atomic_write_bytes(path, figure_png_bytes(fig))
 
 
 def _device_name() -> str:
@@ -382,7 +383,8 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
               seeds: list[int], out: str | None = None, eval_episodes: int = 100,
               progress: bool = True, resume: bool = False, compact_seeds: str = "auto",
               checkpoint_every: float = 300.0, deadline: float | None = None,
-              checkpoint_root: str | None = None, plan: Mapping[str, Any] | None = None) -> dict[str, Any]:
+              checkpoint_root: str | None = None, plan: Mapping[str, Any] | None = None,
+              overwrite: bool = False, memory_check: bool = True) -> dict[str, Any]:
     """Every algorithm of ``configs`` (name -> config, :func:`table_configs`) x seeds; writes results.json,
     table.md and curves.png under ``out``. ``plan`` (e.g. the preset, sizes and overrides) is stored as the
     file's ``settings``.
@@ -397,6 +399,10 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
     seconds (0: never). At ``deadline`` (a ``time.time()``) or on SIGTERM the row saves and stops between
     two chunks; the table is written as it stands (``complete`` false, ``interrupted`` names the row) and
     ``resume=True`` later continues that row where it stopped instead of starting it over.
+
+    ``out`` is a run directory (:mod:`lsts_jax.rundir`): locked for the whole table; one that already holds
+    anything is refused unless ``resume`` or ``overwrite``. table.md and curves.png are written atomically
+    before results.json. ``memory_check``: each row's :func:`lsts_jax.memory.check_fits` before it compiles.
     """
     if compact_seeds not in COMPACT_SEEDS:
         raise ValueError(f"--compact-seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
@@ -411,14 +417,36 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
     budget = max(int(c.budget) for c in configs.values())
     eval_budget = max(int(getattr(c, "train_until", 0)) for c in configs.values()) or None
     with_paper = env_name == "doorkey"  # the paper's Table 1 is the Door-Key gridworld's
+    if out:
+        with prepare_run_dir(out, resume=resume, overwrite=overwrite) as run_dir:
+            return _run_table(env, env_params, env_name, spec, configs, seeds, run_dir, eval_episodes, progress,
+                              resume, compact_seeds, checkpoint_every, deadline, checkpoint_root, plan,
+                              memory_check, algos, budget, eval_budget, with_paper)
+    return _run_table(env, env_params, env_name, spec, configs, seeds, None, eval_episodes, progress, resume,
+                      compact_seeds, checkpoint_every, deadline, checkpoint_root, plan, memory_check, algos,
+                      budget, eval_budget, with_paper)
+
+
+def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs: Mapping[str, Any],
+               seeds: list[int], run_dir: Any, eval_episodes: int, progress: bool, resume: bool,
+               compact_seeds: str, checkpoint_every: float, deadline: float | None, checkpoint_root: str | None,
+               plan: Mapping[str, Any] | None, memory_check: bool, algos: list[str], budget: int,
+               eval_budget: int | None, with_paper: bool) -> dict[str, Any]:
+    """:func:`run_table` with its run directory (None: no ``out``) prepared and locked."""
+    out = run_dir.path if run_dir is not None else None
     t0 = time.time()
     load_before = os.getloadavg()
     results: dict[str, dict[str, Any]] = {}
     wall_before = 0.0
     path = os.path.join(out, "results.json") if out else None
     if resume and path and os.path.exists(path):
-        with open(path) as f:
-            old = json.load(f)
+        try:
+            with open(path) as f:
+                old = json.load(f)
+            old["results"].items()
+        except (ValueError, KeyError, AttributeError, TypeError) as e:
+            raise ValueError(f"--resume: {path} is not a readable results file ({type(e).__name__}: {e}); "
+                             "use --overwrite to start the table over") from None
         for k, v in {"env": env_name, "spec": spec.text, "seeds": seeds}.items():
             if old.get(k) != v:
                 raise ValueError(f"--resume: {path} has a different {k} ({old.get(k)!r} vs {v!r})")
@@ -458,19 +486,14 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
         }
 
     def write(summary: dict[str, Any], plot: bool) -> None:
-        if not out:
+        if run_dir is None:
             return
-        os.makedirs(out, exist_ok=True)
-        tmp = path + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(summary, f, indent=1)
-        os.replace(tmp, path)
-        with open(os.path.join(out, "table.md"), "w") as f:
-            f.write(summary["table_markdown"] + "\n\n" + format_ttests(summary) + "\n")
         if plot:
             preset = (plan or {}).get("preset", "")
             plot_curves(os.path.join(out, "curves.png"), summary["results"], budget,
                         title=f"{env_name}: {spec.text} ({len(seeds)} seeds{', ' + preset if preset else ''})")
+        run_dir.write_outputs({"table.md": summary["table_markdown"] + "\n\n" + format_ttests(summary) + "\n"},
+                              summary, summary_name="results.json")
 
     interrupted: dict[str, Any] | None = None
     stop = StopRequest(deadline)
@@ -489,7 +512,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
                 algo = make_algo(a, configs[a], env, env_params, spec)
                 results[a] = run_algorithm(algo, seeds, env_name, eval_episodes, progress, compact_seeds,
                                            checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every,
-                                           resume=resume, stop=stop)
+                                           resume=resume, stop=stop, memory_check=memory_check)
                 # the share of the row spent by the calls that began it
                 wall_before += results[a].get("wall_seconds_before_resume", 0.0)
             except RowInterrupted as e:
@@ -500,6 +523,8 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
             write(summarise(), plot=False)
     summary = summarise()
     write(summary, plot=True)
+    if run_dir is not None:
+        run_dir.commit()
     return summary
 
 

@@ -304,8 +304,13 @@ def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = No
     path = os.path.join(directory, "summary.json")
     if not os.path.exists(path):
         raise RunLoadError(f"no summary.json in {directory}: train into it first (lsts train --out {directory})")
-    with open(path) as f:
-        summary = json.load(f)
+    try:
+        with open(path, encoding="utf-8") as f:
+            summary = json.load(f)
+    except (ValueError, OSError) as e:  # truncated or garbled (JSONDecodeError, UnicodeDecodeError), unreadable
+        raise RunLoadError(f"{path} cannot be read ({type(e).__name__}: {e}): a damaged summary") from None
+    if not isinstance(summary, dict):
+        raise RunLoadError(f"{path} is not a JSON object: not a summary written by lsts train")
     for k in ("env", "spec", "config", "seeds"):
         if k not in summary:
             raise RunLoadError(f"{path} has no {k!r}: not a summary written by lsts train")
@@ -318,16 +323,18 @@ def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = No
                                "load_run for an environment of your own") from None
     elif env_params is None:
         env_params = getattr(env, "default_params", None)  # brax-style envs take none
-    spec = parse_spec(summary["spec"])
     algo_name = summary.get("algo", "lsts")
     try:
+        spec = parse_spec(summary["spec"])
         # the learner the run recorded; a summary written before that field: the registry's choice for its env
         entry = algorithms.entry(algo_name, env_name, summary.get("learner"))
-    except ValueError as e:
-        raise RunLoadError(f"{path}: {e}") from None
+        config = from_dict(entry.config_class(), summary["config"])
+        seeds = [int(s["seed"]) for s in summary["seeds"]]
+    except (ValueError, KeyError, TypeError, AttributeError) as e:  # SpecError is a ValueError
+        raise RunLoadError(f"{path}: {type(e).__name__}: {e} (a damaged summary)") from None
+    if not seeds:
+        raise RunLoadError(f"{path} lists no seeds")
     her = entry.learner == "ddpg_her"
-    config = from_dict(entry.config_class(), summary["config"])
-    seeds = [int(s["seed"]) for s in summary["seeds"]]
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     policy_file = os.path.join(directory, "policies.msgpack")
     ckpt = None
@@ -344,8 +351,13 @@ def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = No
     run = algorithms.make_algo(algo_name, config, env, env_params, spec)
     template = jax.jit(jax.vmap(run.init))(keys)
     if ckpt is None:
-        with open(policy_file, "rb") as f:
-            state = policies.restore(template, f.read())
+        try:
+            with open(policy_file, "rb") as f:
+                state = policies.restore(template, f.read())
+        except Exception as e:  # noqa: BLE001  (msgpack raises many kinds for damaged bytes)
+            first = next(iter(str(e).splitlines()), "")
+            raise RunLoadError(f"{policy_file} cannot be read ({type(e).__name__}: {first[:200]}): damaged or "
+                               "from another run") from None
         source = policy_file
     else:
         source = f"{ckpt.directory} (step {ckpt.latest_step()})"

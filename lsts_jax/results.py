@@ -6,13 +6,13 @@ Everything here runs after the jitted program, on numpy copies of the final stat
 from __future__ import annotations
 
 import csv
-import json
-import os
+import io
 from typing import Any
 
 import numpy as np
 
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.rundir import atomic_write_bytes, atomic_write_json, atomic_write_text
 from lsts_jax.spec import SpecGraph
 
 
@@ -76,17 +76,19 @@ def aggregate(seeds: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def write_summary(path: str, summary: dict[str, Any]) -> None:
-    """Write summary.json atomically (temporary file, then rename)."""
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(summary, f, indent=2)
-    os.replace(tmp, path)
+    """Write summary.json atomically (temporary file, fsync, rename: :func:`lsts_jax.rundir.atomic_open`)."""
+    atomic_write_json(path, summary)
 
 
 def write_curves_csv(path: str, spec: SpecGraph, seeds: list[int], log: Any) -> None:
-    """Long format: one row per (seed, teacher step, edge) with that edge's windowed success rate."""
+    """Write :func:`curves_csv_text` to ``path`` atomically."""
+    atomic_write_text(path, curves_csv_text(spec, seeds, log))
+
+
+def curves_csv_text(spec: SpecGraph, seeds: list[int], log: Any) -> str:
+    """curves.csv, long format: one row per (seed, teacher step, edge) with that edge's windowed success."""
     length = np.asarray(log.length)
-    with open(path, "w", newline="") as f:
+    with io.StringIO(newline="") as f:
         w = csv.writer(f)
         w.writerow(["seed", "teacher_step", "interactions", "sampled_edge", "edge", "edge_label",
                     "success_rate", "status"])
@@ -97,17 +99,31 @@ def write_curves_csv(path: str, spec: SpecGraph, seeds: list[int], log: Any) -> 
                         seed, t, int(log.interactions[i, t]), int(log.edge[i, t]), e, edge_label(spec, e),
                         f"{float(log.success[i, t, e]):.4f}", int(log.status[i, t, e]),
                     ])
+        return f.getvalue()
 
 
 def plot_curves(path: str, spec: SpecGraph, seeds: list[int], log: Any, title: str = "") -> None:
-    """Write ``plots.edge_curves`` (per-edge windowed success, one line per seed) to ``path`` (PNG)."""
+    """Write :func:`curves_png_bytes` to ``path`` atomically."""
+    atomic_write_bytes(path, curves_png_bytes(spec, seeds, log, title))
+
+
+def figure_png_bytes(fig: Any) -> bytes:
+    """A matplotlib figure as PNG bytes (closed afterwards), for an atomic write."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=110)
+    finally:
+        plt.close(fig)
+    return buf.getvalue()
+
+
+def curves_png_bytes(spec: SpecGraph, seeds: list[int], log: Any, title: str = "") -> bytes:
+    """``plots.edge_curves`` (per-edge windowed success, one line per seed) as PNG bytes."""
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from lsts_jax.plots import edge_curves
 
-    fig = edge_curves(spec, log, seeds, title=title)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return figure_png_bytes(edge_curves(spec, log, seeds, title=title))

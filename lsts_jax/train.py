@@ -29,6 +29,7 @@ import numpy as np
 from lsts_jax import policies, results
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.config import to_dict
+from lsts_jax.rundir import RunLock, prepare_run_dir
 from lsts_jax.stopping import StopRequest, sigterm_sets
 from lsts_jax.validation import require_positive_int
 
@@ -144,7 +145,12 @@ def seed_sharding(num_seeds: int, devices: int | str | None):
     """A NamedSharding that splits the leading seed axis over a 1-D device mesh (None for one device).
 
     Every leaf of the run state carries the seed axis first, so one sharding serves the whole pytree and
-    GSPMD keeps each seed's program on its own device: results equal the single-device run.
+    GSPMD keeps each seed's program on its own device. What that gives (tests/test_sharding_claim.py): the
+    initial states are identical to one device's; the sharded program compiles to other kernels, so the
+    states agree to float rounding for about one chunk and then drift apart, each seed continuing as another
+    sample of the same distribution (per-seed interactions and learned edges differ from the one-device
+    run's, the statistics over seeds do not). Repeating a run with the same seeds and the same number of
+    devices is bit-identical.
     """
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -244,6 +250,10 @@ def train(
     compact_seeds: str = "off",
     checkpoint_dir: str | None = None,
     table_row: bool = False,
+    overwrite: bool = False,
+    time_limit: float | None = None,
+    memory_check: bool = True,
+    _run_dir: Any = None,
 ) -> dict[str, Any] | tuple[dict[str, Any], Any]:
     """Run ``algo`` (an ``Algorithm``, :func:`lsts_jax.make_algo`) for every seed in one vmapped program;
     returns the summary dict (summary.json).
@@ -271,7 +281,17 @@ def train(
     newest step and are deleted when the row finishes; a checkpoint of another algorithm, config or seed list
     is discarded (the row starts over) instead of refused; a NaN stops only its seed; a stop raises
     :class:`RowInterrupted` after saving; nothing is evaluated or written (the table does that).
+
+    ``out`` (not a table row) is a run directory (:mod:`lsts_jax.rundir`): checked, created and locked
+    before anything compiles and held until the run returns; one that already holds anything is refused
+    unless ``resume`` continues it or ``overwrite`` replaces it (the old content is kept in
+    ``out/.replaced/<k>`` until the new summary is written). Every file is written atomically, summary.json
+    last. ``time_limit``: seconds of running, counted from the end of compiling, after which no new chunk
+    starts (as ``deadline``). A call runs at least one chunk, and saves it, before it checks for a stop, so a
+    stopped run is always resumable. ``memory_check``: refuse (:class:`lsts_jax.memory.MemoryEstimateError`)
+    a run whose state will not fit the device before compiling it (``LSTS_SKIP_MEMORY_CHECK=1`` also skips).
     """
+    call = dict(locals())
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("need at least one seed")
@@ -280,19 +300,34 @@ def train(
     if not checkpoint_every >= 0:  # also catches NaN
         raise ValueError(f"checkpoint_every must be >= 0 seconds, got {checkpoint_every}")
     require_positive_int("eval_episodes", eval_episodes)  # else it fails only after the whole training run
+    if time_limit is not None and not (time_limit > 0 and np.isfinite(time_limit)):
+        raise ValueError(f"time_limit must be a finite number of seconds > 0, got {time_limit}")
     compact = _compacting(compact_seeds)
+    ckpt_dir = checkpoint_dir or (os.path.join(out, "checkpoints") if out else None)
+    if resume and checkpoint and not table_row and not _has_steps(ckpt_dir):
+        if out and os.path.isdir(out):
+            RunLock(out).probe()  # a run still writing its first checkpoint is named as such
+        raise TrainingError(f"--resume: no checkpoint in {os.path.abspath(ckpt_dir) if ckpt_dir else '(no --out)'}"
+                            " (nothing was saved there); drop --resume to start afresh")
+    if memory_check and os.environ.get("LSTS_SKIP_MEMORY_CHECK", "") in ("", "0"):
+        from lsts_jax.memory import check_fits
+
+        sharding_n = 1 if devices in (None, 1, "1") else (len(jax.devices()) if devices == "all" else devices)
+        check_fits(algo.init, jax.random.PRNGKey(seeds[0]), len(seeds), devices=int(sharding_n))
+    if out and not table_row and _run_dir is None:  # the run directory, before anything compiles
+        with prepare_run_dir(out, resume=resume, overwrite=overwrite) as run_dir:
+            return train(**(call | {"_run_dir": run_dir}))
     from lsts_jax.algorithms import config_of
 
     name, config, spec = algo.name, config_of(algo), algo.spec
     t_start = time.time()
-    ckpt_dir = checkpoint_dir or (os.path.join(out, "checkpoints") if out else None)
     ckpt = None
     if ckpt_dir and checkpoint:
         from lsts_jax.checkpoint import RunCheckpointer  # orbax only when checkpoints are written
 
         if table_row and not resume and os.path.isdir(ckpt_dir):
             shutil.rmtree(ckpt_dir)  # a fresh row: an old row's state must not be continued later
-        ckpt = RunCheckpointer(ckpt_dir, **({"max_to_keep": 1} if table_row else {}))
+        ckpt = RunCheckpointer(ckpt_dir, **({"max_to_keep": 1} if table_row else {}), warn=_warn)
     meta_expected = json.loads(json.dumps(  # JSON round trip: tuples become lists, as after a restore
         {"env": env_name, "algo": name, "spec": spec.text, "seeds": seeds, "config": to_dict(config),
          "env_options": dict(env_options or {})}
@@ -303,17 +338,17 @@ def train(
         keys = RESUME_KEYS[:3] if table_row else RESUME_KEYS
         bad = next((k for k in keys if saved_meta.get(k) != meta_expected[k]), None)
         if bad is not None and not table_row:
-            raise TrainingError(
-                f"--resume: the checkpoint in {ckpt.directory} was made with a different {bad} "
-                f"({saved_meta.get(bad)!r} vs {meta_expected[bad]!r}); use a new --out or drop --resume"
-            )
+            changed = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in
+                                dict_diff({k: saved_meta.get(k) for k in keys}, {k: meta_expected[k] for k in keys}))
+            raise TrainingError(f"--resume: the checkpoint in {ckpt.directory} was made with a different {bad} "
+                                f"(checkpoint -> now: {changed}); use a new --out or drop --resume")
         if bad is not None:
             if progress:
                 print(f"  [{name}] the checkpoint in {ckpt_dir} is for another algorithm, config or seed list; "
                       "starting the row over", file=sys.stderr, flush=True)
             ckpt.close()
             shutil.rmtree(ckpt_dir)
-            ckpt = RunCheckpointer(ckpt_dir, max_to_keep=1)
+            ckpt = RunCheckpointer(ckpt_dir, max_to_keep=1, warn=_warn)
             saved_meta = None
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     sharding = seed_sharding(len(seeds), devices)
@@ -366,7 +401,7 @@ def train(
             if progress:
                 print(f"  [{name}] resumed from {ckpt_dir} at {np.asarray(state.interactions).mean():,.0f} "
                       f"interactions per seed, {len(batch)} seeds in the batch", file=sys.stderr, flush=True)
-        else:
+        elif progress:
             print(f"resumed from checkpoint step {chunks} in {ckpt.directory}", file=sys.stderr)
     sizes_used = {len(seeds), len(batch), *before["batch_sizes"]}
 
@@ -383,7 +418,10 @@ def train(
     on_sigterm = contextlib.nullcontext() if stop is not None else sigterm_sets(
         stop_request, "SIGTERM: training stops after its current chunk" + (" and saves it" if ckpt else ""))
     t_run = last_save = time.time()
+    if time_limit is not None:  # the clock starts now, after compiling
+        stop_request = _either(stop_request, StopRequest(t_run + time_limit))
     saved = ckpt.latest_step() if ckpt is not None and table_row else chunks
+    first_chunk = chunks  # this call runs (and saves) one chunk before it looks at a stop
 
     def run_so_far() -> float:
         return time.time() - t_run - recompile_seconds
@@ -405,7 +443,7 @@ def train(
         saved, last_save = chunks, time.time()
 
     def stopping() -> bool:
-        return (max_chunks is not None and chunks >= max_chunks) or stop_request()
+        return (max_chunks is not None and chunks >= max_chunks) or (chunks > first_chunk and stop_request())
 
     stopped = False
     with on_sigterm:
@@ -425,7 +463,8 @@ def train(
                 jax.block_until_ready(new_state)
                 if not table_row and bool(np.any(np.asarray(new_state.nan))):
                     bad = [s for s, n in zip(seeds, np.asarray(new_state.nan), strict=True) if n]
-                    where = f"; last good checkpoint: {ckpt.directory} (step {saved})" if ckpt and saved else ""
+                    good = ckpt.verified_step if ckpt is not None else None
+                    where = f"; last good checkpoint: {ckpt.directory} (step {good})" if good else ""
                     raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
                 state = new_state
                 chunks += 1
@@ -483,14 +522,38 @@ def train(
         per_seed.append(entry)
     summary["seeds"] = per_seed
     summary["aggregate"] = results.aggregate(per_seed)
-    if out:
-        os.makedirs(out, exist_ok=True)
-        results.write_summary(os.path.join(out, "summary.json"), summary)
+    if _run_dir is not None:  # every file atomically, summary.json last; then the replaced run goes
+        files: dict[str, bytes | str] = {}
         if hasattr(host, "log"):
-            results.write_curves_csv(os.path.join(out, "curves.csv"), spec, seeds, host.log)
-            results.plot_curves(os.path.join(out, "curves.png"), spec, seeds, host.log,
-                                title=f"{name} on {env_name}: {spec.text}")
+            files["curves.csv"] = results.curves_csv_text(spec, seeds, host.log)
+            files["curves.png"] = results.curves_png_bytes(spec, seeds, host.log,
+                                                           title=f"{name} on {env_name}: {spec.text}")
         if hasattr(host, "teacher"):
-            with open(os.path.join(out, "policies.msgpack"), "wb") as f:  # small: copied off a GPU, rendered
-                f.write(policies.to_bytes(host))
+            files["policies.msgpack"] = policies.to_bytes(host)  # small: copied off a GPU, rendered
+        _run_dir.write_outputs(files, summary)
+        _run_dir.commit()
     return (summary, host) if return_state else summary
+
+
+def _warn(message: str) -> None:
+    """A checkpoint fallback, as one line on stderr."""
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def _has_steps(directory: str | None) -> bool:
+    """Whether ``directory`` holds any checkpoint step (a numbered entry), without creating it."""
+    return bool(directory) and os.path.isdir(directory) and any(e.isdigit() for e in os.listdir(directory))
+
+
+def _either(a: Callable[[], bool], b: Callable[[], bool]) -> Callable[[], bool]:
+    return lambda: a() or b()
+
+
+def dict_diff(old: Any, new: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """The dotted keys where two nested dicts differ, as ``(key, old, new)`` (a missing key: None)."""
+    if isinstance(old, Mapping) and isinstance(new, Mapping):
+        out = []
+        for k in list(old) + [k for k in new if k not in old]:
+            out += dict_diff(old.get(k), new.get(k), f"{prefix}{k}.")
+        return out
+    return [] if old == new else [(prefix.rstrip("."), old, new)]

@@ -363,11 +363,12 @@ def test_sigterm_stops_training_after_the_chunk_and_resume_finishes_it(doorkey, 
     assert RunCheckpointer(os.path.join(cut, "checkpoints")).latest_step() == full["chunks"]
 
 
-def test_train_deadline_stops_before_a_new_chunk(doorkey):
-    """``deadline`` in the past: no chunk runs, and the summary says the run is not finished."""
+def test_train_deadline_stops_after_one_chunk(doorkey):
+    """``deadline`` in the past: one chunk runs (a call always has one to save), then the run stops and the
+    summary says it is not finished."""
     env, params, spec = doorkey
     s = _train(env, params, spec, seeds=[0], eval_episodes=4, progress=False, deadline=0.0)
-    assert s["chunks"] == 0 and not s["finished"]
+    assert s["chunks"] == 1 and not s["finished"]
     with pytest.raises(ValueError, match="checkpoint_every must be >= 0 seconds"):
         _train(env, params, spec, seeds=[0], progress=False, checkpoint_every=-1.0)
 
@@ -441,8 +442,8 @@ def _cli(*args):
         (["train", "--spec", "Key3 ; Door"], "cannot label 'Key3'"),
         (["train", "--seeds", "zero"], "--seeds expects"),
         (["train", "--set", "ppo.nope=1"], "unknown config field"),
-        (["train", "--time-limit", "0"], "--time-limit must be > 0 seconds"),
-        (["train", "--checkpoint-every", "-1"], "--checkpoint-every must be >= 0 seconds"),
+        (["train", "--time-limit", "0"], "--time-limit must be a finite number > 0"),
+        (["train", "--checkpoint-every", "-1"], "--checkpoint-every must be a finite number >= 0"),
     ],
 )
 def test_cli_bad_input_is_one_line(args, needle):
@@ -478,7 +479,7 @@ def test_cli_train_stopped_early_exits_3_and_says_how_to_continue(monkeypatch, t
     assert rc == 3
     assert "INCOMPLETE: stopped after 2 chunks at 65,536 interactions per seed" in out and "--resume" in out
     assert "over 2 calls: run 10.0s  compile 3.0s  wall 14.0s" in out
-    assert seen["checkpoint_every"] == 60.0 and seen["deadline"] > 0
+    assert seen["checkpoint_every"] == 60.0 and seen["time_limit"] == 30.0
 
 
 def test_final_table_keeps_its_headers_when_piped(capsys):
