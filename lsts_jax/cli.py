@@ -66,7 +66,10 @@ def require_range(flag: str, v: float, low: float, high: float | None = None, lo
     """Raise :class:`CLIError` naming ``flag`` and the allowed range unless ``v`` is finite and in it."""
     ok = math.isfinite(v) and (v > low if low_open else v >= low) and (high is None or v <= high)
     if not ok:
-        allowed = f"{'>' if low_open else '>='} {low:g}" + (f" and <= {high:g}" if high is not None else "")
+        def num(x: float) -> str:
+            return f"{int(x):,}" if float(x).is_integer() else f"{x:g}"
+
+        allowed = f"{'>' if low_open else '>='} {num(low)}" + (f" and <= {num(high)}" if high is not None else "")
         raise CLIError(f"{flag} must be a finite number {allowed}, got {v}")
 
 

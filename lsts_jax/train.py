@@ -288,8 +288,9 @@ def train(
     ``out/.replaced/<k>`` until the new summary is written). Every file is written atomically, summary.json
     last. ``time_limit``: seconds of running, counted from the end of compiling, after which no new chunk
     starts (as ``deadline``). A call runs at least one chunk, and saves it, before it checks for a stop, so a
-    stopped run is always resumable. ``memory_check``: refuse (:class:`lsts_jax.memory.MemoryEstimateError`)
-    a run whose state will not fit the device before compiling it (``LSTS_SKIP_MEMORY_CHECK=1`` also skips).
+    stopped run is always resumable (a table row instead saves the state it has, its initial one included).
+    ``memory_check``: refuse (:class:`lsts_jax.memory.MemoryEstimateError`) a run whose state will not fit
+    the device, before compiling it (``LSTS_SKIP_MEMORY_CHECK=1`` also skips the check).
     """
     call = dict(locals())
     seeds = [int(s) for s in seeds]
@@ -421,7 +422,8 @@ def train(
     if time_limit is not None:  # the clock starts now, after compiling
         stop_request = _either(stop_request, StopRequest(t_run + time_limit))
     saved = ckpt.latest_step() if ckpt is not None and table_row else chunks
-    first_chunk = chunks  # this call runs (and saves) one chunk before it looks at a stop
+    # this call runs (and saves) one chunk before it looks at a stop; a table row saves its state as it stands
+    first_chunk = -1 if table_row else chunks
 
     def run_so_far() -> float:
         return time.time() - t_run - recompile_seconds

@@ -114,7 +114,7 @@ def test_bad_flags_of_the_other_commands(capsys, args, needle):
 
 @pytest.mark.parametrize("extra, needle", [
     (["--episodes", "0"], "--episodes must be a finite number >= 1"),
-    (["--episodes", "10000000"], "<= 1e+06"),
+    (["--episodes", "10000000"], "--episodes must be a finite number >= 1 and <= 1,000,000, got 10000000"),
 ])
 def test_bad_eval_flags(capsys, copy, extra, needle):
     directory, before = copy

@@ -188,7 +188,7 @@ def test_cli_eval_and_render(tmp_path, capsys):
         (["render", str(run_dir), "--seed", "0"], "seed 0 is not in this run; its seeds: 3"),
         (["render", str(run_dir), "--out", "x.jpg"], "--out must end in .gif or .png"),
         (["eval", str(tmp_path / "none")], "no summary.json in"),
-        (["eval", str(run_dir), "--episodes", "0"], "--episodes must be >= 1"),
+        (["eval", str(run_dir), "--episodes", "0"], "--episodes must be a finite number >= 1"),
         (["render", str(run_dir), "--edge", "2"], "edge 2 (q1->q3 Door) cannot be played in seed 3: no learned route"),
         (["bench", "nope"], "unknown benchmark 'nope'; one of env, train"),
     ):

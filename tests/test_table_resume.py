@@ -169,7 +169,9 @@ def test_table_cli_time_limit_exits_3_and_resume_finishes(doorkey, staggered, tm
     assert json.loads((tmp_path / "t" / "results.json").read_text())["complete"]
     assert not os.path.exists(os.path.join(out, "checkpoints", "scratch"))
     elsewhere = ["--algos", "gsrs", "--checkpoint-dir", str(tmp_path / "c")]  # checkpoints outside --out
-    assert main([*args, *elsewhere, "--time-limit", "1e-6"]) == 3
+    assert main([*args, *elsewhere, "--time-limit", "1e-6"]) == 2  # --out holds the finished table
+    assert "is not empty" in capsys.readouterr().err
+    assert main([*args, *elsewhere, "--resume", "--time-limit", "1e-6"]) == 3
     assert os.path.isdir(tmp_path / "c" / "gsrs") and not os.path.exists(os.path.join(out, "checkpoints", "gsrs"))
     assert main([*args, *elsewhere, "--resume"]) == 0 and not os.path.exists(tmp_path / "c" / "gsrs")
     assert main([*args, "--time-limit", "0"]) == 2
