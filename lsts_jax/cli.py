@@ -159,8 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--devices", default="1",
                    help="'all' or N: shard the seeds over N devices (jax.sharding). Initial states are identical "
                         "to one device's and agree to float rounding for about one chunk; then each seed "
-                        "continues as another sample of the same distribution (per-seed results differ, the "
-                        "statistics over seeds do not). The same seeds on the same N repeat bit for bit")
+                        "continues as another sample of the same distribution (per-seed results differ from "
+                        "one device's; only their distribution is the same). The same seeds on the same N "
+                        "repeat bit for bit")
     t.add_argument("--no-progress", action="store_true")
     t.add_argument("--no-checkpoint", action="store_true", help="write summary/curves but no orbax checkpoints")
     t.add_argument("--checkpoint-every", type=float, default=0.0, metavar="SECONDS",

@@ -149,7 +149,7 @@ def seed_sharding(num_seeds: int, devices: int | str | None):
     initial states are identical to one device's; the sharded program compiles to other kernels, so the
     states agree to float rounding for about one chunk and then drift apart, each seed continuing as another
     sample of the same distribution (per-seed interactions and learned edges differ from the one-device
-    run's, the statistics over seeds do not). Repeating a run with the same seeds and the same number of
+    run's; only their distribution is the same). Repeating a run with the same seeds and the same number of
     devices is bit-identical.
     """
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -313,8 +313,9 @@ def train(
     if memory_check and os.environ.get("LSTS_SKIP_MEMORY_CHECK", "") in ("", "0"):
         from lsts_jax.memory import check_fits
 
-        sharding_n = 1 if devices in (None, 1, "1") else (len(jax.devices()) if devices == "all" else devices)
-        check_fits(algo.init, jax.random.PRNGKey(seeds[0]), len(seeds), devices=int(sharding_n))
+        n_dev = len(jax.devices()) if devices == "all" else devices
+        n_dev = int(n_dev) if str(n_dev).isdigit() and int(n_dev) >= 1 else 1  # a bad value: seed_sharding says so
+        check_fits(algo.init, jax.random.PRNGKey(seeds[0]), len(seeds), devices=n_dev)
     if out and not table_row and _run_dir is None:  # the run directory, before anything compiles
         with prepare_run_dir(out, resume=resume, overwrite=overwrite) as run_dir:
             return train(**(call | {"_run_dir": run_dir}))

@@ -163,6 +163,16 @@ def test_a_finished_run_is_not_replaced_by_accident(capsys, copy):
                      "--out", directory], "is not empty", directory, before)
 
 
+def test_table_resume_of_a_damaged_results_file(capsys, tmp_path):
+    out = tmp_path / "table"
+    out.mkdir()
+    (out / "results.json").write_text('{"env": "doorkey", "res')
+    before = tree_hash(str(out))
+    args = ["table", "--quick", "--algos", "lsts", "--seeds", "1", *TINY, "--no-progress", "--out", str(out)]
+    refused(capsys, [*args, "--resume"], "is not a readable results file", str(out), before)
+    refused(capsys, args, "is not empty", str(out), before)
+
+
 def test_unusable_out_fails_before_compiling(capsys, tmp_path):
     afile = tmp_path / "file"
     afile.write_text("x")
@@ -375,3 +385,12 @@ def test_debug_shows_the_traceback():
         cli.main(["--debug", "train", "--seeds", "0"])
     with pytest.raises(cli.CLIError, match="unknown benchmark"):
         cli.main(["--debug", "bench", "no_such_benchmark"])
+
+
+def test_help_states_what_devices_gives(capsys):
+    assert cli.main(["train", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for part in ("Initial states are identical to one device's", "agree to float rounding for about one chunk",
+                 "another sample of the same distribution", "The same seeds on the same N repeat bit for bit",
+                 "--skip-memory-check", "LSTS_SKIP_MEMORY_CHECK=1", "--overwrite"):
+        assert part in text, part
