@@ -213,6 +213,7 @@ def test_a_second_run_on_a_locked_directory_is_refused(capsys, tmp_path):
     finally:
         first.kill()
         first.wait()
+        first.stderr.close()
 
 
 # ------------------------------------------------------------------------------- broken run directories
@@ -356,7 +357,7 @@ def test_a_write_that_fails_mid_file_leaves_the_run_intact(capsys, copy, monkeyp
 
     monkeypatch.setattr(rundir.os, "fdopen", fdopen)
     line = refused(capsys, train_args(directory, "--resume"), "No space left on device")
-    assert line.startswith("lsts train: error:")
+    assert line.startswith("lsts train: error:") and line.endswith(f"({os.path.join(directory, 'curves.csv')})")
     monkeypatch.undo()
     assert tree_hash(directory) == before
     assert not [e for e in os.listdir(directory) if e.endswith(".tmp")]
