@@ -310,7 +310,7 @@ def train(
             RunLock(out).probe()  # a run still writing its first checkpoint is named as such
         raise TrainingError(f"--resume: no checkpoint in {os.path.abspath(ckpt_dir) if ckpt_dir else '(no --out)'}"
                             " (nothing was saved there); drop --resume to start afresh")
-    if memory_check and os.environ.get("LSTS_SKIP_MEMORY_CHECK", "") in ("", "0"):
+    if memory_check and _run_dir is None and os.environ.get("LSTS_SKIP_MEMORY_CHECK", "") in ("", "0"):
         from lsts_jax.memory import check_fits
 
         n_dev = len(jax.devices()) if devices == "all" else devices
