@@ -174,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--skip-memory-check", action="store_true",
                    help=f"do not refuse a run whose estimated state exceeds the device's free memory (checked "
                         f"before compiling; {SKIP_MEMORY_ENV}=1 does the same)")
+    t.add_argument("--no-compile-cache", action="store_true",
+                   help="do not use the persistent compilation cache (default: on, in ~/.cache/lsts-jax/xla; "
+                        "LSTS_COMPILATION_CACHE=0 turns it off, =DIR moves it)")
     _retired(t, RETIRED_TRAIN_FLAGS)
 
     tb = sub.add_parser("table", help="algorithms x seeds: the paper's comparison table, t-test, curves")
@@ -212,6 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--skip-memory-check", action="store_true",
                     help=f"do not refuse a row whose estimated state exceeds the device's free memory "
                          f"({SKIP_MEMORY_ENV}=1 does the same)")
+    tb.add_argument("--no-compile-cache", action="store_true",
+                    help="do not use the persistent compilation cache (default: on, in ~/.cache/lsts-jax/xla; "
+                         "LSTS_COMPILATION_CACHE=0 turns it off, =DIR moves it)")
     _retired(tb, RETIRED_TABLE_FLAGS)
 
     cf = sub.add_parser("config", help="show a configuration: every key, its value and its meaning")
@@ -221,6 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--algo", default="lsts", choices=ALGO_NAMES)
     show.add_argument("--preset", default="quick", choices=PRESET_NAMES)
     show.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, e.g. ppo.lr=3e-4")
+
     ev = sub.add_parser("eval", help="re-evaluate a saved run's learned policy chains (summary.json's success)")
     ev.add_argument("run", help="a run directory written by lsts train --out")
     ev.add_argument("--episodes", type=int, default=None,
@@ -552,6 +559,10 @@ def user_error_message(e: BaseException) -> str | None:
     return None
 
 
+#: The commands that compile programs a later identical command would compile again (``lsts_jax.compile_cache``).
+CACHED_COMMANDS = ("train", "table", "eval", "render")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``lsts`` console script; returns the exit status (2 on a user error).
 
@@ -568,6 +579,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             args = parser.parse_args(argv)
         except SystemExit as e:  # a bad flag (one line, _Parser.error) or --help: the status, not the exception
             return e.code if isinstance(e.code, int) else 2
+    if args.command in CACHED_COMMANDS:  # bench measures cold compiles: no cache there
+        from lsts_jax import compile_cache
+
+        compile_cache.enable(not getattr(args, "no_compile_cache", False))
     try:
         if args.command in COMMANDS:
             return COMMANDS[args.command](args)

@@ -1,0 +1,67 @@
+"""The persistent compilation cache: a second identical run compiles nothing new; it can be turned off.
+
+Each case runs ``lsts train`` in a fresh process (the cache matters across processes), at the tiny size of
+tests/test_lsts.py, with ``XDG_CACHE_HOME`` in a temporary folder so the user's own cache is not touched.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from lsts_jax import compile_cache
+
+TINY = ["--seeds", "1", "--no-progress", "--no-checkpoint", "--eval-episodes", "4",
+        "--set", "ppo.num_envs=8", "--set", "ppo.num_steps=8", "--set", "ppo.update_epochs=1",
+        "--set", "ppo.num_minibatches=2", "--set", "ppo.network.hidden=16", "--set", "teacher.episodes_per_step=8",
+        "--set", "teacher.window=8", "--set", "budget=768", "--set", "chunk_iterations=3"]
+
+
+def _train(tmp_path, out: str, **env_vars: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env.update(XDG_CACHE_HOME=str(tmp_path / "cache"), **env_vars)
+    return subprocess.run([sys.executable, "-m", "lsts_jax.cli", "train", "--out", str(tmp_path / out), *TINY],
+                          env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_a_second_identical_run_hits_the_cache(tmp_path):
+    cache = os.path.join(tmp_path, "cache", "lsts-jax", "xla")
+    first = _train(tmp_path, "a")
+    assert first.returncode == 0, first.stderr[-2000:]
+    n = compile_cache.entries(cache)
+    assert n > 0  # the chunk and the init (programs that compile in over a second) are stored
+    second = _train(tmp_path, "b")
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert compile_cache.entries(cache) == n  # every stored program came from the cache: nothing new
+
+
+JIT_ONE = ("from lsts_jax import compile_cache; import jax, jax.numpy as jnp; jax.config.update("
+           "'jax_persistent_cache_min_compile_time_secs', 0.0) if compile_cache.enable() else None; "
+           "jax.jit(lambda x: jnp.sin(x) @ x)(jnp.ones((8, 8))).block_until_ready()")
+
+
+@pytest.mark.parametrize("switch", ["0", "off"])
+def test_the_environment_variable_turns_the_cache_off(tmp_path, switch):
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env.update(XDG_CACHE_HOME=str(tmp_path), LSTS_COMPILATION_CACHE=switch)
+    subprocess.run([sys.executable, "-c", JIT_ONE], env=env, check=True, timeout=300)
+    assert compile_cache.entries(os.path.join(tmp_path, "lsts-jax", "xla")) == 0
+    env["LSTS_COMPILATION_CACHE"] = str(tmp_path / "on")  # and a path moves it there
+    subprocess.run([sys.executable, "-c", JIT_ONE], env=env, check=True, timeout=300)
+    assert compile_cache.entries(str(tmp_path / "on")) > 0
+
+
+def test_cache_dir_setting(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv(compile_cache.ENV_VAR, raising=False)
+    assert compile_cache.cache_dir_setting() == os.path.join(tmp_path, "lsts-jax", "xla")
+    assert compile_cache.cache_dir_setting(enabled=False) is None
+    for off in ("0", "off", "false", "none"):
+        monkeypatch.setenv(compile_cache.ENV_VAR, off)
+        assert compile_cache.cache_dir_setting() is None
+    monkeypatch.setenv(compile_cache.ENV_VAR, str(tmp_path / "elsewhere"))
+    assert compile_cache.cache_dir_setting() == str(tmp_path / "elsewhere")
+    assert compile_cache.entries(None) == 0 and compile_cache.entries(str(tmp_path / "missing")) == 0
