@@ -31,6 +31,7 @@ LEARNERS = ("ppo", "ddpg_her", "dqn")
 BASELINE_PRESETS: dict[str, dict[str, int]] = {
     "quick": {"edge_interactions": 40_000, "episode_budget": 500},
     "paper": {"edge_interactions": 2_000_000, "episode_budget": 500},
+    "reference": {"edge_interactions": 2_000_000, "episode_budget": 500},
 }
 
 

@@ -21,7 +21,7 @@ from envs_jax.registry import _ENTRIES
 ENV_NAMES = tuple(e.cli_name for e in _ENTRIES)
 #: The algorithms, as ``lsts_jax.algorithms.ALGOS`` (repeated so ``lsts --help`` imports no JAX; tested equal).
 ALGO_NAMES = ("lsts", "lsts_ct", "dirl", "dirl_c", "tscl", "qrm", "gsrs", "scratch")
-PRESET_NAMES = ("quick", "paper")
+PRESET_NAMES = ("quick", "paper", "reference")
 
 #: Flags that duplicated a config field, and what to write instead (they exit 2 with this line).
 RETIRED_TRAIN_FLAGS = {"--budget": "--set budget={}", "--start": "--set task.start={}"}
@@ -87,7 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="config override, e.g. ppo.lr=3e-4, budget=3e6, task.start=reset (lsts config show "
                         "lists every key)")
     t.add_argument("--env-set", action="append", metavar="KEY=VALUE",
-                   help="environment constructor option, e.g. n_substeps=20 (panda: 2 ms physics steps)")
+                   help="environment constructor option, e.g. n_substeps=20 (panda: 2 ms physics steps); "
+                        "it overrides the preset's (reference: obs_mode=minigrid, key_colours=same)")
     t.add_argument("--eval-episodes", type=int, default=100)
     t.add_argument("--out", default="runs/latest")
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
@@ -115,6 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "ppo.ent_coef=0.001, train_until=1e7 (evaluate every algorithm at 1e7 interactions), "
                          "edge_interactions=2e6 (DiRL's K); a key starting with an algorithm's name sets only "
                          "that one's config, e.g. gsrs.shaping_terminal=zero, dirl.ppo.num_envs=256, qrm.lr=1e-4")
+    tb.add_argument("--env-set", action="append", metavar="KEY=VALUE",
+                    help="environment constructor option of every row, e.g. obs_mode=minigrid; it overrides the "
+                         "preset's (reference: obs_mode=minigrid, key_colours=same); recorded in results.json")
     tb.add_argument("--eval-episodes", type=int, default=100)
     tb.add_argument("--out", default="runs/table")
     tb.add_argument("--no-progress", action="store_true")
@@ -174,9 +178,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def env_options_of(args: argparse.Namespace, preset: str) -> dict[str, Any]:
+    """The env constructor options of a command: the preset's (``config.preset_env_options``) under the
+    user's ``--env-set``, typed and checked against the env's constructor (CLIError names the flag)."""
+    from lsts_jax.config import parse_env_options, parse_set_args, preset_env_options
+
+    try:
+        raw = parse_set_args(args.env_set, flag="--env-set")
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    try:
+        return {**preset_env_options(preset, args.env), **parse_env_options(args.env, raw)}
+    except ValueError as e:
+        raise CLIError(f"--env-set: {e}") from None
+
+
 def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], dict[str, Any], dict[str, Any]]:
-    """The algorithms, seeds, per-algorithm configs and plan (preset, sizes, overrides) that ``lsts table``
-    runs for ``args``, validated (every config is built now, so a bad key fails before any tracing)."""
+    """The algorithms, seeds, per-algorithm configs and plan (preset, sizes, overrides, env options) that
+    ``lsts table`` runs for ``args``, validated (every config is built now, so a bad key fails before any
+    tracing)."""
     from lsts_jax.config import parse_set_args
     from lsts_jax.experiment import ALGOS, table_configs
 
@@ -195,7 +215,7 @@ def table_plan(args: argparse.Namespace) -> tuple[list[str], list[int], dict[str
         configs = table_configs(algos, args.env, preset, sizes, overrides)
     except ValueError as e:
         raise CLIError(f"--set: {e}") from None
-    plan = {"preset": preset, "sizes": sizes, "overrides": overrides}
+    plan = {"preset": preset, "sizes": sizes, "overrides": overrides, "env_options": env_options_of(args, preset)}
     return algos, seeds, configs, plan
 
 
@@ -209,13 +229,18 @@ def cmd_table(args: argparse.Namespace) -> int:
     if args.time_limit is not None and not args.time_limit > 0:
         raise CLIError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
     deadline = None if args.time_limit is None else time.time() + args.time_limit
-    env, env_params = make(args.env)
+    env_options = plan.pop("env_options")  # results.json's own field (run_table's env_options)
+    try:
+        env, env_params = make(args.env, **env_options)
+    except ValueError as e:
+        raise CLIError(f"--env-set: {e}") from None
     spec = parse_spec(env.default_spec)
     try:
         summary = run_table(env, env_params, args.env, spec, configs, seeds, out=args.out,
                             eval_episodes=args.eval_episodes, progress=not args.no_progress, resume=args.resume,
                             compact_seeds=args.compact_seeds, checkpoint_every=args.checkpoint_every,
-                            deadline=deadline, checkpoint_root=args.checkpoint_dir, plan=plan)
+                            deadline=deadline, checkpoint_root=args.checkpoint_dir, plan=plan,
+                            env_options=env_options)
     except ValueError as e:
         raise CLIError(str(e)) from None
     budget = max(c.budget for c in configs.values())
@@ -241,7 +266,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     """``lsts train``: validate the arguments, train, print the final table; returns the exit status."""
     from envs_jax.registry import make
     from lsts_jax.algorithms import make_algo
-    from lsts_jax.config import load_config, parse_env_options, parse_set_args
+    from lsts_jax.config import load_config, parse_set_args
     from lsts_jax.spec import SpecError, parse_spec
     from lsts_jax.train import TrainingError, train
 
@@ -257,12 +282,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         config = load_config(args.algo, args.env, args.preset, parse_set_args(args.set))
     except ValueError as e:
         raise CLIError(str(e)) from None
+    env_options = env_options_of(args, args.preset)
     try:
-        raw_options = parse_set_args(args.env_set, flag="--env-set")
-    except ValueError as e:
-        raise CLIError(str(e)) from None
-    try:
-        env_options = parse_env_options(args.env, raw_options)
         env, env_params = make(args.env, **env_options)
     except ValueError as e:
         raise CLIError(f"--env-set: {e}") from None

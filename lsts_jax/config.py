@@ -23,7 +23,11 @@ from lsts_jax.curricula.lsts_her import LSTSHERConfig
 from lsts_jax.tasks import TaskConfig
 from lsts_jax.teacher import TeacherConfig
 
-PRESETS = ("quick", "paper")
+PRESETS = ("quick", "paper", "reference")
+
+#: Environment constructor options a preset selects; ``lsts train`` / ``lsts table`` apply them under the
+#: user's ``--env-set`` (which wins) and record them with the run's env options (``preset_env_options``).
+PRESET_ENV_OPTIONS: dict[str, dict[str, Any]] = {"reference": {"obs_mode": "minigrid", "key_colours": "same"}}
 
 #: The quick preset on ``nav``: the 2.4-4.4 m sparse edges need more exploration than Door-Key's. With
 #: these (2-core CPU, 2 seeds) both seeds converged at 4.3e6 / 4.8e6 interactions with composed success
@@ -51,8 +55,8 @@ def her_preset(name: str) -> LSTSHERConfig:
     must not trigger, a placed cube must stay placed) in the teacher's outcomes and in the HER reward
     (``avoid_reward``: -1 wherever it is broken), roll-in starts from S0.
     """
-    if name not in PRESETS:
-        raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
+    if name not in ("quick", "paper"):
+        raise ValueError(f"preset on the DDPG + HER envs must be quick or paper, got {name!r}")
     task = TaskConfig(edge_budget=50)
     if name == "quick":
         ddpg = DDPGHERConfig(hidden=(64, 64), batch_size=64, n_batches=4, num_envs=2, buffer_episodes=200,
@@ -65,12 +69,64 @@ def her_preset(name: str) -> LSTSHERConfig:
                          greedy_fraction=0.25)
 
 
+def reference_preset(env: str = "doorkey") -> LSTSConfig:
+    """The published experiment code's learner and observation on a gridworld (``reference``).
+
+    The observation is the raw MiniGrid (object, colour, state) integer grid with both keys yellow
+    (``PRESET_ENV_OPTIONS``: ``obs_mode=minigrid``, ``key_colours=same``), so the carried key is invisible.
+    The learner: the reference network (``network.arch=reference``: separate actor and critic, each
+    Conv(3x3, 8)-ReLU-MaxPool2 -> Conv(3x3, 16)-ReLU-MaxPool2 -> Linear 64 -> Linear 36, ReLU) and the
+    reference PPO: normalised Monte-Carlo returns instead of GAE (``ppo.advantage=mc``), one env, an update
+    every 3000 steps of 15 full-batch epochs, entropy 0.01, Adam lr 4e-4 for the actor and 1e-3 for the
+    critic; gamma 0.99 and clip 0.2 from appendix E. Edge episodes have T = 500 steps (``task.edge_budget``),
+    as the reference run used everywhere. The teacher is the reference run's (as in every preset).
+
+    Choices where the published description leaves things open:
+
+    * advantage = normalised return - the rollout's value (fixed for the 15 epochs), not normalised again
+      (``ppo.norm_adv=false``); returns normalised per edge over its own learning steps, std + 1e-7;
+      a segment cut by the rollout's end is not bootstrapped (``lsts_jax.agents.ppo.mc_returns``).
+    * no gradient clipping, no value-loss clipping, no KL rollback (none is described; they are our
+      additions), Adam eps 1e-8 (PyTorch's default); value loss weight 0.5 as ours (with separate
+      actor and critic and their own Adam it only scales the critic's gradient, which Adam undoes).
+    * weight init and the value head's 0.01 gain stay ours (the published init is not described).
+    * edge episodes start by roll-in from S0 and reach-avoid stays on (the paper's, every step counted):
+      the issue is which learner and observation make the difference; ``--set task.start=reset`` and
+      ``task.avoid_other_edges=false`` give the reference run's hand-built starts and no avoid test.
+    * the env's grid is [y, x] where MiniGrid's is [x, y]: a transposed image, the same network up to
+      transposed kernels (both spatial axes pool alike).
+    * DiRL's K and the full-task baselines' 500-step episodes are the paper preset's; QRM keeps the paper
+      preset's DQN (it has no PPO).
+    """
+    from envs_jax.gridworld.base import GridEnv
+    from envs_jax.registry import env_class
+
+    if not issubclass(env_class(env), GridEnv):
+        raise ValueError(f"preset 'reference' is for the gridworlds (MiniGrid observation), not {env!r}")
+    ppo = PPOConfig(
+        num_envs=1, num_steps=3000, update_epochs=15, num_minibatches=1, advantage="mc", lr=4e-4,
+        critic_lr=1e-3, ent_coef=0.01, norm_adv=False, vf_clip=False, max_grad_norm=None, adam_eps=1e-8,
+        rollback_kl=None, network=NetworkConfig(arch="reference", conv_channels=(8, 16)),
+    )
+    return LSTSConfig(teacher=TeacherConfig(), task=TaskConfig(edge_budget=500), ppo=ppo, budget=50_000_000,
+                      chunk_iterations=10, train_edges="current")
+
+
+def preset_env_options(name: str, env: str) -> dict[str, Any]:
+    """The env constructor options preset ``name`` selects on ``env`` (those its constructor takes)."""
+    from envs_jax.registry import env_class
+
+    params = inspect.signature(env_class(env).__init__).parameters
+    return {k: v for k, v in PRESET_ENV_OPTIONS.get(name, {}).items() if k in params}
+
+
 def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
     """Named LSTS configurations (for the DDPG + HER envs, ``algorithms.HER_ENVS``, see :func:`her_preset`).
 
     * ``quick``: a small MLP and 32 envs; converges on Door-Key on a 2-core CPU in about a minute.
     * ``paper``: the appendix-E network (2 conv [64, 64] + 2 dense) and a GPU-sized env batch.
     * ``env="nav"`` with ``quick``: 64 envs, 8 minibatches, entropy 0.01, budget 2e7 (``NAV_QUICK``).
+    * ``reference``: the published code's learner and observation (:func:`reference_preset`).
     In both, each PPO update trains only the teacher's current edge (``train_edges="current"``, as
     Algorithm 1 does), which makes the update E x cheaper (H100, quick, 10 seeds: 10.3 s instead of 34 s,
     10/10 converged, composed success 0.94). ``with_ct`` switches back to training every edge with data.
@@ -83,6 +139,8 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
         return her_preset(name)
     if name not in PRESETS:
         raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
+    if name == "reference":
+        return reference_preset(env)
     teacher = TeacherConfig()
     task = TaskConfig(edge_budget=100)
     if name == "quick":

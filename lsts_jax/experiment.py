@@ -48,6 +48,11 @@ TABLE_SIZES: dict[str, dict[str, int]] = {
 }
 
 
+#: Presets whose PPO env batch is part of the setting (``reference``: one env, 3000-step rollouts): the table's
+#: sizes do not widen their PPO env batches (``*.ppo.num_envs``); an explicit ``--set`` still does.
+FIXED_ENV_BATCH_PRESETS = ("reference",)
+
+
 def qrm_batch_overrides(config: Any, overrides: Mapping[str, Any]) -> dict[str, Any]:
     """The QRM fields that keep its replay ratio (sampled per collected transition) when ``qrm.num_envs`` is set
     and ``qrm.batch_size`` / ``updates_per_iteration`` / ``buffer_capacity`` are not: batch = envs, updates
@@ -107,9 +112,10 @@ def seed_extras(host: Any, i: int) -> dict[str, Any]:
 
 def table_configs(algos: Sequence[str], env_name: str = "doorkey", preset: str = "quick", sizes: str = "quick",
                   overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Every row's config: :func:`lsts_jax.config.load_config` with the table's sizes (``TABLE_SIZES``) as the
-    first overrides, then ``overrides`` (shared keys reach every algorithm that has the field; a key that
-    starts with an algorithm's name, ``gsrs.shaping_terminal=zero``, sets that algorithm's config only).
+    """Every row's config: :func:`lsts_jax.config.load_config` with the table's sizes (``TABLE_SIZES``, less the
+    PPO env batches under ``FIXED_ENV_BATCH_PRESETS``) as the first overrides, then ``overrides`` (shared keys
+    reach every algorithm that has the field; a key that starts with an algorithm's name,
+    ``gsrs.shaping_terminal=zero``, sets that algorithm's config only).
 
     A function of the arguments alone (no env, no run object), so ``--resume`` can compare it cheaply with a
     stored row's config. A bad key or value raises a ValueError naming the field (and the algorithm).
@@ -119,7 +125,9 @@ def table_configs(algos: Sequence[str], env_name: str = "doorkey", preset: str =
     for a in algos:
         if a not in ALGOS:
             raise ValueError(f"--algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
-    merged = {**TABLE_SIZES[sizes], **dict(overrides or {})}
+    fixed = preset in FIXED_ENV_BATCH_PRESETS
+    sized = {k: v for k, v in TABLE_SIZES[sizes].items() if not (fixed and k.endswith(".ppo.num_envs"))}
+    merged = {**sized, **dict(overrides or {})}
     if "qrm" in algos:
         plain = {k: v for k, v in merged.items() if not k.startswith("qrm.") or k == "qrm.num_envs"}
         merged |= qrm_batch_overrides(load_config("qrm", env_name, preset, {k: v for k, v in plain.items()
@@ -131,7 +139,7 @@ def table_configs(algos: Sequence[str], env_name: str = "doorkey", preset: str =
 def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", eval_episodes: int = 100,
                   progress: bool = True, compact_seeds: str = "auto", checkpoint_dir: str | None = None,
                   checkpoint_every: float = 300.0, resume: bool = False,
-                  stop: StopRequest | None = None) -> dict[str, Any]:
+                  stop: StopRequest | None = None, env_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """One row: ``algo`` for every seed through :func:`lsts_jax.train.train` (``table_row=True``), then
     ``eval_episodes`` evaluation episodes per seed; returns the row's results entry.
 
@@ -142,11 +150,14 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
     written for the same algorithm, config and seeds (else the row starts over); the continued row is the
     one an uninterrupted run gives (same chunk function, same batch sizes: tested). A finished row deletes its
     checkpoints, so a row of a long table on a CPU (hours per row) can be run over several calls.
+    ``env_options``: the constructor options the env was built with, kept in the row's checkpoint metadata
+    (a checkpoint made with other options is not continued).
     """
     require_positive_int("eval_episodes", eval_episodes)
     name, cfg = algo.name, config_of(algo)
     t_start = time.time()
-    summary, host = train(algo, seeds, env_name=env_name, resume=resume, eval_episodes=eval_episodes,
+    summary, host = train(algo, seeds, env_name=env_name, env_options=env_options, resume=resume,
+                          eval_episodes=eval_episodes,
                           progress=progress, checkpoint=bool(checkpoint_dir), checkpoint_every=checkpoint_every,
                           stop=stop if stop is not None else (lambda: False), compact_seeds=compact_seeds,
                           checkpoint_dir=checkpoint_dir, table_row=True)
@@ -382,14 +393,16 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
               seeds: list[int], out: str | None = None, eval_episodes: int = 100,
               progress: bool = True, resume: bool = False, compact_seeds: str = "auto",
               checkpoint_every: float = 300.0, deadline: float | None = None,
-              checkpoint_root: str | None = None, plan: Mapping[str, Any] | None = None) -> dict[str, Any]:
+              checkpoint_root: str | None = None, plan: Mapping[str, Any] | None = None,
+              env_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Every algorithm of ``configs`` (name -> config, :func:`table_configs`) x seeds; writes results.json,
     table.md and curves.png under ``out``. ``plan`` (e.g. the preset, sizes and overrides) is stored as the
-    file's ``settings``.
+    file's ``settings``; ``env_options`` (the constructor options ``env`` was built with, ``--env-set`` and
+    the preset's) as its ``env_options``.
 
     The files are rewritten after every algorithm, so an interrupted table keeps what it finished;
-    ``resume=True`` reuses the algorithms already in ``out/results.json`` (same env, spec and seeds, or an
-    error) whose stored config equals today's, and runs the missing and changed ones.
+    ``resume=True`` reuses the algorithms already in ``out/results.json`` (same env, env options, spec and
+    seeds, or an error) whose stored config equals today's, and runs the missing and changed ones.
     ``compact_seeds`` is :func:`run_algorithm`'s (same statistics; per-seed round-off may differ).
 
     A row being run checkpoints its state under ``<checkpoint_root>/<algo>`` (default root
@@ -419,8 +432,9 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
     if resume and path and os.path.exists(path):
         with open(path) as f:
             old = json.load(f)
-        for k, v in {"env": env_name, "spec": spec.text, "seeds": seeds}.items():
-            if old.get(k) != v:
+        env_opts = _jsonable(dict(env_options or {}))
+        for k, v in {"env": env_name, "env_options": env_opts, "spec": spec.text, "seeds": seeds}.items():
+            if old.get(k, {} if k == "env_options" else None) != v:  # tables written before env_options: {}
                 raise ValueError(f"--resume: {path} has a different {k} ({old.get(k)!r} vs {v!r})")
         results = {a: r for a, r in old["results"].items() if a in algos}
         for a in list(results):
@@ -440,6 +454,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
         ordered = {a: results[a] for a in algos if a in results}
         return {
             "env": env_name,
+            "env_options": _jsonable(dict(env_options or {})),
             "spec": spec.text,
             "settings": _jsonable({**dict(plan or {}), "budget": budget, "eval_budget": eval_budget}),
             "seeds": seeds,
@@ -489,7 +504,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
                 algo = make_algo(a, configs[a], env, env_params, spec)
                 results[a] = run_algorithm(algo, seeds, env_name, eval_episodes, progress, compact_seeds,
                                            checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every,
-                                           resume=resume, stop=stop)
+                                           resume=resume, stop=stop, env_options=env_options)
                 # the share of the row spent by the calls that began it
                 wall_before += results[a].get("wall_seconds_before_resume", 0.0)
             except RowInterrupted as e:

@@ -211,7 +211,8 @@ def _compacting(compact_seeds: str) -> bool:
     return compact_seeds == "on" or (compact_seeds == "auto" and jax.default_backend() == "cpu")
 
 
-#: The checkpoint metadata that must match for ``resume`` to continue a run (a table row: its first three).
+#: The checkpoint metadata that must match for ``resume`` to continue a run (a table row: its first three and
+#: the env options).
 RESUME_KEYS = ("algo", "config", "seeds", "env", "spec", "env_options")
 
 
@@ -268,8 +269,8 @@ def train(
     ``checkpoint_dir``: where checkpoints go (default ``out/checkpoints``).
 
     ``table_row=True`` runs one row of ``lsts table``: checkpoints (if ``checkpoint_dir``) keep only the
-    newest step and are deleted when the row finishes; a checkpoint of another algorithm, config or seed list
-    is discarded (the row starts over) instead of refused; a NaN stops only its seed; a stop raises
+    newest step and are deleted when the row finishes; a checkpoint of another algorithm, config, seed list or
+    env options is discarded (the row starts over) instead of refused; a NaN stops only its seed; a stop raises
     :class:`RowInterrupted` after saving; nothing is evaluated or written (the table does that).
     """
     seeds = [int(s) for s in seeds]
@@ -300,7 +301,7 @@ def train(
     saved_meta = ckpt.meta() if resume and ckpt is not None else None
     if saved_meta is not None:  # before compiling: a mismatch is refused (a row: started over) at once
         saved_meta.setdefault("env_options", {})  # checkpoints written before the field existed: default options
-        keys = RESUME_KEYS[:3] if table_row else RESUME_KEYS
+        keys = (*RESUME_KEYS[:3], "env_options") if table_row else RESUME_KEYS
         bad = next((k for k in keys if saved_meta.get(k) != meta_expected[k]), None)
         if bad is not None and not table_row:
             raise TrainingError(
@@ -309,8 +310,8 @@ def train(
             )
         if bad is not None:
             if progress:
-                print(f"  [{name}] the checkpoint in {ckpt_dir} is for another algorithm, config or seed list; "
-                      "starting the row over", file=sys.stderr, flush=True)
+                print(f"  [{name}] the checkpoint in {ckpt_dir} is for another algorithm, config, seed list or "
+                      "env options; starting the row over", file=sys.stderr, flush=True)
             ckpt.close()
             shutil.rmtree(ckpt_dir)
             ckpt = RunCheckpointer(ckpt_dir, max_to_keep=1)

@@ -516,3 +516,22 @@ def test_render_and_save_trajectory(dk, sr, tmp_path):
     assert render(env2.reset(KEY, params2)[1], tile_size=4).shape == (56, 56, 3)
     with pytest.raises(ValueError, match=".gif or .png"):
         save_trajectory(states, tmp_path / "x.mp4")
+
+
+def test_same_key_colours_hide_which_key_is_carried():
+    """key_colours="same" (the reference run's): both keys encode as (key, yellow); the observation of
+    carrying key 1 differs from carrying key 2 only in which floor cell lost its key."""
+    env = DoorKey(obs_mode="minigrid", key_colours="same")
+    params = env.default_params
+    o = np.asarray(env.reset(KEY, params)[0])
+    assert tuple(o[1, 1]) == tuple(o[7, 7]) == (5, 4, 0)
+    assert tuple(np.asarray(DoorKey(obs_mode="minigrid").reset(KEY, params)[0])[7, 7]) == (5, 2, 0)
+    o1 = np.asarray(env.get_obs(start(env, params, "Key1", direction=SOUTH)))
+    o2 = np.asarray(env.get_obs(start(env, params, "Key2", direction=SOUTH)))
+    # the held key is nowhere in the observation: one key tile left on the floor in both
+    assert int(np.sum(o1[..., 0] == 5)) == int(np.sum(o2[..., 0] == 5)) == 1
+    assert tuple(o1[1, 1]) == (5, 4, 0) and tuple(o2[7, 7]) == (5, 4, 0)
+    with pytest.raises(ValueError, match="key_colours"):
+        DoorKey(key_colours="same")  # onehot has a channel per key
+    with pytest.raises(ValueError, match="key_colours"):
+        DoorKey(obs_mode="minigrid", key_colours="red")

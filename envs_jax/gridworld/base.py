@@ -64,6 +64,8 @@ class GridEnv(environment.Environment[g.GridState, EnvParams]):
     OBS_CARRIED: ClassVar[tuple[int, ...]] = ()
     NUM_ACTIONS: ClassVar[int] = 6
     CONSUME_KEY: ClassVar[bool] = False
+    #: (object, colour, state) of each tile code in the ``minigrid`` observation; a map may recolour.
+    minigrid_encoding: jax.Array = g.MINIGRID_ENCODING
     #: ``step_env`` ignores its key (the grid dynamics are deterministic), so ``step`` hands the same key
     #: to the auto-reset; a subclass with random dynamics sets this False to get a split.
     DETERMINISTIC_STEP: ClassVar[bool] = True
@@ -131,7 +133,7 @@ class GridEnv(environment.Environment[g.GridState, EnvParams]):
     def get_obs(self, state: g.GridState, params: Any = None, key: Any = None) -> jax.Array:
         """Observation of ``state`` in this env's ``obs_mode``."""
         if self.obs_mode == "minigrid":
-            return g.obs_minigrid(state)
+            return g.obs_minigrid(state, self.minigrid_encoding)
         return g.obs_onehot(state, self.OBS_TILES, self.OBS_CARRIED, self.obs_impl)
 
     def is_terminated(self, state: g.GridState, params: EnvParams) -> jax.Array:

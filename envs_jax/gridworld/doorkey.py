@@ -33,6 +33,10 @@ Observations (``obs_mode``):
 * ``"minigrid"``, uint8 [10, 10, 3] indexed [y, x]: MiniGrid's (object, colour, state) encoding; key 1
   is blue, key 2 and the door yellow, agent cell (10, 0, heading).
 
+``key_colours`` (``minigrid`` only): ``"distinct"`` (default) as above; ``"same"`` makes key 1 yellow too,
+as in the reference run: both keys encode identically, and since the encoding has no carried-item field,
+neither the carried key nor which key was taken is visible except by its absence from the floor.
+
 Hand-built edge starts (``reset_to_props``, the reference run's start mode). They reproduce the
 shortest-solution lengths of lsts_facts.md section 3 (verified by BFS in tests/test_gridworld.py):
 
@@ -70,6 +74,7 @@ MAP = (
     "##########",
 )
 LEGEND = {"#": g.WALL, "L": g.LAVA, "D": g.DOOR_LOCKED, "G": g.GOAL, "H": g.KEY2, "E": g.KEY1}
+KEY_COLOURS = ("distinct", "same")
 
 #: Where a Door start places the agent: just past the door, inside the goal room.
 DOOR_START = (4, 1)
@@ -87,8 +92,17 @@ class DoorKey(GridEnv):
     propositions = ("Key1", "Key2", "Door", "Goal", "Lava")
     default_spec = "(Key1 | Key2) ; Door ; Goal ensuring !Lava"
 
-    def __init__(self, obs_mode: str = "onehot", max_steps_in_episode: int = 500, obs_impl: str = "auto"):
+    def __init__(self, obs_mode: str = "onehot", max_steps_in_episode: int = 500, obs_impl: str = "auto",
+                 key_colours: str = "distinct"):
         super().__init__(obs_mode=obs_mode, max_steps_in_episode=max_steps_in_episode, obs_impl=obs_impl)
+        if key_colours not in KEY_COLOURS:
+            raise ValueError(f"key_colours={key_colours!r} is not supported; allowed: {', '.join(KEY_COLOURS)}")
+        if key_colours == "same" and obs_mode != "minigrid":
+            raise ValueError("key_colours='same' only changes the minigrid observation; set obs_mode=minigrid "
+                             "(the onehot observation has a channel per key)")
+        self.key_colours = key_colours
+        if key_colours == "same":  # key 1 encodes as key 2: (key, yellow, 0)
+            self.minigrid_encoding = g.MINIGRID_ENCODING.at[g.KEY1].set(g.MINIGRID_ENCODING[g.KEY2])
         self.key1_pos = self.cells("E")[0]
         self.key2_pos = self.cells("H")[0]
         self.door_pos = self.cells("D")[0]

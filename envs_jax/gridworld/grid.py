@@ -170,9 +170,13 @@ MINIGRID_ENCODING = jnp.array(
 MINIGRID_AGENT = 10  # object index of the agent; colour red (0), state = heading
 
 
-def obs_minigrid(state: GridState) -> jax.Array:
-    """MiniGrid's fully observable encoding, uint8 [H, W, 3] indexed [y, x] (MiniGrid's own is [x, y])."""
-    enc = MINIGRID_ENCODING[state.grid.astype(jnp.int32)]
+def obs_minigrid(state: GridState, encoding: jax.Array = MINIGRID_ENCODING) -> jax.Array:
+    """MiniGrid's fully observable encoding, uint8 [H, W, 3] indexed [y, x] (MiniGrid's own is [x, y]).
+
+    ``encoding`` (uint8 [NUM_TILES, 3]) maps tile codes to (object, colour, state); a map may recolour its
+    objects (Door-Key's ``key_colours="same"``).
+    """
+    enc = jnp.asarray(encoding)[state.grid.astype(jnp.int32)]
     x, y = state.agent_pos[0], state.agent_pos[1]
     agent = jnp.stack([jnp.uint8(MINIGRID_AGENT), jnp.uint8(0), state.agent_dir.astype(jnp.uint8)])
     return enc.at[y, x].set(agent)

@@ -22,7 +22,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-ARCHS = ("mlp", "paper")
+ARCHS = ("mlp", "paper", "reference")
 EDGE_APPLY = ("select", "gather")
 CONV_IMPLS = ("matmul", "xla")
 DTYPES = ("float32", "bfloat16")
@@ -30,11 +30,13 @@ DTYPES = ("float32", "bfloat16")
 
 @dataclass(frozen=True)
 class NetworkConfig:
-    """Which network: ``mlp`` (small, fast on CPU) or ``paper`` (appendix E: 2 conv [64, 64] + 2 dense)."""
+    """Which network: ``mlp`` (small, fast on CPU), ``paper`` (appendix E: 2 conv [64, 64] + 2 dense) or
+    ``reference`` (the published code's: separate actor and critic, conv + 2x2 max-pool stages)."""
 
-    arch: str = "mlp"  # mlp (small, fast on CPU) or paper (2 conv + 2 dense)
-    hidden: int = 64  # width of the dense layers
-    conv_channels: tuple[int, ...] = (64, 64)  # channels of the paper network's convs
+    # mlp (small, fast on CPU), paper (2 conv + 2 dense) or reference (separate actor/critic convs with max-pool)
+    arch: str = "mlp"
+    hidden: int = 64  # width of the dense layers (mlp, paper; the reference network's are 64, 36)
+    conv_channels: tuple[int, ...] = (64, 64)  # channels of the paper / reference network's convs
     edge_apply: str = "select"  # how the per-edge networks are applied to a batch of edges
     # "matmul": convs as patch einsums (batched matmuls under the edge/seed vmaps; fast on GPU and CPU);
     # "xla": flax's nn.Conv (grouped convolutions under those vmaps). Same parameters and outputs.
@@ -172,10 +174,74 @@ class PaperActorCritic(nn.Module):
         return logits, value[..., 0]
 
 
+#: The reference network's linear widths after the convs: Linear(features, 64)-ReLU-Linear(64, 36)-ReLU.
+REFERENCE_DENSE = (64, 36)
+
+
+class ReferenceTorso(nn.Module):
+    """One tower of the reference network: per conv, Conv(k3, SAME)-ReLU-MaxPool(2x2, stride 2), then flatten
+    and the ReLU dense layers. A 10 x 10 grid pools to 5 x 5, then 2 x 2 (floor: the last row and column of
+    the 5 x 5 map are dropped, as PyTorch's MaxPool2d does), so 16 channels give 64 features."""
+
+    conv_channels: Sequence[int] = (8, 16)
+    dense: Sequence[int] = REFERENCE_DENSE
+    conv_impl: str = "matmul"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        init = _init(2.0**0.5)
+        for i, ch in enumerate(self.conv_channels):
+            if self.conv_impl == "matmul":
+                conv = PatchConv(ch, (3, 3), kernel_init=init, name=f"Conv_{i}")
+            else:
+                conv = nn.Conv(ch, (3, 3), padding="SAME", kernel_init=init, name=f"Conv_{i}")
+            x = nn.max_pool(nn.relu(conv(x)), (2, 2), strides=(2, 2), padding="VALID")
+        x = x.reshape(x.shape[0], -1)
+        for width in self.dense:
+            x = nn.relu(nn.Dense(width, kernel_init=init)(x))
+        return x
+
+
+class ReferenceActorCritic(nn.Module):
+    """The published code's network: separate actor and critic towers (``ReferenceTorso``) on the raw
+    integer grid (cast to float, not normalised), a linear policy head (softmax in the loss) and a linear
+    value head. Top-level modules are named ``actor`` and ``critic`` (``critic_labels`` reads the names)."""
+
+    num_actions: int
+    conv_channels: Sequence[int] = (8, 16)
+    conv_impl: str = "matmul"
+    value_init_gain: float = NetworkConfig.value_init_gain
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        x = _preprocess(obs)
+        if x.ndim != 4:
+            raise ValueError(f"network.arch=reference needs grid observations [B, H, W, C], got shape {obs.shape}")
+        a = ReferenceTorso(self.conv_channels, conv_impl=self.conv_impl, name="actor")(x)
+        c = ReferenceTorso(self.conv_channels, conv_impl=self.conv_impl, name="critic")(x)
+        logits = nn.Dense(self.num_actions, kernel_init=_init(0.01), name="actor_head")(a)
+        value = nn.Dense(1, kernel_init=_value_init(self.value_init_gain), name="critic_head")(c)
+        return logits, value[..., 0]
+
+
+def critic_labels(params: Any) -> Any:
+    """"critic" for every parameter under a top-level module whose name starts with ``critic``, else "actor"
+    (the labels of ``optax.multi_transform`` for a separate critic learning rate)."""
+
+    def label(path: tuple, _: Any) -> str:
+        names = [str(getattr(k, "key", k)) for k in path]
+        return "critic" if any(n.startswith("critic") for n in names) else "actor"
+
+    return jax.tree_util.tree_map_with_path(label, params)
+
+
 def make_network(config: NetworkConfig, num_actions: int) -> nn.Module:
     """The flax module for one edge's policy."""
     if config.arch == "mlp":
         return MLPActorCritic(num_actions=num_actions, hidden=config.hidden, value_init_gain=config.value_init_gain)
+    if config.arch == "reference":
+        return ReferenceActorCritic(num_actions=num_actions, conv_channels=config.conv_channels,
+                                    conv_impl=config.conv_impl, value_init_gain=config.value_init_gain)
     return PaperActorCritic(
         num_actions=num_actions,
         hidden=config.hidden,

@@ -9,6 +9,9 @@ PureJaxRL-style (GAE, minibatch epochs, clipped objective, global-norm clipping,
   minibatch: an edge without data gets a zero update and its Adam moments/count stay bit-identical.
 
 Advantages are normalised per edge (edges learn at very different reward scales).
+
+``advantage="mc"`` is the reference run's variant instead of GAE: discounted Monte-Carlo returns of the
+rollout, normalised per edge, as the value targets, and advantage = normalised return - rollout value.
 """
 
 from __future__ import annotations
@@ -23,8 +26,19 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from lsts_jax.agents.networks import NetworkConfig, apply_stack, init_stack, make_network, where_edges
+from lsts_jax.agents.networks import (
+    NetworkConfig,
+    apply_stack,
+    critic_labels,
+    init_stack,
+    make_network,
+    where_edges,
+)
 from lsts_jax.validation import require_positive_ints, require_unit_interval
+
+ADVANTAGES = ("gae", "mc")
+#: Added to the per-edge std of the Monte-Carlo returns before dividing (``advantage="mc"``).
+MC_STD_EPS = 1e-7
 
 
 @dataclass(frozen=True)
@@ -35,11 +49,15 @@ class PPOConfig:
     num_steps: int = 32  # steps per env per rollout (one PPO iteration)
     gamma: float = 0.99  # discount factor
     gae_lambda: float = 0.95  # GAE lambda
-    lr: float = 1e-3  # Adam learning rate
+    # gae, or mc: normalised Monte-Carlo returns (no bootstrap, also at the rollout's end) as in the reference run
+    advantage: str = "gae"
+    lr: float = 1e-3  # Adam learning rate (of the actor's parameters where critic_lr is set)
+    critic_lr: float | None = None  # Adam learning rate of the critic's parameters (network.arch=reference); None = lr
     clip_eps: float = 0.2  # PPO's clipping range
     ent_coef: float = 0.001  # entropy bonus coefficient
     vf_coef: float = 0.5  # value loss coefficient
-    max_grad_norm: float = 0.5  # global gradient norm clip
+    max_grad_norm: float | None = 0.5  # global gradient norm clip; None = off
+    vf_clip: bool = True  # clip the value loss around the rollout's values (PPO2); off: plain squared error
     adam_eps: float = 1e-5  # PureJaxRL's; Adam's step is ~lr per coordinate for gradients much larger than this
     update_epochs: int = 4  # epochs over each rollout
     num_minibatches: int = 4  # minibatches per epoch
@@ -59,10 +77,15 @@ class PPOConfig:
     def __post_init__(self) -> None:
         require_positive_ints(self, ("num_envs", "num_steps", "update_epochs", "num_minibatches"), "ppo.")
         require_unit_interval(self, ("gamma", "gae_lambda"), "ppo.")
-        for name in ("lr", "clip_eps", "max_grad_norm", "adam_eps"):
+        for name in ("lr", "clip_eps", "adam_eps"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"ppo.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("target_kl", "rollback_kl"):
+        if self.advantage not in ADVANTAGES:
+            raise ValueError(f"ppo.advantage must be one of {ADVANTAGES}, got {self.advantage!r}")
+        if self.critic_lr is not None and self.network.arch != "reference":
+            raise ValueError(f"ppo.critic_lr needs network.arch=reference (separate named actor and critic), "
+                             f"got {self.network.arch!r}; set it to none")
+        for name in ("target_kl", "rollback_kl", "max_grad_norm", "critic_lr"):
             if getattr(self, name) is not None and not getattr(self, name) > 0:
                 raise ValueError(f"ppo.{name} must be > 0 or None (off), got {getattr(self, name)}")
         for name in ("ent_coef", "vf_coef"):
@@ -118,6 +141,32 @@ def gae(
     return adv, adv + value
 
 
+def mc_returns(reward: jax.Array, done: jax.Array, gamma: float) -> jax.Array:
+    """Discounted Monte-Carlo returns over the time axis of [T, B] arrays: G_t = r_t + gamma G_{t+1}, restarted
+    at 0 after every ``done``. A segment still running at the rollout's end is not bootstrapped: its returns
+    count only the rewards inside the rollout, as if it had ended there: a return computed from the stored
+    rollout alone, which is what Monte-Carlo returns without a value bootstrap (the reference run's) give."""
+
+    def back(next_ret, xs):
+        r, d = xs
+        ret = r + gamma * next_ret * (1.0 - d.astype(jnp.float32))
+        return ret, ret
+
+    _, ret = jax.lax.scan(back, jnp.zeros_like(reward[0]), (reward, done), reverse=True)
+    return ret
+
+
+def normalise_per_edge(x: jax.Array, edge: jax.Array, weight: jax.Array, num_edges: int,
+                       eps: float = MC_STD_EPS) -> jax.Array:
+    """(x - mean) / (std + eps) with each edge's mean and (population) std over its weighted samples; same
+    shape as ``x`` (any shape; ``edge`` and ``weight`` alike). Samples of weight 0 are transformed by their
+    edge's statistics but do not enter them."""
+    flat_x, flat_e, flat_w = x.reshape(-1), edge.reshape(-1), weight.reshape(-1)
+    mean, _ = _edge_mean(flat_x, flat_e, flat_w, num_edges)
+    var, _ = _edge_mean(jnp.square(flat_x - mean[flat_e]), flat_e, flat_w, num_edges)
+    return ((flat_x - mean[flat_e]) / (jnp.sqrt(var[flat_e]) + eps)).reshape(x.shape)
+
+
 def _edge_mean(x: jax.Array, edge: jax.Array, weight: jax.Array, num_edges: int) -> tuple[jax.Array, jax.Array]:
     """Per-edge weighted means of x (0 where an edge has no weight) and per-edge weights."""
     w = weight.astype(jnp.float32)
@@ -134,9 +183,12 @@ class PPO:
         self.num_actions = num_actions
         self.num_edges = num_edges
         self.network: nn.Module = make_network(config.network, num_actions)
-        self.tx = optax.chain(
-            optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.lr, eps=config.adam_eps)
-        )
+        adam = optax.adam(config.lr, eps=config.adam_eps)
+        if config.critic_lr is not None:  # the reference run's two learning rates (actor, critic)
+            critic = optax.adam(config.critic_lr, eps=config.adam_eps)
+            adam = optax.multi_transform({"actor": adam, "critic": critic}, critic_labels)
+        clip = [] if config.max_grad_norm is None else [optax.clip_by_global_norm(config.max_grad_norm)]
+        self.tx = optax.chain(*clip, adam)
 
     def init(self, key: jax.Array, obs_example: jax.Array) -> PPOState:
         """Initial parameters for all E edges (independent draws) and their optimiser states."""
@@ -183,8 +235,10 @@ class PPO:
             adv = (adv - mean[mb.edge]) / jnp.maximum(jnp.sqrt(var[mb.edge]), cfg.adv_std_floor)
         ratio = jnp.exp(logp - mb.logp)
         pg = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv)
-        v_clip = mb.value + jnp.clip(value - mb.value, -cfg.clip_eps, cfg.clip_eps)
-        vf = 0.5 * jnp.maximum(jnp.square(value - ret), jnp.square(v_clip - ret))
+        vf = 0.5 * jnp.square(value - ret)
+        if cfg.vf_clip:
+            v_clip = mb.value + jnp.clip(value - mb.value, -cfg.clip_eps, cfg.clip_eps)
+            vf = jnp.maximum(vf, 0.5 * jnp.square(v_clip - ret))
         entropy = -jnp.sum(jnp.exp(logp_all) * logp_all, -1)
         per_sample = pg + cfg.vf_coef * vf - cfg.ent_coef * entropy
         per_edge, count = _edge_mean(per_sample, mb.edge, w, E)
@@ -262,7 +316,12 @@ class PPO:
         self, state: PPOState, traj: Transition, last_value: jax.Array, key: jax.Array
     ) -> tuple[PPOState, dict[str, jax.Array]]:
         cfg = self.config
-        adv, ret = gae(traj.reward, traj.value, traj.done, last_value, cfg.gamma, cfg.gae_lambda)
+        if cfg.advantage == "mc":
+            E = jax.tree.leaves(state.params)[0].shape[0]
+            ret = normalise_per_edge(mc_returns(traj.reward, traj.done, cfg.gamma), traj.edge, traj.learn, E)
+            adv = ret - traj.value
+        else:
+            adv, ret = gae(traj.reward, traj.value, traj.done, last_value, cfg.gamma, cfg.gae_lambda)
         flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (traj, adv, ret))
         n = adv.size
         any_learn = jnp.any(traj.learn)
