@@ -16,9 +16,7 @@ from lsts_jax import cli
 from lsts_jax.agents.networks import (
     NetworkConfig,
     ReferenceTorso,
-    apply_stack,
     critic_labels,
-    init_stack,
     make_network,
 )
 from lsts_jax.agents.ppo import MC_STD_EPS, PPO, PPOConfig, Transition, mc_returns, normalise_per_edge
@@ -135,24 +133,27 @@ def _tiny_rollout(T=6, B=2, E=1):
 
 
 def test_mc_update_uses_normalised_returns_as_value_targets():
-    """One full-batch step with lr 0 on the policy side: the critic's loss is 0.5 * mean (V - target)^2 with
-    the hand-normalised MC returns as targets (checked through the loss function the update uses)."""
+    """One full-batch epoch of ``advantage="mc"``: the update's value loss is 0.5 * mean (V - target)^2 and its
+    policy loss the clipped objective with advantage = target - rollout value, where target = the
+    hand-normalised MC returns (the metrics are measured at the parameters before the step)."""
     cfg = PPOConfig(num_envs=2, num_steps=6, update_epochs=1, num_minibatches=1, advantage="mc", gamma=0.9,
                     norm_adv=False, vf_clip=False, max_grad_norm=None, rollback_kl=None, network=REF_NET,
                     critic_lr=1e-3, lr=4e-4)
     ppo = PPO(cfg, 6, 1)
     traj = _tiny_rollout()
+    traj = traj.replace(value=jnp.linspace(-0.5, 0.5, 12).reshape(6, 2))
     state = ppo.init(jax.random.PRNGKey(0), traj.obs[0, 0])
-    g = np.asarray(mc_returns(traj.reward, traj.done, 0.9))
+    g = np.asarray(mc_returns(traj.reward, traj.done, 0.9)).reshape(-1)
     target = (g - g.mean()) / (g.std() + MC_STD_EPS)
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), traj)
-    values = np.asarray(ppo.apply(state.params, flat.obs, flat.edge)[1])
-    _, metrics = ppo.loss(state.params, flat, jnp.asarray(target.reshape(-1)) - flat.value,
-                          jnp.asarray(target.reshape(-1)))
-    np.testing.assert_allclose(float(metrics["vf_loss"][0]), 0.5 * np.mean((values - target.reshape(-1)) ** 2),
-                               rtol=1e-5)
-    new, out = ppo.update(state, traj, jnp.zeros(2), jax.random.PRNGKey(2))
-    assert np.isfinite(float(out["loss"]))
+    logits, values = (np.asarray(v) for v in ppo.apply(state.params, flat.obs, flat.edge))
+    logp = np.asarray(jax.nn.log_softmax(logits))[np.arange(12), 0]
+    ratio = np.exp(logp - np.asarray(flat.logp))
+    adv = target - np.asarray(flat.value)
+    pg = -np.minimum(ratio * adv, np.clip(ratio, 0.8, 1.2) * adv)
+    _, out = ppo.update(state, traj, jnp.zeros(2), jax.random.PRNGKey(2))
+    np.testing.assert_allclose(float(out["vf_loss"][0]), 0.5 * np.mean((values - target) ** 2), rtol=1e-5)
+    np.testing.assert_allclose(float(out["pg_loss"][0]), np.mean(pg), rtol=1e-5, atol=1e-7)
 
 
 def test_separate_critic_learning_rate():
