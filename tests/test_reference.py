@@ -20,7 +20,8 @@ from lsts_jax.agents.networks import (
     make_network,
 )
 from lsts_jax.agents.ppo import MC_STD_EPS, PPO, PPOConfig, Transition, mc_returns, normalise_per_edge
-from lsts_jax.config import load_config, preset_env_options
+from lsts_jax.config import load_config, preset, preset_env_options
+from lsts_jax.validation import check_config
 
 REF_NET = NetworkConfig(arch="reference", conv_channels=(8, 16))
 
@@ -205,6 +206,8 @@ def test_reference_preset_config():
     assert cfg.task.edge_budget == 500
     for algo in ("scratch", "gsrs", "tscl", "dirl"):  # every PPO row learns with the reference learner
         assert load_config(algo, "doorkey", "reference").ppo == p
+    for env in ("doorkey", "search_rescue"):  # the host-side checks (finite floats, counter ranges) pass too
+        check_config(preset("reference", env), x64=False)
     assert preset_env_options("reference", "doorkey") == {"obs_mode": "minigrid", "key_colours": "same"}
     assert preset_env_options("reference", "search_rescue") == {"obs_mode": "minigrid"}  # one key: no colours
     assert preset_env_options("quick", "doorkey") == {}
