@@ -217,7 +217,8 @@ def _compacting(compact_seeds: str) -> bool:
     return compact_seeds == "on" or (compact_seeds == "auto" and jax.default_backend() == "cpu")
 
 
-#: The checkpoint metadata that must match for ``resume`` to continue a run (a table row: its first three).
+#: The checkpoint metadata that must match for ``resume`` to continue a run (a table row: its first three and
+#: the env options).
 RESUME_KEYS = ("algo", "config", "seeds", "env", "spec", "env_options")
 
 
@@ -278,8 +279,8 @@ def train(
     ``checkpoint_dir``: where checkpoints go (default ``out/checkpoints``).
 
     ``table_row=True`` runs one row of ``lsts table``: checkpoints (if ``checkpoint_dir``) keep only the
-    newest step and are deleted when the row finishes; a checkpoint of another algorithm, config or seed list
-    is discarded (the row starts over) instead of refused; a NaN stops only its seed; a stop raises
+    newest step and are deleted when the row finishes; a checkpoint of another algorithm, config, seed list or
+    env options is discarded (the row starts over) instead of refused; a NaN stops only its seed; a stop raises
     :class:`RowInterrupted` after saving; nothing is evaluated or written (the table does that).
 
     ``out`` (not a table row) is a run directory (:mod:`lsts_jax.rundir`): checked, created and locked
@@ -337,7 +338,7 @@ def train(
     saved_meta = ckpt.meta() if resume and ckpt is not None else None
     if saved_meta is not None:  # before compiling: a mismatch is refused (a row: started over) at once
         saved_meta.setdefault("env_options", {})  # checkpoints written before the field existed: default options
-        keys = RESUME_KEYS[:3] if table_row else RESUME_KEYS
+        keys = (*RESUME_KEYS[:3], "env_options") if table_row else RESUME_KEYS
         bad = next((k for k in keys if saved_meta.get(k) != meta_expected[k]), None)
         if bad is not None and not table_row:
             changed = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in
@@ -346,8 +347,8 @@ def train(
                                 f"(checkpoint -> now: {changed}); use a new --out or drop --resume")
         if bad is not None:
             if progress:
-                print(f"  [{name}] the checkpoint in {ckpt_dir} is for another algorithm, config or seed list; "
-                      "starting the row over", file=sys.stderr, flush=True)
+                print(f"  [{name}] the checkpoint in {ckpt_dir} is for another algorithm, config, seed list or "
+                      "env options; starting the row over", file=sys.stderr, flush=True)
             ckpt.close()
             shutil.rmtree(ckpt_dir)
             ckpt = RunCheckpointer(ckpt_dir, max_to_keep=1, warn=_warn)
