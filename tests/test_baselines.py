@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from envs_jax.registry import make
+from lsts_jax import cohorts
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.networks import NetworkConfig
 from lsts_jax.agents.ppo import PPOConfig
@@ -337,9 +338,9 @@ def test_tscl_and_qrm_run(doorkey):
     assert spec.text != run.spec.text and run.spec.num_edges == 4
     # every recorded learning episode is in the start-ordered cohorts too, under its own task
     np.testing.assert_array_equal(s.cohorts.n[0].sum(1), s.edge_episodes[0])
-    # one curve row per chunk: the Goal task's windowed success, completion-ordered (the default window)
+    # one curve row per chunk: the Goal task's start-ordered windowed success (the default window)
     assert int(s.curve.length[0]) == 1 and int(s.curve.interactions[0, 0]) == int(s.interactions[0])
-    goal_rate = teacher_lib.success_rate(jax.tree.map(lambda x: x[0], s.teacher), tcfg.target_config)[run.target]
+    goal_rate = cohorts.window_rate(jax.tree.map(lambda x: x[0], s.cohorts), tcfg.window)[0][run.target]
     assert float(s.curve.success[0, 0]) == float(goal_rate)
     qcfg = qrm.QRMConfig(num_envs=4, num_steps=4, batch_size=8, buffer_capacity=64, learning_starts=16,
                          hidden=16, episode_budget=20, chunk_iterations=5, target_every=2)

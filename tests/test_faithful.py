@@ -205,15 +205,16 @@ def test_gsrs_default_potential_is_zero_at_episode_end(doorkey):
                                [gamma * phi[0] - phi[0]] * 2, rtol=1e-6)
 
 
-def test_every_convergence_window_reads_completion_order():
-    """LSTS and DiRL test an edge on its last episodes to finish; the full-task baselines and TSCL do the
-    same by default. Five quick successes finish while three episodes of the same start are still running:
-    the completion-ordered window (4 episodes) passes, the start-ordered one waits for the running three."""
+def test_full_task_windows_read_start_order_by_default():
+    """The full-task baselines and TSCL read complete start cohorts by default, because a completion-ordered
+    window is biased to quick successes with a wide batch: five quick successes finish while three episodes
+    of the same start are still running, and the completion-ordered window (4 episodes) passes while the
+    start-ordered one waits for the running three."""
     from lsts_jax.curricula import qrm, tscl
     from lsts_jax.curricula.scratch import FullTaskConfig, Outcomes, full_task_cohorts, full_task_observe
 
-    assert FullTaskConfig().window_order == qrm.QRMConfig().window_order == "completion"
-    assert tscl.TSCLConfig().window_order == "completion"
+    assert FullTaskConfig().window_order == qrm.QRMConfig().window_order == "start"
+    assert tscl.TSCLConfig().window_order == "start"
     T, B = 4, 8
     done = np.zeros((T, B), bool)
     done[0, :5] = True
@@ -227,4 +228,4 @@ def test_every_convergence_window_reads_completion_order():
         state = type("S", (), {"outcomes": s, "cohorts": full_task_cohorts(cfg), "iteration": jnp.int32(0)})
         return bool(full_task_observe(cfg, state, jnp.asarray(done), success, length, elapsed)[2])
 
-    assert observe(FullTaskConfig().window_order) and observe("completion") and not observe("start")
+    assert not observe(FullTaskConfig().window_order) and observe("completion") and not observe("start")

@@ -59,7 +59,7 @@ class QRMConfig:
     episode_budget: int = 500  # T of a full-task episode
     window: int = 100  # full-task episodes in the convergence window
     threshold: float = 0.93  # converged when the windowed success is above this
-    window_order: str = "completion"  # the convergence window's episodes, as in FullTaskConfig
+    window_order: str = "start"  # the convergence window's episodes, as in FullTaskConfig
     budget: int = 50_000_000  # env interactions per seed
     log_capacity: int = 1024  # rows kept for learning curves
     chunk_iterations: int = 64  # iterations per host round-trip

@@ -7,9 +7,9 @@ reward of a transition between automaton nodes); the reported success is always 
 
 Shared with the other baselines: ``SuccessCurve`` (one learning-curve row per chunk) and ``Outcomes`` (a
 ring buffer of episode outcomes per task that ``teacher.record`` / ``success_rate`` / ``converged`` operate
-on, duck-typed: they only touch ``hist`` and ``hist_count``; the convergence test reads it by default, in
-completion order as LSTS's and DiRL's edge tests do), beside the start-ordered ``cohorts`` that
-``window_order="start"`` reads instead (see ``lsts_jax.cohorts``).
+on, duck-typed: they only touch ``hist`` and ``hist_count``; ``window_order="completion"`` reads it
+in completion order, as LSTS's and DiRL's edge tests do), beside the start-ordered ``cohorts`` that the
+default ``window_order="start"`` reads (see ``lsts_jax.cohorts``).
 """
 
 from __future__ import annotations
@@ -136,10 +136,11 @@ class FullTaskConfig:
     episode_budget: int = 500  # T of a full-task episode (paper)
     window: int = 100  # full-task episodes in the convergence window
     threshold: float = 0.93  # converged when the windowed success is above this
-    # Which episodes the convergence window holds: the last ``window`` to finish ("completion", default: the
-    # rule of LSTS's and DiRL's edge tests, so every algorithm is judged alike) or the last complete start
-    # cohorts ("start", as one sequential env sees them; see lsts_jax.cohorts for the quick-episode bias).
-    window_order: str = "completion"
+    # Which episodes the convergence window holds: the last complete start cohorts ("start", default: what
+    # one sequential env sees, as in the paper's runs) or the last ``window`` to finish ("completion", the
+    # rule of LSTS's edge tests): with hundreds of envs and 500-step episodes the first episodes of a cohort
+    # to finish are its quick successes, so a completion-ordered window of 100 can pass at 20 % success.
+    window_order: str = "start"
     shaping_scale: float = 1.0  # GSRS only: Phi(q) = -scale * hops_to_accept(q) / max finite hops
     # GSRS only: Phi(q') at the step that ends an episode: "zero" (default; Ng et al.'s terminal Phi = 0, the
     # policy-invariant form: the shaping's return is the same for every episode) or "keep" (the appendix's F

@@ -12,11 +12,10 @@ convergence threshold is set above 1 so no task is ever "learned" or discarded. 
   E = 1; the student observes the task id (``task_id``, default: a one-hot appended to the observation, as
   the original's student is told its task), since Key1 and Key2 ask for different actions in the same S0;
 * the reported success is the Goal task's; the run stops when it passes the LSTS convergence test, read
-  by default over the last Goal episodes to finish (``window_order="completion"``, the rule of LSTS's and
-  DiRL's edge tests). ``"start"`` reads complete start cohorts instead (``lsts_jax.cohorts``): with hundreds
-  of envs the first Goal episodes of a teacher step to finish are the quick successes, and a
-  completion-ordered window has passed the test for policies that evaluate at 0.2; the final evaluation
-  from S0 is the number to trust.
+  by default over complete start cohorts of Goal episodes (``window_order="start"``, ``lsts_jax.cohorts``):
+  with hundreds of envs the first Goal episodes of a teacher step to finish are the quick successes, and a
+  completion-ordered window (``"completion"``, the rule of LSTS's edge tests) has passed the test for
+  policies that evaluate at 0.2.
 """
 
 from __future__ import annotations
@@ -93,7 +92,7 @@ class TSCLConfig:
     episode_budget: int = 500  # T of a task episode
     window: int = 100  # target-task episodes in the convergence window
     threshold: float = 0.93  # the Goal task's convergence test (reporting/stopping only)
-    window_order: str = "completion"  # which Goal episodes that test reads: by "completion" (as LSTS) or "start"
+    window_order: str = "start"  # which Goal episodes that test reads: by "start" (cohorts) or "completion"
     ppo: PPOConfig = field(default_factory=PPOConfig)
     budget: int = 50_000_000  # env interactions per seed
     log_capacity: int = 1024  # rows kept for learning curves
