@@ -91,6 +91,23 @@ def _is_env(obj: Any) -> bool:
     return any(hasattr(obj, m) for m in ("labels", "reset_env", "step"))
 
 
+def import_attr(name: str) -> Any:
+    """The object ``"module:attr"`` names (``attr`` dotted for nested attributes), with one-line errors."""
+    module, _, attr = name.partition(":")
+    if not module or not attr:
+        raise ValueError(f"environment {name!r}: expected 'module:attr', e.g. 'my_envs:make_env'")
+    try:
+        obj: Any = importlib.import_module(module)
+    except ImportError as e:
+        raise ValueError(f"environment {name!r}: cannot import module {module!r} ({e})") from None
+    where = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"environment {name!r}: {where} has no attribute {part!r}")
+        obj, where = getattr(obj, part), f"{where}.{part}"
+    return obj
+
+
 def resolve(name: str, **options: Any) -> tuple[Any, Any]:
     """``(env, params)`` from a registry name or id (as :func:`make`), or from ``"module:attr"``.
 
@@ -106,18 +123,8 @@ def resolve(name: str, **options: Any) -> tuple[Any, Any]:
             allowed = ", ".join(e.cli_name for e in _ENTRIES)
             raise ValueError(f"unknown environment {name!r}; allowed: {allowed} (or their ids, or 'module:attr')")
         return make(name, **options)
-    module, _, attr = name.partition(":")
-    if not module or not attr:
-        raise ValueError(f"environment {name!r}: expected 'module:attr', e.g. 'my_envs:make_env'")
-    try:
-        obj: Any = importlib.import_module(module)
-    except ImportError as e:
-        raise ValueError(f"environment {name!r}: cannot import module {module!r} ({e})") from None
-    where = module
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise ValueError(f"environment {name!r}: {where} has no attribute {part!r}")
-        obj, where = getattr(obj, part), f"{where}.{part}"
+    obj = import_attr(name)
+    attr = name.partition(":")[2]
     if isinstance(obj, type) or (callable(obj) and not _is_env(obj)):
         try:
             obj = obj(**options)

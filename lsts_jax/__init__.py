@@ -6,7 +6,7 @@ results on the host::
     import jax
     import lsts_jax as L
 
-    env, env_params = L.make_env("doorkey")
+    env, env_params = L.make_env("doorkey")           # or "my_module:my_env" (envs_jax.registry.resolve)
     spec = L.parse_spec(env.default_spec)
     config = L.load_config("lsts", env="doorkey", preset="quick", overrides={"budget": 400_000})
     algo = L.make_algo("lsts", config, env, env_params, spec)
@@ -35,7 +35,7 @@ _EXPORTS = {
     "train": "lsts_jax.train",
     "load_run": "lsts_jax.playback",
 }
-_SOURCE_NAME = {"make_env": "make"}
+_SOURCE_NAME = {"make_env": "resolve"}
 
 __all__ = [*_EXPORTS, "__version__"]
 

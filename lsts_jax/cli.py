@@ -77,7 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train LSTS / LSTS^ct (or any registered algorithm) on an environment")
-    t.add_argument("--env", default="doorkey", choices=ENV_NAMES, help="one of " + ", ".join(ENV_NAMES))
+    t.add_argument("--env", default="doorkey", metavar="ENV",
+                   help="one of " + ", ".join(ENV_NAMES) + ", or module:attr (your own labelled env, a factory "
+                        "or class of it: envs_jax.labelled)")
     t.add_argument("--algo", default="lsts", choices=ALGO_NAMES,
                    help="one of " + ", ".join(ALGO_NAMES) + " (lsts on panda_push2: LSTS + DDPG/HER)")
     t.add_argument("--seeds", default="2", help="count (4), list (3,7,9) or range (10:20); vmapped in one run")
@@ -100,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="start no new chunk after this many seconds: the run saves, evaluates, writes its "
                         "summary (finished: false) and exits 3; --resume continues it. SIGTERM does the same")
+    t.add_argument("--logger", default="csv", choices=("csv", "tensorboard", "none"),
+                   help="learner metrics per chunk (losses, entropy, KL): --out/metrics.csv; tensorboard: also "
+                        "event files under --out/tb (needs tensorboardX: pip install 'lsts-jax[tensorboard]')")
     _retired(t, RETIRED_TRAIN_FLAGS)
 
     tb = sub.add_parser("table", help="algorithms x seeds: the paper's comparison table, t-test, curves")
@@ -239,7 +244,7 @@ def cmd_table(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     """``lsts train``: validate the arguments, train, print the final table; returns the exit status."""
-    from envs_jax.registry import make
+    from envs_jax.registry import entry, import_attr, resolve
     from lsts_jax.algorithms import make_algo
     from lsts_jax.config import load_config, parse_env_options, parse_set_args
     from lsts_jax.spec import SpecError, parse_spec
@@ -262,8 +267,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise CLIError(str(e)) from None
     try:
+        import_attr(args.env) if ":" in args.env else entry(args.env)
+    except ValueError as e:
+        raise CLIError(f"--env: {e}") from None
+    try:
         env_options = parse_env_options(args.env, raw_options)
-        env, env_params = make(args.env, **env_options)
+        env, env_params = resolve(args.env, **env_options)
     except ValueError as e:
         raise CLIError(f"--env-set: {e}") from None
     text = args.spec if args.spec is not None else env.default_spec
@@ -281,6 +290,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             algo, seeds, args.out, env_name=args.env, env_options=env_options, resume=args.resume,
             eval_episodes=args.eval_episodes, progress=not args.no_progress, devices=args.devices,
             checkpoint=not args.no_checkpoint, checkpoint_every=args.checkpoint_every, deadline=deadline,
+            logger=args.logger,
         )
     except (TrainingError, ValueError) as e:
         raise CLIError(str(e)) from None

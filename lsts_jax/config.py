@@ -174,10 +174,16 @@ def parse_env_options(env: str, raw: Mapping[str, str]) -> dict[str, Any]:
     Unknown keys raise a ValueError that lists the options the environment takes, so a typo fails on the
     host before anything compiles; the values themselves are checked by the constructor.
     """
-    from envs_jax.registry import env_class
+    from envs_jax.registry import env_class, import_attr
 
+    if ":" in env:  # "module:attr": the options of the factory or class it names (none for an instance)
+        target = import_attr(env)
+        target = target.__init__ if isinstance(target, type) else target
+        signature = inspect.signature(target) if callable(target) else inspect.Signature()
+    else:
+        signature = inspect.signature(env_class(env).__init__)
     params = {
-        k: p for k, p in inspect.signature(env_class(env).__init__).parameters.items()
+        k: p for k, p in signature.parameters.items()
         if k != "self" and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
     }
     out: dict[str, Any] = {}

@@ -293,9 +293,10 @@ def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = No
     learned policies; see the module docstring. Raises :class:`RunLoadError` with what is missing.
 
     ``env`` / ``env_params``: the environment the run was trained on, for one that the registry cannot
-    rebuild from summary.json's name (your own ``from_ascii`` grid, say); default: ``make(env, **env_options)``.
+    rebuild from summary.json's name (your own ``from_ascii`` grid, say); default: ``resolve(env, **env_options)``
+    (a registry name, or the ``module:attr`` the run was trained with).
     """
-    from envs_jax.registry import make
+    from envs_jax.registry import resolve
     from lsts_jax import algorithms
     from lsts_jax.config import from_dict
     from lsts_jax.spec import parse_spec
@@ -312,7 +313,7 @@ def load_run(directory: str | os.PathLike, env: Any = None, env_params: Any = No
     env_name = summary["env"]
     if env is None:
         try:
-            env, env_params = make(env_name, **summary.get("env_options", {}))
+            env, env_params = resolve(env_name, **summary.get("env_options", {}))
         except (KeyError, ValueError, TypeError) as e:
             raise RunLoadError(f"{path}: cannot rebuild environment {env_name!r} ({e}); pass env= to "
                                "load_run for an environment of your own") from None

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lsts_jax import policies, results
+from lsts_jax import metrics, policies, results
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.config import to_dict
 from lsts_jax.stopping import StopRequest, sigterm_sets
@@ -244,6 +244,7 @@ def train(
     compact_seeds: str = "off",
     checkpoint_dir: str | None = None,
     table_row: bool = False,
+    logger: str = "csv",
 ) -> dict[str, Any] | tuple[dict[str, Any], Any]:
     """Run ``algo`` (an ``Algorithm``, :func:`lsts_jax.make_algo`) for every seed in one vmapped program;
     returns the summary dict (summary.json).
@@ -266,6 +267,8 @@ def train(
     of the others', but XLA may pick other kernels for another batch size, so a seed's float round-off can
     differ from the uncompacted run's. The summary's ``batch_sizes`` records the sizes used.
     ``checkpoint_dir``: where checkpoints go (default ``out/checkpoints``).
+    ``logger``: where the learner metrics of every chunk go (``lsts_jax.metrics``): ``"csv"`` (out/metrics.csv),
+    ``"tensorboard"`` (the CSV and event files under out/tb/) or ``"none"``; a table row writes none.
 
     ``table_row=True`` runs one row of ``lsts table``: checkpoints (if ``checkpoint_dir``) keep only the
     newest step and are deleted when the row finishes; a checkpoint of another algorithm, config or seed list
@@ -281,6 +284,8 @@ def train(
         raise ValueError(f"checkpoint_every must be >= 0 seconds, got {checkpoint_every}")
     require_positive_int("eval_episodes", eval_episodes)  # else it fails only after the whole training run
     compact = _compacting(compact_seeds)
+    if logger not in metrics.LOGGERS:
+        raise ValueError(f"logger must be one of {', '.join(metrics.LOGGERS)}, got {logger!r}")
     from lsts_jax.algorithms import config_of
 
     name, config, spec = algo.name, config_of(algo), algo.spec
@@ -379,6 +384,7 @@ def train(
     teacher = getattr(config, "teacher", None) if hasattr(state, "teacher_steps") else None
     bar = Progress(enabled=progress and not table_row, teacher=teacher,
                    edge_labels=[results.edge_label(spec, e) for e in range(spec.num_edges)] if teacher else None)
+    metrics_log = metrics.open_logger(logger, None if table_row else out, start_chunk=chunks)
     stop_request = stop if stop is not None else StopRequest(deadline)
     on_sigterm = contextlib.nullcontext() if stop is not None else sigterm_sets(
         stop_request, "SIGTERM: training stops after its current chunk" + (" and saves it" if ckpt else ""))
@@ -429,6 +435,7 @@ def train(
                     raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
                 state = new_state
                 chunks += 1
+                metrics_log.log_chunk(chunks, seeds, state, batch)
                 if ckpt is not None and time.time() - last_save >= checkpoint_every:
                     save()
                 if table_row and progress:
@@ -437,6 +444,7 @@ def train(
                     bar.update(seeds, state, config.budget)
         finally:
             bar.close()
+            metrics_log.close()
     finished = not active(state).any()
     if ckpt is not None and saved != chunks and not (table_row and finished):
         save()  # the last chunk, whatever ended the loop (done, limit, SIGTERM); a finished row keeps none

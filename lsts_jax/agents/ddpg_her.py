@@ -355,6 +355,7 @@ def learn(
     """One cycle's learning: ``n_batches`` HER minibatch steps per edge with data, and polyak syncs.
 
     The targets are synced after every ``target_every`` steps and after the last one (``0``: only then).
+    The metrics (actor and critic loss, Q mean; [E] each) are the means over the cycle's steps.
 
     ``focus`` (int32[K] of distinct edge indices, optional) restricts the cycle to those edges, as
     ``PPO.update``'s focus does: their learner state and replay rings are gathered into a K-stack, trained,
@@ -380,15 +381,16 @@ def learn(
 
     def block(s, keys):
         s, m = jax.lax.scan(body, s, keys)
-        return sync_targets(s, has_data), jax.tree.map(lambda v: v[-1], m)
+        return sync_targets(s, has_data), jax.tree.map(lambda v: jnp.sum(v, 0), m)
 
     keys = jax.random.split(key, cfg.n_batches)
     full = keys[: n_full * every].reshape((n_full, every) + keys.shape[1:])
-    state, metrics = jax.lax.scan(block, state, full)
-    metrics = jax.tree.map(lambda v: v[-1], metrics)
+    state, sums = jax.lax.scan(block, state, full)
+    sums = jax.tree.map(lambda v: jnp.sum(v, 0), sums)
     if rest:  # the cycle's last steps, then its last sync
-        state, metrics = block(state, keys[n_full * every :])
-    return state, metrics
+        state, last = block(state, keys[n_full * every :])
+        sums = jax.tree.map(jnp.add, sums, last)
+    return state, jax.tree.map(lambda v: v / cfg.n_batches, sums)
 
 
 class DDPGHER:

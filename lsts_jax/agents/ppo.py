@@ -126,6 +126,21 @@ def _edge_mean(x: jax.Array, edge: jax.Array, weight: jax.Array, num_edges: int)
     return total / jnp.maximum(count, 1.0), count
 
 
+#: ``update_means``' names and the loss metrics they average
+_MEANS = {"policy_loss": "pg_loss", "value_loss": "vf_loss", "entropy": "entropy", "approx_kl": "approx_kl",
+          "clip_fraction": "clip_fraction"}
+
+
+def update_means(metrics: dict[str, jax.Array], any_learn: jax.Array) -> dict[str, jax.Array]:
+    """Per edge, the sample-weighted mean over an update's epochs and minibatches ([epochs, minibatches, E]
+    each) of ``chunk_metrics.PPO_METRICS``, and ``trained`` (bool[E]: the edge had learning samples)."""
+    w = metrics["samples"]
+    total = jnp.sum(w, (0, 1))
+    out = {name: jnp.sum(metrics[key] * w, (0, 1)) / jnp.maximum(total, 1.0) for name, key in _MEANS.items()}
+    out["trained"] = (total > 0) & any_learn
+    return out
+
+
 class PPO:
     """The learner: ``init``, ``act`` and ``update`` over a stack of E edge policies."""
 
@@ -196,6 +211,8 @@ class PPO:
             # KL(rollout policy || current) per edge, the low-variance estimator (ratio - 1) - log ratio,
             # measured before this minibatch's step
             "approx_kl": jax.lax.stop_gradient(_edge_mean(jnp.expm1(log_ratio) - log_ratio, mb.edge, w, E)[0]),
+            # share of samples whose ratio left the clipping range (their policy gradient is cut)
+            "clip_fraction": _edge_mean((jnp.abs(ratio - 1.0) > cfg.clip_eps).astype(jnp.float32), mb.edge, w, E)[0],
             "samples": count,
         }
         return jnp.sum(per_edge), metrics
@@ -282,6 +299,7 @@ class PPO:
         new_state = jax.tree.map(lambda a, b: jnp.where(any_learn, a, b), new_state, state)
         out = {k: v[-1, -1] for k, v in metrics.items()}
         out["loss"] = loss[-1, -1]
+        out |= update_means(metrics, any_learn)
         if cfg.rollback_kl is not None:  # two more forward passes over the batch (None skips them)
             out["update_kl"] = self._update_kl(state.params, new_state.params, flat[0])
             back = out["rolled_back"] = out["update_kl"] > cfg.rollback_kl

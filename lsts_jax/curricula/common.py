@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents import chunk_metrics
 from lsts_jax.agents.ppo import PPO, PPOState, Transition
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import EdgeEnvState, EdgeTaskEnv, StepInfo, TaskContext
@@ -39,8 +40,11 @@ def run_iterations(running: Callable[[S], jax.Array], iteration: Callable[[S], S
     """``iteration`` while ``running`` holds, at most ``k`` more times (``state.iteration`` counts them).
 
     Every curriculum's ``chunk`` is this loop: a bounded slice of its run, so the host can checkpoint and
-    report progress between slices.
+    report progress between slices. A state with ``stats`` (``chunk_metrics.ChunkMetrics``) starts the slice
+    with them zeroed, so after it they hold this chunk's learner metrics.
     """
+    if hasattr(state, "stats"):
+        state = state.replace(stats=chunk_metrics.reset(state.stats))
     stop = state.iteration + k
     return jax.lax.while_loop(lambda st: running(st) & (st.iteration < stop), iteration, state)
 
@@ -132,13 +136,15 @@ def learn_iteration(
     nan: jax.Array,
     focus: jax.Array | None = None,
     trainable: jax.Array | None = None,
-) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array]:
+    stats: chunk_metrics.ChunkMetrics | None = None,
+) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array, chunk_metrics.ChunkMetrics | None]:
     """One edge-learning iteration shared by the edge curricula (LSTS, DiRL).
 
     Roll out with only ACTIVE edges trainable (or the given ``trainable`` bool[E]: LSTS's train-on phase
     trains its LEARNED edges), record the finished learning segments in the teacher (time
     order), take the masked PPO update (restricted to the ``focus`` edges if given, see ``PPO.update``), and
-    keep the old learner if a loss became NaN. Returns (envs, teacher, learner_state, infos [T, B], nan).
+    keep the old learner if a loss became NaN, and add the update's means to ``stats`` (if given). Returns
+    (envs, teacher, learner_state, infos [T, B], nan, stats).
     """
     if trainable is None:
         trainable = teacher.status == teacher_lib.ACTIVE
@@ -149,4 +155,6 @@ def learn_iteration(
     new_learner, metrics = learner.update(learner_state, traj, last_value, k_upd, focus=focus)
     nan = jnp.isnan(metrics["loss"]) | nan
     new_learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), new_learner, learner_state)
-    return envs, teacher, new_learner, infos, nan
+    if stats is not None:
+        stats = chunk_metrics.add(stats, metrics, metrics["trained"])
+    return envs, teacher, new_learner, infos, nan, stats

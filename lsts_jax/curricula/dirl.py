@@ -40,6 +40,7 @@ import numpy as np
 from flax import struct
 
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents import chunk_metrics
 from lsts_jax.agents.ppo import PPOConfig, PPOState
 from lsts_jax.curricula.base import ChunkedRun, SuccessEvaluation
 from lsts_jax.curricula.common import (
@@ -157,6 +158,7 @@ class DiRLState:
     #   (a non-accepting node whose best path succeeds at most min_success of the time; see ``_pop``)
     nan: jax.Array
     curve: SuccessCurve  # one row per chunk: best path's product of windowed edge success rates
+    stats: chunk_metrics.ChunkMetrics  # this chunk's PPO metrics per edge
 
     @property
     def finished(self) -> jax.Array:
@@ -214,6 +216,7 @@ class DiRLRun(ChunkedRun, SuccessEvaluation, EdgeCurriculum):
             stuck=jnp.zeros((), bool),
             nan=jnp.zeros((), bool),
             curve=curve_init(cfg.log_capacity),
+            stats=chunk_metrics.init(chunk_metrics.PPO_METRICS, E),
         )
 
     def running(self, s: DiRLState) -> jax.Array:
@@ -224,9 +227,9 @@ class DiRLRun(ChunkedRun, SuccessEvaluation, EdgeCurriculum):
         key, k_roll, k_upd = jax.random.split(s.key, 3)
         ctx = make_context(s.teacher, self.arrays, self._target(s.teacher, s.edge_interactions))
         trainable = s.teacher.status == teacher_lib.ACTIVE
-        envs, teacher, learner, infos, nan = learn_iteration(
+        envs, teacher, learner, infos, nan, stats = learn_iteration(
             self.agent, self.task_env, s.learner, s.envs, s.teacher, ctx, k_roll, k_upd, cfg.ppo.num_steps, s.nan,
-            focus=self._focus(s.teacher),
+            focus=self._focus(s.teacher), stats=s.stats,
         )
         episodes, _ = per_edge_outcomes(infos, E)
         edge_inter = s.edge_interactions + per_edge_steps(infos, E)
@@ -247,6 +250,7 @@ class DiRLRun(ChunkedRun, SuccessEvaluation, EdgeCurriculum):
             edge_episodes=s.edge_episodes + episodes.astype(jnp.int32),
             iteration=s.iteration + 1,
             nan=nan,
+            stats=stats,
         )
         expansion_over = ~jnp.any(teacher.status == teacher_lib.ACTIVE)
         return jax.lax.cond(expansion_over, self._pop, lambda st: st, s)

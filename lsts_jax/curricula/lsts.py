@@ -23,6 +23,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents import chunk_metrics
 from lsts_jax.agents.ppo import PPOConfig, PPOState
 from lsts_jax.curricula.common import (
     EdgeCurriculum,
@@ -128,6 +129,7 @@ class RunState(TeacherStepState):
 
     learner: PPOState
     envs: EnvBatch
+    stats: chunk_metrics.ChunkMetrics  # this chunk's PPO metrics per edge (``chunk_metrics.PPO_METRICS``)
 
 
 def init_log(capacity: int, num_edges: int) -> CurveLog:
@@ -292,8 +294,10 @@ class LSTSRun(EdgeCurriculum):
         cur = teacher_lib.sample(teacher, k_sample, cfg.teacher)
         envs = reset_batch(self.task_env, k_env, make_context(teacher, self.arrays, cur), cfg.ppo.num_envs)
         learner = self.agent.init(k_learner, envs.obs[0])
+        stats = chunk_metrics.init(chunk_metrics.PPO_METRICS, self.agent.num_edges)
         return RunState(
-            key=key, teacher=teacher, learner=learner, envs=envs, cur_edge=cur, **fresh_counters(E, cfg.log_capacity)
+            key=key, teacher=teacher, learner=learner, envs=envs, cur_edge=cur, stats=stats,
+            **fresh_counters(E, cfg.log_capacity),
         )
 
     # -- the loop --------------------------------------------------------------------------------
@@ -309,7 +313,7 @@ class LSTSRun(EdgeCurriculum):
         if cfg.train_until:  # after the spec is learned, only the learned path trains on (``train_on_step``)
             active = s.teacher.status == teacher_lib.ACTIVE
             trainable = jnp.where(s.teacher.done, learned_path_mask(s.teacher, self.arrays, E), active)
-        envs, teacher, learner, infos, nan = learn_iteration(
+        envs, teacher, learner, infos, nan, stats = learn_iteration(
             self.agent,
             self.task_env,
             s.learner,
@@ -322,6 +326,7 @@ class LSTSRun(EdgeCurriculum):
             s.nan,
             focus=focus,
             trainable=trainable,
+            stats=s.stats,
         )
         episodes, successes = per_edge_outcomes(infos, E)
 
@@ -339,6 +344,7 @@ class LSTSRun(EdgeCurriculum):
             edge_episodes=s.edge_episodes + episodes.astype(jnp.int32),
             iteration=s.iteration + 1,
             nan=nan,
+            stats=stats,
         )
         s = self._observe(s, infos)
 

@@ -49,7 +49,7 @@ import numpy as np
 from flax import struct
 
 from lsts_jax import teacher as teacher_lib
-from lsts_jax.agents import ddpg_her
+from lsts_jax.agents import chunk_metrics, ddpg_her
 from lsts_jax.agents.ddpg_her import DDPGHERConfig, DDPGState, env_batched
 from lsts_jax.agents.networks import where_edges
 from lsts_jax.agents.replay import EpisodeBuffer, Episodes, add_episodes, init_buffer
@@ -112,6 +112,7 @@ class RunState(TeacherStepState):
     #: i32[E, 4]: the teacher's episodes of each edge by outcome: success, broken constraint (reach-avoid
     #: failure), time-out, failed roll-in (see OUTCOMES)
     edge_outcomes: jax.Array
+    stats: chunk_metrics.ChunkMetrics  # this chunk's DDPG metrics per edge (``chunk_metrics.DDPG_METRICS``)
 
 
 #: the columns of ``RunState.edge_outcomes``
@@ -366,6 +367,7 @@ class LSTSHERRun:
             buffer=init_buffer(E, cfg.ddpg.buffer_episodes, self.T, self.obs_size, self.goal_size, self.act_size),
             cur_edge=teacher_lib.sample(teacher, k_sample, cfg.teacher),
             edge_outcomes=jnp.zeros((E, len(OUTCOMES)), jnp.int32),
+            stats=chunk_metrics.init(chunk_metrics.DDPG_METRICS, E),
             **fresh_counters(E, cfg.log_capacity),
         )
 
@@ -405,6 +407,7 @@ class LSTSHERRun:
             edge_outcomes=s.edge_outcomes.at[e].add(outcomes),
             iteration=s.iteration + 1,
             nan=s.nan | nan,
+            stats=chunk_metrics.add(s.stats, metrics, (jnp.arange(self.num_edges) == e) & (buffer.size > 0)),
         )
         return maybe_end_teacher_step(s, k_sample, self.arrays, cfg.teacher, cfg.log_capacity)
 

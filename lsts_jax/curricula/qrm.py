@@ -22,6 +22,7 @@ from flax import struct
 
 from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents import chunk_metrics
 from lsts_jax.curricula.base import ChunkedRun, SuccessEvaluation
 from lsts_jax.curricula.scratch import (
     Outcomes,
@@ -178,6 +179,7 @@ class QRMState:
     nan: jax.Array
     curve: SuccessCurve
     completion_passed_at: jax.Array  # i32: as in FullTaskRunState
+    stats: chunk_metrics.ChunkMetrics  # this chunk's mean TD loss (``chunk_metrics.DQN_METRICS``, one edge)
 
     @property
     def finished(self) -> jax.Array:
@@ -213,6 +215,7 @@ class QRMRun(ChunkedRun, SuccessEvaluation):
             outcomes=outcomes_init(1, cfg.outcome_config), cohorts=full_task_cohorts(cfg), interactions=z, iteration=z,
             done=jnp.zeros((), bool), converged_at=jnp.full((), -1, jnp.int32), nan=jnp.zeros((), bool),
             curve=curve_init(cfg.log_capacity), completion_passed_at=jnp.full((), -1, jnp.int32),
+            stats=chunk_metrics.init(chunk_metrics.DQN_METRICS, 1),
         )
 
     def _act(self, params, obs, node, key, eps):
@@ -291,6 +294,7 @@ class QRMRun(ChunkedRun, SuccessEvaluation):
             env=es, outcomes=outcomes, cohorts=cohorts, interactions=interactions, iteration=it, done=s.done | conv,
             converged_at=jnp.where(conv & ~s.done, interactions, s.converged_at), nan=nan,
             completion_passed_at=first_pass(s.completion_passed_at, by_completion, interactions),
+            stats=chunk_metrics.add(s.stats, {"td_loss": jnp.mean(losses)[None]}, keep[None]),
         )
 
     def chunk(self, s: QRMState) -> QRMState:

@@ -22,6 +22,7 @@ from flax import struct
 
 from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents import chunk_metrics
 from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState, Transition
 from lsts_jax.curricula.base import ChunkedRun, SuccessEvaluation
 from lsts_jax.curricula.common import run_iterations
@@ -187,6 +188,7 @@ class FullTaskRunState:
     nan: jax.Array
     curve: SuccessCurve
     completion_passed_at: jax.Array  # i32: when a completion-ordered window would have passed (-1: never)
+    stats: chunk_metrics.ChunkMetrics  # this chunk's PPO metrics (one edge: the full task)
 
     @property
     def finished(self) -> jax.Array:
@@ -236,6 +238,7 @@ class FullTaskRun(ChunkedRun, SuccessEvaluation):
             nan=jnp.zeros((), bool),
             curve=curve_init(cfg.log_capacity),
             completion_passed_at=jnp.full((), -1, jnp.int32),
+            stats=chunk_metrics.init(chunk_metrics.PPO_METRICS, 1),
         )
 
     def rollout(self, params: Any, obs: jax.Array, env_state: FullTaskState, key: jax.Array, num_steps: int,
@@ -289,6 +292,7 @@ class FullTaskRun(ChunkedRun, SuccessEvaluation):
             converged_at=jnp.where(conv & ~s.done, interactions, s.converged_at),
             nan=nan,
             completion_passed_at=first_pass(s.completion_passed_at, by_completion, interactions),
+            stats=chunk_metrics.add(s.stats, metrics, metrics["trained"]),
         )
 
     def chunk(self, s: FullTaskRunState) -> FullTaskRunState:
