@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lsts_jax import stats
 from lsts_jax.algorithms import ALGOS, LSTS_FAMILY, Algorithm, config_of, make_algo
 from lsts_jax.config import check_overrides, load_config, to_dict
 from lsts_jax.curricula import dirl
@@ -33,7 +34,7 @@ from lsts_jax.validation import require_positive_int
 
 __all__ = ["ALGOS", "COMPACT_SEEDS", "PAPER_ROWS", "TABLE_SIZES", "RowInterrupted", "format_ttest",
            "format_ttests", "markdown_table", "run_algorithm", "run_table", "table_configs", "ttest",
-           "ttest_interactions"]
+           "ttest_interactions", "with_iqm"]
 
 #: The table's shared sizes per ``--quick`` / full run, applied as the first overrides of every row's
 #: config: the interaction budget per seed and DiRL's K (learning steps per edge). The full table is a GPU
@@ -193,6 +194,8 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
             "success_mean": float(succ.mean()),
             "success_std": float(succ.std()),
             "converged_fraction": float(np.mean([e["converged"] for e in per_seed])),
+            # IQM and 95 % bootstrap interval over seeds (lsts_jax.stats): interactions to converge, success
+            **stats.aggregate_fields(inter, succ),
         },
     }
 
@@ -202,6 +205,20 @@ def _seed_values(result: dict[str, Any], field: str) -> np.ndarray:
     # ``interactions``.
     fallback = {"interactions_to_converge": "interactions"}
     return np.array([float(s[field] if field in s else s[fallback[field]]) for s in result["seeds"]])
+
+
+def with_iqm(result: dict[str, Any]) -> dict[str, Any]:
+    """``result`` with the IQM fields in its ``aggregate`` (``stats.aggregate_fields``), computed from its seeds
+    where it was stored without them (a row written before they existed)."""
+    a = result["aggregate"]
+    if all(k in a for k in IQM_FIELDS):
+        return result
+    fields = stats.aggregate_fields(_seed_values(result, "interactions_to_converge"),
+                                    _seed_values(result, "success_rate"))
+    return {**result, "aggregate": {**a, **fields}}
+
+
+IQM_FIELDS = ("interactions_iqm", "interactions_ci95", "success_iqm", "success_ci95")
 
 
 def _unpaired(results: dict[str, dict[str, Any]], field: str, best: str) -> dict[str, Any]:
@@ -258,15 +275,18 @@ def _fmt_e6(mean: float, std: float) -> str:
 
 
 def markdown_table(results: dict[str, dict[str, Any]], budget: int, with_paper: bool = True) -> str:
-    """The paper's Table 1 format, our rows beside the paper's."""
+    """The paper's Table 1 format, our rows beside the paper's, then the IQM [95 % CI] columns (interactions
+    to converge, a seed that did not converge counting what it spent; success)."""
     head = "| approach | interactions to converge | success of final policy | converged |"
     sep = "|---|---|---|---|"
     if with_paper:
         head += " paper: interactions | paper: success |"
         sep += "---|---|"
+    head += " interactions IQM [95% CI] e6 | success IQM [95% CI] |"
+    sep += "---|---|"
     lines = [head, sep]
     for algo, r in results.items():
-        a = r["aggregate"]
+        a = with_iqm(r)["aggregate"]
         conv = [s["converged_at"] for s in r["seeds"] if s["converged"]]
         if conv:
             inter = _fmt_e6(float(np.mean(conv)), float(np.std(conv)))
@@ -280,6 +300,8 @@ def markdown_table(results: dict[str, dict[str, Any]], budget: int, with_paper: 
         if with_paper:
             p = PAPER_ROWS.get(algo, (algo, "-", "-"))
             row += f" {p[1]} | {p[2]} |"
+        row += (f" {stats.format_iqm(a['interactions_iqm'], a['interactions_ci95'], 1e6, 3)} |"
+                f" {stats.format_iqm(a['success_iqm'], a['success_ci95'])} |")
         lines.append(row)
     return "\n".join(lines + _provenance(results))
 
@@ -437,7 +459,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
             print(f"resumed {', '.join(results)} from {path}", file=sys.stderr, flush=True)
 
     def summarise() -> dict[str, Any]:
-        ordered = {a: results[a] for a in algos if a in results}
+        ordered = {a: with_iqm(results[a]) for a in algos if a in results}
         return {
             "env": env_name,
             "spec": spec.text,

@@ -382,9 +382,9 @@ def train(
         return np.asarray(running_fn(st))
 
     teacher = getattr(config, "teacher", None) if hasattr(state, "teacher_steps") else None
+    metrics_log = metrics.open_logger(logger, None if table_row else out, start_chunk=chunks)
     bar = Progress(enabled=progress and not table_row, teacher=teacher,
                    edge_labels=[results.edge_label(spec, e) for e in range(spec.num_edges)] if teacher else None)
-    metrics_log = metrics.open_logger(logger, None if table_row else out, start_chunk=chunks)
     stop_request = stop if stop is not None else StopRequest(deadline)
     on_sigterm = contextlib.nullcontext() if stop is not None else sigterm_sets(
         stop_request, "SIGTERM: training stops after its current chunk" + (" and saves it" if ckpt else ""))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -780,3 +782,33 @@ def test_scratch_chunk_of_a_seed_subset_equals_the_full_batch(doorkey):
     sub = step(step(_take(state, idx)))
     for a, b in zip(jax.tree.leaves(_take(full, idx)), jax.tree.leaves(sub), strict=True):
         np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-5, atol=1e-6)
+
+
+def test_table_iqm_and_bootstrap_ci_in_results_and_markdown(doorkey, tmp_path, monkeypatch):
+    """results.json's aggregate carries the IQM and its 95 % bootstrap interval for interactions and success
+    (a stored row without them gets them from its seeds), and the Markdown table shows them as columns."""
+    from lsts_jax import experiment, stats
+
+    env, params, spec = doorkey
+    _fake_table_runs(monkeypatch, {})
+    s = experiment.run_table(env, params, "doorkey", spec, _configs(["lsts", "scratch"]), [0, 1],
+                             out=str(tmp_path / "t"), progress=False)
+    with open(tmp_path / "t" / "results.json") as f:
+        stored = json.load(f)["results"]
+    for algo in ("lsts", "scratch"):
+        a = stored[algo]["aggregate"]
+        assert a["success_iqm"] == pytest.approx(0.925) and a["interactions_iqm"] == 1000.0
+        lo, hi = a["success_ci95"]
+        assert 0.9 <= lo <= a["success_iqm"] <= hi <= 0.95 and a["interactions_ci95"] == [1000.0, 1000.0]
+    md = s["table_markdown"]
+    assert "interactions IQM [95% CI] e6 | success IQM [95% CI] |" in md.splitlines()[0]
+    row = next(line for line in md.splitlines() if line.startswith("| LSTS |"))
+    ci = stored["lsts"]["aggregate"]["success_ci95"]
+    assert row.endswith(f"| 0.001 [0.001, 0.001] | {stats.format_iqm(0.925, ci)} |")
+    # a row stored without the fields (written before they existed): computed from its seeds
+    old = _fake([0.1, 0.5, 0.6, 0.9], conv_at=2_000_000)
+    assert "success_iqm" not in old["aggregate"]
+    a = experiment.with_iqm(old)["aggregate"]
+    assert a["success_iqm"] == pytest.approx(0.55) and a["interactions_iqm"] == 2_000_000
+    assert a["success_ci95"][0] < 0.55 < a["success_ci95"][1]
+    assert "| 2.000 [2.000, 2.000] | 0.55 [" in markdown_table({"lsts": old}, 10_000_000)

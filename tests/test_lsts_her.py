@@ -16,6 +16,7 @@ import pytest
 from envs_jax.points import RADIUS, TwoPointGoals
 from lsts_jax import policies
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents import chunk_metrics
 from lsts_jax.agents.ddpg_her import DDPGHERConfig
 from lsts_jax.cli import main
 from lsts_jax.curricula import lsts_her
@@ -150,6 +151,11 @@ def test_one_cycle_counts_and_trains_only_the_sampled_edge(run):
     np.testing.assert_array_equal(s1.teacher.hist[e, :M], [1.0 if e == 0 else 0.0] * M)
     # outcome counts: e1 fails by reach-avoid (p1 holds from the first step: q0's other out-edge)
     assert s1.edge_outcomes[e].tolist() == ([M, 0, 0, 0] if e == 0 else [0, M, 0, 0])
+    # the chunk's learner metrics (metrics.csv): one cycle of the sampled edge, finite losses, none elsewhere
+    assert s1.stats.count.tolist() == [1.0 if i == e else 0.0 for i in range(4)]
+    means, _ = chunk_metrics.means(s1.stats)
+    assert means["critic_loss"][e] >= 0 and np.isfinite([means[k][e] for k in chunk_metrics.DDPG_METRICS]).all()
+    assert np.isnan(means["actor_loss"][1 - e])
 
 
 def test_second_edge_rolls_in_with_the_learned_edge(run):

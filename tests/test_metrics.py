@@ -143,3 +143,28 @@ def test_train_help_lists_registry_envs_and_module_attr(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert all(name in text for name in cli.ENV_NAMES) and "or module:attr" in text
     assert "--logger {csv,tensorboard,none}" in text
+
+
+@pytest.mark.parametrize("algo", ["scratch", "dirl", "tscl", "qrm"])
+def test_every_learner_curriculum_carries_its_chunk_metrics(algo):
+    """The baselines' chunks fill ``stats`` too: PPO's metrics (DiRL per edge, the one-policy runs on edge 0)
+    and QRM's TD loss, finite, with one count per update of the chunk."""
+    import jax
+
+    import lsts_jax as L
+
+    env, params = L.make_env("doorkey")
+    tiny = {"ppo.num_envs": 8, "ppo.num_steps": 8, "ppo.update_epochs": 1, "ppo.num_minibatches": 2,
+            "ppo.network.hidden": 16, "chunk_iterations": 2, "qrm.num_envs": 8, "qrm.batch_size": 8,
+            "qrm.learning_starts": 8, "qrm.hidden": 16}
+    run = L.make_algo(algo, L.load_config(algo, "doorkey", "quick", tiny), env, params,
+                      L.parse_spec(env.default_spec))
+    state = jax.jit(jax.vmap(run.chunk))(jax.jit(jax.vmap(run.init))(jax.random.split(jax.random.PRNGKey(0), 1)))
+    rows = metrics_lib.chunk_rows(1, [0], state)
+    names = chunk_metrics.DQN_METRICS if algo == "qrm" else chunk_metrics.PPO_METRICS
+    assert rows and all(list(r)[len(metrics_lib.KEY_COLUMNS):] == list(names) for r in rows)
+    assert {r["updates"] for r in rows} == {2}  # each trained edge: both iterations of the chunk
+    assert len(rows) == 2 if algo == "dirl" else [r["edge"] for r in rows] == [0]  # DiRL: q0's two out-edges
+    assert all(math.isfinite(r[n]) for r in rows for n in names)
+    if algo != "qrm":
+        assert all(r["entropy"] > 0 and r["approx_kl"] >= 0 for r in rows)

@@ -43,7 +43,7 @@ def run_iterations(running: Callable[[S], jax.Array], iteration: Callable[[S], S
     report progress between slices. A state with ``stats`` (``chunk_metrics.ChunkMetrics``) starts the slice
     with them zeroed, so after it they hold this chunk's learner metrics.
     """
-    if hasattr(state, "stats"):
+    if isinstance(getattr(state, "stats", None), chunk_metrics.ChunkMetrics):
         state = state.replace(stats=chunk_metrics.reset(state.stats))
     stop = state.iteration + k
     return jax.lax.while_loop(lambda st: running(st) & (st.iteration < stop), iteration, state)
