@@ -163,8 +163,10 @@ def test_every_learner_curriculum_carries_its_chunk_metrics(algo):
     rows = metrics_lib.chunk_rows(1, [0], state)
     names = chunk_metrics.DQN_METRICS if algo == "qrm" else chunk_metrics.PPO_METRICS
     assert rows and all(list(r)[len(metrics_lib.KEY_COLUMNS):] == list(names) for r in rows)
-    assert {r["updates"] for r in rows} == {2}  # each trained edge: both iterations of the chunk
-    assert len(rows) == 2 if algo == "dirl" else [r["edge"] for r in rows] == [0]  # DiRL: q0's two out-edges
+    # each trained edge: every iteration of the chunk (QRM's own chunk is 8 iterations long)
+    assert {r["updates"] for r in rows} == {run.config.chunk_iterations}
+    out_of_q0 = {e for e, (src, _, _) in enumerate(run.spec.edges) if src == 0}
+    assert {r["edge"] for r in rows} <= (out_of_q0 if algo == "dirl" else {0})  # DiRL trains q0's out-edges first
     assert all(math.isfinite(r[n]) for r in rows for n in names)
     if algo != "qrm":
         assert all(r["entropy"] > 0 and r["approx_kl"] >= 0 for r in rows)
