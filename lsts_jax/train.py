@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lsts_jax import policies, results
+from lsts_jax import metrics, policies, results
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.config import to_dict
 from lsts_jax.rundir import RunLock, prepare_run_dir
@@ -255,6 +255,7 @@ def train(
     time_limit: float | None = None,
     memory_check: bool = True,
     _run_dir: Any = None,
+    logger: str = "csv",
 ) -> dict[str, Any] | tuple[dict[str, Any], Any]:
     """Run ``algo`` (an ``Algorithm``, :func:`lsts_jax.make_algo`) for every seed in one vmapped program;
     returns the summary dict (summary.json).
@@ -277,6 +278,8 @@ def train(
     of the others', but XLA may pick other kernels for another batch size, so a seed's float round-off can
     differ from the uncompacted run's. The summary's ``batch_sizes`` records the sizes used.
     ``checkpoint_dir``: where checkpoints go (default ``out/checkpoints``).
+    ``logger``: where the learner metrics of every chunk go (``lsts_jax.metrics``): ``"csv"`` (out/metrics.csv),
+    ``"tensorboard"`` (the CSV and event files under out/tb/) or ``"none"``; a table row writes none.
 
     ``table_row=True`` runs one row of ``lsts table``: checkpoints (if ``checkpoint_dir``) keep only the
     newest step and are deleted when the row finishes; a checkpoint of another algorithm, config, seed list or
@@ -305,6 +308,8 @@ def train(
     if time_limit is not None and not (time_limit > 0 and np.isfinite(time_limit)):
         raise ValueError(f"time_limit must be a finite number of seconds > 0, got {time_limit}")
     compact = _compacting(compact_seeds)
+    if logger not in metrics.LOGGERS:
+        raise ValueError(f"logger must be one of {', '.join(metrics.LOGGERS)}, got {logger!r}")
     ckpt_dir = checkpoint_dir or (os.path.join(out, "checkpoints") if out else None)
     if resume and checkpoint and not table_row and not _has_steps(ckpt_dir):
         if out and os.path.isdir(out):
@@ -415,6 +420,7 @@ def train(
         return np.asarray(running_fn(st))
 
     teacher = getattr(config, "teacher", None) if hasattr(state, "teacher_steps") else None
+    metrics_log = metrics.open_logger(logger, None if table_row else out, start_chunk=chunks)
     bar = Progress(enabled=progress and not table_row, teacher=teacher,
                    edge_labels=[results.edge_label(spec, e) for e in range(spec.num_edges)] if teacher else None)
     stop_request = stop if stop is not None else StopRequest(deadline)
@@ -472,6 +478,7 @@ def train(
                     raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
                 state = new_state
                 chunks += 1
+                metrics_log.log_chunk(chunks, seeds, state, batch)
                 if ckpt is not None and time.time() - last_save >= checkpoint_every:
                     save()
                 if table_row and progress:
@@ -480,6 +487,7 @@ def train(
                     bar.update(seeds, state, config.budget)
         finally:
             bar.close()
+            metrics_log.close()
     finished = not active(state).any()
     if ckpt is not None and saved != chunks and not (table_row and finished):
         save()  # the last chunk, whatever ended the loop (done, limit, SIGTERM); a finished row keeps none

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents import chunk_metrics
 from lsts_jax.agents.ppo import PPO, PPOState, Transition
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import EdgeEnvState, EdgeTaskEnv, StepInfo, TaskContext
@@ -39,8 +40,11 @@ def run_iterations(running: Callable[[S], jax.Array], iteration: Callable[[S], S
     """``iteration`` while ``running`` holds, at most ``k`` more times (``state.iteration`` counts them).
 
     Every curriculum's ``chunk`` is this loop: a bounded slice of its run, so the host can checkpoint and
-    report progress between slices.
+    report progress between slices. A state with ``stats`` (``chunk_metrics.ChunkMetrics``) starts the slice
+    with them zeroed, so after it they hold this chunk's learner metrics.
     """
+    if isinstance(getattr(state, "stats", None), chunk_metrics.ChunkMetrics):
+        state = state.replace(stats=chunk_metrics.reset(state.stats))
     stop = state.iteration + k
     return jax.lax.while_loop(lambda st: running(st) & (st.iteration < stop), iteration, state)
 
@@ -160,16 +164,18 @@ def learn_iteration(
     trainable: jax.Array | None = None,
     rollin_failures_count: bool = False,
     greedy: jax.Array | None = None,
-) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array]:
+    stats: chunk_metrics.ChunkMetrics | None = None,
+) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array, chunk_metrics.ChunkMetrics | None]:
     """One edge-learning iteration shared by the edge curricula (LSTS, DiRL).
 
     Roll out with only ACTIVE edges trainable (or the given ``trainable`` bool[E]: LSTS's train-on phase
     trains its LEARNED edges), plus, under LSTS^ct, the not yet learned edges that run as continuation
     tasks; record the outcomes in the teacher (time order; ``teacher_outcomes``), take the masked PPO
-    update (restricted to the ``focus`` edges if given, see ``PPO.update``), and keep the old learner if a
-    loss became NaN. ``greedy`` (bool[B]): those envs act with argmax actions; their steps are counted but
-    are no training data, and only their outcomes go to the teacher's ring (the convergence test).
-    Returns (envs, teacher, learner_state, infos [T, B], nan).
+    update (restricted to the ``focus`` edges if given, see ``PPO.update``), keep the old learner if a
+    loss became NaN, and add the update's means to ``stats`` (if given). ``greedy`` (bool[B]): those envs
+    act with argmax actions; their steps are counted but are no training data, and only their outcomes go
+    to the teacher's ring (the convergence test). Returns (envs, teacher, learner_state, infos [T, B], nan,
+    stats).
     """
     if trainable is None:
         trainable = teacher.status == teacher_lib.ACTIVE
@@ -188,4 +194,6 @@ def learn_iteration(
     new_learner, metrics = learner.update(learner_state, traj, last_value, k_upd, focus=focus)
     nan = jnp.isnan(metrics["loss"]) | nan
     new_learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), new_learner, learner_state)
-    return envs, teacher, new_learner, infos, nan
+    if stats is not None:
+        stats = chunk_metrics.add(stats, metrics, metrics["trained"])
+    return envs, teacher, new_learner, infos, nan, stats

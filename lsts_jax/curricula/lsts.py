@@ -23,6 +23,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents import chunk_metrics
 from lsts_jax.agents.ppo import PPOConfig, PPOState
 from lsts_jax.curricula.common import (
     EdgeCurriculum,
@@ -147,6 +148,7 @@ class RunState(TeacherStepState):
 
     learner: PPOState
     envs: EnvBatch
+    stats: chunk_metrics.ChunkMetrics  # this chunk's PPO metrics per edge (``chunk_metrics.PPO_METRICS``)
 
 
 def init_log(capacity: int, num_edges: int) -> CurveLog:
@@ -314,8 +316,10 @@ class LSTSRun(EdgeCurriculum):
         cur = teacher_lib.sample(teacher, k_sample, cfg.teacher)
         envs = reset_batch(self.task_env, k_env, make_context(teacher, self.arrays, cur), cfg.ppo.num_envs)
         learner = self.agent.init(k_learner, envs.obs[0])
+        stats = chunk_metrics.init(chunk_metrics.PPO_METRICS, self.agent.num_edges)
         return RunState(
-            key=key, teacher=teacher, learner=learner, envs=envs, cur_edge=cur, **fresh_counters(E, cfg.log_capacity)
+            key=key, teacher=teacher, learner=learner, envs=envs, cur_edge=cur, stats=stats,
+            **fresh_counters(E, cfg.log_capacity),
         )
 
     # -- the loop --------------------------------------------------------------------------------
@@ -332,7 +336,7 @@ class LSTSRun(EdgeCurriculum):
             active = s.teacher.status == teacher_lib.ACTIVE
             trainable = jnp.where(s.teacher.done, learned_path_mask(s.teacher, self.arrays, E), active)
         greedy = self.greedy_envs
-        envs, teacher, learner, infos, nan = learn_iteration(
+        envs, teacher, learner, infos, nan, stats = learn_iteration(
             self.agent,
             self.task_env,
             s.learner,
@@ -347,6 +351,7 @@ class LSTSRun(EdgeCurriculum):
             trainable=trainable,
             rollin_failures_count=cfg.rollin_failures_count,
             greedy=greedy,
+            stats=s.stats,
         )
         # the teacher step's score (progress signal, episodes_per_step): the sampling envs' outcomes
         episodes, successes = per_edge_outcomes(
@@ -367,6 +372,7 @@ class LSTSRun(EdgeCurriculum):
             edge_episodes=s.edge_episodes + episodes.astype(jnp.int32),
             iteration=s.iteration + 1,
             nan=nan,
+            stats=stats,
         )
         s = self._observe(s, infos)
 
