@@ -114,9 +114,12 @@ def reference_preset(env: str = "doorkey") -> LSTSConfig:
 
 
 def preset_env_options(name: str, env: str) -> dict[str, Any]:
-    """The env constructor options preset ``name`` selects on ``env`` (those its constructor takes)."""
+    """The env constructor options preset ``name`` selects on ``env`` (those its constructor takes; none for
+    an environment of the user's own, ``module:attr``)."""
     from envs_jax.registry import env_class
 
+    if ":" in env or not PRESET_ENV_OPTIONS.get(name):
+        return {}
     params = inspect.signature(env_class(env).__init__).parameters
     return {k: v for k, v in PRESET_ENV_OPTIONS.get(name, {}).items() if k in params}
 

@@ -68,9 +68,10 @@ def _setup(doorkey, task: TaskConfig, script: str, teacher=None, target=KEY2, nu
 
 
 def _iterate(setup, **kw):
+    """One ``learn_iteration``: (envs, teacher, learner_state, infos, nan), without the chunk metrics."""
     task_env, learner, state, envs, teacher, ctx = setup
     return learn_iteration(learner, task_env, state, envs, teacher, ctx, jax.random.PRNGKey(2),
-                           jax.random.PRNGKey(3), learner.config.num_steps, jnp.zeros((), bool), **kw)
+                           jax.random.PRNGKey(3), learner.config.num_steps, jnp.zeros((), bool), **kw)[:5]
 
 
 # ------------------------------------------------------------------------- 1. LSTS^ct continuations

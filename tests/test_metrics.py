@@ -138,8 +138,7 @@ def test_train_env_module_attr_end_to_end(tmp_path, monkeypatch, capsys):
 
 
 def test_train_help_lists_registry_envs_and_module_attr(capsys):
-    with pytest.raises(SystemExit):
-        cli.main(["train", "--help"])
+    assert cli.main(["train", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
     assert all(name in text for name in cli.ENV_NAMES) and "or module:attr" in text
     assert "--logger {csv,tensorboard,none}" in text
