@@ -4,7 +4,8 @@ The run is chunked; between chunks the host saves the full run state (all seeds,
 batch, PRNG keys) plus a small JSON of host-side metadata. Orbax writes each step to a temporary directory
 and renames it when complete, so a run killed mid-save (SIGKILL included) leaves the previous checkpoint
 intact. Resuming restores the latest complete step and continues the same deterministic chunk function,
-giving results identical to an uninterrupted run on the same device.
+giving results identical to an uninterrupted run on the same device. In a multi-process run every process
+calls save and restore with the run's global arrays; orbax writes each process's shards and coordinates.
 
 A complete step can still be damaged afterwards (a truncated copy, a full disk, bit rot) and orbax restores
 some damage silently as wrong numbers. So each save records a sha256 over the state's leaves (tree path,
@@ -25,6 +26,8 @@ from typing import Any
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
+
+from lsts_jax.distributed import to_host
 
 ITEMS = ("state", "meta")
 #: the metadata key of the state checksum (hidden from :meth:`RunCheckpointer.meta`)
@@ -50,6 +53,11 @@ def state_checksum(state: Any) -> str:
         h.update(f"{jax.tree_util.keystr(path)}|{a.dtype.str}|{a.shape}\n".encode())
         h.update(a.tobytes())
     return h.hexdigest()
+
+
+def _spread(state: Any) -> bool:
+    """Whether some leaf of ``state`` lives partly on other processes (a multi-process run)."""
+    return any(isinstance(x, jax.Array) and not x.is_fully_addressable for x in jax.tree.leaves(state))
 
 
 def _one_line(e: BaseException, limit: int = 240) -> str:
@@ -94,13 +102,16 @@ class RunCheckpointer:
         fell back from, now redone) is replaced."""
         if CHECKSUM_KEY in meta:
             raise ValueError(f"checkpoint metadata must not use the reserved key {CHECKSUM_KEY!r}")
-        host_state = jax.tree.map(np.asarray, state)
+        host_state = to_host(state)  # gathered from every process (for the checksum)
+        # an array spread over processes is saved as itself: each process writes its shards, orbax
+        # coordinates the processes (and the metadata comes from the primary one)
+        item = state if _spread(state) else host_state
         if step in self.steps():
             self.manager.delete(step)
         self.manager.save(
             step,
             args=ocp.args.Composite(
-                state=ocp.args.StandardSave(host_state),
+                state=ocp.args.StandardSave(item),
                 meta=ocp.args.JsonSave({**meta, CHECKSUM_KEY: state_checksum(host_state)}),
             ),
             force=True,
@@ -151,13 +162,15 @@ class RunCheckpointer:
     def _restore_verified(self, like: Any, step: int) -> tuple[Any, dict[str, Any]]:
         """Restore ``step`` into the shape of ``like`` and check its checksum, or raise CheckpointError."""
         self._require_items(step, ITEMS)
-        abstract = jax.tree.map(lambda x: np.zeros(np.shape(x), np.asarray(x).dtype), like)
+        spread = _spread(like)
+        abstract = jax.tree.map(lambda x: (jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding) if spread
+                                           else np.zeros(np.shape(x), np.asarray(x).dtype)), like)
         try:
             out = self.manager.restore(
                 step,
                 args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()),
             )
-            host = jax.tree.map(np.asarray, out.state)
+            host = to_host(out.state)
             meta = dict(out.meta)
         except Exception as e:  # truncated or garbled files: orbax / tensorstore raise many kinds
             raise CheckpointError(f"checkpoint step {step} in {self.directory} cannot be read "
@@ -165,6 +178,8 @@ class RunCheckpointer:
         expected = meta.pop(CHECKSUM_KEY, None)
         if expected is not None and state_checksum(host) != expected:
             raise CheckpointError(f"checkpoint step {step} in {self.directory} is corrupt (state checksum mismatch)")
+        if spread:  # restored straight into the run's global arrays
+            return out.state, meta
         state = jax.tree.map(lambda ref, x: jax.numpy.asarray(x, dtype=np.asarray(ref).dtype), like, host)
         return state, meta
 

@@ -91,7 +91,18 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--eval-episodes", type=int, default=100)
     t.add_argument("--out", default="runs/latest")
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
-    t.add_argument("--devices", default="1", help="'all' or N: shard the seeds over N devices (jax.sharding)")
+    t.add_argument("--devices", default="1", help="'all' or N: shard the seeds over N devices (jax.sharding); "
+                   "with several processes, N counts every process's devices")
+    t.add_argument("--env-shards", type=int, default=1,
+                   help="split each seed's env batch over K of the --devices (devices = seed shards x K)")
+    t.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="join a multi-process run (jax.distributed) whose process 0 listens there; "
+                        "needs --num-processes and --process-id; only process 0 writes --out")
+    t.add_argument("--num-processes", type=int, default=None)
+    t.add_argument("--process-id", type=int, default=None)
+    t.add_argument("--distributed", choices=("off", "auto"), default="off",
+                   help="auto: jax.distributed.initialize() with no arguments, reading the cluster from "
+                        "SLURM / Open MPI / cloud-TPU environment variables")
     t.add_argument("--no-progress", action="store_true")
     t.add_argument("--no-checkpoint", action="store_true", help="write summary/curves but no orbax checkpoints")
     t.add_argument("--checkpoint-every", type=float, default=0.0, metavar="SECONDS",
@@ -237,6 +248,16 @@ def cmd_table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _join_processes(args: argparse.Namespace) -> None:
+    """``--coordinator`` / ``--distributed auto``: join the multi-process run before JAX starts."""
+    from lsts_jax import distributed
+
+    try:
+        distributed.initialize(args.coordinator, args.num_processes, args.process_id, args.distributed)
+    except ValueError as e:
+        raise CLIError(f"--coordinator / --distributed: {e}") from None
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     """``lsts train``: validate the arguments, train, print the final table; returns the exit status."""
     from envs_jax.registry import make
@@ -247,6 +268,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     _check_retired(args, RETIRED_TRAIN_FLAGS)
     seeds = _parse_seeds(args.seeds)
+    _join_processes(args)
     if args.eval_episodes < 1:
         raise CLIError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
     if not args.checkpoint_every >= 0:
@@ -281,6 +303,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             algo, seeds, args.out, env_name=args.env, env_options=env_options, resume=args.resume,
             eval_episodes=args.eval_episodes, progress=not args.no_progress, devices=args.devices,
             checkpoint=not args.no_checkpoint, checkpoint_every=args.checkpoint_every, deadline=deadline,
+            env_shards=args.env_shards,
         )
     except (TrainingError, ValueError) as e:
         raise CLIError(str(e)) from None

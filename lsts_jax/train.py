@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lsts_jax import distributed as dist
 from lsts_jax import policies, results
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.config import to_dict
@@ -146,25 +147,8 @@ def seed_sharding(num_seeds: int, devices: int | str | None):
     Every leaf of the run state carries the seed axis first, so one sharding serves the whole pytree and
     GSPMD keeps each seed's program on its own device: results equal the single-device run.
     """
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    if devices in (None, 1, "1"):
-        return None
-    avail = jax.devices()
-    if devices == "all":
-        n = len(avail)
-    else:
-        try:
-            n = int(devices)
-        except (TypeError, ValueError):
-            raise ValueError(f"devices must be 'all' or a positive integer, got {devices!r}") from None
-        if not 1 <= n <= len(avail):
-            raise ValueError(f"devices={n} but {len(avail)} device(s) are visible ({avail[0].platform})")
-    if n == 1:
-        return None
-    if num_seeds % n:
-        raise ValueError(f"{num_seeds} seeds cannot be split evenly over {n} devices; use a multiple of {n}")
-    return NamedSharding(Mesh(np.array(avail[:n]), ("seeds",)), PartitionSpec("seeds"))
+    mesh = dist.make_mesh(num_seeds, devices)
+    return None if mesh is None else dist.seed_sharding(mesh)
 
 
 def device_description() -> str:
@@ -185,14 +169,14 @@ def evaluate_seeds(run: Any, state: Any, seeds: list[int], episodes: int, shardi
     on a saved run."""
     keys = jnp.stack([eval_key(s) for s in seeds])
     if sharding is not None:
-        keys = jax.device_put(keys, sharding)
+        keys = dist.global_array(keys, sharding)
 
     def evaluate(st: Any, key: jax.Array, greedy: jax.Array) -> Any:
         return run.evaluator(episodes=episodes, greedy=greedy)(st, key)
 
     # One compile for every policy mode (greedy is traced).
     evaluate_fn = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
-    evs = {greedy: jax.device_get(evaluate_fn(state, keys, jnp.asarray(greedy))) for greedy in run.eval_modes}
+    evs = {greedy: dist.to_host(evaluate_fn(state, keys, jnp.asarray(greedy))) for greedy in run.eval_modes}
     main = evs.get(False, evs.get(True))
     return main, evs.get(True, main)
 
@@ -244,6 +228,7 @@ def train(
     compact_seeds: str = "off",
     checkpoint_dir: str | None = None,
     table_row: bool = False,
+    env_shards: int = 1,
 ) -> dict[str, Any] | tuple[dict[str, Any], Any]:
     """Run ``algo`` (an ``Algorithm``, :func:`lsts_jax.make_algo`) for every seed in one vmapped program;
     returns the summary dict (summary.json).
@@ -266,6 +251,9 @@ def train(
     of the others', but XLA may pick other kernels for another batch size, so a seed's float round-off can
     differ from the uncompacted run's. The summary's ``batch_sizes`` records the sizes used.
     ``checkpoint_dir``: where checkpoints go (default ``out/checkpoints``).
+    ``devices`` ('all' or N, over every process of a ``jax.distributed`` run) = seed shards x ``env_shards``
+    (each seed's env batch split over that many devices, :mod:`lsts_jax.distributed`); only process 0
+    writes ``out``, every process takes part in the checkpoints.
 
     ``table_row=True`` runs one row of ``lsts table``: checkpoints (if ``checkpoint_dir``) keep only the
     newest step and are deleted when the row finishes; a checkpoint of another algorithm, config or seed list
@@ -316,20 +304,23 @@ def train(
             ckpt = RunCheckpointer(ckpt_dir, max_to_keep=1)
             saved_meta = None
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    sharding = seed_sharding(len(seeds), devices)
+    mesh = dist.make_mesh(len(seeds), devices, env_shards, dist.learner_num_envs(config))
+    sharding = None if mesh is None else dist.seed_sharding(mesh)
     if sharding is not None and compact:
         raise ValueError("compact_seeds cannot be combined with sharding the seeds over devices")
     if sharding is None:
         init_fn = jax.jit(jax.vmap(algo.init))
         chunk_fn = jax.jit(jax.vmap(algo.chunk))
     else:
-        keys = jax.device_put(keys, sharding)
-        init_fn = jax.jit(jax.vmap(algo.init), in_shardings=sharding, out_shardings=sharding)
-        chunk_fn = jax.jit(jax.vmap(algo.chunk), in_shardings=sharding, out_shardings=sharding)
+        keys = dist.global_array(keys, sharding)
+        state_sharding = dist.state_shardings(jax.eval_shape(jax.vmap(algo.init), keys), mesh)
+        init_fn = jax.jit(jax.vmap(algo.init), in_shardings=sharding, out_shardings=state_sharding)
+        chunk_fn = jax.jit(jax.vmap(algo.chunk), in_shardings=(state_sharding,), out_shardings=state_sharding)
 
     t0 = time.time()
-    state = init_fn(keys)
-    compiled = {len(seeds): chunk_fn.lower(state).compile()}  # the compiled chunk per batch size
+    with dist.env_axis(mesh):  # traced here: the learner's batches split over the env axis
+        state = init_fn(keys)
+        compiled = {len(seeds): chunk_fn.lower(state).compile()}  # the compiled chunk per batch size
     compile_seconds = time.time() - t0
 
     chunks = 0
@@ -351,7 +342,7 @@ def train(
         assert restored is not None
         state, meta = restored
         if sharding is not None:
-            state = jax.device_put(state, sharding)
+            state = dist.global_array(state, state_sharding)
         chunks = int(meta["chunks"])
         # checkpoints written before these fields existed count as one call of unknown time (a table row's
         # older checkpoints name them without "_total")
@@ -374,10 +365,10 @@ def train(
     conv_fn = jax.jit(jax.vmap(algo.converged))
 
     def active(st: Any) -> np.ndarray:
-        return np.asarray(running_fn(st))
+        return dist.to_host(running_fn(st))
 
     teacher = getattr(config, "teacher", None) if hasattr(state, "teacher_steps") else None
-    bar = Progress(enabled=progress and not table_row, teacher=teacher,
+    bar = Progress(enabled=progress and not table_row and dist.is_writer(), teacher=teacher,
                    edge_labels=[results.edge_label(spec, e) for e in range(spec.num_edges)] if teacher else None)
     stop_request = stop if stop is not None else StopRequest(deadline)
     on_sigterm = contextlib.nullcontext() if stop is not None else sigterm_sets(
@@ -423,8 +414,8 @@ def train(
                 else:
                     new_state = _put(state, batch, compiled[len(batch)](_take(state, batch)))
                 jax.block_until_ready(new_state)
-                if not table_row and bool(np.any(np.asarray(new_state.nan))):
-                    bad = [s for s, n in zip(seeds, np.asarray(new_state.nan), strict=True) if n]
+                if not table_row and bool(np.any(nan := dist.to_host(new_state.nan))):
+                    bad = [s for s, n in zip(seeds, nan, strict=True) if n]
                     where = f"; last good checkpoint: {ckpt.directory} (step {saved})" if ckpt and saved else ""
                     raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
                 state = new_state
@@ -434,7 +425,7 @@ def train(
                 if table_row and progress:
                     bar.line(seeds, state, config.budget, conv_fn(state), len(batch), label=name)
                 else:
-                    bar.update(seeds, state, config.budget)
+                    bar.update(seeds, dist.host_view(state), config.budget)
         finally:
             bar.close()
     finished = not active(state).any()
@@ -447,7 +438,7 @@ def train(
             shutil.rmtree(ckpt_dir, ignore_errors=True)
     if table_row and stopped:
         raise RowInterrupted(name, float(np.asarray(state.interactions).mean()), ckpt_dir if ckpt else None)
-    converged = np.asarray(conv_fn(state))
+    converged = dist.to_host(conv_fn(state))
     summary = {
         "env": env_name,
         "env_options": meta_expected["env_options"],
@@ -457,7 +448,9 @@ def train(
         "edges": [results.edge_label(spec, e) for e in range(spec.num_edges)],
         "config": to_dict(config),
         "device": device_description(),
-        "devices_used": 1 if sharding is None else int(sharding.mesh.size),
+        "devices_used": 1 if mesh is None else int(mesh.size),
+        "env_shards": 1 if mesh is None else int(mesh.shape["envs"]),
+        "processes": jax.process_count(),
         "jax_version": jax.__version__,
         "compile_seconds": compile_seconds + recompile_seconds,
         "run_seconds": run_seconds,
@@ -470,7 +463,7 @@ def train(
         "batch_sizes": sorted(sizes_used, reverse=True),  # seeds per chunk: more than one size = compacted
         "finished": finished,
     }
-    host = jax.device_get(state)
+    host = dist.to_host(state)
     if table_row:  # the table evaluates and reports its rows itself
         summary["converged"] = [bool(c) for c in converged]
         return summary, host
@@ -483,7 +476,7 @@ def train(
         per_seed.append(entry)
     summary["seeds"] = per_seed
     summary["aggregate"] = results.aggregate(per_seed)
-    if out:
+    if out and dist.is_writer():
         os.makedirs(out, exist_ok=True)
         results.write_summary(os.path.join(out, "summary.json"), summary)
         if hasattr(host, "log"):

@@ -31,6 +31,7 @@ from flax import struct
 
 from lsts_jax.agents.networks import where_edges
 from lsts_jax.agents.replay import EpisodeBuffer, Episodes, HERBatch, add_episodes, init_buffer, sample_her
+from lsts_jax.distributed import constrain_envs
 from lsts_jax.validation import require_positive_ints, require_unit_interval
 
 
@@ -372,7 +373,8 @@ def learn(
 
     def body(s, k):
         k_s, k_u = jax.random.split(k)
-        return update(s, sample_her(buf, k_s, cfg.batch_size, cfg.future_p, reward_fn), k_u)
+        # the minibatch axis split over the mesh's env axis (if any): data-parallel gradient steps
+        return update(s, constrain_envs(sample_her(buf, k_s, cfg.batch_size, cfg.future_p, reward_fn), 1), k_u)
 
     every = min(cfg.target_every or cfg.n_batches, cfg.n_batches)
     n_full, rest = divmod(cfg.n_batches, every)

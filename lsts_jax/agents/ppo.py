@@ -24,6 +24,7 @@ import optax
 from flax import struct
 
 from lsts_jax.agents.networks import NetworkConfig, apply_stack, init_stack, make_network, where_edges
+from lsts_jax.distributed import constrain_envs
 from lsts_jax.validation import require_positive_ints, require_unit_interval
 
 
@@ -272,6 +273,9 @@ class PPO:
             mbs = jax.tree.map(
                 lambda x: x[perm].reshape((cfg.num_minibatches, n // cfg.num_minibatches) + x.shape[1:]), flat
             )
+            # The global shuffle gathers from the whole rollout; each minibatch is then split over the
+            # mesh's env axis (if any), so gradients are per-device partial sums that GSPMD all-reduces.
+            mbs = constrain_envs(mbs, 1)
             return jax.lax.scan(self._minibatch_step, carry, mbs)
 
         stopped = jnp.zeros(jax.tree.leaves(state.params)[0].shape[:1], bool)
