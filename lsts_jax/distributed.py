@@ -152,6 +152,16 @@ def to_host(tree: Any) -> Any:
     return jax.tree.map(one, tree)
 
 
+def agree(flag: bool) -> bool:
+    """Whether ``flag`` holds on any process (a deadline, a SIGTERM, a checkpoint timer): every process must
+    take the same branch around a collective, or the run deadlocks. Collective when several processes."""
+    if jax.process_count() == 1:
+        return bool(flag)
+    from jax.experimental import multihost_utils
+
+    return bool(np.any(multihost_utils.process_allgather(np.asarray([flag]))))
+
+
 def host_view(state: Any, max_size: int = 1 << 14) -> Any:
     """``state`` itself when this process holds all of it; else its small leaves (counters, teacher
     statistics: what progress lines read) gathered to the host and the large ones as shapes only, so that a

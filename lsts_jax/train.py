@@ -396,7 +396,7 @@ def train(
         saved, last_save = chunks, time.time()
 
     def stopping() -> bool:
-        return (max_chunks is not None and chunks >= max_chunks) or stop_request()
+        return (max_chunks is not None and chunks >= max_chunks) or dist.agree(stop_request())
 
     stopped = False
     with on_sigterm:
@@ -420,7 +420,7 @@ def train(
                     raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
                 state = new_state
                 chunks += 1
-                if ckpt is not None and time.time() - last_save >= checkpoint_every:
+                if ckpt is not None and dist.agree(time.time() - last_save >= checkpoint_every):
                     save()
                 if table_row and progress:
                     bar.line(seeds, state, config.budget, conv_fn(state), len(batch), label=name)
