@@ -16,6 +16,56 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
+FAST = textwrap.dedent(
+    """
+    import json
+    import jax, numpy as np
+    from envs_jax import make
+    from lsts_jax import distributed as dist, teacher as teacher_lib
+    from lsts_jax.agents.networks import NetworkConfig
+    from lsts_jax.agents.ppo import PPOConfig
+    from lsts_jax.curricula.lsts import LSTSConfig
+    from lsts_jax.spec import parse_spec
+    from lsts_jax.algorithms import make_algo
+
+    cfg = LSTSConfig(
+        ppo=PPOConfig(num_envs=8, num_steps=4, update_epochs=1, num_minibatches=1, network=NetworkConfig(hidden=8)),
+        teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8), budget=10_000, chunk_iterations=2)
+    env, params = make("doorkey")
+    algo = make_algo("lsts", cfg, env, params, parse_spec(env.default_spec))
+    keys = np.stack([np.asarray(jax.random.PRNGKey(0))])
+    one = jax.jit(jax.vmap(algo.chunk))(jax.jit(jax.vmap(algo.init))(keys))
+    mesh = dist.make_mesh(1, 4, 4, 8)
+    k = dist.global_array(keys, dist.seed_sharding(mesh))
+    sh = dist.state_shardings(jax.eval_shape(jax.vmap(algo.init), k), mesh)
+    with dist.env_axis(mesh):
+        st = jax.jit(jax.vmap(algo.init), out_shardings=sh)(k)
+        step = jax.jit(jax.vmap(algo.chunk), in_shardings=(sh,), out_shardings=sh).lower(st).compile()
+    four = step(st)
+    diff, same_ints = 0.0, True
+    for a, b in zip(jax.tree.leaves(dist.to_host(one)), jax.tree.leaves(dist.to_host(four)), strict=True):
+        if np.issubdtype(a.dtype, np.floating):
+            diff = max(diff, float(np.max(np.abs(a.astype(np.float64) - b), initial=0.0)))
+        else:
+            same_ints &= bool(np.array_equal(a, b))
+    print("RESULT" + json.dumps({"diff": diff, "ints": same_ints, "obs": str(four.envs.obs.sharding.spec),
+                                 "all_reduce": "all-reduce" in step.as_text()}))
+    """
+)
+
+
+def test_env_shards_one_chunk_to_float_tolerance():
+    """One seed's 8 envs over 4 devices, two PPO iterations: every integer leaf equal, floats to 1e-5."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    r = subprocess.run([sys.executable, "-c", FAST], capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(next(ln for ln in r.stdout.splitlines() if ln.startswith("RESULT"))[len("RESULT"):])
+    assert "envs" in out["obs"] and out["all_reduce"]
+    assert out["ints"] and out["diff"] < 1e-5, out
+
+
 SCRIPT = textwrap.dedent(
     """
     import json
@@ -69,7 +119,9 @@ SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_env_sharding_matches_one_device_for_a_chunk():
+    """Through ``train``: 2 seeds, one chunk, env shards 4 and seeds 2 x env shards 2 against one device."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
     r = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=900, env=env)
     assert r.returncode == 0, r.stderr[-3000:]

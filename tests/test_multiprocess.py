@@ -83,3 +83,48 @@ def test_coordinator_flags_are_validated():
         with pytest.raises(ValueError, match=msg):
             distributed.initialize(*args)
     assert distributed.initialize() is False and distributed.is_writer()
+
+
+PROCESS = """
+import json, sys
+import jax, numpy as np
+from lsts_jax import distributed as dist
+from lsts_jax.checkpoint import RunCheckpointer
+
+port, pid, ckpt_dir = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+assert dist.initialize(f"127.0.0.1:{port}", 2, pid)
+mesh = dist.make_mesh(4, "all", 2, 8)
+host = np.arange(4 * 8, dtype=np.float32).reshape(4, 8)
+x = dist.global_array(host, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("seeds", "envs")))
+y = jax.jit(lambda a: a * 2 + a.sum(1, keepdims=True))(x)  # a sum across the env axis: a collective
+ckpt = RunCheckpointer(ckpt_dir)
+ckpt.save(1, {"y": y}, {"chunks": 1})
+back, meta = ckpt.restore({"y": y})
+ckpt.close()
+print("RESULT" + json.dumps({
+    "devices": jax.device_count(), "local": jax.local_device_count(), "mesh": dict(mesh.shape),
+    "y": dist.to_host(y).tolist(), "restored": dist.to_host(back["y"]).tolist(), "meta": meta["chunks"],
+    "writer": dist.is_writer(), "agree": dist.agree(pid == 1)}))
+"""
+
+
+def test_two_processes_share_one_mesh(tmp_path):
+    """2 processes x 1 CPU device: one (seeds, envs) mesh, a cross-process collective, host gathers, an orbax
+    checkpoint of a global array saved and restored by both, and agreement on a flag only one process sets."""
+    port = free_port()
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=1"}
+    procs = [subprocess.Popen([sys.executable, "-c", PROCESS, str(port), str(i), str(tmp_path / "ckpt")], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
+    outs = []
+    for p in procs:
+        stdout, stderr = p.communicate(timeout=300)
+        assert p.returncode == 0, stderr[-3000:]
+        outs.append(json.loads(next(ln for ln in stdout.splitlines() if ln.startswith("RESULT"))[len("RESULT"):]))
+    import numpy as np
+
+    host = np.arange(32, dtype=np.float32).reshape(4, 8)
+    expected = (host * 2 + host.sum(1, keepdims=True)).tolist()
+    for i, o in enumerate(outs):
+        assert (o["devices"], o["local"], o["mesh"]) == (2, 1, {"seeds": 1, "envs": 2})
+        assert o["y"] == expected and o["restored"] == expected and o["meta"] == 1
+        assert o["writer"] == (i == 0) and o["agree"] is True
