@@ -307,6 +307,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         )
     except (TrainingError, ValueError) as e:
         raise CLIError(str(e)) from None
+    from lsts_jax.distributed import is_writer
+
+    if not is_writer():  # another process of a multi-process run: process 0 reports and writes
+        return 0 if summary["finished"] else 3
     _print_final_table(summary)
     written = [f for f in ("curves.csv", "curves.png", "policies.msgpack") if os.path.exists(os.path.join(args.out, f))]
     playable = " (lsts eval / lsts render " + args.out + ")" if "policies.msgpack" in written else ""

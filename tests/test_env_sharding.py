@@ -20,7 +20,7 @@ import pytest
 
 FAST = textwrap.dedent(
     """
-    import json
+    import json, re
     import jax, numpy as np
     from envs_jax import make
     from lsts_jax import distributed as dist, teacher as teacher_lib
@@ -50,8 +50,11 @@ FAST = textwrap.dedent(
             diff = max(diff, float(np.max(np.abs(a.astype(np.float64) - b), initial=0.0)))
         else:
             same_ints &= bool(np.array_equal(a, b))
+    # per-device shapes of every matmul: with the batch split, none sees all 32 samples of a minibatch
+    dots = re.findall(r"f32\\[([0-9,]+)\\]\\{[0-9,]+\\} dot\\(", step.as_text())
     print("RESULT" + json.dumps({"diff": diff, "ints": same_ints, "obs": str(four.envs.obs.sharding.spec),
-                                 "all_reduce": "all-reduce" in step.as_text()}))
+                                 "all_reduce": "all-reduce" in step.as_text(), "dots": len(dots),
+                                 "full_batch_dots": sum("32" in d.split(",") for d in dots)}))
     """
 )
 
@@ -63,6 +66,7 @@ def test_env_shards_one_chunk_to_float_tolerance():
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(next(ln for ln in r.stdout.splitlines() if ln.startswith("RESULT"))[len("RESULT"):])
     assert "envs" in out["obs"] and out["all_reduce"]
+    assert out["dots"] > 0 and out["full_batch_dots"] == 0, out  # the shuffled minibatches stay split
     assert out["ints"] and out["diff"] < 1e-5, out
 
 

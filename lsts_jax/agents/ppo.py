@@ -287,7 +287,7 @@ class PPO:
         out = {k: v[-1, -1] for k, v in metrics.items()}
         out["loss"] = loss[-1, -1]
         if cfg.rollback_kl is not None:  # two more forward passes over the batch (None skips them)
-            out["update_kl"] = self._update_kl(state.params, new_state.params, flat[0])
+            out["update_kl"] = self._update_kl(state.params, new_state.params, constrain_envs(flat[0], 0))
             back = out["rolled_back"] = out["update_kl"] > cfg.rollback_kl
             new_state = PPOState(
                 params=where_edges(back, state.params, new_state.params),
