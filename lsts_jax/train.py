@@ -142,7 +142,7 @@ class Progress:
 
 
 def seed_sharding(num_seeds: int, devices: int | str | None):
-    """A NamedSharding that splits the leading seed axis over a 1-D device mesh (None for one device).
+    """A NamedSharding that splits the leading seed axis over N devices (None for one device).
 
     Every leaf of the run state carries the seed axis first, so one sharding serves the whole pytree and
     GSPMD keeps each seed's program on its own device: results equal the single-device run.
