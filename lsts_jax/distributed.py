@@ -52,7 +52,8 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
             raise ValueError(f"coordinator must be HOST:PORT, got {coordinator!r}")
         if not 0 <= process_id < num_processes:
             raise ValueError(f"process_id must be in 0..{num_processes - 1}, got {process_id}")
-    if os.environ.get("JAX_PLATFORMS", "").split(",")[0] in ("", "cpu"):
+    cpu = os.environ.get("JAX_PLATFORMS", "").split(",")[0] in ("", "cpu")
+    if cpu and "jax_cpu_collectives_implementation" in jax.config.values:  # a config option since jax 0.4.27
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
     if coordinator is None:
         jax.distributed.initialize()
