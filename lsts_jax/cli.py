@@ -164,7 +164,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "to one device's and agree to float rounding for about one chunk; then each seed "
                         "continues as another sample of the same distribution (per-seed results differ from "
                         "one device's; only their distribution is the same). The same seeds on the same N "
-                        "repeat bit for bit")
+                        "repeat bit for bit. With several processes, N counts every process's devices")
+    t.add_argument("--env-shards", type=int, default=1,
+                   help="split each seed's env batch over K of the --devices (devices = seed shards x K)")
+    t.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="join a multi-process run (jax.distributed) whose process 0 listens there; "
+                        "needs --num-processes and --process-id; only process 0 writes --out")
+    t.add_argument("--num-processes", type=int, default=None)
+    t.add_argument("--process-id", type=int, default=None)
+    t.add_argument("--distributed", choices=("off", "auto"), default="off",
+                   help="auto: jax.distributed.initialize() with no arguments, reading the cluster from "
+                        "SLURM / Open MPI / cloud-TPU environment variables")
     t.add_argument("--no-progress", action="store_true")
     t.add_argument("--no-checkpoint", action="store_true", help="write summary/curves but no orbax checkpoints")
     t.add_argument("--checkpoint-every", type=float, default=0.0, metavar="SECONDS",
@@ -351,6 +361,16 @@ def cmd_table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _join_processes(args: argparse.Namespace) -> None:
+    """``--coordinator`` / ``--distributed auto``: join the multi-process run before JAX starts."""
+    from lsts_jax import distributed
+
+    try:
+        distributed.initialize(args.coordinator, args.num_processes, args.process_id, args.distributed)
+    except ValueError as e:
+        raise CLIError(f"--coordinator / --distributed: {e}") from None
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     """``lsts train``: validate the arguments, train, print the final table; returns the exit status."""
     from envs_jax.registry import entry, import_attr, resolve
@@ -361,6 +381,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     _check_retired(args, RETIRED_TRAIN_FLAGS)
     seeds = _parse_seeds(args.seeds)
+    _join_processes(args)
     _check_run_flags(args)
     _check_devices(args.devices)
     if args.resume and args.overwrite:
@@ -390,10 +411,14 @@ def cmd_train(args: argparse.Namespace) -> int:
             algo, seeds, args.out, env_name=args.env, env_options=env_options, resume=args.resume,
             eval_episodes=args.eval_episodes, progress=not args.no_progress, devices=args.devices,
             checkpoint=not args.no_checkpoint, checkpoint_every=args.checkpoint_every, time_limit=args.time_limit,
-            overwrite=args.overwrite, memory_check=_memory_check(args), logger=args.logger,
+            overwrite=args.overwrite, memory_check=_memory_check(args), logger=args.logger, env_shards=args.env_shards,
         )
     except (TrainingError, ValueError) as e:
         raise CLIError(str(e)) from None
+    from lsts_jax.distributed import is_writer
+
+    if not is_writer():  # another process of a multi-process run: process 0 reports and writes
+        return 0 if summary["finished"] else 3
     _print_final_table(summary)
     written = [f for f in ("curves.csv", "curves.png", "policies.msgpack") if os.path.exists(os.path.join(args.out, f))]
     playable = " (lsts eval / lsts render " + args.out + ")" if "policies.msgpack" in written else ""

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lsts_jax import distributed as dist
 from lsts_jax import metrics, policies, results
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.config import to_dict
@@ -142,7 +143,7 @@ class Progress:
 
 
 def seed_sharding(num_seeds: int, devices: int | str | None):
-    """A NamedSharding that splits the leading seed axis over a 1-D device mesh (None for one device).
+    """A NamedSharding that splits the leading seed axis over N devices (None for one device).
 
     Every leaf of the run state carries the seed axis first, so one sharding serves the whole pytree and
     GSPMD keeps each seed's program on its own device. What that gives (tests/test_sharding_claim.py): the
@@ -152,25 +153,8 @@ def seed_sharding(num_seeds: int, devices: int | str | None):
     run's; only their distribution is the same). Repeating a run with the same seeds and the same number of
     devices is bit-identical.
     """
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    if devices in (None, 1, "1"):
-        return None
-    avail = jax.devices()
-    if devices == "all":
-        n = len(avail)
-    else:
-        try:
-            n = int(devices)
-        except (TypeError, ValueError):
-            raise ValueError(f"devices must be 'all' or a positive integer, got {devices!r}") from None
-        if not 1 <= n <= len(avail):
-            raise ValueError(f"devices={n} but {len(avail)} device(s) are visible ({avail[0].platform})")
-    if n == 1:
-        return None
-    if num_seeds % n:
-        raise ValueError(f"{num_seeds} seeds cannot be split evenly over {n} devices; use a multiple of {n}")
-    return NamedSharding(Mesh(np.array(avail[:n]), ("seeds",)), PartitionSpec("seeds"))
+    mesh = dist.make_mesh(num_seeds, devices)
+    return None if mesh is None else dist.seed_sharding(mesh)
 
 
 def device_description() -> str:
@@ -191,14 +175,14 @@ def evaluate_seeds(run: Any, state: Any, seeds: list[int], episodes: int, shardi
     on a saved run."""
     keys = jnp.stack([eval_key(s) for s in seeds])
     if sharding is not None:
-        keys = jax.device_put(keys, sharding)
+        keys = dist.global_array(keys, sharding)
 
     def evaluate(st: Any, key: jax.Array, greedy: jax.Array) -> Any:
         return run.evaluator(episodes=episodes, greedy=greedy)(st, key)
 
     # One compile for every policy mode (greedy is traced).
     evaluate_fn = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
-    evs = {greedy: jax.device_get(evaluate_fn(state, keys, jnp.asarray(greedy))) for greedy in run.eval_modes}
+    evs = {greedy: dist.to_host(evaluate_fn(state, keys, jnp.asarray(greedy))) for greedy in run.eval_modes}
     main = evs.get(False, evs.get(True))
     return main, evs.get(True, main)
 
@@ -256,6 +240,7 @@ def train(
     memory_check: bool = True,
     _run_dir: Any = None,
     logger: str = "csv",
+    env_shards: int = 1,
 ) -> dict[str, Any] | tuple[dict[str, Any], Any]:
     """Run ``algo`` (an ``Algorithm``, :func:`lsts_jax.make_algo`) for every seed in one vmapped program;
     returns the summary dict (summary.json).
@@ -280,6 +265,9 @@ def train(
     ``checkpoint_dir``: where checkpoints go (default ``out/checkpoints``).
     ``logger``: where the learner metrics of every chunk go (``lsts_jax.metrics``): ``"csv"`` (out/metrics.csv),
     ``"tensorboard"`` (the CSV and event files under out/tb/) or ``"none"``; a table row writes none.
+    ``devices`` ('all' or N, over every process of a ``jax.distributed`` run) = seed shards x ``env_shards``
+    (each seed's env batch split over that many devices, :mod:`lsts_jax.distributed`); only process 0
+    writes ``out``, every process takes part in the checkpoints.
 
     ``table_row=True`` runs one row of ``lsts table``: checkpoints (if ``checkpoint_dir``) keep only the
     newest step and are deleted when the row finishes; a checkpoint of another algorithm, config, seed list or
@@ -322,7 +310,7 @@ def train(
         n_dev = len(jax.devices()) if devices == "all" else devices
         n_dev = int(n_dev) if str(n_dev).isdigit() and int(n_dev) >= 1 else 1  # a bad value: seed_sharding says so
         check_fits(algo.init, jax.random.PRNGKey(seeds[0]), len(seeds), devices=n_dev)
-    if out and not table_row and _run_dir is None:  # the run directory, before anything compiles
+    if out and not table_row and _run_dir is None and dist.is_writer():  # the run directory, before compiling
         with prepare_run_dir(out, resume=resume, overwrite=overwrite) as run_dir:
             return train(**(call | {"_run_dir": run_dir}))
     from lsts_jax.algorithms import config_of
@@ -359,20 +347,23 @@ def train(
             ckpt = RunCheckpointer(ckpt_dir, max_to_keep=1, warn=_warn)
             saved_meta = None
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    sharding = seed_sharding(len(seeds), devices)
+    mesh = dist.make_mesh(len(seeds), devices, env_shards, dist.learner_num_envs(config))
+    sharding = None if mesh is None else dist.seed_sharding(mesh)
     if sharding is not None and compact:
         raise ValueError("compact_seeds cannot be combined with sharding the seeds over devices")
     if sharding is None:
         init_fn = jax.jit(jax.vmap(algo.init))
         chunk_fn = jax.jit(jax.vmap(algo.chunk))
     else:
-        keys = jax.device_put(keys, sharding)
-        init_fn = jax.jit(jax.vmap(algo.init), in_shardings=sharding, out_shardings=sharding)
-        chunk_fn = jax.jit(jax.vmap(algo.chunk), in_shardings=sharding, out_shardings=sharding)
+        keys = dist.global_array(keys, sharding)
+        state_sharding = dist.state_shardings(jax.eval_shape(jax.vmap(algo.init), keys), mesh)
+        init_fn = jax.jit(jax.vmap(algo.init), in_shardings=sharding, out_shardings=state_sharding)
+        chunk_fn = jax.jit(jax.vmap(algo.chunk), in_shardings=(state_sharding,), out_shardings=state_sharding)
 
     t0 = time.time()
-    state = init_fn(keys)
-    compiled = {len(seeds): chunk_fn.lower(state).compile()}  # the compiled chunk per batch size
+    with dist.env_axis(mesh):  # traced here: the learner's batches split over the env axis
+        state = init_fn(keys)
+        compiled = {len(seeds): chunk_fn.lower(state).compile()}  # the compiled chunk per batch size
     compile_seconds = time.time() - t0
 
     chunks = 0
@@ -394,7 +385,7 @@ def train(
         assert restored is not None
         state, meta = restored
         if sharding is not None:
-            state = jax.device_put(state, sharding)
+            state = dist.global_array(state, state_sharding)
         chunks = int(meta["chunks"])
         # checkpoints written before these fields existed count as one call of unknown time (a table row's
         # older checkpoints name them without "_total")
@@ -417,11 +408,13 @@ def train(
     conv_fn = jax.jit(jax.vmap(algo.converged))
 
     def active(st: Any) -> np.ndarray:
-        return np.asarray(running_fn(st))
+        return dist.to_host(running_fn(st))
 
     teacher = getattr(config, "teacher", None) if hasattr(state, "teacher_steps") else None
-    metrics_log = metrics.open_logger(logger, None if table_row else out, start_chunk=chunks)
-    bar = Progress(enabled=progress and not table_row, teacher=teacher,
+    # learner metrics from process 0 of a one-process run (a multi-process state is not addressable there)
+    metrics_log = metrics.open_logger(logger if jax.process_count() == 1 else "none", None if table_row else out,
+                                      start_chunk=chunks)
+    bar = Progress(enabled=progress and not table_row and dist.is_writer(), teacher=teacher,
                    edge_labels=[results.edge_label(spec, e) for e in range(spec.num_edges)] if teacher else None)
     stop_request = stop if stop is not None else StopRequest(deadline)
     on_sigterm = contextlib.nullcontext() if stop is not None else sigterm_sets(
@@ -453,7 +446,8 @@ def train(
         saved, last_save = chunks, time.time()
 
     def stopping() -> bool:
-        return (max_chunks is not None and chunks >= max_chunks) or (chunks > first_chunk and stop_request())
+        return (max_chunks is not None and chunks >= max_chunks) or (
+            chunks > first_chunk and dist.agree(stop_request()))
 
     stopped = False
     with on_sigterm:
@@ -471,20 +465,20 @@ def train(
                 else:
                     new_state = _put(state, batch, compiled[len(batch)](_take(state, batch)))
                 jax.block_until_ready(new_state)
-                if not table_row and bool(np.any(np.asarray(new_state.nan))):
-                    bad = [s for s, n in zip(seeds, np.asarray(new_state.nan), strict=True) if n]
+                if not table_row and bool(np.any(nan := dist.to_host(new_state.nan))):
+                    bad = [s for s, n in zip(seeds, nan, strict=True) if n]
                     good = ckpt.verified_step if ckpt is not None else None
                     where = f"; last good checkpoint: {ckpt.directory} (step {good})" if good else ""
                     raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
                 state = new_state
                 chunks += 1
                 metrics_log.log_chunk(chunks, seeds, state, batch)
-                if ckpt is not None and time.time() - last_save >= checkpoint_every:
+                if ckpt is not None and dist.agree(time.time() - last_save >= checkpoint_every):
                     save()
                 if table_row and progress:
                     bar.line(seeds, state, config.budget, conv_fn(state), len(batch), label=name)
                 else:
-                    bar.update(seeds, state, config.budget)
+                    bar.update(seeds, dist.host_view(state), config.budget)
         finally:
             bar.close()
             metrics_log.close()
@@ -498,7 +492,7 @@ def train(
             shutil.rmtree(ckpt_dir, ignore_errors=True)
     if table_row and stopped:
         raise RowInterrupted(name, float(np.asarray(state.interactions).mean()), ckpt_dir if ckpt else None)
-    converged = np.asarray(conv_fn(state))
+    converged = dist.to_host(conv_fn(state))
     summary = {
         "env": env_name,
         "env_options": meta_expected["env_options"],
@@ -508,7 +502,9 @@ def train(
         "edges": [results.edge_label(spec, e) for e in range(spec.num_edges)],
         "config": to_dict(config),
         "device": device_description(),
-        "devices_used": 1 if sharding is None else int(sharding.mesh.size),
+        "devices_used": 1 if mesh is None else int(mesh.size),
+        "env_shards": 1 if mesh is None else int(mesh.shape["envs"]),
+        "processes": jax.process_count(),
         "jax_version": jax.__version__,
         "compile_seconds": compile_seconds + recompile_seconds,
         "run_seconds": run_seconds,
@@ -521,7 +517,7 @@ def train(
         "batch_sizes": sorted(sizes_used, reverse=True),  # seeds per chunk: more than one size = compacted
         "finished": finished,
     }
-    host = jax.device_get(state)
+    host = dist.to_host(state)
     if table_row:  # the table evaluates and reports its rows itself
         summary["converged"] = [bool(c) for c in converged]
         return summary, host

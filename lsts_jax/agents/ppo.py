@@ -34,6 +34,7 @@ from lsts_jax.agents.networks import (
     make_network,
     where_edges,
 )
+from lsts_jax.distributed import constrain_envs
 from lsts_jax.validation import require_positive_ints, require_unit_interval
 
 ADVANTAGES = ("gae", "mc")
@@ -348,6 +349,9 @@ class PPO:
             mbs = jax.tree.map(
                 lambda x: x[perm].reshape((cfg.num_minibatches, n // cfg.num_minibatches) + x.shape[1:]), flat
             )
+            # The global shuffle gathers from the whole rollout; each minibatch is then split over the
+            # mesh's env axis (if any), so gradients are per-device partial sums that GSPMD all-reduces.
+            mbs = constrain_envs(mbs, 1)
             return jax.lax.scan(self._minibatch_step, carry, mbs)
 
         stopped = jnp.zeros(jax.tree.leaves(state.params)[0].shape[:1], bool)
@@ -360,7 +364,7 @@ class PPO:
         out["loss"] = loss[-1, -1]
         out |= update_means(metrics, any_learn)
         if cfg.rollback_kl is not None:  # two more forward passes over the batch (None skips them)
-            out["update_kl"] = self._update_kl(state.params, new_state.params, flat[0])
+            out["update_kl"] = self._update_kl(state.params, new_state.params, constrain_envs(flat[0], 0))
             back = out["rolled_back"] = out["update_kl"] > cfg.rollback_kl
             new_state = PPOState(
                 params=where_edges(back, state.params, new_state.params),
