@@ -6,7 +6,7 @@ This toy isolates that: ``Detour`` has two points on a plane, point 1 already on
 reset) and point 2 on the far side of point 1 from its own target, so the straight path to target 2
 runs through point 1; point 2 drags point 1 along when it comes within ``contact``. The spec ``p1 ; p2``
 (p1 is learned in a few teacher steps) makes q1 -p2-> q2 the edge that must reach p2 *while p1 holds*.
-Both settings run the same LSTS + DDPG/HER program (``lsts_jax.train``), vmapped over seeds; the table
+Both settings run the same LSTS + DDPG/HER program (``lsts_jax.driver``), vmapped over seeds; the table
 shows, per setting, how the teacher's episodes of q1 -p2-> q2 ended and the composed success from S0.
 
     python bench/avoid_reward_toy.py               # 2 seeds, 1.5e5 interactions per seed (~3 min, 2 cores)
@@ -30,9 +30,9 @@ from envs_jax.points import TwoPointGoals
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ddpg_her import DDPGHERConfig
 from lsts_jax.curricula import lsts_her
+from lsts_jax.driver import train
 from lsts_jax.spec import parse_spec
 from lsts_jax.tasks import TaskConfig
-from lsts_jax.train import train
 
 
 class Detour(TwoPointGoals):

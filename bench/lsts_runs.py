@@ -26,8 +26,8 @@ from bench._common import Report, csv_ints  # noqa: E402
 from envs_jax import make  # noqa: E402
 from lsts_jax.algorithms import make_algo  # noqa: E402
 from lsts_jax.config import load_config  # noqa: E402
+from lsts_jax.driver import device_description, train  # noqa: E402
 from lsts_jax.spec import parse_spec  # noqa: E402
-from lsts_jax.train import device_description, train  # noqa: E402
 
 PAPER = {"lsts": 6.12e6, "lsts_ct": 5.75e6}
 

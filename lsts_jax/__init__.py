@@ -32,7 +32,7 @@ _EXPORTS = {
     "load_config": "lsts_jax.config",
     "make_algo": "lsts_jax.algorithms",
     "Algorithm": "lsts_jax.algorithms",
-    "train": "lsts_jax.train",
+    "train": "lsts_jax.driver",
     "load_run": "lsts_jax.playback",
 }
 _SOURCE_NAME = {"make_env": "resolve"}

@@ -376,8 +376,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from envs_jax.registry import entry, import_attr, resolve
     from lsts_jax.algorithms import make_algo
     from lsts_jax.config import load_config, parse_set_args
+    from lsts_jax.driver import TrainingError, train
     from lsts_jax.spec import SpecError, parse_spec
-    from lsts_jax.train import TrainingError, train
 
     _check_retired(args, RETIRED_TRAIN_FLAGS)
     seeds = _parse_seeds(args.seeds)
@@ -599,7 +599,7 @@ COMMANDS = {"train": cmd_train, "table": cmd_table, "eval": cmd_eval, "render": 
 #: up in ``sys.modules`` only (a module not imported yet raised none), so ``lsts --help`` imports no JAX.
 USER_ERRORS = (("lsts_jax.rundir", "RunDirError"), ("lsts_jax.checkpoint", "CheckpointError"),
                ("lsts_jax.memory", "MemoryEstimateError"), ("lsts_jax.spec", "SpecError"),
-               ("lsts_jax.playback", "RunLoadError"), ("lsts_jax.train", "TrainingError"))
+               ("lsts_jax.playback", "RunLoadError"), ("lsts_jax.driver", "TrainingError"))
 
 
 def user_error_message(e: BaseException) -> str | None:

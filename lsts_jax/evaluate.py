@@ -38,7 +38,7 @@ def make_evaluator(
 ):
     """A jittable ``evaluate(params, teacher_state, key) -> EvalResult`` over ``episodes`` episodes.
 
-    ``greedy`` may be a traced bool (build the evaluator inside the traced function): ``lsts_jax.train``
+    ``greedy`` may be a traced bool (build the evaluator inside the traced function): ``lsts_jax.driver``
     compiles one evaluation for the sampled and the greedy policy instead of two.
     """
     require_positive_int("eval_episodes", episodes)

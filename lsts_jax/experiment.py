@@ -1,6 +1,6 @@
 """Algorithms x seeds -> results.json, the paper-format table, the t-test and a learning-curve figure.
 
-Every row is an ``Algorithm`` (``lsts_jax.algorithms``) run by the one host driver, ``lsts_jax.train.train``:
+Every row is an ``Algorithm`` (``lsts_jax.algorithms``) run by the one host driver, ``lsts_jax.driver.train``:
 one compile for all seeds, chunks until every seed stopped or spent the shared budget, then 100 evaluation
 episodes per seed. By default converging algorithms stop at convergence (Algorithm 1), so "success at the
 budget" is their final policy's success; with ``--set train_until=1e7`` (the paper's protocol: success
@@ -27,11 +27,11 @@ from lsts_jax import stats
 from lsts_jax.algorithms import ALGOS, LSTS_FAMILY, Algorithm, config_of, make_algo
 from lsts_jax.config import check_overrides, load_config, to_dict
 from lsts_jax.curricula import dirl
+from lsts_jax.driver import COMPACT_SEEDS, RowInterrupted, eval_key, train
 from lsts_jax.results import figure_png_bytes
 from lsts_jax.rundir import atomic_write_bytes, prepare_run_dir
 from lsts_jax.spec import SpecGraph
 from lsts_jax.stopping import StopRequest, sigterm_sets
-from lsts_jax.train import COMPACT_SEEDS, RowInterrupted, eval_key, train
 from lsts_jax.validation import require_positive_int
 
 __all__ = ["ALGOS", "COMPACT_SEEDS", "PAPER_ROWS", "TABLE_SIZES", "RowInterrupted", "format_ttest",
@@ -144,7 +144,7 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
                   checkpoint_every: float = 300.0, resume: bool = False,
                   stop: StopRequest | None = None, memory_check: bool = True,
                   env_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """One row: ``algo`` for every seed through :func:`lsts_jax.train.train` (``table_row=True``), then
+    """One row: ``algo`` for every seed through :func:`lsts_jax.driver.train` (``table_row=True``), then
     ``eval_episodes`` evaluation episodes per seed; returns the row's results entry.
 
     ``compact_seeds`` is the driver's (auto: on CPU backends only; the row's ``batch_sizes`` records the

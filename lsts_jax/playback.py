@@ -83,7 +83,7 @@ class SavedRun:
     def evaluate(self, episodes: int | None = None) -> tuple[Any, Any]:
         """(main, greedy) ``EvalResult``s of every seed, as ``train`` computed summary.json's success rates
         (default: the summary's number of episodes)."""
-        from lsts_jax.train import evaluate_seeds
+        from lsts_jax.driver import evaluate_seeds
 
         n = episodes if episodes is not None else int(self.summary["seeds"][0]["eval_episodes"])
         return evaluate_seeds(self.run, self.state, self.seeds, n)

@@ -32,6 +32,18 @@ def test_exports_and_lazy_import():
         L.no_such_name  # noqa: B018
 
 
+def test_public_names_stay_functions_after_their_modules_are_imported():
+    """Importing a submodule binds it on the package: no public name may be shadowed by a module of the
+    same name (``L.train`` once was, after ``import lsts_jax.train``), in a fresh process."""
+    code = ("import importlib, pkgutil, lsts_jax as L\n"
+            "for m in pkgutil.iter_modules(L.__path__): importlib.import_module('lsts_jax.' + m.name)\n"
+            "import types\n"
+            "bad = [n for n in L.__all__ if isinstance(getattr(L, n), types.ModuleType)]\n"
+            "assert not bad, bad\n"
+            "assert callable(L.train) and L.train.__module__ == 'lsts_jax.driver'")
+    subprocess.run([sys.executable, "-c", code], check=True, env={**os.environ})
+
+
 def test_registry_covers_every_algorithm_and_decides_the_learner():
     assert set(algorithms.ALGOS) == {"lsts", "lsts_ct", "dirl", "dirl_c", "tscl", "qrm", "gsrs", "scratch"}
     assert {a: algorithms.learner_kind(a, "doorkey") for a in algorithms.ALGOS} == {

@@ -769,7 +769,7 @@ def test_scratch_chunk_of_a_seed_subset_equals_the_full_batch(doorkey):
     runs with all seeds or a subset (bit-identical at these tiny shapes; at 512 envs XLA:CPU's kernels for
     another batch size can change the round-off, hence the tolerance)."""
     from lsts_jax.algorithms import make_algo
-    from lsts_jax.train import _take
+    from lsts_jax.driver import _take
 
     env, params, spec = doorkey
     tiny = {"budget": 4_000, "ppo.num_envs": "4", "ppo.num_steps": "8", "ppo.num_minibatches": "1",

@@ -357,7 +357,8 @@ def test_a_write_that_fails_mid_file_leaves_the_run_intact(capsys, copy, monkeyp
 
     monkeypatch.setattr(rundir.os, "fdopen", fdopen)
     line = refused(capsys, train_args(directory, "--resume"), "No space left on device")
-    assert line.startswith("lsts train: error:") and line.endswith(f"({os.path.join(directory, 'curves.csv')})")
+    # the first file a resumed run rewrites is metrics.csv (trimmed to the checkpoint's chunk)
+    assert line.startswith("lsts train: error:") and line.endswith(f"({os.path.join(directory, 'metrics.csv')})")
     monkeypatch.undo()
     assert tree_hash(directory) == before
     assert not [e for e in os.listdir(directory) if e.endswith(".tmp")]

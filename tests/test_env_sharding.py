@@ -81,7 +81,7 @@ SCRIPT = textwrap.dedent(
     from lsts_jax.curricula.lsts import LSTSConfig
     from lsts_jax.spec import parse_spec
     from lsts_jax.algorithms import make_algo
-    from lsts_jax.train import train
+    from lsts_jax.driver import train
 
     assert jax.device_count() == 4, jax.devices()
     cfg = LSTSConfig(

@@ -21,9 +21,9 @@ from lsts_jax.agents.ppo import PPO, PPOConfig, Transition, gae
 from lsts_jax.algorithms import make_algo
 from lsts_jax.config import apply_overrides, preset
 from lsts_jax.curricula.lsts import LSTSConfig, make_run
+from lsts_jax.driver import TrainingError, train
 from lsts_jax.spec import parse_spec
 from lsts_jax.tasks import EdgeTaskEnv, TaskConfig, make_context
-from lsts_jax.train import TrainingError, train
 
 TINY = LSTSConfig(
     ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
@@ -400,8 +400,8 @@ def test_overrides_and_validation():
 @pytest.mark.parametrize("bad", [0, -3, 2.5, True])
 def test_bad_eval_episodes_fails_before_training(doorkey, monkeypatch, bad):
     """The Python API checks ``eval_episodes`` up front, not after a whole training run (as the CLI does)."""
+    import lsts_jax.driver as train_mod
     import lsts_jax.experiment as experiment
-    import lsts_jax.train as train_mod
 
     def no_build(*a, **k):
         raise AssertionError("started a run before checking eval_episodes")
@@ -472,7 +472,7 @@ def test_cli_train_stopped_early_exits_3_and_says_how_to_continue(monkeypatch, t
                 "aggregate": {"converged_fraction": 0.0, "interactions_mean": 65_536.0, "interactions_std": 0.0,
                               "success_mean": 0.0, "success_std": 0.0, "success_greedy_mean": 0.0}}
 
-    monkeypatch.setattr("lsts_jax.train.train", fake_train)
+    monkeypatch.setattr("lsts_jax.driver.train", fake_train)
     rc = cli.main(["train", "--seeds", "1", "--time-limit", "30", "--checkpoint-every", "60",
                    "--out", str(tmp_path / "r")])
     out = capsys.readouterr().out

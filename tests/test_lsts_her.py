@@ -296,7 +296,7 @@ def test_policies_travel_without_the_replay_and_drive_the_same(run):
 @pytest.mark.slow  # ~56 s cold on the 2-core CPU (the vmapped init / chunk / evaluator compiles)
 def test_train_driver_writes_the_summary(tmp_path):
     from lsts_jax.algorithms import make_algo
-    from lsts_jax.train import train
+    from lsts_jax.driver import train
 
     algo = make_algo("lsts", replace(TINY, chunk_iterations=2), TwoPoints(), None, parse_spec(SPEC))
     summary = train(algo, env_name="two_points", seeds=[0, 1], out=str(tmp_path), eval_episodes=2, progress=False,
@@ -422,7 +422,7 @@ def test_avoid_reward_teaches_the_second_edge_to_spare_the_placed_point(tmp_path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from bench.avoid_reward_toy import Detour, config
     from lsts_jax.algorithms import make_algo
-    from lsts_jax.train import train
+    from lsts_jax.driver import train
 
     last = {}
     for avoid in (False, True):

@@ -21,10 +21,10 @@ from lsts_jax.cli import main
 from lsts_jax.config import from_dict, preset, to_dict
 from lsts_jax.curricula.lsts import LSTSConfig
 from lsts_jax.curricula.lsts_her import LSTSHERConfig
+from lsts_jax.driver import train
 from lsts_jax.playback import RunLoadError, load_run, render_states
 from lsts_jax.spec import parse_spec
 from lsts_jax.tasks import TaskConfig
-from lsts_jax.train import train
 
 # A corridor whose goal random policies find: the chain succeeds in some episodes and fails in others, so
 # reproducing the success rate is not a comparison of zeros.

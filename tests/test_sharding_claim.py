@@ -38,7 +38,7 @@ SCRIPT = textwrap.dedent(
     from lsts_jax.config import apply_overrides, preset
     from lsts_jax.curricula.lsts import make_run
     from lsts_jax.spec import parse_spec
-    from lsts_jax.train import seed_sharding
+    from lsts_jax.driver import seed_sharding
 
     assert jax.device_count() == 4, jax.devices()
     overrides, chunks, full = json.loads(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "full"
@@ -51,10 +51,10 @@ SCRIPT = textwrap.dedent(
     def trajectory(devices, chunks):
         sh = seed_sharding(4, devices)
         if sh is None:
-            init, chunk, k = jax.jit(jax.vmap(run._init)), jax.jit(jax.vmap(run._chunk)), keys
+            init, chunk, k = jax.jit(jax.vmap(run.init)), jax.jit(jax.vmap(run.chunk)), keys
         else:
-            init = jax.jit(jax.vmap(run._init), in_shardings=sh, out_shardings=sh)
-            chunk = jax.jit(jax.vmap(run._chunk), in_shardings=sh, out_shardings=sh)
+            init = jax.jit(jax.vmap(run.init), in_shardings=sh, out_shardings=sh)
+            chunk = jax.jit(jax.vmap(run.chunk), in_shardings=sh, out_shardings=sh)
             k = jax.device_put(keys, sh)
         states = [init(k)]
         for _ in range(chunks):

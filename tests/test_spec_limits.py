@@ -83,12 +83,16 @@ def test_any_text_parses_or_raises_spec_error(text):
 
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 400), st.sampled_from(["a", "a ; b", "!a & b", "a | (b ; c)"]),
-       st.sampled_from(["(", "(a ; ", "(a | ", "(a & X "]))
-def test_generated_deep_specs_never_overflow(depth, inner, opener):
-    text = opener * depth + inner + ")" * depth
+       st.sampled_from([("(", ")", 1), ("(a ; ", ")", 1), ("(a | ", ")", 1), ("a & X (", ")", 1),
+                        ("(a & X (", "))", 2)]))
+def test_generated_deep_specs_never_overflow(depth, inner, wrap):
+    """Valid specs nested ``depth`` times (each wrapper opens ``levels`` parentheses; the appendix form needs
+    its ``X (...)``) parse up to MAX_DEPTH levels and are refused by name beyond it, never a RecursionError."""
+    opener, closer, levels = wrap
+    text = opener * depth + inner + closer * depth
     try:
         g = parse_spec(text)
     except SpecError as e:
-        assert depth > MAX_DEPTH and "MAX_DEPTH" in str(e)
+        assert depth * levels > MAX_DEPTH and "MAX_DEPTH" in str(e)
     else:
-        assert depth <= MAX_DEPTH and g.num_edges >= 1
+        assert depth * levels <= MAX_DEPTH and g.num_edges >= 1

@@ -372,8 +372,8 @@ def test_progress_line_shows_each_edges_window_success_and_status(arrays, capsys
     number of seeds on which it is learned (L) / discarded (D)."""
     from types import SimpleNamespace
 
+    from lsts_jax.driver import Progress
     from lsts_jax.results import edge_label
-    from lsts_jax.train import Progress
 
     spec = parse_spec(APPENDIX)
     cfg = T.TeacherConfig()

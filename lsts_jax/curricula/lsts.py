@@ -399,7 +399,7 @@ class LSTSRun(EdgeCurriculum):
         """bool: an accepting node was reached by learned edges."""
         return s.teacher.done
 
-    #: the policy modes ``lsts_jax.train`` evaluates: sampled (False) and greedy (True)
+    #: the policy modes ``lsts_jax.driver`` evaluates: sampled (False) and greedy (True)
     eval_modes = (False, True)
 
     def evaluator(self, episodes: int = 100, greedy: bool = False):

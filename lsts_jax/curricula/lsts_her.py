@@ -2,7 +2,7 @@
 
 Same outer shape as ``lsts.LSTSRun`` (``init(key) -> RunState``, ``chunk(state)``, ``run(key)``; the
 RunState has ``interactions``, ``rollin_interactions``, ``edge_interactions``, ``teacher``, ``log``, ...),
-so ``lsts_jax.train`` drives, checkpoints and summarises it like the PPO curriculum. One *iteration* is
+so ``lsts_jax.driver`` drives, checkpoints and summarises it like the PPO curriculum. One *iteration* is
 one DDPG + HER cycle for the teacher's current edge e = (q, p):
 
 1. ``ddpg.num_envs`` episodes start in S0 (``env.reset``) and roll in along the learned edges to q with
@@ -155,7 +155,7 @@ class LSTSHERRun:
     name = "lsts"
     learner = "ddpg_her"
 
-    #: train.py evaluates only the deterministic policy (DDPG has no stochastic one).
+    #: the driver evaluates only the deterministic policy (DDPG has no stochastic one).
     eval_modes = (True,)
 
     def __init__(self, config: LSTSHERConfig, env: Any, env_params: Any, spec: SpecGraph):
