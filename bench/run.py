@@ -11,6 +11,7 @@ returns its rows; ``<name> --help`` lists its flags; ``--ci`` is a CPU smoke siz
   nav       env steps/s of the continuous navigation env (nav_throughput.py)
   sb3       time to PandaPush 0.9 on this machine: SB3's tuned TQC on panda-gym against our push config
             (sb3_push_anchor.py; needs a Python with torch and SB3 in --sb3-python; not part of ``all``)
+  scaling   LSTS training env steps/s per device as the seeds or one seed's envs split over devices (scaling.py)
   stale     which published results in bench/results/ no longer match today's defaults (stale.py)
   all       every benchmark but sb3 and stale, each writing OUT/<name>.json
 
@@ -41,6 +42,7 @@ MODULES = {
     "lsts": "bench.lsts_runs",
     "panda": "bench.panda_bench",
     "nav": "bench.nav_throughput",
+    "scaling": "bench.scaling",  # env steps/s per device over 1, 2, 4, ... devices (seeds or envs split)
     "stale": "bench.stale",  # which bench/results/ files no longer match today's defaults (no device time)
     "sb3": "bench.sb3_push_anchor",  # needs a Python with torch + SB3 (--sb3-python); not part of ``all``
 }
