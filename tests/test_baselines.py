@@ -657,48 +657,6 @@ def test_plot_curves_log_axis_at_paper_budgets(tmp_path, monkeypatch):
 STOPS = (1, 2, 3, 4, 8, 10)  # chunks per seed; seeds 3-5 share an odd number (5) of compacted chunks
 
 
-def _staggered_run():
-    """A fake run whose seed s stops at 100 * STOPS[s] interactions and then stays put, as real runs do."""
-    from flax import struct
-
-    from lsts_jax.curricula.scratch import curve_append, curve_init
-
-    @struct.dataclass
-    class State:
-        interactions: jax.Array
-        target: jax.Array
-        acc: jax.Array  # seed-specific history: a mixed-up batch would show here
-        nan: jax.Array
-        converged_at: jax.Array
-        curve: object
-
-        @property
-        def finished(self):
-            return self.nan
-
-    class Run:
-        def _init(self, key):
-            z = jnp.zeros((), jnp.int32)
-            seed = jax.random.key_data(key)[-1].astype(jnp.int32) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) \
-                else key[-1].astype(jnp.int32)
-            return State(z, 100 * jnp.asarray(STOPS)[seed], seed, jnp.array(False), z - 1, curve_init(8))
-
-        def _chunk(self, s):
-            live = s.converged_at < 0
-            i = jnp.where(live, s.interactions + 100, s.interactions)
-            return s.replace(interactions=i, acc=jnp.where(live, 3 * s.acc + 1, s.acc),
-                             converged_at=jnp.where(live & (i >= s.target), i, s.converged_at),
-                             curve=curve_append(s.curve, i, jnp.float32(0.0)))
-
-        def converged(self, s):
-            return s.converged_at >= 0
-
-        def make_evaluate(self, episodes):
-            return lambda s, key: s.acc.astype(jnp.float32)
-
-    return Run()
-
-
 def _staggered_run(spec):
     """A fake run whose seed s stops at 100 * STOPS[s] interactions and then stays put, as real runs do."""
     from flax import struct
