@@ -128,6 +128,16 @@ def _check_retired(args: argparse.Namespace, flags: dict[str, str]) -> None:
             raise CLIError(f"{flag} is a config field now: write {instead.format(value)}")
 
 
+def _add_compile_flags(p: argparse.ArgumentParser, unit: str) -> None:
+    """The flags of ``train`` and ``table`` about what happens before compiling (``unit``: run or row)."""
+    p.add_argument("--skip-memory-check", action="store_true",
+                   help=f"do not refuse a {unit} whose estimated state exceeds the device's free memory (checked "
+                        f"before compiling; {SKIP_MEMORY_ENV}=1 does the same)")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not use the persistent compilation cache (default: on, in ~/.cache/lsts-jax/xla; "
+                        "LSTS_COMPILATION_CACHE=0 turns it off, =DIR moves it)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of ``lsts`` and its subcommands."""
     p = _Parser(prog="lsts", description="LSTS curriculum RL in pure JAX")
@@ -184,12 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start no new chunk after this many seconds of running (counted after compiling; at "
                         "least one chunk runs and is saved): the run saves, evaluates, writes its "
                         "summary (finished: false) and exits 3; --resume continues it. SIGTERM does the same")
-    t.add_argument("--skip-memory-check", action="store_true",
-                   help=f"do not refuse a run whose estimated state exceeds the device's free memory (checked "
-                        f"before compiling; {SKIP_MEMORY_ENV}=1 does the same)")
-    t.add_argument("--no-compile-cache", action="store_true",
-                   help="do not use the persistent compilation cache (default: on, in ~/.cache/lsts-jax/xla; "
-                        "LSTS_COMPILATION_CACHE=0 turns it off, =DIR moves it)")
+    _add_compile_flags(t, "run")
     t.add_argument("--logger", default="csv", choices=("csv", "tensorboard", "none"),
                    help="learner metrics per chunk (losses, entropy, KL): --out/metrics.csv; tensorboard: also "
                         "event files under --out/tb (needs tensorboardX: pip install 'lsts-jax[tensorboard]')")
@@ -231,12 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--overwrite", action="store_true",
                     help="replace the table in a non-empty --out (kept in --out/.replaced/ until the new "
                          "results.json is written)")
-    tb.add_argument("--skip-memory-check", action="store_true",
-                    help=f"do not refuse a row whose estimated state exceeds the device's free memory "
-                         f"({SKIP_MEMORY_ENV}=1 does the same)")
-    tb.add_argument("--no-compile-cache", action="store_true",
-                    help="do not use the persistent compilation cache (default: on, in ~/.cache/lsts-jax/xla; "
-                         "LSTS_COMPILATION_CACHE=0 turns it off, =DIR moves it)")
+    _add_compile_flags(tb, "row")
     _retired(tb, RETIRED_TABLE_FLAGS)
 
     cf = sub.add_parser("config", help="show a configuration: every key, its value and its meaning")
