@@ -59,7 +59,6 @@ MAX_SEED = 2**31 - 1
 #: The most evaluation episodes per seed (every episode is a row of the evaluation batch).
 MAX_EPISODES = 1_000_000
 #: What skips the memory check besides the flag.
-SKIP_MEMORY_ENV = "LSTS_SKIP_MEMORY_CHECK"
 
 
 def require_range(flag: str, v: float, low: float, high: float | None = None, low_open: bool = False) -> None:
@@ -111,7 +110,9 @@ def _check_run_flags(args: argparse.Namespace) -> None:
 
 
 def _memory_check(args: argparse.Namespace) -> bool:
-    return not (args.skip_memory_check or os.environ.get(SKIP_MEMORY_ENV, "") not in ("", "0"))
+    """The driver's ``memory_check``: off with ``--skip-memory-check`` (the driver also reads
+    ``LSTS_SKIP_MEMORY_CHECK``, :func:`lsts_jax.memory.skip_requested`)."""
+    return not args.skip_memory_check
 
 
 def _retired(parser: argparse.ArgumentParser, flags: dict[str, str]) -> None:
@@ -132,7 +133,7 @@ def _add_compile_flags(p: argparse.ArgumentParser, unit: str) -> None:
     """The flags of ``train`` and ``table`` about what happens before compiling (``unit``: run or row)."""
     p.add_argument("--skip-memory-check", action="store_true",
                    help=f"do not refuse a {unit} whose estimated state exceeds the device's free memory (checked "
-                        f"before compiling; {SKIP_MEMORY_ENV}=1 does the same)")
+                        "before compiling; LSTS_SKIP_MEMORY_CHECK=1 does the same)")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="do not use the persistent compilation cache (default: on, in ~/.cache/lsts-jax/xla; "
                         "LSTS_COMPILATION_CACHE=0 turns it off, =DIR moves it)")

@@ -304,12 +304,13 @@ def train(
             RunLock(out).probe()  # a run still writing its first checkpoint is named as such
         raise TrainingError(f"--resume: no checkpoint in {os.path.abspath(ckpt_dir) if ckpt_dir else '(no --out)'}"
                             " (nothing was saved there); drop --resume to start afresh")
-    if memory_check and _run_dir is None and os.environ.get("LSTS_SKIP_MEMORY_CHECK", "") in ("", "0"):
-        from lsts_jax.memory import check_fits
+    from lsts_jax import memory
+
+    if memory_check and _run_dir is None and not memory.skip_requested():
 
         n_dev = len(jax.devices()) if devices == "all" else devices
         n_dev = int(n_dev) if str(n_dev).isdigit() and int(n_dev) >= 1 else 1  # a bad value: seed_sharding says so
-        check_fits(algo.init, jax.random.PRNGKey(seeds[0]), len(seeds), devices=n_dev)
+        memory.check_fits(algo.init, jax.random.PRNGKey(seeds[0]), len(seeds), devices=n_dev)
     if out and not table_row and _run_dir is None and dist.is_writer():  # the run directory, before compiling
         with prepare_run_dir(out, resume=resume, overwrite=overwrite) as run_dir:
             return train(**(call | {"_run_dir": run_dir}))

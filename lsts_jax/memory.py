@@ -23,6 +23,14 @@ import numpy as np
 #: 3.2x-4.0x, see the module docstring)
 DEFAULT_FACTOR = 5.0
 
+#: Set to anything but "" or "0" to skip the memory check of every run (as ``--skip-memory-check`` does).
+SKIP_ENV = "LSTS_SKIP_MEMORY_CHECK"
+
+
+def skip_requested() -> bool:
+    """Whether the environment asks to skip the memory check (:data:`SKIP_ENV`)."""
+    return os.environ.get(SKIP_ENV, "") not in ("", "0")
+
 
 class MemoryEstimateError(ValueError):
     """The run will not fit the device: one line with the estimate, the memory there and the seeds that fit."""
