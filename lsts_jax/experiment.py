@@ -131,10 +131,9 @@ def table_configs(algos: Sequence[str], env_name: str = "doorkey", preset: str =
     fixed = preset in FIXED_ENV_BATCH_PRESETS
     sized = {k: v for k, v in TABLE_SIZES[sizes].items() if not (fixed and k.endswith(".ppo.num_envs"))}
     merged = {**sized, **dict(overrides or {})}
-    if "qrm" in algos:
-        plain = {k: v for k, v in merged.items() if not k.startswith("qrm.") or k == "qrm.num_envs"}
-        merged |= qrm_batch_overrides(load_config("qrm", env_name, preset, {k: v for k, v in plain.items()
-                                                                            if k != "qrm.num_envs"}), merged)
+    if "qrm" in algos:  # QRM's batch fields follow qrm.num_envs from its config without QRM's own keys
+        shared = {k: v for k, v in merged.items() if not k.startswith("qrm.")}
+        merged |= qrm_batch_overrides(load_config("qrm", env_name, preset, shared), merged)
     check_overrides(merged, env_name, preset)
     return {a: load_config(a, env_name, preset, merged) for a in algos}
 
