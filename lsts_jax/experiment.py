@@ -27,7 +27,7 @@ from lsts_jax import stats
 from lsts_jax.algorithms import ALGOS, LSTS_FAMILY, Algorithm, config_of, make_algo
 from lsts_jax.config import check_overrides, load_config, to_dict
 from lsts_jax.curricula import dirl
-from lsts_jax.driver import COMPACT_SEEDS, RowInterrupted, eval_key, train
+from lsts_jax.driver import COMPACT_SEEDS, RowInterrupted, evaluate_seeds, train
 from lsts_jax.results import figure_png_bytes
 from lsts_jax.rundir import atomic_write_bytes, prepare_run_dir
 from lsts_jax.spec import SpecGraph
@@ -36,7 +36,7 @@ from lsts_jax.validation import require_positive_int
 
 __all__ = ["ALGOS", "COMPACT_SEEDS", "PAPER_ROWS", "TABLE_SIZES", "RowInterrupted", "format_ttest",
            "format_ttests", "markdown_table", "run_algorithm", "run_table", "table_configs", "ttest",
-           "ttest_interactions", "with_iqm"]
+           "ttest_continuation", "ttest_interactions", "with_iqm"]
 
 #: The table's shared sizes per ``--quick`` / full run, applied as the first overrides of every row's
 #: config: the interaction budget per seed and DiRL's K (learning steps per edge). The full table is a GPU
@@ -164,9 +164,11 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
                           progress=progress, checkpoint=bool(checkpoint_dir), checkpoint_every=checkpoint_every,
                           stop=stop if stop is not None else (lambda: False), compact_seeds=compact_seeds,
                           checkpoint_dir=checkpoint_dir, table_row=True, memory_check=memory_check)
-    eval_keys = jnp.stack([eval_key(s) for s in seeds])
-    ev = algo.evaluator(episodes=eval_episodes, greedy=False)
-    success = np.asarray(jax.jit(jax.vmap(lambda st, k: ev(st, k).success_rate))(host, eval_keys))
+    # summary.json's evaluation: the main mode, and greedy where the algorithm has a second mode (LSTS samples
+    # its policies; a converged chain should also work deterministically)
+    main_ev, greedy_ev = evaluate_seeds(algo, host, list(seeds), eval_episodes)
+    success = np.asarray(main_ev.success_rate)
+    greedy = np.asarray(greedy_ev.success_rate) if len(set(algo.eval_modes)) > 1 else None
     converged = np.asarray(summary["converged"])
     per_seed = []
     for i, s in enumerate(seeds):
@@ -180,6 +182,7 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
             # what the table's "interactions to converge" reads: the spent steps where it did not converge
             "interactions_to_converge": conv_at if conv_at is not None else int(host.interactions[i]),
             "success_rate": float(success[i]),
+            **({"success_greedy": float(greedy[i])} if greedy is not None else {}),
             "eval_episodes": int(eval_episodes),
             "nan": bool(host.nan[i]),
             "curve": {"interactions": [int(v) for v in x], "success": [round(float(v), 4) for v in y]},
@@ -207,6 +210,8 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
             "success_mean": float(succ.mean()),
             "success_std": float(succ.std()),
             "converged_fraction": float(np.mean([e["converged"] for e in per_seed])),
+            **({"success_greedy_mean": float(greedy.mean()), "success_greedy_std": float(greedy.std())}
+               if greedy is not None else {}),
             # IQM and 95 % bootstrap interval over seeds (lsts_jax.stats): interactions to converge, success
             **stats.aggregate_fields(inter, succ),
         },
@@ -234,11 +239,11 @@ def with_iqm(result: dict[str, Any]) -> dict[str, Any]:
 IQM_FIELDS = ("interactions_iqm", "interactions_ci95", "success_iqm", "success_ci95")
 
 
-def _unpaired(results: dict[str, dict[str, Any]], field: str, best: str) -> dict[str, Any]:
-    """scipy.stats.ttest_ind of LSTS vs ``best`` on the per-seed ``field``."""
+def _unpaired(results: dict[str, dict[str, Any]], field: str, best: str, ours: str = "lsts") -> dict[str, Any]:
+    """scipy.stats.ttest_ind of ``ours`` (LSTS) vs ``best`` on the per-seed ``field``."""
     from scipy import stats
 
-    a, b = _seed_values(results["lsts"], field), _seed_values(results[best], field)
+    a, b = _seed_values(results[ours], field), _seed_values(results[best], field)
     if np.ptp(a) == 0 and np.ptp(b) == 0:
         # No spread within either sample: the t statistic is 0/0 (equal means) or +-inf (different means),
         # and scipy would call two seeds at 0.91 vs two at 1.00 "p = 0". Neither is evidence; say so.
@@ -249,7 +254,7 @@ def _unpaired(results: dict[str, dict[str, Any]], field: str, best: str) -> dict
             res = stats.ttest_ind(a, b)
         t_stat, p = float(res.statistic), float(res.pvalue)
     return {
-        "field": field, "lsts_mean": float(a.mean()), "baseline": best, "baseline_mean": float(b.mean()),
+        "field": field, "ours": ours, "lsts_mean": float(a.mean()), "baseline": best, "baseline_mean": float(b.mean()),
         "t": t_stat, "p": p, "significant_95": bool(np.isfinite(p) and p < 0.05),
         "n": [len(a), len(b)],
     }
@@ -283,6 +288,13 @@ def ttest_interactions(results: dict[str, dict[str, Any]]) -> dict[str, Any] | N
     return _unpaired(results, field, min(base, key=lambda a: float(_seed_values(results[a], field).mean())))
 
 
+def ttest_continuation(results: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """LSTS^ct vs LSTS on interactions to converge (the paper's LSTS^ct <= LSTS), where both rows ran."""
+    if "lsts" not in results or "lsts_ct" not in results:
+        return None
+    return _unpaired(results, "interactions_to_converge", "lsts", ours="lsts_ct")
+
+
 def _fmt_e6(mean: float, std: float) -> str:
     return f"({mean / 1e6:.3f} +- {std / 1e6:.3f}) e6"
 
@@ -292,6 +304,10 @@ def markdown_table(results: dict[str, dict[str, Any]], budget: int, with_paper: 
     to converge, a seed that did not converge counting what it spent; success)."""
     head = "| approach | interactions to converge | success of final policy | converged |"
     sep = "|---|---|---|---|"
+    # the greedy column where a row evaluated a second mode (LSTS's sampled policies run deterministically)
+    greedy = any("success_greedy_mean" in r["aggregate"] for r in results.values())
+    if greedy:
+        head, sep = head[:-len(" converged |")] + " greedy success | converged |", sep + "---|"
     if with_paper:
         head += " paper: interactions | paper: success |"
         sep += "---|---|"
@@ -308,14 +324,20 @@ def markdown_table(results: dict[str, dict[str, Any]], budget: int, with_paper: 
         else:
             inter = f"{budget:.2g} budget"
         name = PAPER_ROWS.get(algo, (algo,))[0]
-        row = f"| {name} | {inter} | {a['success_mean']:.2f} +- {a['success_std']:.2f} | " \
-              f"{a['converged_fraction'] * 100:.0f}% |"
+        row = f"| {name} | {inter} | {a['success_mean']:.2f} +- {a['success_std']:.2f} |"
+        if greedy:
+            row += (f" {a['success_greedy_mean']:.2f} +- {a['success_greedy_std']:.2f} |"
+                    if "success_greedy_mean" in a else " - |")
+        row += f" {a['converged_fraction'] * 100:.0f}% |"
         if with_paper:
             p = PAPER_ROWS.get(algo, (algo, "-", "-"))
             row += f" {p[1]} | {p[2]} |"
         row += (f" {stats.format_iqm(a['interactions_iqm'], a['interactions_ci95'], 1e6, 3)} |"
                 f" {stats.format_iqm(a['success_iqm'], a['success_ci95'])} |")
         lines.append(row)
+    if greedy:
+        lines.append("Greedy success: the same evaluation with every policy run deterministically (argmax); "
+                     "-: the row has one policy mode, the one it trains with.")
     return "\n".join(lines + _provenance(results))
 
 
@@ -519,6 +541,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
             "interrupted": interrupted,
             "ttest": ttest(ordered, eval_budget),
             "ttest_interactions": ttest_interactions(ordered),
+            "ttest_continuation": ttest_continuation(ordered),
             "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()} if with_paper else {},
             "table_markdown": markdown_table(ordered, budget, with_paper=with_paper),
         }
@@ -569,7 +592,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
 
 def format_ttests(summary: dict[str, Any]) -> str:
     """The table's t-test lines (success, then interactions where there is that test), for table.md and the CLI."""
-    tests = [summary["ttest"]] + ([summary["ttest_interactions"]] if summary.get("ttest_interactions") else [])
+    tests = [summary["ttest"]] + [summary[k] for k in ("ttest_interactions", "ttest_continuation") if summary.get(k)]
     return "\n".join(format_ttest(t) for t in tests)
 
 
@@ -579,7 +602,9 @@ def format_ttest(t: dict[str, Any] | None) -> str:
         return "t-test: needs lsts and at least one baseline"
     on_interactions = t.get("field") in ("interactions", "interactions_to_converge")
     fmt = "{:.3g}" if on_interactions else "{:.3f}"
-    means = f"LSTS {fmt.format(t['lsts_mean'])} vs {t['baseline']} {fmt.format(t['baseline_mean'])}"
+    ours = PAPER_ROWS.get(t.get("ours", "lsts"), ("LSTS",))[0]
+    base = PAPER_ROWS.get(t["baseline"], (t["baseline"],))[0] if t["baseline"] in LSTS_FAMILY else t["baseline"]
+    means = f"{ours} {fmt.format(t['lsts_mean'])} vs {base} {fmt.format(t['baseline_mean'])}"
     at = (f"at {t['eval_budget']:.3g} interactions (earlier converged runs trained on)" if t.get("eval_budget")
           else "at the budget")
     what = ("interactions to converge (a seed that did not converge counts its budget)" if on_interactions

@@ -18,6 +18,7 @@ from lsts_jax.algorithms import ALGOS, config_of
 from lsts_jax.config import load_config
 from lsts_jax.curricula import dirl, gsrs, qrm, scratch, tscl
 from lsts_jax.curricula.base import SuccessEvaluation
+from lsts_jax.evaluate import EvalResult
 from lsts_jax.experiment import format_ttest, markdown_table, ttest
 from lsts_jax.spec import parse_spec
 from lsts_jax.tasks import FullTaskEnv
@@ -770,3 +771,52 @@ def test_table_iqm_and_bootstrap_ci_in_results_and_markdown(doorkey, tmp_path, m
     assert a["success_iqm"] == pytest.approx(0.55) and a["interactions_iqm"] == 2_000_000
     assert a["success_ci95"][0] < 0.55 < a["success_ci95"][1]
     assert "| 2.000 [2.000, 2.000] | 0.55 [" in markdown_table({"lsts": old}, 10_000_000)
+
+
+def test_table_row_reports_greedy_success_where_the_algorithm_has_two_modes(doorkey):
+    """A row of an algorithm with a sampled and a greedy mode (LSTS) records both success rates per seed and in
+    its aggregate, evaluated as summary.json does; a one-mode row has no greedy field, and the Markdown table
+    gets a greedy column with '-' for it."""
+    from lsts_jax import experiment
+
+    _, _, spec = doorkey
+
+    class TwoModes(type(_staggered_run(spec))):
+        eval_modes = (False, True)
+
+        def evaluator(self, episodes=100, greedy=False):
+            def evaluate(s, key):
+                rate = jnp.where(greedy, 0.5, 0.25) + 0.0 * s.acc
+                return EvalResult(success_rate=rate, episodes=jnp.int32(episodes),
+                                  path=jnp.full((1,), -1, jnp.int32), interactions=jnp.int32(0))
+            return evaluate
+
+    two = experiment.run_algorithm(TwoModes(spec, name="lsts"), [0, 1], progress=False)
+    assert [e["success_rate"] for e in two["seeds"]] == [0.25, 0.25]
+    assert [e["success_greedy"] for e in two["seeds"]] == [0.5, 0.5]
+    assert two["aggregate"]["success_greedy_mean"] == 0.5 and two["aggregate"]["success_mean"] == 0.25
+    one = experiment.run_algorithm(_staggered_run(spec), [0, 1], progress=False)
+    assert "success_greedy" not in one["seeds"][0] and "success_greedy_mean" not in one["aggregate"]
+    md = experiment.markdown_table({"lsts": two, "scratch": one}, 1000, with_paper=False)
+    assert "| success of final policy | greedy success | converged |" in md
+    assert "| 0.25 +- 0.00 | 0.50 +- 0.00 |" in md and "| - |" in md
+    assert "greedy success" not in experiment.markdown_table({"scratch": one}, 1000, with_paper=False)
+
+
+def test_continuation_ttest_compares_lsts_ct_with_lsts_on_interactions():
+    """The paper's order LSTS^ct <= LSTS is tested on interactions to converge where both rows ran."""
+    from lsts_jax.experiment import format_ttests, ttest_continuation
+
+    def with_interactions(r, xs):
+        for seed, x in zip(r["seeds"], xs, strict=True):
+            seed["interactions_to_converge"] = x
+        return r
+
+    res = {"lsts": with_interactions(_fake([0.95, 0.96, 0.97], conv_at=1), [2.6e5, 2.8e5, 3.0e5]),
+           "lsts_ct": with_interactions(_fake([0.99, 0.99, 0.98], conv_at=1), [1.9e5, 2.0e5, 2.2e5])}
+    t = ttest_continuation(res)
+    assert t["ours"] == "lsts_ct" and t["baseline"] == "lsts" and t["t"] < 0 and t["significant_95"]
+    assert t["lsts_mean"] == pytest.approx(2.0333e5, rel=1e-3)
+    lines = format_ttests({"ttest": None, "ttest_interactions": None, "ttest_continuation": t})
+    assert "LSTS^ct 2.03e+05 vs LSTS 2.8e+05" in lines
+    assert ttest_continuation({"lsts": res["lsts"]}) is None
