@@ -86,6 +86,7 @@ class StepInfo:
     # under appendix B's eq. 1 a failure of `target`, whose success is measured from S0
     rollin_failed: jax.Array
     continuation: jax.Array  # `edge` is an LSTS^ct continuation task (learning, not the episode's target)
+    ep_len: jax.Array  # steps of the episode so far, this one included (from S0, roll-ins included)
 
 
 def node_seen_table(state: teacher_lib.TeacherState, arrays: SpecArrays) -> jax.Array:
@@ -275,6 +276,7 @@ class EdgeTaskEnv:
             target=state.target,
             rollin_failed=seg_done & ~success & ~state.learning,
             continuation=state.learning & (e != state.target),
+            ep_len=state.ep_t + 1,
         )
 
         cont = EdgeEnvState(

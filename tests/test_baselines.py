@@ -281,8 +281,9 @@ def test_dirl_pop_on_a_failing_path_ends_but_does_not_converge(doorkey, stop_on_
     """Costs are capped at -log(min_success), so Dijkstra pops an accepting node over a never-successful edge:
     the run ends there (done, finished) but is not converged (converged_at -1); with passing edges it is."""
     env, params, spec = doorkey
+    # the outcomes are written into the teacher's ring by hand, so the test reads the ring (completion order)
     cfg = dirl.DiRLConfig(ppo=TINY_PPO, edge_interactions=64, budget=10**6, chunk_iterations=4,
-                          stop_on_converge=stop_on_converge)
+                          stop_on_converge=stop_on_converge, window_order="completion")
     run = dirl.make_run(cfg, env, params, spec)
     arr = spec.arrays
     s0 = jax.jit(run.init)(jax.random.PRNGKey(0))

@@ -39,6 +39,8 @@ import networkx as nx
 import numpy as np
 from flax import struct
 
+from lsts_jax import cohorts as cohorts_lib
+from lsts_jax import edge_window
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents import chunk_metrics
 from lsts_jax.agents.ppo import PPOConfig, PPOState
@@ -74,9 +76,13 @@ class DiRLConfig:
     budget: int = 10_000_000  # env interactions per seed, roll-ins included
     log_capacity: int = 1024  # rows kept for learning curves
     chunk_iterations: int = 64  # PPO iterations per host round-trip
+    # the episodes the LSTS test reads (DiRL^c's stop, the converged path): "start" order (one sequential
+    # env's view, ``lsts_jax.edge_window``) or "completion" order (the teacher's ring), as in LSTSConfig
+    window_order: str = "start"
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("edge_interactions", "budget", "log_capacity", "chunk_iterations"), "dirl.")
+        edge_window.check_order(self.window_order, self.teacher, "dirl.")
         if not 0.0 < self.min_success < 1.0:
             raise ValueError(f"dirl.min_success must be in (0, 1), got {self.min_success}")
 
@@ -127,13 +133,18 @@ def chain_success(
 
 
 def path_converged(
-    teacher: teacher_lib.TeacherState, arrays: SpecArrays, node: jax.Array, config: teacher_lib.TeacherConfig
+    teacher: teacher_lib.TeacherState, arrays: SpecArrays, node: jax.Array, config: teacher_lib.TeacherConfig,
+    passed: jax.Array | None = None,
 ) -> jax.Array:
     """bool: ``node`` is reached and every edge q0 -> ``node`` on the tree ``teacher.incoming`` passes
-    ``teacher.converged`` (the LSTS test DiRL^c stops an edge on). Vacuously True for q0; jittable."""
+    ``teacher.converged`` (the LSTS test DiRL^c stops an edge on), or ``passed`` (bool[E]) where given.
+    Vacuously True for q0; jittable."""
     node = jnp.asarray(node, jnp.int32)
     path = teacher_lib.path_to(teacher, arrays, node)  # edge ids, padded with -1
-    conv = jax.vmap(lambda e: teacher_lib.converged(teacher, e, config))(path)
+    if passed is None:
+        conv = jax.vmap(lambda e: teacher_lib.converged(teacher, e, config))(path)
+    else:
+        conv = passed[jnp.maximum(path, 0)]
     reached = (node >= 0) & teacher.reached[jnp.maximum(node, 0)]
     return reached & jnp.all(jnp.where(path >= 0, conv, True))
 
@@ -159,6 +170,7 @@ class DiRLState:
     nan: jax.Array
     curve: SuccessCurve  # one row per chunk: best path's product of windowed edge success rates
     stats: chunk_metrics.ChunkMetrics  # this chunk's PPO metrics per edge
+    cohorts: cohorts_lib.Cohorts  # the edges' start-ordered outcomes (``window_order="start"``; else unused)
 
     @property
     def finished(self) -> jax.Array:
@@ -217,7 +229,25 @@ class DiRLRun(ChunkedRun, SuccessEvaluation, EdgeCurriculum):
             nan=jnp.zeros((), bool),
             curve=curve_init(cfg.log_capacity),
             stats=chunk_metrics.init(chunk_metrics.PPO_METRICS, E),
+            cohorts=self._init_cohorts(),
         )
+
+    def _init_cohorts(self) -> cohorts_lib.Cohorts:
+        """The edge cohorts of ``window_order="start"`` (one bucket, never filled, otherwise). The expanded
+        node's out-edges share the batch, so one edge gets at least 1 / (max out-degree) of it."""
+        cfg = self.config
+        if cfg.window_order != "start":
+            return cohorts_lib.init(self.num_edges, 1)
+        out_degree = int(max(1, np.asarray(self.arrays.out_edges).sum(axis=1).max()))
+        steps = edge_window.horizon(cfg.task.edge_budget, self.arrays.num_nodes - 1, cfg.task.start)
+        return edge_window.init(self.num_edges, cfg.teacher.window, steps, cfg.ppo.num_envs, cfg.ppo.num_steps,
+                                share=1.0 / out_degree)
+
+    def _passed(self, s: DiRLState) -> jax.Array | None:
+        """bool[E]: the LSTS test of every edge in the configured window order (None: the ring's)."""
+        if self.config.window_order != "start":
+            return None
+        return edge_window.passed("start", s.cohorts, s.teacher, self.config.teacher)
 
     def running(self, s: DiRLState) -> jax.Array:
         return ~s.finished & (s.interactions < self.config.budget)
@@ -233,10 +263,13 @@ class DiRLRun(ChunkedRun, SuccessEvaluation, EdgeCurriculum):
         )
         episodes, _ = per_edge_outcomes(infos, E)
         edge_inter = s.edge_interactions + per_edge_steps(infos, E)
+        cohorts = s.cohorts
+        if cfg.window_order == "start":
+            cohorts = edge_window.observe(cohorts, s.iteration, cfg.ppo.num_steps, infos, envs.state, False)
         # An edge is done training after K learning steps (DiRL^c: or once it passes the LSTS test).
         done_e = trainable & (edge_inter >= cfg.edge_interactions)
         if cfg.stop_on_converge:
-            conv = jax.vmap(lambda e: teacher_lib.converged(teacher, e, cfg.teacher))(jnp.arange(E))
+            conv = edge_window.passed(cfg.window_order, cohorts, teacher, cfg.teacher)
             done_e = done_e | (trainable & conv)
         teacher = teacher.replace(status=jnp.where(done_e, teacher_lib.LEARNED, teacher.status))
         s = s.replace(
@@ -251,6 +284,7 @@ class DiRLRun(ChunkedRun, SuccessEvaluation, EdgeCurriculum):
             iteration=s.iteration + 1,
             nan=nan,
             stats=stats,
+            cohorts=cohorts,
         )
         expansion_over = ~jnp.any(teacher.status == teacher_lib.ACTIVE)
         return jax.lax.cond(expansion_over, self._pop, lambda st: st, s)
@@ -280,7 +314,7 @@ class DiRLRun(ChunkedRun, SuccessEvaluation, EdgeCurriculum):
             final_node=jnp.where(accept, node, s.teacher.final_node).astype(jnp.int32),
         )
         # Popping an accepting node ends the run; it converged only if every edge of that path passes the test.
-        conv = accept & path_converged(teacher, arr, node, cfg.teacher)
+        conv = accept & path_converged(teacher, arr, node, cfg.teacher, self._passed(s))
         return s.replace(
             teacher=teacher,
             expanded=s.expanded.at[node].set(s.expanded[node] | ok),

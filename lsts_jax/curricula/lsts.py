@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from lsts_jax import cohorts as cohorts_lib
+from lsts_jax import edge_window
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents import chunk_metrics
 from lsts_jax.agents.ppo import PPOConfig, PPOState
@@ -68,9 +70,14 @@ class LSTSConfig:
     # ring, so an edge converges when its greedy policy passes the test; the sampled envs' outcomes drive
     # the teacher's progress signal. 0: every env samples and feeds the ring (a sampled-only test).
     greedy_fraction: float = 0.125
+    # Which episodes an edge's convergence test reads: its last ``teacher.window`` in "start" order (the
+    # episodes one sequential env would have seen, ``lsts_jax.edge_window``; the full-task baselines' rule)
+    # or in "completion" order (the teacher's ring, where a wide batch's quick successes arrive first).
+    window_order: str = "start"
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
+        edge_window.check_order(self.window_order, self.teacher)
         require_train_until(self)
         if not isinstance(self.rollin_failures_count, bool):
             raise ValueError(f"rollin_failures_count must be a bool, got {self.rollin_failures_count!r}")
@@ -149,6 +156,7 @@ class RunState(TeacherStepState):
     learner: PPOState
     envs: EnvBatch
     stats: chunk_metrics.ChunkMetrics  # this chunk's PPO metrics per edge (``chunk_metrics.PPO_METRICS``)
+    cohorts: cohorts_lib.Cohorts  # the edges' start-ordered outcomes (``window_order="start"``; else unused)
 
 
 def init_log(capacity: int, num_edges: int) -> CurveLog:
@@ -183,15 +191,16 @@ def fresh_counters(num_edges: int, log_capacity: int) -> dict[str, jax.Array]:
 
 def maybe_end_teacher_step(
     s: TeacherStepState, key: jax.Array, arrays: Any, tcfg: teacher_lib.TeacherConfig, log_capacity: int,
-    continue_tasks: bool = False,
+    continue_tasks: bool = False, passed: jax.Array | None = None,
 ) -> TeacherStepState:
     """End the teacher step if the current edge converged or had ``episodes_per_step`` episodes.
 
     ``s`` is a ``TeacherStepState``: the PPO ``RunState`` here or the DDPG + HER one of ``lsts_her``.
-    Convergence is tested after every rollout / cycle.
+    Convergence is tested after every rollout / cycle, on the teacher's ring or, if given, ``passed``
+    (bool[E], ``edge_window.passed``).
     """
     e = s.cur_edge
-    conv = teacher_lib.converged(s.teacher, e, tcfg)
+    conv = teacher_lib.converged(s.teacher, e, tcfg) if passed is None else (e >= 0) & passed[jnp.maximum(e, 0)]
     step_end = conv | (s.step_episodes[e] >= tcfg.episodes_per_step)
     return jax.lax.cond(
         step_end,
@@ -319,8 +328,17 @@ class LSTSRun(EdgeCurriculum):
         stats = chunk_metrics.init(chunk_metrics.PPO_METRICS, self.agent.num_edges)
         return RunState(
             key=key, teacher=teacher, learner=learner, envs=envs, cur_edge=cur, stats=stats,
-            **fresh_counters(E, cfg.log_capacity),
+            cohorts=self._init_cohorts(), **fresh_counters(E, cfg.log_capacity),
         )
+
+    def _init_cohorts(self) -> cohorts_lib.Cohorts:
+        """The edge cohorts of ``window_order="start"`` (one bucket, never filled, otherwise)."""
+        cfg = self.config
+        if cfg.window_order != "start":
+            return cohorts_lib.init(self.num_edges, 1)
+        g = cfg.num_greedy_envs or cfg.ppo.num_envs  # the envs whose outcomes feed the test
+        steps = edge_window.horizon(cfg.task.edge_budget, self.arrays.accepting.shape[0] - 1, cfg.task.start)
+        return edge_window.init(self.num_edges, cfg.teacher.window, steps, g, cfg.ppo.num_steps)
 
     # -- the loop --------------------------------------------------------------------------------
     def running(self, s: RunState) -> jax.Array:
@@ -377,8 +395,11 @@ class LSTSRun(EdgeCurriculum):
         s = self._observe(s, infos)
 
         def teacher_step(st: RunState) -> RunState:
+            passed = None if cfg.window_order != "start" else edge_window.passed(
+                cfg.window_order, st.cohorts, st.teacher, tcfg)
             return maybe_end_teacher_step(
-                st, k_sample, self.arrays, tcfg, cfg.log_capacity, continue_tasks=cfg.task.continue_tasks
+                st, k_sample, self.arrays, tcfg, cfg.log_capacity, continue_tasks=cfg.task.continue_tasks,
+                passed=passed,
             )
 
         if not cfg.train_until:  # Algorithm 1 (the program is the one it was before train_until existed)
@@ -389,8 +410,14 @@ class LSTSRun(EdgeCurriculum):
         )
 
     def _observe(self, s: RunState, infos: Any) -> RunState:
-        """Hook: see the iteration's step reports ([T, B]) before the teacher step may end (LSTS: nothing)."""
-        return s
+        """See the iteration's step reports ([T, B]) before the teacher step may end: the edge cohorts of
+        ``window_order="start"`` (the outcomes the ring got: the greedy share's)."""
+        cfg = self.config
+        if cfg.window_order != "start":
+            return s
+        c = edge_window.observe(s.cohorts, s.iteration - 1, cfg.ppo.num_steps, infos, s.envs.state,
+                                cfg.rollin_failures_count, envs=self.greedy_envs)
+        return s.replace(cohorts=c)
 
     def run(self, key: jax.Array) -> RunState:
         return jax.lax.while_loop(self.running, self._iteration, self.init(key))

@@ -119,7 +119,7 @@ class TSCLConfig:
         task = TaskConfig(edge_budget=self.episode_budget, start="rollin", avoid_other_edges=False)
         return LSTSConfig(teacher=teacher, task=task, ppo=self.ppo, budget=self.budget,
                           log_capacity=self.log_capacity, chunk_iterations=self.chunk_iterations,
-                          rollin_failures_count=False, greedy_fraction=0.0)
+                          rollin_failures_count=False, greedy_fraction=0.0, window_order="completion")
 
     @property
     def target_config(self) -> teacher_lib.TeacherConfig:
@@ -137,9 +137,9 @@ def task_spec(config: TSCLConfig, spec: SpecGraph) -> SpecGraph:
 
 @struct.dataclass
 class TSCLState(RunState):
-    """LSTS's run state plus the Goal test's start-ordered cohorts (one row per task) and its curve."""
+    """LSTS's run state (its ``cohorts``: the Goal test's start-ordered cohorts, one row per task) plus
+    the curve."""
 
-    cohorts: cohorts_lib.Cohorts
     curve: SuccessCurve  # one row per chunk: the Goal task's windowed success, in the test's window order
     completion_passed_at: jax.Array  # i32: when the completion-ordered Goal test would have passed (-1: never)
 
@@ -166,7 +166,7 @@ class TSCLRun(ChunkedRun, SuccessEvaluation, LSTSRun):
         ppo, tscl = self.config.ppo, self.tscl
         buckets = cohorts_lib.buckets_needed(tscl.window, tscl.episode_budget, ppo.num_envs, ppo.num_steps,
                                              share=1.0 / len(tscl.tasks))
-        return TSCLState(**{f.name: getattr(base, f.name) for f in fields(base)},
+        return TSCLState(**{f.name: getattr(base, f.name) for f in fields(base) if f.name != "cohorts"},
                          cohorts=cohorts_lib.init(self.num_edges, buckets),
                          completion_passed_at=jnp.full((), -1, jnp.int32),
                          curve=curve_init(self.config.log_capacity))

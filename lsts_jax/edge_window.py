@@ -1,0 +1,81 @@
+"""The edge curricula's success test read in start order: each edge's last W episodes as one sequential env
+would have seen them.
+
+Why: the teacher's ring (``teacher.record``) is filled in completion order. Right after the teacher switches
+to an edge, the first of its episodes to finish across a wide env batch are the short ones, the successes
+(a failure runs to the time-out or through a long roll-in), so a completion-ordered window overstates the
+edge's success. The full-task baselines read start-ordered cohorts (``lsts_jax.cohorts``) for the same
+reason; this module gives LSTS and DiRL the same rule, one row of cohorts per edge.
+
+An outcome of an episode's target edge (its learning segment, or a failed roll-in under
+``rollin_failures_count``) is filed under the iteration in which the episode started at S0, since the
+edge's success is measured from S0 (appendix B's eq. 1); an LSTS^ct continuation segment under the
+iteration its segment started. The teacher's other readings (its progress score, the curve log, the
+train-on draw) keep the ring: only the convergence decision changes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from lsts_jax import cohorts as cohorts_lib
+from lsts_jax import teacher as teacher_lib
+
+WINDOW_ORDERS = cohorts_lib.WINDOW_ORDERS
+
+
+def horizon(edge_budget: int, max_edges: int, start: str) -> int:
+    """Most steps from an episode's start to an outcome of its target: the roll-in through at most
+    ``max_edges - 1`` learned edges and the target's own segment (``start="reset"``: one segment)."""
+    return edge_budget * (1 if start == "reset" else max(1, max_edges))
+
+
+def init(num_edges: int, window: int, steps: int, num_envs: int, num_steps: int, share: float = 1.0
+         ) -> cohorts_lib.Cohorts:
+    """Empty cohorts sized by ``cohorts.buckets_needed`` (``steps``: ``horizon``; ``num_envs``: the envs whose
+    outcomes feed the test; ``share``: the smallest share of them one edge gets)."""
+    return cohorts_lib.init(num_edges, cohorts_lib.buckets_needed(window, steps, num_envs, num_steps, share))
+
+
+def observe(c: cohorts_lib.Cohorts, iteration: jax.Array, num_steps: int, infos: Any, env_state: Any,
+            rollin_failures_count: bool, envs: jax.Array | None = None) -> cohorts_lib.Cohorts:
+    """One rollout (iteration ``iteration``, ``infos`` [T, B]) seen by the edge cohorts: the outcomes the
+    teacher's ring gets (``teacher_outcomes``, of the envs marked in ``envs`` bool[B] if given), and the
+    episodes still running after it (``env_state``: the batch's ``EdgeEnvState``)."""
+    from lsts_jax.curricula.common import teacher_outcomes  # common imports the curricula's pieces
+
+    edge, success, valid = teacher_outcomes(infos, rollin_failures_count)
+    length = jnp.where(infos.continuation, infos.seg_len, infos.ep_len)
+    st = env_state
+    continuing = st.learning & (st.exec_edge != st.target)
+    run_edge = jnp.where(continuing, st.exec_edge, st.target)
+    elapsed = jnp.where(continuing, st.seg_t, st.ep_t)
+    running = jnp.ones(run_edge.shape, bool)
+    if envs is not None:
+        valid = valid & envs[None, :]
+        running = running & envs
+    return cohorts_lib.observe(c, iteration, num_steps, edge, success, valid, length, run_edge, running, elapsed)
+
+
+def passed(order: str, c: cohorts_lib.Cohorts, teacher: teacher_lib.TeacherState,
+           config: teacher_lib.TeacherConfig) -> jax.Array:
+    """bool[E]: each edge's convergence test, its window read in ``order`` ("start": these cohorts, with
+    the ring's ``min_count``; "completion": ``teacher.converged`` on the ring)."""
+    edges = jnp.arange(teacher.hist_count.shape[0])
+    if order == "completion":
+        return jax.vmap(lambda e: teacher_lib.converged(teacher, e, config))(edges)
+    rate, count = cohorts_lib.window_rate(c, config.window)
+    return (count >= config.window) & (rate > config.threshold) & (teacher.hist_count > config.min_count)
+
+
+def check_order(order: str, config: teacher_lib.TeacherConfig, prefix: str = "") -> None:
+    """Host-side: ``order`` is a known window order, and "start" is not combined with the plateau test
+    (which compares two ring windows)."""
+    if order not in WINDOW_ORDERS:
+        raise ValueError(f"{prefix}window_order must be one of {', '.join(WINDOW_ORDERS)}, got {order!r}")
+    if order == "start" and config.plateau:
+        raise ValueError(f"{prefix}window_order='start' cannot be combined with teacher.plateau=True (the "
+                         "plateau test compares ring windows); set window_order=completion")
