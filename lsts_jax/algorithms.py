@@ -1,8 +1,9 @@
 """Every algorithm by name: its config class, its default config, its constructor and its learner kind.
 
 ``make_algo(name, config, env, env_params, spec)`` builds any of them. Which learner an algorithm trains
-with (PPO, DDPG + HER or a DQN) is decided here and nowhere else: ``lsts`` on a goal-conditioned env
-(``HER_ENVS``) is the DDPG + HER variant, every other PPO-based curriculum stays PPO, QRM is a DQN.
+with (PPO, DDPG + HER or a DQN) is decided here and nowhere else: on a goal-conditioned env (``HER_ENVS``)
+``lsts``, ``dirl`` and ``dirl_c`` (``HER_ALGOS``) are their DDPG + HER variants and the others are not
+supported; elsewhere the PPO-based curricula are PPO and QRM is a DQN.
 ``lsts train``, ``lsts table``, the config loader and the playback of a saved run all ask this module.
 """
 
@@ -14,7 +15,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import jax
 
-from lsts_jax.curricula import dirl, gsrs, lsts, lsts_her, qrm, scratch, tscl
+from lsts_jax.curricula import dirl, dirl_her, gsrs, lsts, lsts_her, qrm, scratch, tscl
 from lsts_jax.evaluate import EvalResult
 from lsts_jax.spec import SpecGraph
 
@@ -24,6 +25,8 @@ ALGOS = ("lsts", "lsts_ct", "dirl", "dirl_c", "tscl", "qrm", "gsrs", "scratch")
 LSTS_FAMILY = ("lsts", "lsts_ct")
 #: Envs whose edges are learned by DDPG + HER (goal-conditioned, continuous actions) instead of PPO.
 HER_ENVS = ("panda_push2",)
+#: The algorithms with a DDPG + HER variant (the only ones on ``HER_ENVS``).
+HER_ALGOS = ("lsts", "dirl", "dirl_c")
 LEARNERS = ("ppo", "ddpg_her", "dqn")
 
 #: Sizes of the baselines that the LSTS preset does not hold, per preset: DiRL's K (learning steps per
@@ -33,6 +36,9 @@ BASELINE_PRESETS: dict[str, dict[str, int]] = {
     "paper": {"edge_interactions": 2_000_000, "episode_budget": 500},
     "reference": {"edge_interactions": 2_000_000, "episode_budget": 500},
 }
+#: DiRL's K with DDPG + HER edges, per preset: quick = 20 edge episodes of 50 steps (its budget is 4000
+#: interactions), paper = the PPO preset's 2e6 (a cap: DiRL^c stops an edge at the convergence test).
+HER_EDGE_INTERACTIONS: dict[str, int] = {"quick": 1_000, "paper": 2_000_000}
 
 
 @runtime_checkable
@@ -88,6 +94,13 @@ def _dirl(stop_on_converge: bool) -> Callable[[lsts.LSTSConfig, str], dirl.DiRLC
     return derive
 
 
+def _dirl_her(stop_on_converge: bool) -> Callable[[lsts_her.LSTSHERConfig, str], dirl_her.DiRLHERConfig]:
+    def derive(base: lsts_her.LSTSHERConfig, preset: str) -> dirl_her.DiRLHERConfig:
+        return dirl_her.DiRLHERConfig.from_lsts(base, edge_interactions=HER_EDGE_INTERACTIONS[preset],
+                                                stop_on_converge=stop_on_converge)
+    return derive
+
+
 def _full_task(base: lsts.LSTSConfig, preset: str) -> scratch.FullTaskConfig:
     return scratch.FullTaskConfig(ppo=base.ppo, episode_budget=BASELINE_PRESETS[preset]["episode_budget"],
                                   window=base.teacher.window, threshold=base.teacher.threshold, budget=base.budget,
@@ -114,6 +127,8 @@ _ENTRIES: tuple[AlgoEntry, ...] = (
     AlgoEntry("lsts_ct", lsts.LSTSConfig, lambda base, preset: base.with_ct(True), lsts.LSTSRun),
     AlgoEntry("dirl", dirl.DiRLConfig, _dirl(False), dirl.DiRLRun),
     AlgoEntry("dirl_c", dirl.DiRLConfig, _dirl(True), dirl.DiRLRun),
+    AlgoEntry("dirl", dirl_her.DiRLHERConfig, _dirl_her(False), dirl_her.DiRLHERRun),
+    AlgoEntry("dirl_c", dirl_her.DiRLHERConfig, _dirl_her(True), dirl_her.DiRLHERRun),
     AlgoEntry("tscl", tscl.TSCLConfig, _tscl, tscl.TSCLRun),
     AlgoEntry("qrm", qrm.QRMConfig, _qrm, qrm.QRMRun),
     AlgoEntry("gsrs", scratch.FullTaskConfig, _full_task, gsrs.GSRSRun),
@@ -148,8 +163,9 @@ def entry(name: str, env_name: str | None = None, learner: str | None = None) ->
     if learner is not None and learner not in LEARNERS:
         raise ValueError(f"learner must be one of {', '.join(LEARNERS)}, got {learner!r}")
     her = learner == "ddpg_her" if learner is not None else uses_her(env_name)
-    if her and name != "lsts":
-        raise ValueError(f"algo {name!r} is not supported on {env_name} (DDPG + HER edges); use lsts")
+    if her and name not in HER_ALGOS:
+        raise ValueError(f"algo {name!r} is not supported on {env_name} (DDPG + HER edges); use one of "
+                         f"{', '.join(HER_ALGOS)}")
     return next(e for e in _ENTRIES if e.name == name and (e.learner == "ddpg_her") == her)
 
 
@@ -159,11 +175,12 @@ def learner_kind(name: str, env_name: str | None = None) -> str:
 
 
 def entry_for_config(name: str, config: Any) -> AlgoEntry:
-    """The entry of ``name`` whose config class ``config`` is (lsts: PPO or DDPG + HER by its config)."""
+    """The entry of ``name`` whose config class ``config`` is (lsts, dirl, dirl_c: PPO or DDPG + HER by its
+    config). The class must match exactly: a DiRL + HER config (a subclass of LSTS-HER's) is no lsts config."""
     _check_name(name)
     candidates = [e for e in _ENTRIES if e.name == name]
     for e in candidates:
-        if isinstance(config, e.config_class):
+        if type(config) is e.config_class:
             return e
     allowed = " or ".join(e.config_class.__name__ for e in candidates)
     raise ValueError(f"algo {name!r} needs a {allowed}, got {type(config).__name__}")
@@ -192,5 +209,5 @@ def derive_config(name: str, base: Any, preset: str, env_name: str | None = None
     return entry(name, env_name).derive(base, preset)
 
 
-__all__ = ["ALGOS", "HER_ENVS", "LEARNERS", "LSTS_FAMILY", "AlgoEntry", "Algorithm", "config_of", "derive_config",
-           "entry", "entry_for_config", "learner_kind", "make_algo", "uses_her"]
+__all__ = ["ALGOS", "HER_ALGOS", "HER_ENVS", "LEARNERS", "LSTS_FAMILY", "AlgoEntry", "Algorithm", "config_of",
+           "derive_config", "entry", "entry_for_config", "learner_kind", "make_algo", "uses_her"]

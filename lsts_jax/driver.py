@@ -207,12 +207,13 @@ RESUME_KEYS = ("algo", "config", "seeds", "env", "spec", "env_options")
 
 
 def seed_entry(algo: Any, host: Any, i: int, seed: int, converged: np.ndarray, ev: Any) -> dict[str, Any]:
-    """summary.json's per-seed entry of an algorithm without a teacher (a baseline run by ``train``)."""
+    """summary.json's per-seed entry of an algorithm without a teacher (a baseline run by ``train``), with the
+    edge counters it keeps (DiRL: roll-in steps, learning steps and episodes per edge; ``results.edge_counters``)."""
     conv = bool(converged[i])
     return {"seed": int(seed), "converged": conv, "interactions": int(host.interactions[i]),
             "converged_at": int(host.converged_at[i]) if conv else None,
             "success_rate": float(ev.success_rate[i]), "eval_episodes": int(ev.episodes[i]),
-            "nan": bool(host.nan[i])}
+            "nan": bool(host.nan[i]), **results.edge_counters(host, i)}
 
 
 def train(

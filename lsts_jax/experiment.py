@@ -24,8 +24,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from lsts_jax import stats
-from lsts_jax.algorithms import ALGOS, LSTS_FAMILY, Algorithm, config_of, make_algo
-from lsts_jax.config import check_overrides, load_config, to_dict
+from lsts_jax.algorithms import ALGOS, LSTS_FAMILY, Algorithm, config_of, derive_config, entry, make_algo
+from lsts_jax.config import check_overrides, has_field, load_config, to_dict
+from lsts_jax.config import preset as preset_config
 from lsts_jax.curricula import dirl
 from lsts_jax.driver import COMPACT_SEEDS, RowInterrupted, eval_key, train
 from lsts_jax.results import figure_png_bytes
@@ -35,7 +36,8 @@ from lsts_jax.stopping import StopRequest, sigterm_sets
 from lsts_jax.validation import require_positive_int
 
 __all__ = ["ALGOS", "COMPACT_SEEDS", "PAPER_ROWS", "TABLE_SIZES", "RowInterrupted", "format_ttest",
-           "format_ttests", "markdown_table", "run_algorithm", "run_table", "table_configs", "ttest",
+           "format_ttests", "markdown_table", "run_algorithm", "run_table", "sized_key_applies", "table_configs",
+           "ttest",
            "ttest_interactions", "with_iqm"]
 
 #: The table's shared sizes per ``--quick`` / full run, applied as the first overrides of every row's
@@ -113,6 +115,20 @@ def seed_extras(host: Any, i: int) -> dict[str, Any]:
     return extras
 
 
+def sized_key_applies(key: str, env_name: str, preset: str) -> bool:
+    """Whether a ``TABLE_SIZES`` key reaches this env's configs: a key scoped to an algorithm
+    (``dirl.ppo.num_envs``) only where that algorithm's config there has the field (DiRL with DDPG + HER
+    edges has no PPO env batch); shared keys always (each algorithm that has the field takes it)."""
+    head, _, rest = key.partition(".")
+    if head not in ALGOS or not rest:
+        return True
+    try:
+        entry(head, env_name)
+    except ValueError:  # the algorithm does not run here; its scoped keys are ignored anyway
+        return True
+    return has_field(derive_config(head, preset_config(preset, env_name), preset, env_name), rest)
+
+
 def table_configs(algos: Sequence[str], env_name: str = "doorkey", preset: str = "quick", sizes: str = "quick",
                   overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Every row's config: :func:`lsts_jax.config.load_config` with the table's sizes (``TABLE_SIZES``, less the
@@ -129,7 +145,8 @@ def table_configs(algos: Sequence[str], env_name: str = "doorkey", preset: str =
         if a not in ALGOS:
             raise ValueError(f"--algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
     fixed = preset in FIXED_ENV_BATCH_PRESETS
-    sized = {k: v for k, v in TABLE_SIZES[sizes].items() if not (fixed and k.endswith(".ppo.num_envs"))}
+    sized = {k: v for k, v in TABLE_SIZES[sizes].items()
+             if not (fixed and k.endswith(".ppo.num_envs")) and sized_key_applies(k, env_name, preset)}
     merged = {**sized, **dict(overrides or {})}
     if "qrm" in algos:  # QRM's batch fields follow qrm.num_envs from its config without QRM's own keys
         shared = {k: v for k, v in merged.items() if not k.startswith("qrm.")}

@@ -40,12 +40,23 @@ def seed_summary(spec: SpecGraph, seed: int, state: Any, ev: Any, index: int) ->
         "path_edges": path if converged else [],
         "learned_edges": [int(e) for e in np.flatnonzero(status == teacher_lib.LEARNED)],
         "discarded_edges": [int(e) for e in np.flatnonzero(status == teacher_lib.DISCARDED)],
-        "edge_interactions": [int(x) for x in np.asarray(state.edge_interactions[index])],
-        "edge_episodes": [int(x) for x in np.asarray(state.edge_episodes[index])],
         "teacher_steps": int(state.teacher_steps[index]),
         "nan": bool(state.nan[index]),
     }
-    outcomes = getattr(state, "edge_outcomes", None)  # LSTS + DDPG/HER: the teacher's episodes by outcome
+    return out | edge_counters(state, index)
+
+
+def edge_counters(state: Any, index: int) -> dict[str, Any]:
+    """The per-seed counters a state has of these: ``rollin_interactions``, ``edge_interactions`` (learning
+    steps per edge), ``edge_episodes`` and, with DDPG + HER edges, ``edge_outcomes`` (the teacher's / the
+    convergence test's episodes of each edge by outcome). Shared by the LSTS summaries and DiRL's."""
+    out: dict[str, Any] = {}
+    if hasattr(state, "rollin_interactions"):
+        out["rollin_interactions"] = int(state.rollin_interactions[index])
+    for name in ("edge_interactions", "edge_episodes"):
+        if hasattr(state, name):
+            out[name] = [int(x) for x in np.asarray(getattr(state, name)[index])]
+    outcomes = getattr(state, "edge_outcomes", None)
     if outcomes is not None:
         from lsts_jax.curricula.lsts_her import OUTCOMES
 

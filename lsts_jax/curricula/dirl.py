@@ -1,5 +1,8 @@
 """DiRL and DiRL^c (Jothimurugan et al., 2021) as one jitted, seed-vmappable program, like ``lsts.py``.
 
+The planning below (``PlanState``, ``DijkstraPlanner``: edge choice, when an edge is done, Dijkstra's pops,
+convergence) is learner-free; ``DiRLRun`` trains the edges with PPO, ``curricula.dirl_her`` with DDPG + HER.
+
 DiRL runs Dijkstra over the spec DAG with edge cost -log(success rate). Expanding a node trains ALL of its
 out-edges, each for ``edge_interactions`` learning steps (paper: 20000 episodes x 100 steps); DiRL^c
 (``stop_on_converge``) stops an edge as soon as it meets the LSTS convergence test (``teacher.converged``).
@@ -139,12 +142,13 @@ def path_converged(
 
 
 @struct.dataclass
-class DiRLState:
-    """DiRL run state: teacher bookkeeping, learner, env batch, counters (one seed)."""
+class PlanState:
+    """What DiRL's planning (``DijkstraPlanner``) reads and writes, whatever learns the edges (one seed).
+
+    The PPO run (``DiRLState``) and the DDPG + HER run (``curricula.dirl_her``) extend it with their learner.
+    """
     key: jax.Array
     teacher: teacher_lib.TeacherState  # bookkeeping only (see module docstring)
-    learner: PPOState
-    envs: EnvBatch
     expanded: jax.Array  # bool[N]: nodes Dijkstra has popped
     dist: jax.Array  # f32[N]: -log success of the best known path from q0
     interactions: jax.Array  # i32: every env step
@@ -155,10 +159,9 @@ class DiRLState:
     converged_at: jax.Array  # i32: interactions when an accepting node was popped with every path edge
     #   passing the LSTS test (``path_converged``); -1 if not (also when the run ended on a failing path)
     stuck: jax.Array  # bool: nothing left worth expanding: no reachable node, or the next pop is a dead end
-    #   (a non-accepting node whose best path succeeds at most min_success of the time; see ``_pop``)
+    #   (a non-accepting node whose best path succeeds at most min_success of the time; see ``pop``)
     nan: jax.Array
     curve: SuccessCurve  # one row per chunk: best path's product of windowed edge success rates
-    stats: chunk_metrics.ChunkMetrics  # this chunk's PPO metrics per edge
 
     @property
     def finished(self) -> jax.Array:
@@ -166,96 +169,78 @@ class DiRLState:
         return self.teacher.done | self.stuck | self.nan
 
 
-class DiRLRun(ChunkedRun, SuccessEvaluation, EdgeCurriculum):
-    """The compiled pieces of a DiRL / DiRL^c configuration on one env and spec."""
+@struct.dataclass
+class DiRLState(PlanState):
+    """DiRL run state with PPO edges: the planning fields, the learner, the env batch (one seed)."""
+    learner: PPOState
+    envs: EnvBatch
+    stats: chunk_metrics.ChunkMetrics  # this chunk's PPO metrics per edge
 
-    name = "dirl"
-    learner = "ppo"
 
-    def __init__(self, config: DiRLConfig, env: Any, env_params: Any, spec: SpecGraph):
-        super().__init__(config, env, env_params, spec)
-        self.edge_order = jnp.asarray(topological_edge_order(spec))
-        # DiRL trains the out-edges of one expanded node at a time, so at most the largest out-degree K of
-        # the DAG is ACTIVE: the PPO update runs on a K-stack of edges (``_focus``) instead of all E (same
-        # result: edges without learning samples are left untouched by the masked update either way).
-        out_degree = np.asarray(self.arrays.out_edges).sum(axis=1)
-        self.focus_size = int(max(1, out_degree.max())) if config.focus_updates else None
+def plan_init(arrays: SpecArrays, tcfg: teacher_lib.TeacherConfig, log_capacity: int) -> dict[str, jax.Array]:
+    """The fields of a new run's ``PlanState`` but ``key``: q0's out-edges ACTIVE (q0 expanded), counters 0."""
+    n_nodes, n_edges = arrays.out_edges.shape
+    zero_e = jnp.zeros(n_edges, jnp.int32)
+    return dict(
+        teacher=teacher_lib.init(arrays, tcfg),
+        expanded=jnp.zeros(n_nodes, bool).at[0].set(True),
+        dist=jnp.full(n_nodes, jnp.inf, jnp.float32).at[0].set(0.0),
+        interactions=jnp.zeros((), jnp.int32),
+        rollin_interactions=jnp.zeros((), jnp.int32),
+        edge_interactions=zero_e,
+        edge_episodes=zero_e,
+        iteration=jnp.zeros((), jnp.int32),
+        converged_at=jnp.full((), -1, jnp.int32),
+        stuck=jnp.zeros((), bool),
+        nan=jnp.zeros((), bool),
+        curve=curve_init(log_capacity),
+    )
 
-    def _focus(self, s_teacher: teacher_lib.TeacherState) -> jax.Array | None:
-        """int32[K] distinct edges for the update: the ACTIVE ones first, padded with inactive edges."""
-        if self.focus_size is None:
-            return None
-        active = s_teacher.status == teacher_lib.ACTIVE
-        return jnp.argsort(~active, stable=True)[: self.focus_size].astype(jnp.int32)
 
-    def _target(self, s_teacher: teacher_lib.TeacherState, edge_interactions: jax.Array) -> jax.Array:
-        """The trained edge with the fewest learning steps (episodes that start now get it)."""
-        active = s_teacher.status == teacher_lib.ACTIVE
-        return jnp.argmin(jnp.where(active, edge_interactions, jnp.iinfo(jnp.int32).max)).astype(jnp.int32)
+def target_edge(s_teacher: teacher_lib.TeacherState, edge_interactions: jax.Array) -> jax.Array:
+    """i32: the trained (ACTIVE) edge with the fewest learning steps: the edge new episodes are given, which
+    balances the expanded node's per-edge budgets up to one rollout (PPO) or one cycle (DDPG + HER)."""
+    active = s_teacher.status == teacher_lib.ACTIVE
+    return jnp.argmin(jnp.where(active, edge_interactions, jnp.iinfo(jnp.int32).max)).astype(jnp.int32)
 
-    def init(self, key: jax.Array) -> DiRLState:
-        cfg, E, N = self.config, self.num_edges, self.arrays.num_nodes
-        k_learner, k_env, key = jax.random.split(key, 3)
-        teacher = teacher_lib.init(self.arrays, cfg.teacher)  # q0's out-edges ACTIVE = q0 expanded
-        zero_e = jnp.zeros(E, jnp.int32)
-        ctx = make_context(teacher, self.arrays, self._target(teacher, zero_e))
-        envs = reset_batch(self.task_env, k_env, ctx, cfg.ppo.num_envs)
-        return DiRLState(
-            key=key,
-            teacher=teacher,
-            learner=self.agent.init(k_learner, envs.obs[0]),
-            envs=envs,
-            expanded=jnp.zeros(N, bool).at[0].set(True),
-            dist=jnp.full(N, jnp.inf, jnp.float32).at[0].set(0.0),
-            interactions=jnp.zeros((), jnp.int32),
-            rollin_interactions=jnp.zeros((), jnp.int32),
-            edge_interactions=zero_e,
-            edge_episodes=zero_e,
-            iteration=jnp.zeros((), jnp.int32),
-            converged_at=jnp.full((), -1, jnp.int32),
-            stuck=jnp.zeros((), bool),
-            nan=jnp.zeros((), bool),
-            curve=curve_init(cfg.log_capacity),
-            stats=chunk_metrics.init(chunk_metrics.PPO_METRICS, E),
-        )
 
-    def running(self, s: DiRLState) -> jax.Array:
+def end_trained_edges(
+    teacher: teacher_lib.TeacherState, trainable: jax.Array, edge_interactions: jax.Array, config: Any
+) -> teacher_lib.TeacherState:
+    """``teacher`` with the ``trainable`` edges (bool[E]) that are done training LEARNED (frozen): K learning
+    steps spent (``config.edge_interactions``), or, DiRL^c (``config.stop_on_converge``), the LSTS
+    convergence test ``teacher.converged`` passed. ``config``: a DiRL config of either learner."""
+    done_e = trainable & (edge_interactions >= config.edge_interactions)
+    if config.stop_on_converge:
+        conv = jax.vmap(lambda e: teacher_lib.converged(teacher, e, config.teacher))(jnp.arange(trainable.shape[0]))
+        done_e = done_e | (trainable & conv)
+    return teacher.replace(status=jnp.where(done_e, teacher_lib.LEARNED, teacher.status))
+
+
+class DijkstraPlanner:
+    """DiRL's planning, shared by its PPO and DDPG + HER runs: which edge trains (``target_edge``), when an edge
+    is done (``end_trained_edges``), Dijkstra's pops (``_pop``), the curve row per chunk, convergence.
+
+    A subclass sets ``config`` (``teacher``, ``edge_interactions``, ``stop_on_converge``, ``min_success``,
+    ``budget``, ``chunk_iterations``), ``arrays``, ``spec`` and an ``_iteration(state) -> state`` that trains
+    ``target_edge``'s edge(s) and ends with :meth:`_schedule`; its state extends ``PlanState``.
+    """
+
+    def _plan_setup(self) -> None:
+        self.edge_order = jnp.asarray(topological_edge_order(self.spec))
+
+    def running(self, s: PlanState) -> jax.Array:
         return ~s.finished & (s.interactions < self.config.budget)
 
-    def _iteration(self, s: DiRLState) -> DiRLState:
-        cfg, E = self.config, self.num_edges
-        key, k_roll, k_upd = jax.random.split(s.key, 3)
-        ctx = make_context(s.teacher, self.arrays, self._target(s.teacher, s.edge_interactions))
-        trainable = s.teacher.status == teacher_lib.ACTIVE
-        envs, teacher, learner, infos, nan, stats = learn_iteration(
-            self.agent, self.task_env, s.learner, s.envs, s.teacher, ctx, k_roll, k_upd, cfg.ppo.num_steps, s.nan,
-            focus=self._focus(s.teacher), stats=s.stats,
-        )
-        episodes, _ = per_edge_outcomes(infos, E)
-        edge_inter = s.edge_interactions + per_edge_steps(infos, E)
-        # An edge is done training after K learning steps (DiRL^c: or once it passes the LSTS test).
-        done_e = trainable & (edge_inter >= cfg.edge_interactions)
-        if cfg.stop_on_converge:
-            conv = jax.vmap(lambda e: teacher_lib.converged(teacher, e, cfg.teacher))(jnp.arange(E))
-            done_e = done_e | (trainable & conv)
-        teacher = teacher.replace(status=jnp.where(done_e, teacher_lib.LEARNED, teacher.status))
-        s = s.replace(
-            key=key,
-            teacher=teacher,
-            learner=learner,
-            envs=envs,
-            interactions=s.interactions + cfg.steps_per_iteration,
-            rollin_interactions=s.rollin_interactions + jnp.sum(infos.rollin).astype(jnp.int32),
-            edge_interactions=edge_inter,
-            edge_episodes=s.edge_episodes + episodes.astype(jnp.int32),
-            iteration=s.iteration + 1,
-            nan=nan,
-            stats=stats,
-        )
+    def _schedule(self, s: PlanState, trainable: jax.Array) -> PlanState:
+        """After an iteration that trained the ``trainable`` edges (bool[E], the ACTIVE ones when it began):
+        freeze those done training, and once none is left ACTIVE pop Dijkstra's next node."""
+        teacher = end_trained_edges(s.teacher, trainable, s.edge_interactions, self.config)
+        s = s.replace(teacher=teacher)
         expansion_over = ~jnp.any(teacher.status == teacher_lib.ACTIVE)
         return jax.lax.cond(expansion_over, self._pop, lambda st: st, s)
 
-    def _pop(self, s: DiRLState) -> DiRLState:
+    def _pop(self, s: PlanState) -> PlanState:
         """Dijkstra's next node: relax the trained edges, pop the closest unexpanded node, expand it."""
         cfg, arr = self.config, self.arrays
         trained = s.teacher.status == teacher_lib.LEARNED
@@ -289,21 +274,85 @@ class DiRLRun(ChunkedRun, SuccessEvaluation, EdgeCurriculum):
             stuck=~ok,
         )
 
-    def chunk(self, s: DiRLState) -> DiRLState:
+    def chunk(self, s: PlanState) -> PlanState:
         """At most ``chunk_iterations`` more iterations, then one learning-curve row."""
         s = run_iterations(self.running, self._iteration, s, self.config.chunk_iterations)
         sr = teacher_lib.success_rate(s.teacher, self.config.teacher)
         est = chain_success(sr, self.arrays, self.edge_order, usable=s.teacher.hist_count > 0)
         return s.replace(curve=curve_append(s.curve, s.interactions, est))
 
-    # -- what the experiment driver needs ----------------------------------------------------------
-    def converged(self, s: DiRLState) -> jax.Array:
+    def converged(self, s: PlanState) -> jax.Array:
         """bool: an accepting node was popped and every edge of its path passed the LSTS test.
 
         A run can be ``finished`` without having converged (the popped path has an edge that fails the test).
         """
         return s.converged_at >= 0
 
+
+class DiRLRun(DijkstraPlanner, ChunkedRun, SuccessEvaluation, EdgeCurriculum):
+    """The compiled pieces of a DiRL / DiRL^c configuration with PPO edges on one env and spec."""
+
+    name = "dirl"
+    learner = "ppo"
+
+    def __init__(self, config: DiRLConfig, env: Any, env_params: Any, spec: SpecGraph):
+        super().__init__(config, env, env_params, spec)
+        self._plan_setup()
+        # DiRL trains the out-edges of one expanded node at a time, so at most the largest out-degree K of
+        # the DAG is ACTIVE: the PPO update runs on a K-stack of edges (``_focus``) instead of all E (same
+        # result: edges without learning samples are left untouched by the masked update either way).
+        out_degree = np.asarray(self.arrays.out_edges).sum(axis=1)
+        self.focus_size = int(max(1, out_degree.max())) if config.focus_updates else None
+
+    def _focus(self, s_teacher: teacher_lib.TeacherState) -> jax.Array | None:
+        """int32[K] distinct edges for the update: the ACTIVE ones first, padded with inactive edges."""
+        if self.focus_size is None:
+            return None
+        active = s_teacher.status == teacher_lib.ACTIVE
+        return jnp.argsort(~active, stable=True)[: self.focus_size].astype(jnp.int32)
+
+    def init(self, key: jax.Array) -> DiRLState:
+        cfg, E = self.config, self.num_edges
+        k_learner, k_env, key = jax.random.split(key, 3)
+        plan = plan_init(self.arrays, cfg.teacher, cfg.log_capacity)
+        teacher = plan["teacher"]
+        ctx = make_context(teacher, self.arrays, target_edge(teacher, plan["edge_interactions"]))
+        envs = reset_batch(self.task_env, k_env, ctx, cfg.ppo.num_envs)
+        return DiRLState(
+            key=key,
+            learner=self.agent.init(k_learner, envs.obs[0]),
+            envs=envs,
+            stats=chunk_metrics.init(chunk_metrics.PPO_METRICS, E),
+            **plan,
+        )
+
+    def _iteration(self, s: DiRLState) -> DiRLState:
+        cfg, E = self.config, self.num_edges
+        key, k_roll, k_upd = jax.random.split(s.key, 3)
+        ctx = make_context(s.teacher, self.arrays, target_edge(s.teacher, s.edge_interactions))
+        trainable = s.teacher.status == teacher_lib.ACTIVE
+        envs, teacher, learner, infos, nan, stats = learn_iteration(
+            self.agent, self.task_env, s.learner, s.envs, s.teacher, ctx, k_roll, k_upd, cfg.ppo.num_steps, s.nan,
+            focus=self._focus(s.teacher), stats=s.stats,
+        )
+        episodes, _ = per_edge_outcomes(infos, E)
+        s = s.replace(
+            key=key,
+            teacher=teacher,
+            learner=learner,
+            envs=envs,
+            interactions=s.interactions + cfg.steps_per_iteration,
+            rollin_interactions=s.rollin_interactions + jnp.sum(infos.rollin).astype(jnp.int32),
+            edge_interactions=s.edge_interactions + per_edge_steps(infos, E),
+            edge_episodes=s.edge_episodes + episodes.astype(jnp.int32),
+            iteration=s.iteration + 1,
+            nan=nan,
+            stats=stats,
+        )
+        # An edge is done training after K learning steps (DiRL^c: or once it passes the LSTS test).
+        return self._schedule(s, trainable)
+
+    # -- what the experiment driver needs ----------------------------------------------------------
     def make_evaluate(self, episodes: int = 100):
         """``evaluate(state, key) -> success rate`` of the chosen path's policy chain from S0."""
         ev = make_evaluator(self.env, self.env_params, self.arrays, self.config.task, self.agent, episodes)

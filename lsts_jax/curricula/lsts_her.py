@@ -35,13 +35,15 @@ another out-edge of q triggered). Relabelling changes the goal, never these cons
 learner of a second edge is never told that the first cube must stay, and its success from S0
 plateaus (measured on an H200: q2 -p1-> q3 at 0.33-0.52 from S0 for the last 3e6-4e6 interactions of a seed).
 Per-edge outcome counts of the teacher's episodes (``edge_outcomes``: success, broken constraint,
-time-out, failed roll-in) go to summary.json.
+time-out, failed roll-in) go to summary.json. The machinery (roll-in, collection, one cycle with its
+accounting, evaluation) lives in ``HEREdgeRun``, which DiRL with DDPG + HER edges (``curricula.dirl_her``)
+shares.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -59,6 +61,8 @@ from lsts_jax.evaluate import EvalResult
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import TaskConfig, edge_constraints_hold, node_seen_table, step_outcome
 from lsts_jax.validation import require_positive_int, require_positive_ints
+
+S = TypeVar("S")  # a run state of a curriculum with DDPG + HER edges
 
 
 @dataclass(frozen=True)
@@ -144,15 +148,18 @@ def edge_goal_index(spec: SpecGraph, propositions: tuple[str, ...]) -> np.ndarra
     return np.asarray(out, np.int32)
 
 
-class LSTSHERRun:
-    """The compiled pieces of one LSTS + DDPG/HER configuration on one goal-conditioned env and spec.
+class HEREdgeRun:
+    """What every curriculum with DDPG + HER edges shares, on one goal-conditioned env and spec: the roll-in
+    (``drive``), one cycle's episodes of an edge (``collect``), one whole cycle with its accounting
+    (``cycle``) and the composed evaluation (``evaluator``). LSTS (``LSTSHERRun``) and DiRL
+    (``curricula.dirl_her``) add only which edge a cycle trains and when the run ends.
 
     The env follows the brax API (``reset(key)``, ``step(state, action)``) and adds ``labels``,
     ``goal_slices``, ``obs_dim``, ``action_size``, ``compute_reward`` and
-    ``edge_goal_from_goals(achieved, desired, i)`` (envs_jax.panda.push2.PandaPush2 does).
+    ``edge_goal_from_goals(achieved, desired, i)`` (envs_jax.panda.push2.PandaPush2 does). The config has
+    the fields of ``LSTSHERConfig``.
     """
 
-    name = "lsts"
     learner = "ddpg_her"
 
     #: the driver evaluates only the deterministic policy (DDPG has no stochastic one).
@@ -355,30 +362,18 @@ class LSTSHERRun:
         _, (traj, status) = jax.lax.scan(body, (states, jnp.zeros(M, jnp.int32)), jax.random.split(key, self.T))
         return traj, status
 
-    # -- construction ----------------------------------------------------------------------------
-    def init(self, key: jax.Array) -> RunState:
-        cfg, E = self.config, self.num_edges
-        k_learner, k_sample, key = jax.random.split(key, 3)
-        teacher = teacher_lib.init(self.arrays, cfg.teacher)
-        return RunState(
-            key=key,
-            teacher=teacher,
-            learner=self.agent.init(k_learner),
-            buffer=init_buffer(E, cfg.ddpg.buffer_episodes, self.T, self.obs_size, self.goal_size, self.act_size),
-            cur_edge=teacher_lib.sample(teacher, k_sample, cfg.teacher),
-            edge_outcomes=jnp.zeros((E, len(OUTCOMES)), jnp.int32),
-            stats=chunk_metrics.init(chunk_metrics.DDPG_METRICS, E),
-            **fresh_counters(E, cfg.log_capacity),
-        )
+    # -- one DDPG + HER cycle of an edge, with its accounting -------------------------------------------
+    def cycle(self, s: S, e: jax.Array, k_roll: jax.Array, k_learn: jax.Array) -> tuple[S, jax.Array, jax.Array]:
+        """One DDPG + HER cycle of edge ``e`` (i32) on a run state ``s`` of either curriculum: collect
+        ``ddpg.num_envs`` episodes (roll-in included), store them in e's ring, update e's normalisers, learn
+        e only (a NaN loss keeps the old learner and sets ``nan``), record the teacher's outcomes, count.
 
-    # -- the loop --------------------------------------------------------------------------------
-    def running(self, s: RunState) -> jax.Array:
-        return ~s.finished & (s.interactions < self.config.budget)
-
-    def _iteration(self, s: RunState) -> RunState:
+        ``s`` needs the fields ``teacher, learner, buffer, interactions, rollin_interactions,
+        edge_interactions, edge_episodes, edge_outcomes, iteration, nan, stats``; every env step of the
+        cycle, roll-ins included, goes to ``interactions``. Returns (state, episodes, successes): the
+        outcomes the teacher recorded (f32; failed roll-ins included with ``rollin_failures_count``).
+        """
         cfg, M = self.config, self.config.ddpg.num_envs
-        key, k_roll, k_learn, k_sample = jax.random.split(s.key, 4)
-        e = s.cur_edge
         c = self.collect(s.learner, s.teacher, e, k_roll)
         edges = jnp.full(M, e)
         buffer = add_episodes(s.buffer, c.episodes, edges, c.rolled_in)
@@ -394,12 +389,9 @@ class LSTSHERRun:
         kinds = jnp.stack([c.success, c.broken, c.rolled_in & ~c.success & ~c.broken, ~c.rolled_in], -1)
         outcomes = jnp.sum(kinds & c.signal[:, None], 0).astype(jnp.int32)
         s = s.replace(
-            key=key,
             teacher=teacher,
             learner=learner,
             buffer=buffer,
-            step_episodes=s.step_episodes.at[e].add(n_ep.astype(jnp.float32)),
-            step_successes=s.step_successes.at[e].add(n_succ.astype(jnp.float32)),
             interactions=s.interactions + c.rollin_steps + edge_steps,
             rollin_interactions=s.rollin_interactions + c.rollin_steps,
             edge_interactions=s.edge_interactions.at[e].add(edge_steps),
@@ -409,20 +401,24 @@ class LSTSHERRun:
             nan=s.nan | nan,
             stats=chunk_metrics.add(s.stats, metrics, (jnp.arange(self.num_edges) == e) & (buffer.size > 0)),
         )
-        return maybe_end_teacher_step(s, k_sample, self.arrays, cfg.teacher, cfg.log_capacity)
+        return s, n_ep.astype(jnp.float32), n_succ.astype(jnp.float32)
 
-    def run(self, key: jax.Array) -> RunState:
-        return jax.lax.while_loop(self.running, self._iteration, self.init(key))
+    def init_learning(self, key: jax.Array) -> dict[str, Any]:
+        """The learner-side fields of a new run state: ``learner``, ``buffer`` (empty rings), ``edge_outcomes``
+        and ``stats``."""
+        cfg, E = self.config, self.num_edges
+        return dict(
+            learner=self.agent.init(key),
+            buffer=init_buffer(E, cfg.ddpg.buffer_episodes, self.T, self.obs_size, self.goal_size, self.act_size),
+            edge_outcomes=jnp.zeros((E, len(OUTCOMES)), jnp.int32),
+            stats=chunk_metrics.init(chunk_metrics.DDPG_METRICS, E),
+        )
 
-    def chunk(self, s: RunState) -> RunState:
+    def chunk(self, s: Any) -> Any:
         """At most ``chunk_iterations`` more cycles (the host checkpoints between chunks)."""
         return run_iterations(self.running, self._iteration, s, self.config.chunk_iterations)
 
     # -- composed evaluation -------------------------------------------------------------------------
-    def converged(self, s: RunState) -> jax.Array:
-        """bool: an accepting node was reached by learned edges (the experiment interface)."""
-        return s.teacher.done
-
     def make_evaluate(self, episodes: int = 100):
         """``evaluate(state, key) -> success rate`` (the experiment interface; see :meth:`evaluator`)."""
         ev = self.evaluator(episodes)
@@ -439,7 +435,7 @@ class LSTSHERRun:
         del greedy
         require_positive_int("eval_episodes", episodes)
 
-        def evaluate(s: RunState, key: jax.Array) -> EvalResult:
+        def evaluate(s: Any, key: jax.Array) -> EvalResult:
             k_reset, k_run = jax.random.split(key)
             states = self._reset(jax.random.split(k_reset, episodes))
             goal = jnp.maximum(s.teacher.final_node, 0)
@@ -453,6 +449,45 @@ class LSTSHERRun:
             )
 
         return evaluate
+
+
+class LSTSHERRun(HEREdgeRun):
+    """The compiled pieces of one LSTS + DDPG/HER configuration (see the module docstring): the teacher's
+    edge gets each cycle."""
+
+    name = "lsts"
+
+    # -- construction ----------------------------------------------------------------------------
+    def init(self, key: jax.Array) -> RunState:
+        cfg, E = self.config, self.num_edges
+        k_learner, k_sample, key = jax.random.split(key, 3)
+        teacher = teacher_lib.init(self.arrays, cfg.teacher)
+        return RunState(
+            key=key,
+            teacher=teacher,
+            cur_edge=teacher_lib.sample(teacher, k_sample, cfg.teacher),
+            **self.init_learning(k_learner),
+            **fresh_counters(E, cfg.log_capacity),
+        )
+
+    # -- the loop --------------------------------------------------------------------------------
+    def running(self, s: RunState) -> jax.Array:
+        return ~s.finished & (s.interactions < self.config.budget)
+
+    def _iteration(self, s: RunState) -> RunState:
+        cfg = self.config
+        key, k_roll, k_learn, k_sample = jax.random.split(s.key, 4)
+        e = s.cur_edge
+        s, n_ep, n_succ = self.cycle(s.replace(key=key), e, k_roll, k_learn)
+        s = s.replace(step_episodes=s.step_episodes.at[e].add(n_ep), step_successes=s.step_successes.at[e].add(n_succ))
+        return maybe_end_teacher_step(s, k_sample, self.arrays, cfg.teacher, cfg.log_capacity)
+
+    def run(self, key: jax.Array) -> RunState:
+        return jax.lax.while_loop(self.running, self._iteration, self.init(key))
+
+    def converged(self, s: RunState) -> jax.Array:
+        """bool: an accepting node was reached by learned edges (the experiment interface)."""
+        return s.teacher.done
 
 
 def make_run(config: LSTSHERConfig, env: Any, env_params: Any, spec: SpecGraph) -> LSTSHERRun:
