@@ -4,7 +4,12 @@ Stages (``--stages``, in order): ``reach``, ``push`` (train until the determinis
 reaches the threshold or the time cap), ``physics`` (PandaPush env steps/s, random actions, at each of
 ``--sizes`` envs), ``learner`` (steps/s of whole DDPG+HER cycles with ``num_envs`` = each size),
 ``pybullet`` (the CPU anchor: panda-gym's PyBullet ``PandaPush-v3``, one env stepped in a Python loop with
-random actions; skipped with a message where panda-gym / pybullet are not installed). Compile time is
+random actions; skipped with a message where panda-gym / pybullet are not installed), ``push2`` (each of
+``--push2-algos``, LSTS / DiRL^c / DiRL with DDPG + HER edges, on PandaPush2 through the training driver until
+every seed converged or ``--push2-cap`` seconds of running: interactions to converge, roll-ins included,
+composed success, compile and run seconds; ``--push2-dir`` keeps run directories that the same command
+continues). ``--env-set n_substeps=N`` sets the physics step of every stage (5: 8 ms, the default; 20: 2 ms,
+panda-gym's); each row records it. Compile time is
 measured separately from run time everywhere; throughputs are medians of ``--runs`` (>= 3) timed calls. A
 global ``--deadline`` (seconds) skips stages that would not fit. Prints a table; writes JSON after every
 stage to ``--json`` (default ``$OUT/panda_bench.json`` when ``OUT`` is set).
@@ -15,6 +20,7 @@ slower than a loop over single envs; on GPU it is ``vmap``.
     python -m bench.run panda --stages physics,learner,pybullet --sizes 1024,4096,16384     # GPU
     python bench/panda_bench.py --stages reach,push,physics,learner --deadline 300
     python -m bench.run panda --ci     # CPU smoke: physics at 2 envs (lax.map), PyBullet anchor
+    python -m bench.run panda --stages push2 --push2-algos lsts,dirl_c --env-set n_substeps=20 --push2-dir runs/p2
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import numpy as np  # noqa: E402
 
 from bench._common import machine, median  # noqa: E402
 from envs_jax.panda.push import PandaPush  # noqa: E402
+from envs_jax.panda.push2 import PandaPush2  # noqa: E402
 from envs_jax.panda.reach import PandaReach  # noqa: E402
 from lsts_jax.agents.ddpg_her import DDPGHERConfig, make_trainer  # noqa: E402
 from lsts_jax.config import apply_overrides, parse_env_options, parse_set_args  # noqa: E402
@@ -50,6 +57,15 @@ PUSH = DDPGHERConfig(num_envs=304, n_batches=640, batch_size=4864, target_every=
                      eval_every=5)
 
 
+#: The push2 stage's config: the paper preset with the cycle of the converged LSTS run of bench/RESULTS.md (304
+#: episodes per cycle, 320 updates of 4,864); ``--push2-set`` adds to it.
+PUSH2_SET = {"ddpg.num_envs": "304", "ddpg.n_batches": "320"}
+#: ``--tiny`` / ``--ci``: a few cycles of 2 envs with 2 x 64 MLPs (the quick preset) and 3-step edge episodes.
+PUSH2_TINY = {"ddpg.num_envs": "2", "ddpg.n_batches": "2", "ddpg.batch_size": "16", "ddpg.buffer_episodes": "8",
+              "task.edge_budget": "3", "teacher.window": "2", "teacher.episodes_per_step": "2",
+              "edge_interactions": "12", "budget": "60", "chunk_iterations": "2"}
+
+STAGES = ("reach", "push", "physics", "learner", "pybullet", "push2")
 JSON_PATH: str | None = None
 
 
@@ -101,7 +117,7 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
     curve, run_s = [], 0.0
     config = json.loads(json.dumps(dataclasses.asdict(cfg)))  # as a checkpoint's JSON meta gives it back
     res = {"config": config, "seeds": seeds, "threshold": threshold, "compile_s": round(compile_s, 1),
-           "reached": None, "curve": curve, "final_eval": None}
+           "reached": None, "curve": curve, "final_eval": None, **physics_step(env)}
     per_seed: list[dict | None] = [None] * seeds
     ckpt, chunks = None, 0
     if ckpt_dir:
@@ -179,6 +195,63 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
     return res
 
 
+def physics_step(env) -> dict:
+    """The physics step a row was measured at: substeps per 0.04 s control step and the step in ms."""
+    n = getattr(env, "n_substeps", None)
+    return {"n_substeps": n, "physics_dt_ms": round(1000 * env.dt / n, 3) if n else None}
+
+
+def push2(algos: list[str], seeds: list[int], cap_s: float, env_options: dict, overrides: dict,
+          run_dir: str | None = None, preset: str = "paper", eval_episodes: int = 100, env=None) -> dict:
+    """Each of ``algos`` on PandaPush2 (``env``: another env of its interface) through ``lsts_jax.driver.train``,
+    as ``lsts train --env panda_push2 --algo A --preset P --set ...`` runs it, for at most ``cap_s`` seconds of
+    running (its ``time_limit``) per algorithm and call. ``run_dir``: each algorithm's run directory
+    (``run_dir/A``, checkpointed every 60 s); a later call with the same arguments continues a run that is
+    not finished. Returns, per algorithm: converged, interactions to converge (spent where not converged)
+    and roll-in interactions per seed, composed deterministic success (``eval_episodes``), compile and run
+    seconds over every call, and whether every seed stopped (``finished``)."""
+    from lsts_jax.algorithms import make_algo
+    from lsts_jax.config import load_config
+    from lsts_jax.driver import train
+    from lsts_jax.spec import parse_spec
+
+    env = PandaPush2(**env_options) if env is None else env
+    out: dict = {}
+    for name in algos:
+        algo = make_algo(name, load_config(name, "panda_push2", preset, overrides), env, None,
+                         parse_spec(env.default_spec))
+        where = os.path.join(run_dir, name) if run_dir else None
+        resume = bool(where) and os.path.exists(os.path.join(where, "summary.json"))
+        summary = train(algo, seeds, where, env_name="panda_push2", env_options=env_options, resume=resume,
+                        eval_episodes=eval_episodes, progress=False, checkpoint=bool(where), checkpoint_every=60.0,
+                        time_limit=cap_s, logger="none")
+        rows = summary["seeds"]
+        out[name] = {
+            **physics_step(env),
+            "preset": preset, "overrides": overrides, "seeds": seeds, "finished": summary["finished"],
+            "converged": [r["converged"] for r in rows],
+            "interactions_to_converge": [r["converged_at"] if r["converged"] else r["interactions"] for r in rows],
+            "rollin_interactions": [r.get("rollin_interactions") for r in rows],
+            "success_rate": [r["success_rate"] for r in rows],
+            "compile_s": round(summary["compile_seconds_total"], 1), "run_s": round(summary["run_seconds_total"], 1),
+            "calls": summary["calls"],
+        }
+        print(f"  push2 {name}: converged {out[name]['converged']} at {out[name]['interactions_to_converge']} "
+              f"interactions, success {out[name]['success_rate']}, run {out[name]['run_s']} s "
+              f"(compile {out[name]['compile_s']} s, {out[name]['physics_dt_ms']} ms physics)", flush=True)
+        RESULTS["push2"] = out
+        save()
+    return out
+
+
+def push2_row(name: str, r: dict) -> str:
+    """One markdown row of the push2 stage (medians over seeds where every seed converged)."""
+    conv = sum(r["converged"])
+    at = f"{np.median(r['interactions_to_converge']):,.0f}" if conv == len(r["converged"]) else "-"
+    return (f"| {name} | {r['physics_dt_ms']} | {conv}/{len(r['converged'])} | {at} | "
+            f"{np.mean(r['success_rate']):.3f} | {r['run_s']} | {r['compile_s']} |")
+
+
 def physics(sizes: list[int], steps: int, deadline: float, runs: int = 3, mode: str = "vmap",
             env: PandaPush | None = None) -> dict:
     """PandaPush env steps/s with random actions; the sizes are compiled in parallel threads (AOT)."""
@@ -222,6 +295,7 @@ def physics(sizes: list[int], steps: int, deadline: float, runs: int = 3, mode: 
             "batch_mode": mode,
             "env_steps_per_s": n * steps / r,
             "physics_steps_per_s": n * steps * env.n_substeps / r,
+            **physics_step(env),
         }
         print(f"  physics {n:>6d} envs: {n * steps / r:12.0f} env steps/s  (compile {c:.1f}s)", flush=True)
         RESULTS["physics"] = out
@@ -335,7 +409,8 @@ def ddpg_overrides(cfg: DDPGHERConfig, items: list[str]) -> DDPGHERConfig:
 
 def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser()
-    p.add_argument("--stages", default="reach,push,physics,learner")
+    p.add_argument("--stages", default=None, help="comma-separated, in order: reach, push, physics, learner, "
+                   "pybullet, push2 (default: reach,push,physics,learner; --ci: physics,pybullet)")
     p.add_argument("--deadline", type=float, default=300.0)
     p.add_argument("--sizes", default="1024,4096,16384")
     p.add_argument("--physics-steps", type=int, default=50, help="env steps per timed physics call")
@@ -356,6 +431,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
                    help="checkpoint the push run in DIR (every --push-ckpt-every s and at its end) and continue "
                         "it from there: the same command in the next call on a warm machine goes on")
     p.add_argument("--push-ckpt-every", type=float, default=60.0, metavar="SECONDS")
+    p.add_argument("--push2-algos", default="lsts,dirl_c", help="push2 stage: lsts, dirl_c and/or dirl")
+    p.add_argument("--push2-seeds", type=int, default=2, help="push2 stage: seeds 0..N-1, vmapped")
+    p.add_argument("--push2-cap", type=float, default=420.0, metavar="SECONDS",
+                   help="push2 stage: seconds of running per algorithm and call (after its compile)")
+    p.add_argument("--push2-preset", default="paper", choices=("quick", "paper"))
+    p.add_argument("--push2-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="push2 stage: a config override as lsts train --set takes it, after PUSH2_SET "
+                        "(ddpg.num_envs=304, ddpg.n_batches=320), e.g. hold_reached=false")
+    p.add_argument("--push2-dir", default=None, metavar="DIR",
+                   help="push2 stage: keep each algorithm's run directory (checkpoints, summary.json) in DIR/ALGO; "
+                        "the same command in a later call on a warm machine continues an unfinished run")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     global REACH, PUSH, T0, RESULTS, JSON_PATH
@@ -368,7 +454,19 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if a.push_seeds < 1:
         p.error("--push-seeds must be >= 1")
     if a.ci:
-        a.stages, a.sizes, a.physics_steps, a.pybullet_steps, a.tiny = "physics,pybullet", "2", 3, 200, True
+        a.stages = a.stages or "physics,pybullet"
+        a.sizes, a.physics_steps, a.pybullet_steps, a.tiny = "2", 3, 200, True
+    a.stages = a.stages or "reach,push,physics,learner"
+    unknown = sorted(set(a.stages.split(",")) - set(STAGES))
+    if unknown:
+        p.error(f"--stages: unknown {', '.join(unknown)}; allowed: {', '.join(STAGES)}")
+    push2_algos = [x for x in a.push2_algos.split(",") if x]
+    if not set(push2_algos) <= {"lsts", "dirl_c", "dirl"} or not push2_algos:
+        p.error(f"--push2-algos must be a subset of lsts,dirl_c,dirl, got {a.push2_algos!r}")
+    if a.push2_seeds < 1:
+        p.error("--push2-seeds must be >= 1")
+    push2_set = {**PUSH2_SET, **(PUSH2_TINY if a.tiny else {}), **parse_set_args(a.push2_set, flag="--push2-set")}
+    push2_preset = "quick" if a.tiny else a.push2_preset
     mode = a.batch_mode if a.batch_mode != "auto" else ("map" if jax.default_backend() == "cpu" else "vmap")
     if a.tiny:
         tiny = dict(
@@ -413,6 +511,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if "pybullet" in stages:
         RESULTS["pybullet"] = pybullet_anchor(a.pybullet_steps, a.runs)
         save()
+    if "push2" in stages:
+        try:
+            push2(push2_algos, list(range(a.push2_seeds)), a.push2_cap, env_options, push2_set, a.push2_dir,
+                  push2_preset, eval_episodes=4 if a.tiny else 100)
+        except ValueError as e:  # a bad --push2-set key or value, named by the config loader
+            p.error(f"--push2-set: {e}")
     RESULTS["total_s"] = round(time.time() - T0, 1)
     rows = rows_of(RESULTS)
     RESULTS["rows"] = rows
@@ -433,6 +537,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
         print("|---|---|---|---|---|---|")
     for r in learning:
         print(learning_row(r))
+    if RESULTS.get("push2"):
+        print("\n| PandaPush2 | physics ms | converged | interactions to converge (median) | composed success "
+              "(mean) | run s | compile s |")
+        print("|---|---|---|---|---|---|---|")
+        for name, r in RESULTS["push2"].items():
+            print(push2_row(name, r))
     return rows
 
 

@@ -172,3 +172,26 @@ def test_sb3_push_anchor_table_and_clear_errors(tmp_path):
             anchor.main(["--sb3-python", sys.executable, "--sb3-steps", "1", "--learning-starts", "2"])
     with pytest.raises(SystemExit):
         anchor.main(["--cycles", "0"])
+
+
+@pytest.mark.slow  # ~65 s of CPU: two driver programs compile (init, chunk, evaluation)
+def test_panda_bench_push2_stage_runs_lsts_and_dirl_c(capsys):
+    """The push2 stage at its CPU smoke sizes (``PUSH2_TINY``, quick preset) on a toy with PandaPush2's
+    interface: both algorithms through the training driver, every interaction accounted, one markdown row
+    each. (``--ci --stages push2`` runs the same on MJX PandaPush2: minutes of CPU compile.)"""
+    sys.path.insert(0, str(ROOT))
+    from bench import panda_bench as pb
+    from tests.test_lsts_her import SPEC, TwoPoints
+
+    class Toy(TwoPoints):
+        default_spec = SPEC
+
+    got = pb.push2(["lsts", "dirl_c"], [0], 1e9, {}, {**pb.PUSH2_TINY, "task.edge_budget": "5"}, preset="quick",
+                   eval_episodes=4, env=Toy())
+    assert set(got) == {"lsts", "dirl_c"}
+    for name, r in got.items():
+        assert r["finished"] and r["calls"] == 1 and len(r["converged"]) == 1
+        assert 0 < r["interactions_to_converge"][0] and r["rollin_interactions"][0] >= 0
+        assert r["n_substeps"] is None and r["physics_dt_ms"] is None  # the toy has no physics step
+        assert pb.push2_row(name, r).startswith(f"| {name} | None | ")
+    assert "push2 dirl_c: converged" in capsys.readouterr().out
