@@ -151,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one of " + ", ".join(ENV_NAMES) + ", or module:attr (your own labelled env, a factory "
                         "or class of it: envs_jax.labelled)")
     t.add_argument("--algo", default="lsts", choices=ALGO_NAMES,
-                   help="one of " + ", ".join(ALGO_NAMES) + " (lsts on panda_push2: LSTS + DDPG/HER)")
+                   help="one of " + ", ".join(ALGO_NAMES) + " (on panda_push2: lsts, dirl, dirl_c with DDPG + HER)")
     t.add_argument("--seeds", default="2", help="count (4), list (3,7,9) or range (10:20); vmapped in one run")
     t.add_argument("--spec", default=None, help="override the env's default specification")
     t.add_argument("--preset", default="quick", choices=PRESET_NAMES)
@@ -458,7 +458,7 @@ def _print_final_table(summary: dict) -> None:
         f"(greedy {a['success_greedy_mean']:.3f})  "
         f"compile {summary['compile_seconds']:.1f}s  wall {summary['wall_seconds']:.1f}s  ({summary['device']})"
     )
-    for s in summary["seeds"]:  # LSTS + DDPG/HER: why the teacher's episodes of each edge ended as they did
+    for s in summary["seeds"]:  # DDPG + HER edges: why the test's episodes of each edge ended as they did
         if "edge_outcomes" in s:
             cells = [f"{label} {'/'.join(str(v) for v in o.values())}"
                      for label, o in zip(summary["edges"], s["edge_outcomes"], strict=True)]

@@ -210,10 +210,14 @@ def seed_entry(algo: Any, host: Any, i: int, seed: int, converged: np.ndarray, e
     """summary.json's per-seed entry of an algorithm without a teacher (a baseline run by ``train``), with the
     edge counters it keeps (DiRL: roll-in steps, learning steps and episodes per edge; ``results.edge_counters``)."""
     conv = bool(converged[i])
-    return {"seed": int(seed), "converged": conv, "interactions": int(host.interactions[i]),
-            "converged_at": int(host.converged_at[i]) if conv else None,
-            "success_rate": float(ev.success_rate[i]), "eval_episodes": int(ev.episodes[i]),
-            "nan": bool(host.nan[i]), **results.edge_counters(host, i)}
+    entry = {"seed": int(seed), "converged": conv, "interactions": int(host.interactions[i]),
+             "converged_at": int(host.converged_at[i]) if conv else None,
+             "success_rate": float(ev.success_rate[i]), "eval_episodes": int(ev.episodes[i]),
+             "nan": bool(host.nan[i]), **results.edge_counters(host, i)}
+    path = [int(e) for e in np.asarray(ev.path[i]) if e >= 0]  # DiRL + HER: the evaluated (Dijkstra) path
+    if path:
+        entry["path"] = ["&".join(sorted(algo.spec.edges[e][2])) for e in path]
+    return entry
 
 
 def train(
