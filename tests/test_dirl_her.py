@@ -169,3 +169,21 @@ def test_push2_dirl_c_smoke():
         s = chunk(s)
     assert int(s.interactions) == int(s.edge_interactions.sum()) + int(s.rollin_interactions) > 0
     assert int(s.iteration) >= 2 and bool(s.teacher.status[0] == teacher_lib.LEARNED)
+
+
+def test_run_state_survives_a_checkpoint_and_the_policy_file(run_c, tmp_path):
+    """``--resume`` and ``lsts eval`` / ``render``: the DiRL + HER state round-trips through the row checkpoint
+    (replay rings included) and its policies through policies.msgpack."""
+    from lsts_jax import policies
+    from lsts_jax.checkpoint import RunCheckpointer
+
+    state = jax.jit(jax.vmap(run_c.init))(jnp.stack([jax.random.PRNGKey(i) for i in range(2)]))
+    ckpt = RunCheckpointer(tmp_path / "dirl_c")
+    ckpt.save(0, state, {"algo": "dirl_c"})
+    back, _ = ckpt.restore(state)
+    ckpt.close()
+    assert jax.tree.structure(back) == jax.tree.structure(state)
+    jax.tree.map(np.testing.assert_array_equal, back, state)
+    restored = policies.restore(state, policies.to_bytes(state))
+    jax.tree.map(np.testing.assert_array_equal, restored.learner.actor, state.learner.actor)
+    jax.tree.map(np.testing.assert_array_equal, restored.teacher, state.teacher)
