@@ -187,3 +187,22 @@ def test_run_state_survives_a_checkpoint_and_the_policy_file(run_c, tmp_path):
     restored = policies.restore(state, policies.to_bytes(state))
     jax.tree.map(np.testing.assert_array_equal, restored.learner.actor, state.learner.actor)
     jax.tree.map(np.testing.assert_array_equal, restored.teacher, state.teacher)
+
+
+@pytest.mark.slow  # ~60 s of CPU: the driver's vmapped init / chunk / evaluator compiles
+def test_train_driver_writes_the_dirl_c_summary(tmp_path):
+    """``lsts train --algo dirl_c`` on a HER env, through the driver: summary.json's accounting (every step,
+    roll-ins included; the test's episodes by outcome), the learner kind, and the run loads back for playback."""
+    from lsts_jax.driver import train
+    from lsts_jax.playback import load_run
+
+    algo = algorithms.make_algo("dirl_c", CFG, TwoPoints(), None, parse_spec(SPEC))
+    summary = train(algo, env_name="two_points", seeds=[0], out=str(tmp_path), eval_episodes=2, progress=False,
+                    checkpoint=False)
+    assert summary["learner"] == "ddpg_her" and summary["algo"] == "dirl_c" and summary["finished"]
+    (s,) = summary["seeds"]
+    assert s["interactions"] == 118 == sum(s["edge_interactions"]) + s["rollin_interactions"]
+    assert sum(sum(o.values()) for o in s["edge_outcomes"]) == sum(s["edge_episodes"]) == 22
+    assert not s["converged"] and s["success_rate"] == 0.0 == s["success_rate_greedy"]
+    saved = load_run(tmp_path, env=TwoPoints())
+    assert saved.her and [float(r) for r in saved.evaluate()[0].success_rate] == [0.0]
