@@ -206,3 +206,21 @@ def test_train_driver_writes_the_dirl_c_summary(tmp_path):
     assert not s["converged"] and s["success_rate"] == 0.0 == s["success_rate_greedy"]
     saved = load_run(tmp_path, env=TwoPoints())
     assert saved.her and [float(r) for r in saved.evaluate()[0].success_rate] == [0.0]
+
+
+@pytest.mark.slow  # ~2 min of CPU: both rows' driver programs compile
+def test_table_runs_lsts_and_dirl_c_rows_with_her_edges(tmp_path):
+    """`lsts table` with LSTS-HER and DiRL^c-HER rows end to end (the toy): each row's every-step
+    interactions, its curve, and the table's files."""
+    from lsts_jax.experiment import run_table
+
+    configs = {"lsts": replace(TINY, chunk_iterations=4), "dirl_c": CFG}
+    out = tmp_path / "table"
+    res = run_table(TwoPoints(), None, "two_points", parse_spec(SPEC), configs, [0, 1], out=str(out),
+                    eval_episodes=2, progress=False, checkpoint_every=0)
+    assert list(res["results"]) == ["lsts", "dirl_c"]
+    dc = res["results"]["dirl_c"]
+    assert [s["interactions"] for s in dc["seeds"]] == [118, 118]
+    assert all(sum(s["edge_interactions"]) < s["interactions"] for s in dc["seeds"])  # roll-ins on top
+    assert all(len(s["curve"]["interactions"]) == 3 for s in dc["seeds"])
+    assert (out / "results.json").exists() and (out / "table.md").exists()

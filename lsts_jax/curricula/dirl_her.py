@@ -34,9 +34,11 @@ from lsts_jax.validation import require_positive_int
 
 @dataclass(frozen=True)
 class DiRLHERConfig(LSTSHERConfig):
-    """A DiRL / DiRL^c run with DDPG + HER edges: LSTS-HER's fields (the teacher config supplies only the
-    outcome window and the convergence test) plus DiRL's own (validated on construction)."""
+    """A DiRL / DiRL^c run with DDPG + HER edges: LSTS-HER's fields plus DiRL's own (validated on
+    construction). Of the teacher config only the outcome window and the convergence test are used (its
+    sampling fields, eps / alpha / signal / episodes_per_step, are LSTS's)."""
 
+    log_capacity: int = 1024  # learning-curve rows kept (one per chunk: the best path's windowed success)
     edge_interactions: int = 2_000_000  # K: learning steps per edge (roll-in steps excluded)
     stop_on_converge: bool = False  # DiRL^c: an edge stops training once it passes the LSTS convergence test
     min_success: float = 1e-3  # success floor inside -log (an untrained-to-0 edge keeps a finite cost)
