@@ -467,6 +467,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
         p.error("--push2-seeds must be >= 1")
     push2_set = {**PUSH2_SET, **(PUSH2_TINY if a.tiny else {}), **parse_set_args(a.push2_set, flag="--push2-set")}
     push2_preset = "quick" if a.tiny else a.push2_preset
+    if "push2" in a.stages.split(","):  # a bad key or value fails now, not after the earlier stages
+        from lsts_jax.config import load_config
+
+        try:
+            for name in push2_algos:
+                load_config(name, "panda_push2", push2_preset, push2_set)
+        except ValueError as e:
+            p.error(f"--push2-set: {e}")
     mode = a.batch_mode if a.batch_mode != "auto" else ("map" if jax.default_backend() == "cpu" else "vmap")
     if a.tiny:
         tiny = dict(
@@ -512,11 +520,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         RESULTS["pybullet"] = pybullet_anchor(a.pybullet_steps, a.runs)
         save()
     if "push2" in stages:
-        try:
-            push2(push2_algos, list(range(a.push2_seeds)), a.push2_cap, env_options, push2_set, a.push2_dir,
-                  push2_preset, eval_episodes=4 if a.tiny else 100)
-        except ValueError as e:  # a bad --push2-set key or value, named by the config loader
-            p.error(f"--push2-set: {e}")
+        push2(push2_algos, list(range(a.push2_seeds)), a.push2_cap, env_options, push2_set, a.push2_dir,
+              push2_preset, eval_episodes=4 if a.tiny else 100)
     RESULTS["total_s"] = round(time.time() - T0, 1)
     rows = rows_of(RESULTS)
     RESULTS["rows"] = rows
