@@ -100,3 +100,18 @@ def test_lsts_cohorts_file_every_outcome_the_ring_gets():
     assert ring.sum() > 0 and int(s.iteration) == 40
     np.testing.assert_array_equal(np.asarray(s.cohorts.n).sum(1), ring)
     assert float(np.asarray(s.cohorts.s).sum()) <= float(ring.sum())
+
+
+def test_dirl_cohorts_file_every_outcome_the_ring_gets():
+    """DiRL^c's start-ordered cohorts hold the same outcomes as its ring (every env's learning segments)."""
+    env, params = make("doorkey")
+    spec = parse_spec(env.default_spec)
+    cfg = dirl.DiRLConfig(
+        ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
+        teacher=teacher_lib.TeacherConfig(window=8), edge_interactions=10**6, budget=8 * 8 * 30,
+        chunk_iterations=30, stop_on_converge=True)
+    run = dirl.make_run(cfg, env, params, spec)
+    s = jax.jit(run.chunk)(jax.jit(run.init)(jax.random.PRNGKey(1)))
+    ring = np.asarray(s.teacher.hist_count)
+    assert ring.sum() > 0
+    np.testing.assert_array_equal(np.asarray(s.cohorts.n).sum(1), ring)
