@@ -122,9 +122,28 @@ def test_nav_explore_runs_tiny():
     (row,) = rows
     fractions = [row["key1_first"], row["key2_first"], row["lava_first"]]
     assert all(0.0 <= f <= 1.0 for f in fractions) and sum(fractions) <= 1.0
-    assert row["key1_first"] > 0.0  # key 1 is 0.6 m straight ahead of the start: random walks reach it
+    assert row["key1_first"] > 0.0  # key 1 is 0.67 m ahead of the start: random walks reach it
+    assert row["layout"] == "compact" and 0.0 <= row["key2_goal"] <= 1.0 and 0.0 <= row["key1_goal"] <= 1.0
     with pytest.raises(SystemExit):
         nav_explore.main(["--policies", "greedy"])
+    with pytest.raises(SystemExit):
+        nav_explore.main(["--layout", "wide"])
+
+
+def test_nav_compact_map_gives_random_first_successes_on_the_key2_route():
+    """Why the compact map is nav's default: within the 100-primitive edge budget, uniformly random primitives
+    succeed on both edges of the Key2 route (measured, 2048 episodes, seed 0: S -> Key2 2.0 %, Key2 -> Goal
+    7.5 %), never on Key1 -> Goal; on the long map they never pick up key 2 (0 of 8,192)."""
+    sys.path.insert(0, str(ROOT))
+    from bench.nav_explore import POLICIES, first_events, goal_rate
+    from envs_jax.nav.nav import Nav
+
+    uniform, n, t = POLICIES["uniform"], 2048, 100
+    compact, long = Nav(layout="compact"), Nav(layout="long")
+    assert first_events(compact, n, t, uniform)["key2_first"] >= 0.008  # >= 16 of 2048 episodes
+    assert goal_rate(compact, 2, n, t, uniform) >= 0.03
+    assert goal_rate(compact, 1, n, t, uniform) <= 0.002  # the Key1 route stays out of random reach
+    assert first_events(long, n, t, uniform)["key2_first"] <= 0.001
 
 
 def test_doorkey_explore_tiny():

@@ -11,10 +11,21 @@ import numpy as np
 import pytest
 
 from envs_jax.core import LabelledEnv, NodeStartEnv
-from envs_jax.nav.nav import BACKWARD, DROP, FORWARD, LEFT, PICKUP, RAY_CLASSES, RIGHT, EnvState, Nav
+from envs_jax.nav.nav import (
+    BACKWARD,
+    DROP,
+    FORWARD,
+    LAYOUTS,
+    LEFT,
+    PICKUP,
+    RAY_CLASSES,
+    RIGHT,
+    EnvState,
+    Layout,
+    Nav,
+)
 from envs_jax.registry import make
 
-KEY1, KEY2 = (0.5, 1.05), (2.6, 1.5)
 FAR = ((2.8, 2.8), (2.8, 0.2))  # keys parked out of the way
 
 
@@ -30,7 +41,8 @@ def state(pos, heading, keys=FAR, carrying=0, time=0) -> EnvState:
 
 @pytest.fixture(scope="module")
 def env() -> Nav:
-    return Nav()
+    """The long map: the mechanics and camera tests below place things by its coordinates."""
+    return Nav(layout="long")
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +81,19 @@ def test_protocols_spaces_and_registry(env, params):
     assert type(make("nav")[0]) is Nav
     with pytest.raises(ValueError, match="obs_mode.*camera, state"):
         Nav(obs_mode="pixels")
+
+
+def test_layouts_default_compact_long_and_custom():
+    """The default map is the compact one; ``layout="long"`` (``--env-set layout=long``) the first one."""
+    from lsts_jax.config import parse_env_options
+
+    assert Nav().layout == LAYOUTS["compact"] != LAYOUTS["long"] == Layout()
+    assert make("nav")[0].layout == LAYOUTS["compact"]
+    assert make("nav", **parse_env_options("nav", {"layout": "long"}))[0].layout == Layout()
+    custom = Layout(start=(1.0, 1.0))
+    assert Nav(layout=custom).layout is custom
+    with pytest.raises(ValueError, match="layout='wide'.*compact, long"):
+        Nav(layout="wide")
 
 
 @pytest.mark.parametrize("k", [0, 3, 4, 9, 13])
@@ -205,9 +230,13 @@ def test_observation_vectors(env, params):
     np.testing.assert_allclose(sobs, [0.5, 1 / 6, 0, 1, 0, 0, 1, 0.5, 1 / 3, 2.6 / 3, 0.5], atol=1e-6)
 
 
-def test_reset_and_reset_to_props(env, params):
+@pytest.mark.parametrize("layout", list(LAYOUTS))
+def test_reset_and_reset_to_props(layout, params):
+    env = Nav(layout=layout)
+    lay = env.layout
     obs, s = env.reset(jax.random.key(3), params)
-    assert np.all(np.abs(np.asarray(s.pos) - [0.5, 0.5]) <= 0.1 + 1e-6) and int(s.carrying) == 0
+    assert np.all(np.abs(np.asarray(s.pos) - lay.start) <= 0.1 + 1e-6) and int(s.carrying) == 0
+    np.testing.assert_allclose(s.heading, lay.start_heading, atol=1e-6)
     seen = jnp.array([[0, 0, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0], [1, 0, 1, 0], [0, 1, 1, 0]], bool)
     keys = jax.random.split(jax.random.key(4), len(seen))
     obs, s = jax.jit(jax.vmap(lambda k, q: env.reset_to_props(k, params, q)))(keys, seen)
@@ -215,10 +244,11 @@ def test_reset_and_reset_to_props(env, params):
     lab = np.asarray(jax.vmap(lambda x: env.labels(x, params))(s))
     np.testing.assert_array_equal(lab, np.asarray(seen))  # exactly the seen propositions hold
     np.testing.assert_array_equal(s.carrying, [0, 1, 2, 1, 2])
-    anchors = np.array([[0.5, 0.5], KEY1, KEY2, [0.5, 2.6], [0.5, 2.6]])
+    goal = ((lay.goal[0] + lay.goal[2]) / 2, (lay.goal[1] + lay.goal[3]) / 2)
+    anchors = np.array([lay.start, lay.keys[0], lay.keys[1], goal, goal])
     assert np.all(np.abs(np.asarray(s.pos) - anchors) <= 0.1 + 1e-6)
     np.testing.assert_allclose(s.key_pos[1, 0], s.pos[1], atol=1e-6)  # carried key on the robot
-    np.testing.assert_allclose(s.key_pos[1, 1], KEY2, atol=1e-6)  # the other one where it started
+    np.testing.assert_allclose(s.key_pos[1, 1], lay.keys[1], atol=1e-6)  # the other one where it started
     assert np.all(np.asarray(s.time) == 0)
 
 
@@ -252,33 +282,32 @@ def test_jit_vmap_1024_and_scan(env, params):
     assert np.asarray(lab)[..., 0].any()  # random walks from the start do pick up key 1
 
 
-def test_layout_key1_route_is_much_longer(env):
-    """Grid shortest paths (0.1 m cells, lava removed): Key1 -> Goal is far longer than Key2 -> Goal."""
+def _grid_paths(env: Nav) -> dict[str, float]:
+    """Shortest lava-free paths (metres) on the 0.1 m 4-connected grid of robot centres."""
     lay = env.layout
     xs = np.round(np.arange(0.1, 2.9 + 1e-9, 0.1), 2)
     g = nx.grid_2d_graph(len(xs), len(xs))
-    g.remove_nodes_from(
-        [
-            (i, j)
-            for i, x in enumerate(xs)
-            for j, y in enumerate(xs)
-            if np.asarray(env._in_lava(jnp.array([x, y])))
-        ]
-    )
+    ij = np.stack(np.meshgrid(np.arange(len(xs)), np.arange(len(xs)), indexing="ij"), -1).reshape(-1, 2)
+    lava = np.asarray(jax.vmap(env._in_lava)(jnp.asarray(xs[ij], jnp.float32)))
+    g.remove_nodes_from([tuple(c) for c in ij[lava].tolist()])
 
     def cell(p):
         return tuple(int(round((c - 0.1) / 0.1)) for c in p)
 
     goal = cell(((lay.goal[0] + lay.goal[2]) / 2, lay.goal[1] + 0.05))
-    d = {
-        k: nx.shortest_path_length(g, cell(p), goal) * 0.1
-        for k, p in zip(("k1", "k2"), lay.keys, strict=True)
-    }
-    d_start_k1 = nx.shortest_path_length(g, cell(lay.start), cell(lay.keys[0])) * 0.1
-    assert d_start_k1 < 0.8 and d["k1"] > 4.5 and d["k1"] > 1.6 * d["k2"]
-    assert (
-        math.dist(lay.keys[0], (0.5, lay.goal[1])) < 1.4
-    )  # yet key 1 is close to the goal as the crow flies
+    k1, k2, start = cell(lay.keys[0]), cell(lay.keys[1]), cell(lay.start)
+    pairs = {"s_k1": (start, k1), "s_k2": (start, k2), "k1_g": (k1, goal), "k2_g": (k2, goal)}
+    return {k: nx.shortest_path_length(g, a, b) * 0.1 for k, (a, b) in pairs.items()}
+
+
+def test_layout_key1_route_is_much_longer():
+    """On both maps Key1 -> Goal is far longer than Key2 -> Goal, yet key 1 is the nearer key."""
+    compact, long = _grid_paths(Nav(layout="compact")), _grid_paths(Nav(layout="long"))
+    assert compact["s_k1"] < compact["s_k2"] and compact["k1_g"] > 2.5 * compact["k2_g"]
+    assert compact["s_k2"] + compact["k2_g"] < compact["s_k1"] + compact["k1_g"]  # the Key2 route is shorter
+    assert long["s_k1"] < 0.8 and long["k1_g"] > 4.5 and long["k1_g"] > 1.6 * long["k2_g"]
+    lay = LAYOUTS["long"]
+    assert math.dist(lay.keys[0], (0.5, lay.goal[1])) < 1.4  # yet key 1 is close to the goal as the crow flies
 
 
 def _wrap(a: float) -> float:

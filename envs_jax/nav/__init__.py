@@ -1,5 +1,5 @@
 """Continuous navigation (the paper's TurtleBot domain): a robot, two keys, a goal and a lava wall."""
 
-from envs_jax.nav.nav import EnvParams, EnvState, Layout, Nav
+from envs_jax.nav.nav import LAYOUTS, EnvParams, EnvState, Layout, Nav
 
-__all__ = ["EnvParams", "EnvState", "Layout", "Nav"]
+__all__ = ["LAYOUTS", "EnvParams", "EnvState", "Layout", "Nav"]

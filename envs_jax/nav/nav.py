@@ -5,8 +5,31 @@ A point robot (body radius 0.1 m) drives in a 3 m x 3 m arena with the primitive
 key within ``pickup_radius``, 5 drop the carried key at the robot's position. A move that would take the
 body out of the arena is blocked (the robot stays put); lava is not an obstacle but a failure region:
 entering it (robot centre inside the lava box) ends the episode with reward 0. At most one key is carried.
+The paper publishes no layout; two are ours (``layout=``, metres; x to the right, y up; heading 0 = east).
 
-Layout (metres; x to the right, y up; heading 0 = east, pi/2 = north)::
+Default ``layout="compact"``::
+
+    y=3 +------------------------------+
+        |                              |
+    2.7 | GGGGGG                       |   G  goal     x in [0.1, 0.7], y in [2.1, 2.7]
+    2.1 | GGGGGG                       |
+    1.65|  gap  LLLLLLLLLLLLLLLLLLLLLLL|   L  lava     x in [0.7, 3.0], y in [1.35, 1.65]
+        |   K2  LLLLLLLLLLLLLLLLLLLLLLL|   K2 key 2    (0.35, 1.5): in the only gap, beside the lava
+    1.35|       LLLLLLLLLLLLLLLLLLLLLLL|      gap      x in [0.0, 0.7]
+        |              K1              |   K1 key 1    (1.5, 1.0): ahead of the start, under the lava
+        |         S >                  |   S  start    (0.9, 0.7) facing east
+    y=0 +------------------------------+
+       x=0                            x=3
+
+Key 1 is 0.67 m ahead of the start (straight line), key 2 about 1 m behind it on the left. Shortest
+lava-free paths on a 0.1 m 4-connected grid: start -> key 1 0.9 m, start -> key 2 1.4 m, key 2 -> goal
+0.7 m, key 1 -> goal 2.2 m (back through the gap: 3x key 2's). Each edge of the Key2 route is within reach
+of an untrained policy: uniformly random primitives, 100 per edge episode, pick up key 2 before key 1 in
+about 2 % of episodes from the start and reach the goal from key 2 in about 7 %, while Key1 -> Goal stays
+at 0 % (``bench/nav_explore.py``). So, as in Door-Key, LSTS can learn the Key2 route from its first
+successes and discard the Key1 -> Goal edge.
+
+``layout="long"`` (the first layout)::
 
     y=3 +------------------------------+
         | GGGGGG                       |   G  goal     x in [0.2, 0.8], y in [2.3, 2.9]
@@ -21,12 +44,10 @@ Layout (metres; x to the right, y up; heading 0 = east, pi/2 = north)::
     y=0 +------------------------------+
        x=0                            x=3
 
-Why this layout (shortest lava-free paths on a 0.1 m 8-connected grid): key 1 is 0.6 m from the start,
-but from key 1 the goal (1.25 m away across the lava) is only reachable around the wall through the gap,
-4.4 m of driving (about 55 primitives with the turns); key 2 lies in the gap, 2.5 m from the start along
-the lava's edge, and from it the goal is 2.4 m away. The Key1 -> Goal edge is therefore much longer (and
-harder to learn from a sparse signal) than either edge of the Key2 route, which is the situation in which
-LSTS should discard the Key1 branch.
+Shortest lava-free paths on a 0.1 m 8-connected grid: key 1 is 0.6 m from the start, Key1 -> Goal 4.4 m
+(about 55 primitives with the turns); key 2 lies 2.5 m from the start along the lava's edge, and from it
+the goal is 2.4 m away. Uniformly random primitives never pick up key 2 (0 of 8,192 100-step episodes)
+nor reach the goal from it: a learner only gets there by a directed gait it has no signal for.
 
 Observation (``obs_mode="camera"``, default): ``n_rays`` rays spread evenly over ``fov_deg`` centred on
 the heading, pixel 0 leftmost; per ray a one-hot of the first thing it hits (wall, lava, key1, key2, goal)
@@ -72,6 +93,19 @@ class Layout:
     keys: tuple[tuple[float, float], tuple[float, float]] = ((0.5, 1.05), (2.6, 1.5))
     start: tuple[float, float] = (0.5, 0.5)
     start_heading: float = math.pi / 2
+
+
+#: The named layouts of ``Nav(layout=...)`` (see the module docstring); ``Layout()`` is the long one.
+LAYOUTS: dict[str, Layout] = {
+    "compact": Layout(
+        lava=((0.7, 1.35, 3.0, 1.65),),
+        goal=(0.1, 2.1, 0.7, 2.7),
+        keys=((1.5, 1.0), (0.35, 1.5)),
+        start=(0.9, 0.7),
+        start_heading=0.0,
+    ),
+    "long": Layout(),
+}
 
 
 @struct.dataclass
@@ -144,9 +178,11 @@ class Nav(environment.Environment[EnvState, EnvParams]):
     default_spec: str = "(Key1 | Key2) ; Goal ensuring !Lava"
 
     def __init__(
-        self, obs_mode: str = "camera", n_rays: int = 32, fov_deg: float = 90.0, layout: Layout | None = None
+        self, obs_mode: str = "camera", n_rays: int = 32, fov_deg: float = 90.0, layout: str | Layout = "compact"
     ):
         super().__init__()
+        if isinstance(layout, str) and layout not in LAYOUTS:
+            raise ValueError(f"Nav: layout={layout!r} is not supported; allowed: {', '.join(LAYOUTS)} or a Layout")
         if obs_mode not in OBS_MODES:
             raise ValueError(f"Nav: obs_mode={obs_mode!r} is not supported; allowed: {', '.join(OBS_MODES)}")
         if not (isinstance(n_rays, int) and n_rays >= 1):
@@ -156,7 +192,7 @@ class Nav(environment.Environment[EnvState, EnvParams]):
         self.obs_mode = obs_mode
         self.n_rays = n_rays
         self.fov_deg = float(fov_deg)
-        self.layout = layout if layout is not None else Layout()
+        self.layout = LAYOUTS[layout] if isinstance(layout, str) else layout
         # Pixel-centre angles relative to the heading, leftmost (counter-clockwise) first.
         fov = math.radians(self.fov_deg)
         self._ray_offsets = tuple(fov / 2 - (i + 0.5) * fov / n_rays for i in range(n_rays))
@@ -192,7 +228,7 @@ class Nav(environment.Environment[EnvState, EnvParams]):
         return spaces.Box(low, 1.0, (self.obs_dim,), jnp.float32)
 
     def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
-        """Start near key 1, facing it (or a random multiple of pi/8 when ``params.random_heading``)."""
+        """Start at the layout's start and heading (a random multiple of pi/8 when ``params.random_heading``)."""
         state = self._start_state(
             key, params, jnp.asarray(self.layout.start, jnp.float32), self._initial_keys(), 0
         )
