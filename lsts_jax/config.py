@@ -30,11 +30,14 @@ PRESETS = ("quick", "paper", "reference")
 #: user's ``--env-set`` (which wins) and record them with the run's env options (``preset_env_options``).
 PRESET_ENV_OPTIONS: dict[str, dict[str, Any]] = {"reference": {"obs_mode": "minigrid", "key_colours": "same"}}
 
-#: The quick preset on ``nav``: the 2.4-4.4 m sparse edges need more exploration than Door-Key's. With
-#: these (2-core CPU, 2 seeds) both seeds converged at 4.3e6 / 4.8e6 interactions with composed success
-#: 0.97 / 0.90 and the long Key1 -> Goal edge discarded; with the Door-Key quick settings and a 5e6 budget
-#: only 2/10 and 6/10 seeds converged on an H100.
-NAV_QUICK = {"ppo.num_envs": 64, "ppo.num_minibatches": 8, "ppo.ent_coef": 0.01, "budget": 20_000_000}
+#: The quick preset on ``nav``: 64 envs, 8 minibatches, entropy 0.01, budget 2e7, and roll-in failures not
+#: counted against the edge being learned (``rollin_failures_count=False``, the reference run's outcome).
+#: Why the last: a learned edge is frozen, and on nav's continuous, jittered map a greedy edge policy passes
+#: the 0.93 test at about 0.94, not 1.0 as on Door-Key; counted from S0 (roll-in included), the next edge's
+#: success is then capped near 0.94 x its own, at the threshold, and on one of 4 CPU seeds Key2 -> Goal sat
+#: at 0.84-0.93 for 1.2e6 interactions without converging (the other 3 converged at 1.5e5-5.3e5).
+NAV_QUICK = {"ppo.num_envs": 64, "ppo.num_minibatches": 8, "ppo.ent_coef": 0.01, "budget": 20_000_000,
+             "rollin_failures_count": False}
 
 
 def her_preset(name: str) -> LSTSHERConfig:
@@ -129,7 +132,8 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
 
     * ``quick``: a small MLP and 32 envs; converges on Door-Key on a 2-core CPU in about a minute.
     * ``paper``: the appendix-E network (2 conv [64, 64] + 2 dense) and a GPU-sized env batch.
-    * ``env="nav"`` with ``quick``: 64 envs, 8 minibatches, entropy 0.01, budget 2e7 (``NAV_QUICK``).
+    * ``env="nav"`` with ``quick``: 64 envs, 8 minibatches, entropy 0.01, budget 2e7, roll-in failures
+      not counted against the learned edge (``NAV_QUICK``).
     * ``reference``: the published code's learner and observation (:func:`reference_preset`).
     In both, each PPO update trains only the teacher's current edge (``train_edges="current"``, as
     Algorithm 1 does), which makes the update E x cheaper (H100, quick, 10 seeds: 10.3 s instead of 34 s,

@@ -344,3 +344,19 @@ def test_lsts_train_cli_smoke_on_nav(tmp_path):
     assert seed["interactions"] >= 1024 and 0.0 <= seed["success_rate"] <= 1.0
     assert (out / "curves.csv").exists() and (out / "curves.png").exists()
     assert not (out / "checkpoints").exists()
+
+
+def test_nav_quick_preset_is_nav_scoped():
+    """nav's quick preset: 64 envs, 8 minibatches, entropy 0.01, budget 2e7 and roll-in failures not counted
+    against the learned edge (a frozen ~0.94 greedy prefix would cap the next edge's S0 success at the 0.93
+    threshold); Door-Key's quick preset keeps the shared defaults."""
+    from lsts_jax.config import load_config
+
+    for algo in ("lsts", "lsts_ct"):
+        cfg = load_config(algo, "nav", "quick")
+        assert (cfg.ppo.num_envs, cfg.ppo.num_minibatches, cfg.ppo.ent_coef, cfg.budget) == (64, 8, 0.01, 20_000_000)
+        assert cfg.rollin_failures_count is False
+    door = load_config("lsts", "doorkey", "quick")
+    assert door.rollin_failures_count is True and door.greedy_fraction == 0.125
+    assert (door.ppo.num_envs, door.ppo.num_minibatches, door.ppo.ent_coef, door.budget) == (32, 4, 0.001, 5_000_000)
+    assert load_config("lsts", "nav", "quick", {"rollin_failures_count": "true"}).rollin_failures_count is True
