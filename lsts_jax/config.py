@@ -38,6 +38,8 @@ PRESET_ENV_OPTIONS: dict[str, dict[str, Any]] = {"reference": {"obs_mode": "mini
 #: at 0.84-0.93 for 1.2e6 interactions without converging (the other 3 converged at 1.5e5-5.3e5).
 NAV_QUICK = {"ppo.num_envs": 64, "ppo.num_minibatches": 8, "ppo.ent_coef": 0.01, "budget": 20_000_000,
              "rollin_failures_count": False}
+#: The paper preset on ``nav``: the appendix-E learner, with roll-in failures not counted (same reason).
+NAV_PAPER = {"rollin_failures_count": False}
 
 
 def her_preset(name: str) -> LSTSHERConfig:
@@ -133,7 +135,7 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
     * ``quick``: a small MLP and 32 envs; converges on Door-Key on a 2-core CPU in about a minute.
     * ``paper``: the appendix-E network (2 conv [64, 64] + 2 dense) and a GPU-sized env batch.
     * ``env="nav"`` with ``quick``: 64 envs, 8 minibatches, entropy 0.01, budget 2e7, roll-in failures
-      not counted against the learned edge (``NAV_QUICK``).
+      not counted against the learned edge (``NAV_QUICK``); with ``paper`` the last only (``NAV_PAPER``).
     * ``reference``: the published code's learner and observation (:func:`reference_preset`).
     In both, each PPO update trains only the teacher's current edge (``train_edges="current"``, as
     Algorithm 1 does), which makes the update E x cheaper (H100, quick, 10 seeds: 10.3 s instead of 34 s,
@@ -166,9 +168,10 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
         num_minibatches=8,
         network=NetworkConfig(arch="paper", hidden=64, conv_channels=(64, 64)),
     )
-    return LSTSConfig(
+    cfg = LSTSConfig(
         teacher=teacher, task=task, ppo=ppo, budget=10_000_000, chunk_iterations=64, train_edges="current"
     )
+    return apply_overrides(cfg, NAV_PAPER) if env == "nav" else cfg
 
 
 _preset = preset  # load_config's argument ``preset`` shadows the function

@@ -356,6 +356,8 @@ def test_nav_quick_preset_is_nav_scoped():
         cfg = load_config(algo, "nav", "quick")
         assert (cfg.ppo.num_envs, cfg.ppo.num_minibatches, cfg.ppo.ent_coef, cfg.budget) == (64, 8, 0.01, 20_000_000)
         assert cfg.rollin_failures_count is False
+    assert load_config("lsts", "nav", "paper").rollin_failures_count is False
+    assert load_config("lsts", "doorkey", "paper").rollin_failures_count is True
     door = load_config("lsts", "doorkey", "quick")
     assert door.rollin_failures_count is True and door.greedy_fraction == 0.125
     assert (door.ppo.num_envs, door.ppo.num_minibatches, door.ppo.ent_coef, door.budget) == (32, 4, 0.001, 5_000_000)
