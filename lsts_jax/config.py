@@ -35,7 +35,8 @@ PRESET_ENV_OPTIONS: dict[str, dict[str, Any]] = {"reference": {"obs_mode": "mini
 #: Why the last: a learned edge is frozen, and on nav's continuous, jittered map a greedy edge policy passes
 #: the 0.93 test at about 0.94, not 1.0 as on Door-Key; counted from S0 (roll-in included), the next edge's
 #: success is then capped near 0.94 x its own, at the threshold, and on one of 4 CPU seeds Key2 -> Goal sat
-#: at 0.84-0.93 for 1.2e6 interactions without converging (the other 3 converged at 1.5e5-5.3e5).
+#: at 0.84-0.93 for 1.2e6 interactions without converging (the other 3 converged at 1.5e5-5.3e5); without
+#: the count the same 4 seeds converged at 1.5e5-4.3e5, composed success 0.99-1.00 (2-core CPU, compact map).
 NAV_QUICK = {"ppo.num_envs": 64, "ppo.num_minibatches": 8, "ppo.ent_coef": 0.01, "budget": 20_000_000,
              "rollin_failures_count": False}
 #: The paper preset on ``nav``: the appendix-E learner, with roll-in failures not counted (same reason).
