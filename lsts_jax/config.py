@@ -36,6 +36,17 @@ PRESET_ENV_OPTIONS: dict[str, dict[str, Any]] = {"reference": {"obs_mode": "mini
 #: only 2/10 and 6/10 seeds converged on an H100.
 NAV_QUICK = {"ppo.num_envs": 64, "ppo.num_minibatches": 8, "ppo.ent_coef": 0.01, "budget": 20_000_000}
 
+#: The quick preset on ``search_rescue``: entropy 0.01 instead of 0.001. With 0.001 the first edge (Key)
+#: collapsed: after 9.5e5 interactions the sampled policy succeeded on 11-17 % of its episodes and died in
+#: lava in about half, and the greedy policy stood still (a no-op action) on every heading, so the greedy
+#: convergence test never passed; with 0.01 the same seed learned Key at 1.8e5 (2-core CPU, 1 seed each).
+#: Search-and-Rescue has 8 actions, of which 5 do nothing away from objects, so a low-entropy policy falls
+#: onto a no-op more easily than on Door-Key (whose published quick numbers keep 0.001).
+SEARCH_RESCUE_QUICK = {"ppo.ent_coef": 0.01}
+
+#: Env-specific overrides of the quick preset (applied on top of the shared quick config).
+QUICK_ENV_OVERRIDES: dict[str, dict[str, Any]] = {"nav": NAV_QUICK, "search_rescue": SEARCH_RESCUE_QUICK}
+
 
 def her_preset(name: str) -> LSTSHERConfig:
     """LSTS + DDPG/HER presets (PandaPush2, spec ``(p1 ; p2) | (p2 ; p1)``).
@@ -130,6 +141,7 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
     * ``quick``: a small MLP and 32 envs; converges on Door-Key on a 2-core CPU in about a minute.
     * ``paper``: the appendix-E network (2 conv [64, 64] + 2 dense) and a GPU-sized env batch.
     * ``env="nav"`` with ``quick``: 64 envs, 8 minibatches, entropy 0.01, budget 2e7 (``NAV_QUICK``).
+    * ``env="search_rescue"`` with ``quick``: entropy 0.01 (``SEARCH_RESCUE_QUICK``).
     * ``reference``: the published code's learner and observation (:func:`reference_preset`).
     In both, each PPO update trains only the teacher's current edge (``train_edges="current"``, as
     Algorithm 1 does), which makes the update E x cheaper (H100, quick, 10 seeds: 10.3 s instead of 34 s,
@@ -152,8 +164,8 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
         cfg = LSTSConfig(
             teacher=teacher, task=task, ppo=ppo, budget=5_000_000, chunk_iterations=32, train_edges="current"
         )
-        if env == "nav":
-            cfg = apply_overrides(cfg, NAV_QUICK)
+        if env in QUICK_ENV_OVERRIDES:
+            cfg = apply_overrides(cfg, QUICK_ENV_OVERRIDES[env])
         return cfg
     ppo = PPOConfig(
         num_envs=256,

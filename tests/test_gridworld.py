@@ -306,14 +306,14 @@ def test_search_rescue_bfs_all_edges(sr, seen, target, lo, hi):
 @pytest.mark.parametrize(
     "seen, target, lo, hi",
     [
-        ((), "Key", 6, 8),
+        ((), "Key", 6, 7),
         (("Key",), "Door", 3, 5),
         (("Key", "Door"), "Rescued", 4, 6),
         (("Key", "Door", "Rescued"), "Extinguisher", 3, 5),
-        (("Key", "Door", "Rescued", "Extinguisher"), "Fire", 6, 8),
+        (("Key", "Door", "Rescued", "Extinguisher"), "Fire", 5, 7),
         (("Key", "Door"), "Extinguisher", 3, 4),
-        (("Key", "Door", "Extinguisher"), "Fire", 18, 20),
-        (("Key", "Door", "Extinguisher", "Fire"), "Rescued", 7, 9),
+        (("Key", "Door", "Extinguisher"), "Fire", 17, 19),
+        (("Key", "Door", "Extinguisher", "Fire"), "Rescued", 6, 8),
     ],
 )
 def test_search_rescue_compact_bfs_all_edges(sr_compact, seen, target, lo, hi):
@@ -324,14 +324,22 @@ def test_search_rescue_compact_bfs_all_edges(sr_compact, seen, target, lo, hi):
 
 
 def test_search_rescue_compact_orders_differ(sr_compact):
-    """Default layout: after the rescue the extinguisher is 3 actions away and the fire 6; extinguisher first,
-    the survivors block the corridor and the fire is 18 away."""
+    """Default layout: after the rescue the extinguisher is 3 actions away and the fire 5; extinguisher first,
+    the survivors block the corridor and the fire is 17 away."""
     env, params = sr_compact
     good = bfs(env, start(env, params, "Key", "Door", "Rescued", "Extinguisher", direction=WEST), "Fire")
     bad = bfs(env, start(env, params, "Key", "Door", "Extinguisher", direction=WEST), "Fire")
-    assert (good, bad) == (6, 18)
+    assert (good, bad) == (5, 17)
     assert bfs(env, start(env, params, "Key", "Door", direction=SOUTH), "Rescued") == 4
     assert bfs(env, start(env, params, "Key", "Door", direction=EAST), "Extinguisher") == 3
+
+
+def test_search_rescue_compact_start_room_has_no_lava(sr_compact):
+    """Lava only along the detour, behind the door: the Key and Door edges' episodes cannot end in lava (with
+    lava beside the key a random walk died on about a third of them and PPO learned to stand still)."""
+    env, _ = sr_compact
+    lava = env.cells("L")
+    assert lava and all(x > env.door_pos[0] for x, _ in lava), lava
 
 
 def test_search_rescue_layout_is_validated():

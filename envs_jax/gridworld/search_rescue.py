@@ -5,12 +5,12 @@ Default layout ``"compact"``::
        x=0123456789ABCD        (A = 10, B = 11, C = 12, D = 13)
     y=0  ##############     K key (2,2)          D locked door (5,2)     E extinguisher (7,3)
     y=1  #....#.......#     S survivors (6,4), (6,5) in the 1-wide corridor x = 6
-    y=2  #.K..D.......#     F fire (6,7) in that corridor, below the survivors
-    y=3  #....#.E.....#     L lava: beside the key, and along the detour
-    y=4  #.LL.#S#####.#     A agent start (1,6), random heading
+    y=2  #.K..D.......#     F fire (6,6) in that corridor, just below the survivors
+    y=3  #....#.E.....#     L lava along the detour
+    y=4  #....#S#####.#     A agent start (1,6), random heading
     y=5  #....#S#####.#
-    y=6  #A...#.#####.#     The hub (y 1..3, x 6..12) is entered through the door. From the hub two
-    y=7  #....#F#####.#     ways lead to the fire: the short corridor x = 6, blocked by the survivors,
+    y=6  #A...#F#####.#     The hub (y 1..3, x 6..12) is entered through the door. From the hub two
+    y=7  #....#.#####.#     ways lead to the fire: the short corridor x = 6, blocked by the survivors,
     y=8  ######.#####.#     and a long lava-lined detour down x = 12, through the snake and up x = 6.
     y=9  ######.#.....#
     y=10 ######.#.LLLL#
@@ -18,11 +18,13 @@ Default layout ``"compact"``::
     y=12 ######.......#
     y=13 ##############
 
-``layout="long"`` is the first layout: extinguisher at (11,2), survivors at (6,5), (6,6), fire at (6,10).
-Its good order has long edges (Rescued -> Extinguisher 9-11 actions, Extinguisher -> Fire 14-16), whose
-random-policy success within a 100-step edge episode is 0.9 % and 0.05 % (the learnable Door-Key edges:
-4.8 % and more); the quick preset's PPO never learned them, so LSTS never reached the accepting node.
-In ``compact`` the good order's edges are short and the bad order's Fire edge stays long.
+``layout="long"`` is the first layout: extinguisher at (11,2), survivors at (6,5), (6,6), fire at (6,10),
+lava at (2,4), (3,4) between the start and the key. Its good order has long edges (Rescued ->
+Extinguisher 9-11 actions, Extinguisher -> Fire 14-16), whose random-policy success within a 100-step
+edge episode is 1.25 % and 0.00 %; the quick preset's PPO never learned them, so LSTS never reached the
+accepting node. In ``compact`` the good order's edges are short and the bad order's Fire edge stays long.
+The start room has no lava: with lava beside the key (as in ``long``) a random walk dies in it on 31 % of
+the Key and 36 % of the Door edge episodes, and a low-entropy policy learned to stand still instead.
 
 Actions: Door-Key's 0 left, 1 right, 2 forward, 3 pickup, 4 drop, 5 toggle, plus 6 extinguish (the fire
 in front disappears, only while carrying the extinguisher) and 7 rescue (the survivor in front is
@@ -39,17 +41,21 @@ This is what makes the orders differ: the survivors stand on the extinguisher ->
   then drops the extinguisher and walks back up the corridor.
 
 Shortest solutions (actions over the 4 start headings from the hand-built starts, BFS over the jitted step
-in tests/test_gridworld.py) and the random policy's success within a 100-step edge episode:
+in tests/test_gridworld.py) and the uniformly random policy's success within a 100-step edge episode
+under the reach-avoid edge semantics (``python bench/sr_explore.py --episodes 16384 --horizons 100
+[--layout long]``):
 
 =========================== ===================== =====================
 edge                        compact               long
 =========================== ===================== =====================
-Door -> Rescued             4-6, 7.7 %            5-7, 7.5 %
-Rescued -> Extinguisher     3-5, 25.7 %           9-11, 0.9 %
-Extinguisher -> Fire (good) 6-8, 1.9 %            14-16, 0.05 %
-Door -> Extinguisher        3-4, 33.8 %           5-7, 6.3 %
-Extinguisher -> Fire (bad)  18-20, 0.00 %         24-26, 0.00 %
-Fire -> Rescued             7-9, 6.8 %            9-11, 2.2 %
+S0 -> Key                   6-7, 10.0 %           6-8, 4.6 %
+Key -> Door                 3-5, 3.5 %            3-5, 3.6 %
+Door -> Rescued             4-6, 8.3 %            5-7, 7.2 %
+Rescued -> Extinguisher     3-5, 27.9 %           9-11, 1.25 %
+Extinguisher -> Fire (good) 5-7, 2.7 %            14-16, 0.00 %
+Door -> Extinguisher        3-4, 33.2 %           5-7, 6.9 %
+Extinguisher -> Fire (bad)  17-19, 0.00 %         24-26, 0.00 %
+Fire -> Rescued             6-8, 12.2 %           9-11, 2.4 %
 =========================== ===================== =====================
 
 Propositions (state predicates, ``labels`` order): Key = carrying the key,
@@ -91,16 +97,17 @@ from envs_jax.gridworld.base import EnvParams, GridEnv, as_seen
 __all__ = ["SearchRescue", "EnvParams"]
 
 #: The default layout: the good order's edges are short (random-policy success per 100-step edge episode
-#: 1-8 %, like Door-Key's learnable edges), the bad order's Fire edge long (survivors in the way).
+#: 2.7-28 %, like Door-Key's learnable edges), the bad order's Fire edge long (survivors in the way, 0.00 %),
+#: and no lava in the start room (the Key and Door edges' random walks never die).
 COMPACT = (
     "##############",
     "#....#.......#",
     "#.K..D.......#",
     "#....#.E.....#",
-    "#.LL.#S#####.#",
     "#....#S#####.#",
-    "#A...#.#####.#",
-    "#....#F#####.#",
+    "#....#S#####.#",
+    "#A...#F#####.#",
+    "#....#.#####.#",
     "######.#####.#",
     "######.#.....#",
     "######.#.LLLL#",
@@ -109,7 +116,7 @@ COMPACT = (
     "##############",
 )
 #: The first layout ("long"): the good order's Rescued -> Extinguisher (9-11 actions) and Extinguisher ->
-#: Fire (14-16) edges have random-policy success 0.9 % and 0.05 % per 100-step episode, too rare for the
+#: Fire (14-16) edges have random-policy success 1.25 % and 0.00 % per 100-step episode, too rare for the
 #: quick preset's PPO: no seed of LSTS learned them.
 LONG = (
     "##############",
