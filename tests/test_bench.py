@@ -139,6 +139,21 @@ def test_doorkey_explore_tiny():
         doorkey_explore.main(["--policies", "greedy"])
 
 
+def test_sr_explore_tiny():
+    """The Search-and-Rescue edge diagnostic runs on every DAG edge: the default map's start room has no lava
+    (Key never fails first), and the good order's Fire edge is found by random walks, the bad order's not."""
+    sys.path.insert(0, str(ROOT))
+    from bench import sr_explore
+
+    rows = sr_explore.main(["--episodes", "1024", "--horizons", "100"])
+    by_edge = {r["edge"]: r for r in rows}
+    assert sorted(by_edge) == list(range(8))
+    assert all(0.0 <= r["success"] + r["failure"] <= 1.0 for r in rows)
+    assert by_edge[0]["failure"] == 0.0 and by_edge[0]["success"] > 0.0  # S0 -Key->: no lava on the way
+    assert by_edge[5]["success"] > by_edge[6]["success"]  # q4 -Fire-> (rescued first) vs q5 -Fire->
+    with pytest.raises(SystemExit):
+        sr_explore.main(["--layout", "x"])
+
 @pytest.mark.slow
 def test_gsrs_probe_tiny():
     """The GSRS diagnostic runs both shaping variants and reports episode fractions that add up."""
