@@ -1,15 +1,22 @@
 """Actor-critic networks stacked over DAG edges: E independent policies evaluated in one call.
 
 Parameters carry a leading edge axis (``init_stack``). A batch in which every env runs its own edge is
-evaluated by ``apply_stack`` in one of two ways:
+evaluated by ``apply_stack`` in one of four ways:
 
-* ``"select"`` (default): run all E networks on the whole batch (dense matmuls, E x the FLOPs) and pick
-  each sample's edge. For the small E of logical specs (2..16) this wins on CPU and GPU: the work stays in
-  large matmuls and the gradient of an unselected edge is exactly zero.
+* ``"present"`` (default): run one network per edge present in the batch, each on the whole batch, and
+  pick each sample's edge (``apply_present``). A batch that runs one edge (a seed's first edge, a
+  reset-start run) costs one network; k edges cost k networks, never more than E.
+* ``"group"``: sort the samples by edge and cut the sorted batch into tiles; each (tile, edge)
+  pair is one work item that runs one edge's network on one tile (``apply_grouped``). At most
+  ``tiles + E - 1`` items of ``ceil(B / tiles)`` samples, so about 1 + (E - 1) / tiles of one network's FLOPs
+  on the batch, whatever the edges; the work stays in batched matmuls.
+* ``"select"``: run all E networks on the whole batch (dense matmuls, E x the FLOPs) and pick each
+  sample's edge. The gradient of an unselected edge is exactly zero here too.
 * ``"gather"``: gather each sample's parameters and vmap over samples (per-sample mat-vecs). Fewer FLOPs,
-  but it reads one weight copy per sample; kept for large E.
+  but it reads one weight copy per sample.
 
-``python -m bench.run train --set ppo.network.edge_apply=gather`` times the second against the default.
+A one-edge stack (the focus update of ``PPO.update``) costs one network in every mode.
+``python -m bench.run train --set ppo.network.edge_apply=select`` times another mode against the default.
 """
 
 from __future__ import annotations
@@ -21,9 +28,14 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
 
 ARCHS = ("mlp", "paper", "reference")
-EDGE_APPLY = ("select", "gather")
+EDGE_APPLY = ("present", "group", "select", "gather")
+#: tiles the edge-sorted batch is cut into by ``apply_grouped`` (wasted work <= (E - 1) / GROUP_TILES)
+GROUP_TILES = 16
+#: smallest tile of ``apply_grouped`` (tiny batches: fewer, fuller tiles)
+GROUP_MIN_TILE = 8
 CONV_IMPLS = ("matmul", "xla")
 DTYPES = ("float32", "bfloat16")
 
@@ -37,7 +49,7 @@ class NetworkConfig:
     arch: str = "mlp"
     hidden: int = 64  # width of the dense layers (mlp, paper; the reference network's are 64, 36)
     conv_channels: tuple[int, ...] = (64, 64)  # channels of the paper / reference network's convs
-    edge_apply: str = "select"  # how the per-edge networks are applied to a batch of edges
+    edge_apply: str = "present"  # how the per-edge networks are applied to a batch (present, group, select, gather)
     # "matmul": convs as patch einsums (batched matmuls under the edge/seed vmaps; fast on GPU and CPU);
     # "xla": flax's nn.Conv (grouped convolutions under those vmaps). Same parameters and outputs.
     conv_impl: str = "matmul"
@@ -271,21 +283,119 @@ def where_edges(mask: jax.Array, new: Any, old: Any) -> Any:
 
 
 def apply_stack(
-    module: nn.Module, params: Any, obs: jax.Array, edge: jax.Array, mode: str = "select"
+    module: nn.Module, params: Any, obs: jax.Array, edge: jax.Array, mode: str = "group"
 ) -> tuple[jax.Array, jax.Array]:
     """(logits [B, A], value [B]) where sample b uses the network of edge ``edge[b]``.
 
     Negative edge indices (no edge) are clipped to 0; callers mask such samples out.
     """
-    edge = jnp.clip(edge, 0, jax.tree.leaves(params)[0].shape[0] - 1)
-    if mode == "select":
+    num_edges = jax.tree.leaves(params)[0].shape[0]
+    if mode not in EDGE_APPLY:
+        raise ValueError(f"edge_apply must be one of {EDGE_APPLY}, got {mode!r}")
+    edge = jnp.clip(edge, 0, num_edges - 1)
+    if mode == "present" and num_edges > 1:
+        return apply_present(module, params, obs, edge)
+    if mode == "group" and num_edges > 1:
+        return apply_grouped(module, params, obs, edge)
+    if mode in ("select", "group", "present"):  # a one-edge stack (the focus update) costs one network here
         logits_all, values_all = jax.vmap(lambda p: module.apply(p, obs))(params)  # [E, B, A], [E, B]
         onehot = jax.nn.one_hot(edge, logits_all.shape[0], dtype=logits_all.dtype)  # [B, E]
         logits = jnp.einsum("eba,be->ba", logits_all, onehot)
         value = jnp.einsum("eb,be->b", values_all, onehot)
         return logits, value
-    if mode == "gather":
-        per_sample = jax.tree.map(lambda p: p[edge], params)
-        logits, value = jax.vmap(lambda p, o: module.apply(p, o[None]))(per_sample, obs)
-        return logits[:, 0], value[:, 0]
-    raise ValueError(f"edge_apply must be one of {EDGE_APPLY}, got {mode!r}")
+    per_sample = jax.tree.map(lambda p: p[edge], params)
+    logits, value = jax.vmap(lambda p, o: module.apply(p, o[None]))(per_sample, obs)
+    return logits[:, 0], value[:, 0]
+
+
+def loss_edge_apply(mode: str) -> str:
+    """The mode a loss differentiates through: "select" for "present" (same forward values; the learner's
+    gradients stay those of the full stack, bit for bit), else ``mode`` itself."""
+    return "select" if mode == "present" else mode
+
+
+def apply_grouped(
+    module: nn.Module, params: Any, obs: jax.Array, edge: jax.Array, tiles: int = GROUP_TILES
+) -> tuple[jax.Array, jax.Array]:
+    """``apply_stack``'s "group" mode: each sample through its own edge's network at ~1 network's cost.
+
+    Why: running all E networks on the whole batch and selecting costs E x the FLOPs, and a batch of a
+    run mostly uses one or two edges. Samples are sorted by edge (``edge`` in [0, E)), the sorted batch is
+    cut into ``tiles`` tiles of T samples, and every run of equal edges inside a tile is a work item: a
+    tile holds one item per edge it contains, so there are at most ``tiles + E - 1`` items, each a
+    T-sample batch through one edge's parameters (gathered per item). Rows of an item that belong to
+    another edge are computed and dropped. Static shapes throughout; differentiable (the parameter gather
+    transposes to a scatter-add, so an edge without samples gets an exactly zero gradient).
+    """
+    num_edges = jax.tree.leaves(params)[0].shape[0]
+    batch = obs.shape[0]
+    tile = max(GROUP_MIN_TILE, -(-batch // tiles))
+    n_tiles = -(-batch // tile)
+    padded = n_tiles * tile
+    order = jnp.argsort(edge, stable=True)
+    group = edge[order]
+    x = obs[order]
+    if padded > batch:  # pad with rows of the last edge: no new item boundary
+        group = jnp.concatenate([group, jnp.broadcast_to(group[-1], (padded - batch,))])
+        x = jnp.concatenate([x, jnp.zeros((padded - batch,) + x.shape[1:], x.dtype)])
+    pos = jnp.arange(padded)
+    tile_of = pos // tile
+    change = (tile_of[1:] != tile_of[:-1]) | (group[1:] != group[:-1])
+    item = jnp.concatenate([jnp.zeros(1, jnp.int32), jnp.cumsum(change, dtype=jnp.int32)])  # [padded]
+    n_items = min(n_tiles + num_edges - 1, n_tiles * num_edges)
+    item_tile = jnp.zeros(n_items, jnp.int32).at[item].set(tile_of.astype(jnp.int32))
+    item_edge = jnp.zeros(n_items, jnp.int32).at[item].set(group.astype(jnp.int32))
+    xs = x.reshape((n_tiles, tile) + x.shape[1:])[item_tile]  # [items, T, ...]
+    ps = jax.tree.map(lambda p: p[item_edge], params)
+    logits, value = jax.vmap(module.apply)(ps, xs)  # [items, T, A], [items, T]
+    lane = pos % tile
+    logits_sorted, value_sorted = logits[item, lane][:batch], value[item, lane][:batch]
+    inverse = jnp.zeros(batch, jnp.int32).at[order].set(jnp.arange(batch, dtype=jnp.int32))
+    return logits_sorted[inverse], value_sorted[inverse]
+
+
+@custom_vmap
+def any_over_vmap(x: jax.Array) -> jax.Array:
+    """``x`` (bool) unchanged; under ``vmap``, ``any`` over the mapped axis, unmapped.
+
+    Why: ``lax.cond`` under ``vmap`` with a batched predicate runs both branches. A predicate made the
+    same for every mapped member ("some seed needs this") keeps the cond a cond, so the skipped branch
+    costs nothing for all of them at once.
+    """
+    return x
+
+
+@any_over_vmap.def_vmap
+def _any_over_vmap_rule(axis_size: int, in_batched: list[bool], x: jax.Array) -> tuple[jax.Array, bool]:
+    del axis_size
+    return any_over_vmap(jnp.any(x, 0) if in_batched[0] else x), False
+
+
+def apply_present(module: nn.Module, params: Any, obs: jax.Array, edge: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``apply_stack``'s "present" mode: one network on the whole batch per edge the batch uses.
+
+    Slot j holds the j-th smallest edge present in the batch; its network is computed only if some
+    batch (any seed under ``vmap``, see ``any_over_vmap``) has a j-th edge, so the cost is the largest
+    number of distinct edges of one batch. Each slot's outputs are kept for its edge's samples; a sample's
+    result is its own edge's network on its own observation, as in "select".
+    """
+    num_edges = jax.tree.leaves(params)[0].shape[0]
+    present = jnp.any(edge[:, None] == jnp.arange(num_edges)[None, :], 0)  # [E]
+    slots = jnp.sort(jnp.where(present, jnp.arange(num_edges), num_edges))  # present edges first, then E
+    shapes = jax.eval_shape(module.apply, jax.tree.map(lambda p: p[0], params), obs)
+    out = jax.tree.map(lambda sd: jnp.zeros(sd.shape, sd.dtype), shapes)
+
+    def slot(j: int, acc: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+        e = slots[j]
+
+        def run(acc: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+            p = jax.tree.map(lambda x: x[jnp.minimum(e, num_edges - 1)], params)
+            logits, value = module.apply(p, obs)
+            mine = edge == e
+            return jnp.where(mine[:, None], logits, acc[0]), jnp.where(mine, value, acc[1])
+
+        return jax.lax.cond(any_over_vmap(e < num_edges), run, lambda a: a, acc)
+
+    for j in range(num_edges):
+        out = slot(j, out)
+    return out

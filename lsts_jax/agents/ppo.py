@@ -31,6 +31,7 @@ from lsts_jax.agents.networks import (
     apply_stack,
     critic_labels,
     init_stack,
+    loss_edge_apply,
     make_network,
     where_edges,
 )
@@ -238,7 +239,7 @@ class PPO:
         edge count is read from it.
         """
         cfg, E = self.config, jax.tree.leaves(params)[0].shape[0]
-        logits, value = self.apply(params, mb.obs, mb.edge)
+        logits, value = apply_stack(self.network, params, mb.obs, mb.edge, loss_edge_apply(cfg.network.edge_apply))
         logp_all = jax.nn.log_softmax(logits)
         logp = jnp.take_along_axis(logp_all, mb.action[:, None], -1)[:, 0]
         w = mb.learn
@@ -302,8 +303,8 @@ class PPO:
 
         ``focus`` (int32[K] of distinct edge indices, optional) restricts the update to those edges: their
         parameters and Adam states are gathered into a K-stack, trained on their own samples, and scattered
-        back; samples of other edges are not used. With K = 1 this costs 1/E of the full update (the
-        ``select`` network evaluates every edge in the stack). LSTS uses it with the teacher's current edge:
+        back; samples of other edges are not used. With K = 1 this costs one network's update, like a
+        single-task PPO's (a one-edge stack is applied directly). LSTS uses it with the teacher's current edge:
         the only edge a teacher step trains in Algorithm 1.
         """
         if focus is None:

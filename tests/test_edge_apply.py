@@ -1,0 +1,108 @@
+"""The ways of applying a stack of edge networks to a batch give each sample its own edge's outputs; the
+default ("present") computes only the networks of edges the batch uses, and the LSTS program it drives is
+the one "select" drives, bit for bit."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs_jax import make
+from lsts_jax import teacher as teacher_lib
+from lsts_jax.agents.networks import NetworkConfig, any_over_vmap, apply_stack, init_stack, make_network
+from lsts_jax.config import apply_overrides
+from lsts_jax.curricula.lsts import make_run
+from lsts_jax.spec import parse_spec
+from lsts_jax.tasks import make_context
+from tests.test_lsts import TINY
+
+E = 4
+
+
+def _stack(arch, seeds=3, batch=24):
+    extra = dict(conv_channels=(8, 8)) if arch == "paper" else {}
+    net = make_network(NetworkConfig(arch=arch, hidden=16, **extra), 6)
+    obs = (jax.random.uniform(jax.random.PRNGKey(0), (seeds, batch, 6, 6, 3)) > 0.7).astype(jnp.uint8)
+    params = jax.vmap(lambda k: init_stack(net, k, E, obs[0, 0]))(jax.random.split(jax.random.PRNGKey(1), seeds))
+    edge = jax.random.randint(jax.random.PRNGKey(2), (seeds, batch), -1, E)
+    edge = edge.at[0].set(2).at[1].set(edge[1] % 2)  # seeds using one, two and all edges
+    return net, params, obs, edge
+
+
+def _apply(net, mode):
+    return jax.jit(jax.vmap(lambda p, o, e: apply_stack(net, p, o, e, mode)))
+
+
+@pytest.mark.parametrize("arch", ["mlp", "paper"])
+def test_every_mode_gives_each_sample_its_own_edges_network(arch):
+    net, params, obs, edge = _stack(arch)
+    e = jnp.clip(edge, 0, E - 1)
+    def one_seed(p, o, i):  # each sample alone through its edge's network
+        return jax.vmap(lambda oo, ii: net.apply(jax.tree.map(lambda x: x[ii], p), oo[None]))(o, i)
+
+    ref = jax.vmap(one_seed)(params, obs, e)
+    ref = (ref[0][:, :, 0], ref[1][:, :, 0])
+    out = {mode: _apply(net, mode)(params, obs, edge) for mode in ("present", "group", "select", "gather")}
+    for mode, got in out.items():
+        for a, b in zip(got, ref, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=mode)
+    if arch == "mlp":  # the same dots as select's per-edge ones: here (XLA:CPU) the same bits too
+        for a, b in zip(out["present"], out["select"], strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("mode", ["present", "group"])
+def test_gradients_match_select_and_skip_absent_edges(mode):
+    net, params, obs, edge = _stack("mlp")
+    edge = edge.at[2].set(edge[2] % 3)  # edge 3 in no batch
+
+    def loss(p, m):
+        logits, value = _apply(net, m)(p, obs, edge)
+        return jnp.sum(logits**2) + jnp.sum(value**2)
+
+    g, ref = jax.grad(loss)(params, mode), jax.grad(loss)(params, "select")
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-7), g, ref)
+    assert all(float(jnp.abs(x[:, 3]).max()) == 0.0 for x in jax.tree.leaves(g))
+
+
+def test_any_over_vmap_makes_the_predicate_common_to_the_mapped_batch():
+    x = jnp.array([[False, False], [False, True]])
+    assert bool(any_over_vmap(jnp.bool_(False))) is False
+    np.testing.assert_array_equal(jax.vmap(any_over_vmap)(x[0]), [False, False])
+    np.testing.assert_array_equal(jax.vmap(jax.vmap(any_over_vmap))(x), [[True, True], [True, True]])
+
+
+def test_present_mode_skips_networks_no_batch_uses():
+    """Under the seed vmap each edge's network sits in a real cond (not a select of both branches)."""
+    net, params, obs, edge = _stack("mlp")
+    jaxpr = jax.make_jaxpr(jax.vmap(lambda p, o, e: apply_stack(net, p, o, e, "present")))(params, obs, edge)
+    assert str(jaxpr).count("cond[") == E
+
+
+@pytest.fixture(scope="module")
+def doorkey():
+    env, params = make("doorkey")
+    return env, params, parse_spec(env.default_spec)
+
+
+def test_present_mode_runs_the_lsts_program_of_select_bit_for_bit(doorkey):
+    """A chunk with roll-ins (Key2 learned, so episodes for Key2 -> Door mix two edges' policies), two
+    seeds vmapped: every leaf of the state (learner, envs, teacher, metrics) equal between the modes."""
+    env, env_params, spec = doorkey
+    arrays = spec.arrays_for(env.propositions)
+    out = {}
+    for mode in ("select", "present"):
+        run = make_run(apply_overrides(TINY, {"ppo.network.edge_apply": mode}), env, env_params, spec)
+
+        def start(key, run=run):
+            s = run.init(key)
+            t = teacher_lib.on_learned(s.teacher, jnp.int32(1), arrays, run.config.teacher)
+            envs = type(s.envs)(*jax.vmap(run.task_env.reset, in_axes=(0, None))(
+                jax.random.split(key, run.config.ppo.num_envs), make_context(t, arrays, jnp.int32(3))))
+            return s.replace(teacher=t, cur_edge=jnp.int32(3), envs=envs)
+
+        s = jax.jit(jax.vmap(start))(jax.random.split(jax.random.PRNGKey(3), 2))
+        out[mode] = jax.jit(jax.vmap(run.chunk))(s)
+    assert int(jnp.sum(out["present"].rollin_interactions)) > 0
+    for a, b in zip(jax.tree.leaves(out["select"]), jax.tree.leaves(out["present"]), strict=True):
+        np.testing.assert_array_equal(a, b)
