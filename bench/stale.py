@@ -37,9 +37,8 @@ def table_plan(data: Mapping[str, Any]) -> tuple[str, str, dict[str, Any]]:
     """(preset, sizes, overrides) of a stored table, also for the older settings format (budget, DiRL's K
     and the env batches as their own keys): those become the same overrides today's sizes would need."""
     s = dict(data.get("settings") or {})
-    overrides = dict(tuple(kv) for kv in (s.get("overrides") or []))
-    if isinstance(s.get("overrides"), Mapping):
-        overrides = dict(s["overrides"])
+    raw = s.get("overrides") or []
+    overrides = dict(raw) if isinstance(raw, Mapping) else dict(tuple(kv) for kv in raw)
     sizes = s.get("sizes") or ("paper" if s.get("budget") == experiment.TABLE_SIZES["paper"]["budget"] else "quick")
     base = experiment.TABLE_SIZES[sizes]
     if s.get("budget") not in (None, base["budget"]):

@@ -429,12 +429,21 @@ def _jsonable(x: Any) -> Any:
     return json.loads(json.dumps(x))
 
 
+#: Config fields that choose how a result is computed, not what: a stored row that differs only in these is
+#: today's result (``ppo.network.edge_apply``: every mode computes the same forward pass, to float round-off
+#: and bit for bit for the MLP on the CPU, ``tests/test_edge_apply.py``; GPU runs are not bit-reproducible
+#: anyway).
+RESULT_NEUTRAL_FIELDS = ("network.edge_apply",)
+
+
 def stale_fields(row: dict[str, Any], config: Any) -> list[str]:
     """Why a stored row cannot be reused: the config fields in which today's ``config`` differs from the row's
-    stored one, dotted ([] = reuse). A field one of them lacks counts as different."""
+    stored one, dotted ([] = reuse). A field one of them lacks counts as different; the
+    ``RESULT_NEUTRAL_FIELDS`` do not count."""
     want = _flat(_jsonable(to_dict(config)))
     have = _flat(row.get("config") or {})
-    return sorted(k for k in want.keys() | have.keys() if want.get(k, _MISSING) != have.get(k, _MISSING))
+    return sorted(k for k in want.keys() | have.keys() if want.get(k, _MISSING) != have.get(k, _MISSING)
+                  and not k.endswith(RESULT_NEUTRAL_FIELDS))
 
 
 _MISSING = object()

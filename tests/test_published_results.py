@@ -8,6 +8,7 @@ number behind.
 
 from __future__ import annotations
 
+import json
 import pathlib
 import re
 
@@ -58,3 +59,17 @@ def test_a_changed_default_makes_a_stored_row_stale(rows):
     row["config"]["budget"] = row["config"]["budget"] + 1
     after = stale.table_staleness(data)["lsts"]
     assert "budget" in after and "budget" not in before
+
+
+def test_result_neutral_fields_do_not_make_a_row_stale():
+    """A stored row that differs from today's config only in how the networks are applied is today's result;
+    any other difference still counts."""
+    from lsts_jax.config import load_config, to_dict
+    from lsts_jax.experiment import stale_fields
+
+    cfg = load_config("lsts", "doorkey", "quick")
+    row = {"config": json.loads(json.dumps(to_dict(cfg)))}  # as results.json stores it
+    row["config"]["ppo"]["network"]["edge_apply"] = "select"
+    assert stale_fields(row, cfg) == []
+    row["config"]["ppo"]["ent_coef"] = 0.5
+    assert stale_fields(row, cfg) == ["ppo.ent_coef"]
