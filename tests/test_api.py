@@ -94,6 +94,7 @@ def test_every_config_field_has_a_meaning():
     assert dataclasses.is_dataclass(load_config("lsts"))
 
 
+@pytest.mark.slow  # over 30 s on a 2-core CPU with a cold compilation cache
 def test_vmapped_run_equals_single_runs():
     """The whole curriculum is one jittable function of a key: vmapped over 2 seeds it equals 2 single runs."""
     env, env_params = L.make_env("doorkey")

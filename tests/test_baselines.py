@@ -192,6 +192,7 @@ def test_full_task_runs_count_interactions(doorkey, mod):
     assert ((s.cohorts.oldest[:, 0] >= (6 * steps - 20) // steps) & (s.cohorts.oldest[:, 0] <= 6)).all()
 
 
+@pytest.mark.slow  # over 30 s on a 2-core CPU with a cold compilation cache
 def test_dirl_expands_and_counts(doorkey):
     env, params, spec = doorkey
     K = 64

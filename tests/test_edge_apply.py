@@ -85,6 +85,7 @@ def doorkey():
     return env, params, parse_spec(env.default_spec)
 
 
+@pytest.mark.slow  # over 30 s on a 2-core CPU with a cold compilation cache
 def test_present_mode_runs_the_lsts_program_of_select_bit_for_bit(doorkey):
     """A chunk with roll-ins (Key2 learned, so episodes for Key2 -> Door mix two edges' policies), two
     seeds vmapped: every leaf of the state (learner, envs, teacher, metrics) equal between the modes."""

@@ -257,6 +257,7 @@ def test_one_compiled_evaluation_serves_both_policy_modes(tiny_run):
     assert int(results[False].interactions) != int(results[True].interactions)
 
 
+@pytest.mark.slow  # over 30 s on a 2-core CPU with a cold compilation cache
 def test_vmap_over_seeds_equals_single_runs(tiny_run):
     keys = jnp.stack([jax.random.PRNGKey(i) for i in range(4)])
     batched = jax.jit(jax.vmap(tiny_run.run))(keys)

@@ -53,6 +53,7 @@ def _learned(run, s, edges=PATH, cur=PATH[0]):
     return s.replace(teacher=t, cur_edge=jnp.int32(cur), converged_at=s.interactions)
 
 
+@pytest.mark.slow  # over 30 s on a 2-core CPU with a cold compilation cache
 def test_train_on_trains_only_the_learned_path_until_train_until(runs):
     algo1, train_on = runs
     s = _learned(train_on, train_on.chunk(train_on.init(jax.random.PRNGKey(0))))
