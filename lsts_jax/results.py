@@ -9,8 +9,10 @@ import csv
 import io
 from typing import Any
 
+import jax
 import numpy as np
 
+from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.rundir import atomic_write_bytes, atomic_write_json, atomic_write_text
 from lsts_jax.spec import SpecGraph
@@ -62,7 +64,52 @@ def edge_counters(state: Any, index: int) -> dict[str, Any]:
 
         out["edge_outcomes"] = [dict(zip(OUTCOMES, map(int, row), strict=True))
                                 for row in np.asarray(outcomes[index])]
+    tests = edge_tests(state, index)
+    if tests is not None:
+        out["edge_tests"] = tests
     return out
+
+
+STATUS_NAMES = {teacher_lib.INACTIVE: "inactive", teacher_lib.ACTIVE: "active", teacher_lib.LEARNED: "learned",
+                teacher_lib.DISCARDED: "discarded"}
+
+
+def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
+    """Per edge, what its convergence test saw at the end of the run, so a seed that never converges says
+    why: ``status``, the teacher ring's success over its last episodes (``ring_rate`` of ``ring_count``
+    recorded ever, in completion order) and, with start-ordered windows, the window the test reads
+    (``start_rate`` over ``start_count`` episodes of complete start buckets) and ``open_buckets``, how many
+    iterations back the edge's oldest still-running episode started (0: none running). None for states
+    without a teacher."""
+    teacher = getattr(state, "teacher", None)
+    if teacher is None or not hasattr(teacher, "hist"):
+        return None
+    hist = np.asarray(teacher.hist[index])
+    count = np.asarray(teacher.hist_count[index])
+    status = np.asarray(teacher.status[index])
+    h = hist.shape[1]
+    c = getattr(state, "cohorts", None)
+    start = None
+    if c is not None and np.asarray(c.n).shape[-1] > 1:
+        one = jax.tree.map(lambda x: np.asarray(x)[index], c)
+        rate, n = (np.asarray(x) for x in cohorts_lib.window_rate(one, h))
+        oldest = np.asarray(one.oldest)
+        it = int(np.asarray(state.iteration[index])) if hasattr(state, "iteration") else None
+        start = rate, n, oldest, it
+    rows = []
+    for e in range(hist.shape[0]):
+        k = int(min(count[e], h))
+        idx = (count[e] - 1 - np.arange(k)) % h
+        row = {"status": STATUS_NAMES.get(int(status[e]), str(int(status[e]))),
+               "ring_rate": round(float(hist[e, idx].mean()), 4) if k else None, "ring_count": int(count[e])}
+        if start is not None:
+            rate, n, oldest, it = start
+            row["start_rate"] = round(float(rate[e]), 4) if n[e] else None
+            row["start_count"] = int(n[e])
+            running = int(oldest[e]) != int(cohorts_lib.NO_RUNNING) and it is not None
+            row["open_buckets"] = it - int(oldest[e]) if running else 0
+        rows.append(row)
+    return rows
 
 
 def aggregate(seeds: list[dict[str, Any]]) -> dict[str, Any]:
