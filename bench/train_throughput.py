@@ -42,6 +42,18 @@ from lsts_jax.spec import parse_spec  # noqa: E402
 NET_PRESET = {"mlp": "quick", "paper": "paper"}  # which preset's network (and minibatch count) a net uses
 LEARNERS = ("ours", "anchor")
 
+#: ``--ablate``: extra rows of ours with one piece of the edge-task machinery switched off, to attribute the
+#: gap to the anchor. Each changes results (it is a measurement of cost, not a faster equivalent).
+ABLATIONS: dict[str, dict[str, str]] = {
+    "no_rollback": {"ppo.rollback_kl": "none"},  # no rollback-KL check (its two extra forward passes)
+    "no_greedy": {"greedy_fraction": "0"},  # no greedy share (one sampling path for every env)
+    "completion": {"window_order": "completion"},  # no start-ordered cohorts (the ring only)
+    "no_avoid": {"task.avoid_other_edges": "false"},  # the edge test without the other out-edges
+    "select": {"ppo.network.edge_apply": "select"},  # every edge's network on the batch, then select
+}
+ABLATIONS["lean"] = {k: v for name in ("no_rollback", "no_greedy", "completion", "no_avoid")
+                     for k, v in ABLATIONS[name].items()}
+
 
 # ------------------------------------------------------------------------------ configuration
 def lsts_config(net: str, num_envs: int, num_steps: int, iters: int, overrides: dict[str, str]):
@@ -204,7 +216,7 @@ def prepare(learner: str, net: str, num_envs: int, seeds: int, num_steps: int, i
             overrides: dict[str, str]) -> dict[str, Any]:
     """Build the program and compile it ahead of time (init and step); thread-safe, for parallel compiles."""
     t0 = time.perf_counter()
-    prog = BUILDERS[learner](net, num_envs, num_steps, iters, overrides)
+    prog = BUILDERS[learner.split(":")[0]](net, num_envs, num_steps, iters, overrides)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     init = prog.init.lower(keys).compile()
     state_shape = jax.eval_shape(prog.init, keys)
@@ -233,7 +245,7 @@ def time_prepared(p: dict[str, Any], runs: int) -> dict[str, Any]:
     return {
         "learner": learner, "net": net, "num_envs": num_envs, "seeds": seeds, "num_steps": num_steps,
         "update_epochs": ppo.update_epochs, "num_minibatches": ppo.num_minibatches, "edges": prog.num_edges,
-        "train_edges": getattr(getattr(prog, "config", None), "train_edges", "all") if learner == "ours" else "-",
+        "train_edges": getattr(getattr(prog, "config", None), "train_edges", "all") if learner != "anchor" else "-",
         "iters_per_call": iters, "steps_per_call": int(seeds * num_envs * num_steps * iters),
         "compile_s": round(p["compile_s"], 2), "build_s": round(p["build_s"], 2),
         "steps_per_s": median(rates), "runs_steps_per_s": rates, "runs_s": secs, "overrides": overrides,
@@ -258,6 +270,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     ap.add_argument("--learners", default="ours,anchor")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="LSTS config override for ours (and the PPO shape of both), e.g. train_edges=current")
+    ap.add_argument("--ablate", default="", help=f"comma list of extra ours rows: {', '.join(ABLATIONS)} "
+                    "(each switches one piece off; 'lean' all but select)")
     ap.add_argument("--compile-workers", type=int, default=1,
                     help="> 1: compile every configuration first, in this many threads, then time them one by one")
     ap.add_argument("--ci", action="store_true", help="CPU smoke size: mlp, 16 envs, 1 seed, 2 iterations")
@@ -272,6 +286,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     if bad:
         ap.error(f"--learners: unknown {bad}; allowed {LEARNERS}")
     overrides = parse_set_args(a.set)
+    ablations = csv_strs(a.ablate) if a.ablate else []
+    bad = [x for x in ablations if x not in ABLATIONS]
+    if bad:
+        ap.error(f"--ablate: unknown {bad}; allowed {', '.join(ABLATIONS)}")
     report = Report("train_throughput", a.json, vars(a))
     m = report.data["machine"]
     print(f"{m['device']} ({m['cpu']}, {m['cores']} cores), jax {m['jax']}, {m['date']}", flush=True)
@@ -282,6 +300,9 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             for seeds in csv_ints(a.seeds):
                 for learner in learners:
                     configs.append((learner, net, n, seeds, a.num_steps, a.iters, overrides))
+                for name in ablations if "ours" in learners else []:
+                    configs.append((f"ours:{name}", net, n, seeds, a.num_steps, a.iters,
+                                    overrides | ABLATIONS[name]))
     if a.compile_workers > 1:
         from concurrent.futures import ThreadPoolExecutor
 
@@ -302,10 +323,11 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         p.clear()  # free the compiled program and its buffers
         key = (r["net"], r["num_envs"], r["seeds"])
         last.setdefault(key, {})[r["learner"]] = r
-        pair = last[key]
-        if "ours" in pair and "anchor" in pair:
-            pair["ours"]["ratio_vs_anchor"] = pair["ours"]["steps_per_s"] / pair["anchor"]["steps_per_s"]
-            pair["anchor"]["ratio_vs_anchor"] = 1.0
+        group = last[key]
+        if "anchor" in group:  # the anchor of a group is timed right after ours, before the ablations
+            group["anchor"]["ratio_vs_anchor"] = 1.0
+            for row in group.values():
+                row["ratio_vs_anchor"] = row["steps_per_s"] / group["anchor"]["steps_per_s"]
         rows.append(r)
         report.add(r)
     report.flush()

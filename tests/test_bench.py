@@ -229,3 +229,15 @@ def test_panda_bench_push2_stage_runs_lsts_and_dirl_c(capsys):
         assert r["n_substeps"] is None and r["physics_dt_ms"] is None  # the toy has no physics step
         assert pb.push2_row(name, r).startswith(f"| {name} | None | ")
     assert "push2 dirl_c: converged" in capsys.readouterr().out
+
+
+def test_train_bench_ablations_are_valid_overrides_and_unknown_ones_are_refused(capsys):
+    from bench import train_throughput as tt
+
+    for name, over in tt.ABLATIONS.items():
+        cfg = tt.lsts_config("mlp", 16, 16, 2, over)
+        assert cfg != tt.lsts_config("mlp", 16, 16, 2, {}), name  # each switches something
+    assert tt.lsts_config("mlp", 16, 16, 2, tt.ABLATIONS["lean"]).ppo.rollback_kl is None
+    with pytest.raises(SystemExit):
+        tt.main(["--ci", "--ablate", "no_such_piece"])
+    assert "--ablate: unknown ['no_such_piece']" in capsys.readouterr().err
