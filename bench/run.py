@@ -5,6 +5,8 @@ returns its rows; ``<name> --help`` lists its flags; ``--ci`` is a CPU smoke siz
 
   env       Door-Key / Search-and-Rescue env steps/s against navix, gymnax and MiniGrid (env_throughput.py)
   train     PPO training env steps/s: the LSTS edge learner against a PureJaxRL-style PPO (train_throughput.py)
+  profile   where a training call spends its device time: kernels, their count and time, ours vs the anchor
+            under jax.profiler (profile_train.py; not part of ``all``)
   roofline  FLOPs and bytes per training env step against the device's measured limits (roofline.py)
   lsts      time to result: LSTS / LSTS^ct interactions, success and seconds over vmapped seeds (lsts_runs.py)
   panda     MJX Panda physics and DDPG + HER rates, Push learning curves, PyBullet anchor (panda_bench.py)
@@ -39,6 +41,7 @@ MODULES = {
     "env": "bench.env_throughput",
     "train": "bench.train_throughput",
     "roofline": "bench.roofline",
+    "profile": "bench.profile_train",  # jax.profiler trace of ours vs the anchor; not part of ``all``
     "lsts": "bench.lsts_runs",
     "panda": "bench.panda_bench",
     "nav": "bench.nav_throughput",
