@@ -75,7 +75,9 @@ def record(c: Cohorts, task: jax.Array, success: jax.Array, valid: jax.Array, st
     start = jnp.asarray(start_bucket, jnp.int32).reshape(-1)
     valid = jnp.asarray(valid, bool).reshape(-1) & (task >= 0) & (task < k) & (start >= 0)
     flat = jnp.where(valid, jnp.clip(task, 0, k - 1) * b + start % b, k * b)  # k * b: dropped
-    incoming = jax.ops.segment_max(jnp.where(valid, start, -1), flat, num_segments=k * b + 1)[:-1]
+    # ``flat == k * b`` (not valid) is out of range: segment ops drop it rather than piling every
+    # unfinished step onto one bin (a GPU serialises such scatters on atomics)
+    incoming = jax.ops.segment_max(jnp.where(valid, start, -1), flat, num_segments=k * b)
     old = c.bucket.reshape(-1)
     new = jnp.maximum(old, incoming)
     fresh = new > old
@@ -83,8 +85,8 @@ def record(c: Cohorts, task: jax.Array, success: jax.Array, valid: jax.Array, st
     s = jnp.where(fresh, 0.0, c.s.reshape(-1))
     ok = valid & (start == jnp.concatenate([new, jnp.array([-1], jnp.int32)])[flat])
     w = ok.astype(jnp.float32)
-    n = n + jax.ops.segment_sum(w, flat, num_segments=k * b + 1)[:-1]
-    s = s + jax.ops.segment_sum(w * jnp.asarray(success, jnp.float32).reshape(-1), flat, num_segments=k * b + 1)[:-1]
+    n = n + jax.ops.segment_sum(w, flat, num_segments=k * b)
+    s = s + jax.ops.segment_sum(w * jnp.asarray(success, jnp.float32).reshape(-1), flat, num_segments=k * b)
     return c.replace(n=n.reshape(k, b), s=s.reshape(k, b), bucket=new.reshape(k, b))
 
 
@@ -94,7 +96,7 @@ def set_running(c: Cohorts, task: jax.Array, running: jax.Array, start_bucket: j
     task = jnp.asarray(task, jnp.int32).reshape(-1)
     running = jnp.asarray(running, bool).reshape(-1) & (task >= 0) & (task < k)
     start = jnp.where(running, jnp.asarray(start_bucket, jnp.int32).reshape(-1), NO_RUNNING)
-    oldest = jax.ops.segment_min(start, jnp.where(running, task, k), num_segments=k + 1)[:-1]
+    oldest = jax.ops.segment_min(start, jnp.where(running, task, k), num_segments=k)  # k: dropped
     return c.replace(oldest=jnp.minimum(oldest, NO_RUNNING).astype(jnp.int32))
 
 

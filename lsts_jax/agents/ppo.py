@@ -36,6 +36,7 @@ from lsts_jax.agents.networks import (
     where_edges,
 )
 from lsts_jax.distributed import constrain_envs
+from lsts_jax.edge_sums import edge_sum
 from lsts_jax.validation import require_positive_ints, require_unit_interval
 
 ADVANTAGES = ("gae", "mc")
@@ -172,8 +173,8 @@ def normalise_per_edge(x: jax.Array, edge: jax.Array, weight: jax.Array, num_edg
 def _edge_mean(x: jax.Array, edge: jax.Array, weight: jax.Array, num_edges: int) -> tuple[jax.Array, jax.Array]:
     """Per-edge weighted means of x (0 where an edge has no weight) and per-edge weights."""
     w = weight.astype(jnp.float32)
-    total = jax.ops.segment_sum(x * w, edge, num_segments=num_edges)
-    count = jax.ops.segment_sum(w, edge, num_segments=num_edges)
+    total = edge_sum(x * w, edge, num_edges)
+    count = edge_sum(w, edge, num_edges)
     return total / jnp.maximum(count, 1.0), count
 
 

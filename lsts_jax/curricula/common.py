@@ -16,6 +16,7 @@ from flax import struct
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents import chunk_metrics
 from lsts_jax.agents.ppo import PPO, PPOState, Transition
+from lsts_jax.edge_sums import edge_sum
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import EdgeEnvState, EdgeTaskEnv, StepInfo, TaskContext
 
@@ -138,15 +139,15 @@ def per_edge_outcomes(
         valid = valid & envs[None, :]
     w = valid.astype(jnp.float32).reshape(-1)
     edge = edge.reshape(-1)
-    episodes = jax.ops.segment_sum(w, edge, num_segments=num_edges)
-    successes = jax.ops.segment_sum(w * success.reshape(-1), edge, num_segments=num_edges)
+    episodes = edge_sum(w, edge, num_edges)
+    successes = edge_sum(w * success.reshape(-1), edge, num_edges)
     return episodes, successes
 
 
 def per_edge_steps(infos: StepInfo, num_edges: int) -> jax.Array:
     """int32[E]: learning steps spent on each edge in a block of infos (roll-in steps excluded)."""
     w = infos.learn.astype(jnp.int32).reshape(-1)
-    return jax.ops.segment_sum(w, infos.edge.reshape(-1), num_segments=num_edges)
+    return edge_sum(w, infos.edge, num_edges)
 
 
 def learn_iteration(
