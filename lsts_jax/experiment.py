@@ -435,15 +435,25 @@ def _jsonable(x: Any) -> Any:
 #: anyway).
 RESULT_NEUTRAL_FIELDS = ("network.edge_apply",)
 
+#: Fields added after results were stored, with the value that reproduces the behaviour from before they
+#: existed: a stored row that lacks one matches today's config when today's holds that value.
+ADDED_FIELDS: dict[str, Any] = {"keep_tested_params": False}
+
 
 def stale_fields(row: dict[str, Any], config: Any) -> list[str]:
     """Why a stored row cannot be reused: the config fields in which today's ``config`` differs from the row's
     stored one, dotted ([] = reuse). A field one of them lacks counts as different; the
-    ``RESULT_NEUTRAL_FIELDS`` do not count."""
+    ``RESULT_NEUTRAL_FIELDS`` do not count, nor an ``ADDED_FIELDS`` entry the row lacks while today's config
+    holds its earlier-behaviour value."""
     want = _flat(_jsonable(to_dict(config)))
     have = _flat(row.get("config") or {})
+
+    def added(k: str) -> bool:
+        name = k.rsplit(".", 1)[-1]
+        return k not in have and name in ADDED_FIELDS and want.get(k, _MISSING) == ADDED_FIELDS[name]
+
     return sorted(k for k in want.keys() | have.keys() if want.get(k, _MISSING) != have.get(k, _MISSING)
-                  and not k.endswith(RESULT_NEUTRAL_FIELDS))
+                  and not k.endswith(RESULT_NEUTRAL_FIELDS) and not added(k))
 
 
 _MISSING = object()

@@ -513,3 +513,29 @@ def test_reset_start_mode_begins_at_the_source_node(doorkey):
     assert int(s.node) == 2 and int(s.exec_edge) == 3 and bool(s.learning)
     labels = np.asarray(env.labels(s.env, params))
     assert labels[env.propositions.index("Key2")] and not labels[env.propositions.index("Door")]
+
+
+def test_keep_tested_params_gives_a_newly_learned_edge_the_parameters_its_test_read(doorkey):
+    """``keep_tested_params``: the iteration that marks an edge learned drops that edge's update; other edges
+    and the default (False) keep it. A ``!Lava`` edge holds at the first step, so it converges at once."""
+    env, params, _ = doorkey
+    spec = parse_spec("!Lava ; Key1")
+    results = {}
+    for keep in (False, True):
+        cfg = dataclasses.replace(TINY, keep_tested_params=keep, greedy_fraction=0.0, budget=8 * 8 * 40)
+        run = make_run(cfg, env, params, spec)
+        step = jax.jit(run._iteration)
+        s = run.init(jax.random.PRNGKey(3))
+        for _ in range(40):
+            prev, s = s, step(s)
+            if int(s.teacher.status[0]) == teacher_lib.LEARNED:
+                break
+        assert int(s.teacher.status[0]) == teacher_lib.LEARNED and int(prev.teacher.status[0]) != teacher_lib.LEARNED
+        first = lambda tree, e: jax.tree.map(lambda x: np.asarray(x[e]), tree)  # noqa: E731
+        same = jax.tree.map(np.array_equal, first(s.learner.params, 0), first(prev.learner.params, 0))
+        results[keep] = all(jax.tree.leaves(same))
+        untouched = jax.tree.map(np.array_equal, first(s.learner.params, 1), first(prev.learner.params, 1))
+        assert all(jax.tree.leaves(untouched))  # edge 1 was not trained in that iteration either way
+    assert results == {False: False, True: True}
+    with pytest.raises(ValueError, match="keep_tested_params must be a bool"):
+        dataclasses.replace(TINY, keep_tested_params=1)

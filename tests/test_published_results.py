@@ -73,3 +73,18 @@ def test_result_neutral_fields_do_not_make_a_row_stale():
     assert stale_fields(row, cfg) == []
     row["config"]["ppo"]["ent_coef"] = 0.5
     assert stale_fields(row, cfg) == ["ppo.ent_coef"]
+
+
+def test_a_row_stored_before_a_field_existed_matches_only_that_fields_earlier_value():
+    """``ADDED_FIELDS``: a row without ``keep_tested_params`` is today's result while the field is False (the
+    earlier behaviour), and stale once a config turns it on."""
+    import dataclasses
+
+    from lsts_jax.config import load_config, to_dict
+    from lsts_jax.experiment import stale_fields
+
+    cfg = load_config("lsts", "doorkey", "quick")
+    row = {"config": json.loads(json.dumps(to_dict(cfg)))}
+    del row["config"]["keep_tested_params"]
+    assert stale_fields(row, cfg) == []
+    assert stale_fields(row, dataclasses.replace(cfg, keep_tested_params=True)) == ["keep_tested_params"]

@@ -26,6 +26,7 @@ from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import edge_window
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents import chunk_metrics
+from lsts_jax.agents.networks import where_edges
 from lsts_jax.agents.ppo import PPOConfig, PPOState
 from lsts_jax.curricula.common import (
     EdgeCurriculum,
@@ -74,10 +75,16 @@ class LSTSConfig:
     # episodes one sequential env would have seen, ``lsts_jax.edge_window``; the full-task baselines' rule)
     # or in "completion" order (the teacher's ring, where a wide batch's quick successes arrive first).
     window_order: str = "start"
+    # An edge marked learned keeps the parameters whose rollouts passed its test: the PPO update of the
+    # iteration in which it converged is dropped for it (that update ran after the outcomes the test read,
+    # and a near-tie argmax can flip in it). False: the edge keeps that last update (Algorithm 1 as written).
+    keep_tested_params: bool = False
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
         edge_window.check_order(self.window_order, self.teacher)
+        if not isinstance(self.keep_tested_params, bool):
+            raise ValueError(f"keep_tested_params must be a bool, got {self.keep_tested_params!r}")
         require_train_until(self)
         if not isinstance(self.rollin_failures_count, bool):
             raise ValueError(f"rollin_failures_count must be a bool, got {self.rollin_failures_count!r}")
@@ -346,6 +353,7 @@ class LSTSRun(EdgeCurriculum):
 
     def _iteration(self, s: RunState) -> RunState:
         cfg, tcfg, E = self.config, self.config.teacher, self.num_edges
+        before = s
         key, k_roll, k_upd, k_sample = jax.random.split(s.key, 4)
         ctx = make_context(s.teacher, self.arrays, s.cur_edge)
         focus = s.cur_edge[None] if cfg.train_edges == "current" else None
@@ -403,11 +411,24 @@ class LSTSRun(EdgeCurriculum):
             )
 
         if not cfg.train_until:  # Algorithm 1 (the program is the one it was before train_until existed)
-            return teacher_step(s)
-        return jax.lax.cond(
+            return self._keep_tested(before, teacher_step(s))
+        return self._keep_tested(before, jax.lax.cond(
             s.teacher.done, lambda st: train_on_step(st, k_sample, self.arrays, tcfg, cfg.log_capacity),
             teacher_step, s,
-        )
+        ))
+
+    def _keep_tested(self, before: RunState, after: RunState) -> RunState:
+        """With ``keep_tested_params``: the edges this iteration marked learned get back the parameters (and
+        Adam state) of ``before``, the ones whose rollouts their test read."""
+        if not self.config.keep_tested_params:
+            return after
+        learned = teacher_lib.LEARNED
+        newly = (after.teacher.status == learned) & (before.teacher.status != learned)
+        old, new = before.learner, after.learner
+        return after.replace(learner=new.replace(
+            params=where_edges(newly, old.params, new.params),
+            opt_state=where_edges(newly, old.opt_state, new.opt_state),
+        ))
 
     def _observe(self, s: RunState, infos: Any) -> RunState:
         """See the iteration's step reports ([T, B]) before the teacher step may end: the edge cohorts of
