@@ -17,6 +17,7 @@ import json
 import os
 import shutil
 import sys
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -168,20 +169,57 @@ def eval_key(seed: int) -> jax.Array:
     return jax.random.PRNGKey(10_000 + seed)
 
 
-def evaluate_seeds(run: Any, state: Any, seeds: list[int], episodes: int, sharding: Any = None) -> tuple[Any, Any]:
-    """The final evaluation of every seed, as summary.json reports it: (main, greedy) ``EvalResult``s on the
-    host, seeds stacked. LSTS's main mode samples its policies, DDPG + HER's is its deterministic policy
-    and the baselines' the one they train with (then both are the same). ``lsts eval`` reruns exactly this
-    on a saved run."""
-    keys = jnp.stack([eval_key(s) for s in seeds])
-    if sharding is not None:
-        keys = dist.global_array(keys, sharding)
+class Background:
+    """``fn(*args)`` in a daemon thread (an interrupted run does not wait for it); ``result()`` is its value,
+    or None if it raised (the caller then does the work itself)."""
+
+    def __init__(self, fn: Callable[..., Any], *args: Any):
+        self._value: Any = None
+        self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True)
+        self._thread.start()
+
+    def _run(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
+        try:
+            self._value = fn(*args)
+        except Exception:  # noqa: BLE001 - a failed background compile only costs the foreground one
+            self._value = None
+
+    def result(self) -> Any:
+        self._thread.join()
+        return self._value
+
+
+def _evaluation_fn(run: Any, episodes: int) -> Any:
+    """``jit(vmap(evaluate))`` over seeds: (state, keys, greedy) -> EvalResult; one program for every policy
+    mode (greedy is traced)."""
 
     def evaluate(st: Any, key: jax.Array, greedy: jax.Array) -> Any:
         return run.evaluator(episodes=episodes, greedy=greedy)(st, key)
 
-    # One compile for every policy mode (greedy is traced).
-    evaluate_fn = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
+    return jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
+
+
+def compile_evaluation(run: Any, state: Any, num_seeds: int, episodes: int) -> Any:
+    """The final evaluation compiled ahead of time for states shaped like ``state`` (arrays or
+    ``ShapeDtypeStruct``s) and ``num_seeds`` seeds, for ``evaluate_seeds(compiled=...)``. Thread-safe: the
+    driver compiles it beside the training run, so a run does not wait for it at the end."""
+    shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), state)
+    key = eval_key(0)
+    keys = jax.ShapeDtypeStruct((num_seeds, *key.shape), key.dtype)
+    return _evaluation_fn(run, episodes).lower(shapes, keys, jax.ShapeDtypeStruct((), bool)).compile()
+
+
+def evaluate_seeds(run: Any, state: Any, seeds: list[int], episodes: int, sharding: Any = None,
+                   compiled: Any = None) -> tuple[Any, Any]:
+    """The final evaluation of every seed, as summary.json reports it: (main, greedy) ``EvalResult``s on the
+    host, seeds stacked. LSTS's main mode samples its policies, DDPG + HER's is its deterministic policy
+    and the baselines' the one they train with (then both are the same). ``lsts eval`` reruns exactly this
+    on a saved run. ``compiled``: the program of ``compile_evaluation`` (unsharded runs), else it is
+    compiled here."""
+    keys = jnp.stack([eval_key(s) for s in seeds])
+    if sharding is not None:
+        keys = dist.global_array(keys, sharding)
+    evaluate_fn = compiled if compiled is not None else _evaluation_fn(run, episodes)
     evs = {greedy: dist.to_host(evaluate_fn(state, keys, jnp.asarray(greedy))) for greedy in run.eval_modes}
     main = evs.get(False, evs.get(True))
     return main, evs.get(True, main)
@@ -369,6 +407,9 @@ def train(
     t0 = time.time()
     with dist.env_axis(mesh):  # traced here: the learner's batches split over the env axis
         state = init_fn(keys)
+        # the final evaluation compiles beside the chunk's compile and the run (an unsharded run's summary)
+        eval_program = (None if sharding is not None or table_row
+                        else Background(compile_evaluation, algo, state, len(seeds), eval_episodes))
         compiled = {len(seeds): chunk_fn.lower(state).compile()}  # the compiled chunk per batch size
     compile_seconds = time.time() - t0
 
@@ -527,7 +568,8 @@ def train(
     if table_row:  # the table evaluates and reports its rows itself
         summary["converged"] = [bool(c) for c in converged]
         return summary, host
-    ev_main, ev_greedy = evaluate_seeds(algo, state, seeds, eval_episodes, sharding)
+    ev_main, ev_greedy = evaluate_seeds(algo, state, seeds, eval_episodes, sharding,
+                                        compiled=None if eval_program is None else eval_program.result())
     per_seed = []
     for i, s in enumerate(seeds):
         entry = (results.seed_summary(spec, s, host, ev_main, i) if hasattr(host, "teacher_steps")

@@ -40,6 +40,17 @@ def init(num_edges: int, window: int, steps: int, num_envs: int, num_steps: int,
     return cohorts_lib.init(num_edges, cohorts_lib.buckets_needed(window, steps, num_envs, num_steps, share))
 
 
+def init_for(config: Any, num_edges: int, num_nodes: int, num_envs: int, share: float = 1.0
+             ) -> cohorts_lib.Cohorts:
+    """The edge cohorts of an edge curriculum's ``config`` (its ``window_order``, ``teacher.window``,
+    ``task`` and ``ppo.num_steps``): sized by :func:`init` for ``num_envs`` test envs of which one edge gets
+    at least ``share``, or one bucket, never filled, under ``window_order="completion"``."""
+    if config.window_order != "start":
+        return cohorts_lib.init(num_edges, 1)
+    steps = horizon(config.task.edge_budget, num_nodes - 1, config.task.start)
+    return init(num_edges, config.teacher.window, steps, num_envs, config.ppo.num_steps, share)
+
+
 def observe(c: cohorts_lib.Cohorts, iteration: jax.Array, num_steps: int, infos: Any, env_state: Any,
             rollin_failures_count: bool, envs: jax.Array | None = None) -> cohorts_lib.Cohorts:
     """One rollout (iteration ``iteration``, ``infos`` [T, B]) seen by the edge cohorts: the outcomes the

@@ -539,3 +539,19 @@ def test_keep_tested_params_gives_a_newly_learned_edge_the_parameters_its_test_r
     assert results == {False: False, True: True}
     with pytest.raises(ValueError, match="keep_tested_params must be a bool"):
         dataclasses.replace(TINY, keep_tested_params=1)
+
+
+def test_the_evaluation_compiled_ahead_of_time_gives_the_summarys_numbers(tiny_run):
+    """``compile_evaluation`` (what ``train`` compiles beside the run) evaluates exactly as the plain jit
+    path of ``evaluate_seeds`` does; ``Background`` hands back its value, or None when it raised."""
+    from lsts_jax.driver import Background, compile_evaluation, evaluate_seeds
+
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in (0, 1)])
+    state = jax.jit(jax.vmap(tiny_run.init))(keys)
+    program = Background(compile_evaluation, tiny_run, state, 2, 8).result()
+    assert program is not None
+    a = evaluate_seeds(tiny_run, state, [0, 1], 8)
+    b = evaluate_seeds(tiny_run, state, [0, 1], 8, compiled=program)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert Background(lambda: 1 / 0).result() is None

@@ -150,6 +150,21 @@ def per_edge_steps(infos: StepInfo, num_edges: int) -> jax.Array:
     return edge_sum(w, infos.edge, num_edges)
 
 
+def count_iteration(s: S, infos: StepInfo, episodes: jax.Array, steps: int, **fields: Any) -> S:
+    """``s`` after one edge-learning iteration: the ``fields`` it produced (key, teacher, learner, envs, nan,
+    stats, ...) and the counters every edge curriculum keeps (interactions, roll-in steps, learning steps
+    and ``episodes`` (f32[E]) per edge, iteration), ``steps`` env steps of ``infos`` [T, B]."""
+    num_edges = episodes.shape[0]
+    return s.replace(
+        interactions=s.interactions + steps,
+        rollin_interactions=s.rollin_interactions + jnp.sum(infos.rollin).astype(jnp.int32),
+        edge_interactions=s.edge_interactions + per_edge_steps(infos, num_edges),
+        edge_episodes=s.edge_episodes + episodes.astype(jnp.int32),
+        iteration=s.iteration + 1,
+        **fields,
+    )
+
+
 def learn_iteration(
     learner: PPO,
     task_env: EdgeTaskEnv,

@@ -51,9 +51,9 @@ from lsts_jax.curricula.base import ChunkedRun, SuccessEvaluation
 from lsts_jax.curricula.common import (
     EdgeCurriculum,
     EnvBatch,
+    count_iteration,
     learn_iteration,
     per_edge_outcomes,
-    per_edge_steps,
     reset_batch,
     run_iterations,
 )
@@ -349,13 +349,9 @@ class DiRLRun(DijkstraPlanner, ChunkedRun, SuccessEvaluation, EdgeCurriculum):
     def _init_cohorts(self) -> cohorts_lib.Cohorts:
         """The edge cohorts of ``window_order="start"`` (one bucket, never filled, otherwise). The expanded
         node's out-edges share the batch, so one edge gets at least 1 / (max out-degree) of it."""
-        cfg = self.config
-        if cfg.window_order != "start":
-            return cohorts_lib.init(self.num_edges, 1)
         out_degree = int(max(1, np.asarray(self.arrays.out_edges).sum(axis=1).max()))
-        steps = edge_window.horizon(cfg.task.edge_budget, self.arrays.num_nodes - 1, cfg.task.start)
-        return edge_window.init(self.num_edges, cfg.teacher.window, steps, cfg.ppo.num_envs, cfg.ppo.num_steps,
-                                share=1.0 / out_degree)
+        return edge_window.init_for(self.config, self.num_edges, self.arrays.num_nodes, self.config.ppo.num_envs,
+                                    share=1.0 / out_degree)
 
     def _passed(self, s: DiRLState) -> jax.Array | None:
         if self.config.window_order != "start":
@@ -375,20 +371,8 @@ class DiRLRun(DijkstraPlanner, ChunkedRun, SuccessEvaluation, EdgeCurriculum):
         cohorts = s.cohorts
         if cfg.window_order == "start":  # DiRL's outcomes: its learning segments, every env (no greedy share)
             cohorts = edge_window.observe(cohorts, s.iteration, cfg.ppo.num_steps, infos, envs.state, False)
-        s = s.replace(
-            cohorts=cohorts,
-            key=key,
-            teacher=teacher,
-            learner=learner,
-            envs=envs,
-            interactions=s.interactions + cfg.steps_per_iteration,
-            rollin_interactions=s.rollin_interactions + jnp.sum(infos.rollin).astype(jnp.int32),
-            edge_interactions=s.edge_interactions + per_edge_steps(infos, E),
-            edge_episodes=s.edge_episodes + episodes.astype(jnp.int32),
-            iteration=s.iteration + 1,
-            nan=nan,
-            stats=stats,
-        )
+        s = count_iteration(s, infos, episodes, cfg.steps_per_iteration, cohorts=cohorts, key=key,
+                            teacher=teacher, learner=learner, envs=envs, nan=nan, stats=stats)
         # An edge is done training after K learning steps (DiRL^c: or once it passes the LSTS test).
         return self._schedule(s, trainable)
 

@@ -31,9 +31,9 @@ from lsts_jax.agents.ppo import PPOConfig, PPOState
 from lsts_jax.curricula.common import (
     EdgeCurriculum,
     EnvBatch,
+    count_iteration,
     learn_iteration,
     per_edge_outcomes,
-    per_edge_steps,
     reset_batch,
     run_iterations,
 )
@@ -341,11 +341,8 @@ class LSTSRun(EdgeCurriculum):
     def _init_cohorts(self) -> cohorts_lib.Cohorts:
         """The edge cohorts of ``window_order="start"`` (one bucket, never filled, otherwise)."""
         cfg = self.config
-        if cfg.window_order != "start":
-            return cohorts_lib.init(self.num_edges, 1)
         g = cfg.num_greedy_envs or cfg.ppo.num_envs  # the envs whose outcomes feed the test
-        steps = edge_window.horizon(cfg.task.edge_budget, self.arrays.accepting.shape[0] - 1, cfg.task.start)
-        return edge_window.init(self.num_edges, cfg.teacher.window, steps, g, cfg.ppo.num_steps)
+        return edge_window.init_for(cfg, self.num_edges, self.arrays.accepting.shape[0], g)
 
     # -- the loop --------------------------------------------------------------------------------
     def running(self, s: RunState) -> jax.Array:
@@ -384,21 +381,10 @@ class LSTSRun(EdgeCurriculum):
             infos, E, cfg.rollin_failures_count, envs=None if greedy is None else ~greedy
         )
 
-        n_steps = cfg.steps_per_iteration
-        s = s.replace(
-            key=key,
-            teacher=teacher,
-            learner=learner,
-            envs=envs,
-            step_episodes=s.step_episodes + episodes,
+        s = count_iteration(
+            s, infos, episodes, cfg.steps_per_iteration, key=key, teacher=teacher, learner=learner, envs=envs,
+            nan=nan, stats=stats, step_episodes=s.step_episodes + episodes,
             step_successes=s.step_successes + successes,
-            interactions=s.interactions + n_steps,
-            rollin_interactions=s.rollin_interactions + jnp.sum(infos.rollin).astype(jnp.int32),
-            edge_interactions=s.edge_interactions + per_edge_steps(infos, E),
-            edge_episodes=s.edge_episodes + episodes.astype(jnp.int32),
-            iteration=s.iteration + 1,
-            nan=nan,
-            stats=stats,
         )
         s = self._observe(s, infos)
 
