@@ -42,13 +42,28 @@ NAV_QUICK = {"ppo.num_envs": 64, "ppo.num_minibatches": 8, "ppo.ent_coef": 0.01,
 #: The paper preset on ``nav``: the appendix-E learner, with roll-in failures not counted (same reason).
 NAV_PAPER = {"rollin_failures_count": False}
 
-#: The quick preset on ``search_rescue``: entropy 0.01 instead of 0.001. With 0.001 the first edge (Key)
-#: collapsed: after 9.5e5 interactions the sampled policy succeeded on 11-17 % of its episodes and died in
-#: lava in about half, and the greedy policy stood still (a no-op action) on every heading, so the greedy
-#: convergence test never passed; with 0.01 the same seed learned Key at 1.8e5 (2-core CPU, 1 seed each).
-#: Search-and-Rescue has 8 actions, of which 5 do nothing away from objects, so a low-entropy policy falls
-#: onto a no-op more easily than on Door-Key (whose published quick numbers keep 0.001).
-SEARCH_RESCUE_QUICK = {"ppo.ent_coef": 0.01}
+#: The quick preset on ``search_rescue``: entropy 0.01, learning rate 3e-4 and gamma 0.95 instead of 0.001,
+#: 1e-3 and 0.99; each fixes a stall of a greedy convergence test (2-core CPU):
+#:
+#: * entropy: with 0.001 the first edge (Key) collapsed: after 9.5e5 interactions the sampled policy
+#:   succeeded on 11-17 % of its episodes and the greedy policy stood still (a no-op) on every heading;
+#:   with 0.01 the same seed learned Key at 1.8e5.
+#: * learning rate: the one-hot observation has 198 active inputs (Door-Key's: 102), and Adam moves each
+#:   of their first-layer weights by about lr per step in the same direction, so the actor's tanh units
+#:   drift into saturation: at 1e-3 the actor of the last good-order edge (q4 -Fire-> q7) was saturated
+#:   in 100 % of its first-layer units and gave the same action distribution in every state (forward
+#:   0.61, extinguish 0.21), so its greedy policy walked into a wall (after 4.0e5 interactions on it:
+#:   greedy 0 of 400 episodes, sampled 0.34); at 3e-4 the actor stays state-dependent.
+#: * gamma: facing the fire, forward (a no-op) only delays extinguishing by a step, which costs about 1 %
+#:   of the return at 0.99; the actor then gave the cell before the fire and the fire-facing cell the same
+#:   distribution (forward 0.64, extinguish 0.32; sampled success 0.97, greedy 0.00). At 0.95 a wasted step
+#:   costs about 5 % and the greedy policy extinguishes.
+#:
+#: Only both of the last two together learned that edge on its own (q4's world as the start, 4e5
+#: interactions: 3 of 3 seeds at 2.0e5-2.8e5; lr 3e-4 or 1e-4 alone, gamma alone, 64 envs x 8
+#: minibatches, lr 3e-4 with entropy 0.001: greedy 0); with all three, LSTS converged on the whole spec on
+#: 2 of 2 seeds, at 1.6e6 and 2.2e6 interactions, along the rescue-first route.
+SEARCH_RESCUE_QUICK = {"ppo.ent_coef": 0.01, "ppo.lr": 3e-4, "ppo.gamma": 0.95}
 
 #: Env-specific overrides of the quick preset (applied on top of the shared quick config).
 QUICK_ENV_OVERRIDES: dict[str, dict[str, Any]] = {"nav": NAV_QUICK, "search_rescue": SEARCH_RESCUE_QUICK}
@@ -148,7 +163,7 @@ def preset(name: str, env: str = "doorkey") -> LSTSConfig | LSTSHERConfig:
     * ``paper``: the appendix-E network (2 conv [64, 64] + 2 dense) and a GPU-sized env batch.
     * ``env="nav"`` with ``quick``: 64 envs, 8 minibatches, entropy 0.01, budget 2e7, roll-in failures
       not counted against the learned edge (``NAV_QUICK``); with ``paper`` the last only (``NAV_PAPER``).
-    * ``env="search_rescue"`` with ``quick``: entropy 0.01 (``SEARCH_RESCUE_QUICK``).
+    * ``env="search_rescue"`` with ``quick``: entropy 0.01, lr 3e-4, gamma 0.95 (``SEARCH_RESCUE_QUICK``).
     * ``reference``: the published code's learner and observation (:func:`reference_preset`).
     In both, each PPO update trains only the teacher's current edge (``train_edges="current"``, as
     Algorithm 1 does), which makes the update E x cheaper (H100, quick, 10 seeds: 10.3 s instead of 34 s,
