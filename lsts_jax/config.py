@@ -62,7 +62,7 @@ NAV_PAPER = {"rollin_failures_count": False}
 #: Only both of the last two together learned that edge on its own (q4's world as the start, 4e5
 #: interactions: 3 of 3 seeds at 2.0e5-2.8e5; lr 3e-4 or 1e-4 alone, gamma alone, 64 envs x 8
 #: minibatches, lr 3e-4 with entropy 0.001: greedy 0); with all three, LSTS converged on the whole spec on
-#: 2 of 2 seeds, at 1.6e6 and 2.2e6 interactions, along the rescue-first route.
+#: 4 of 4 seeds, at 1.5e6-2.5e6 interactions, along the rescue-first route (greedy success 1.00).
 SEARCH_RESCUE_QUICK = {"ppo.ent_coef": 0.01, "ppo.lr": 3e-4, "ppo.gamma": 0.95}
 
 #: Env-specific overrides of the quick preset (applied on top of the shared quick config).
