@@ -246,12 +246,15 @@ RESUME_KEYS = ("algo", "config", "seeds", "env", "spec", "env_options")
 
 def seed_entry(algo: Any, host: Any, i: int, seed: int, converged: np.ndarray, ev: Any) -> dict[str, Any]:
     """summary.json's per-seed entry of an algorithm without a teacher (a baseline run by ``train``), with the
-    edge counters it keeps (DiRL: roll-in steps, learning steps and episodes per edge; ``results.edge_counters``)."""
+    edge counters it keeps (DiRL: roll-in steps, learning steps and episodes per edge; ``results.edge_counters``)
+    and, for DiRL, ``stuck`` (its planning found nothing left worth expanding, so it stopped before the budget)."""
     conv = bool(converged[i])
     entry = {"seed": int(seed), "converged": conv, "interactions": int(host.interactions[i]),
              "converged_at": int(host.converged_at[i]) if conv else None,
              "success_rate": float(ev.success_rate[i]), "eval_episodes": int(ev.episodes[i]),
              "nan": bool(host.nan[i]), **results.edge_counters(host, i)}
+    if hasattr(host, "stuck"):  # DiRL (PPO or DDPG + HER edges): the run ended at a dead end of its planning
+        entry["stuck"] = bool(host.stuck[i])
     path = [int(e) for e in np.asarray(ev.path[i]) if e >= 0]  # DiRL + HER: the evaluated (Dijkstra) path
     if path:
         entry["path"] = ["&".join(sorted(algo.spec.edges[e][2])) for e in path]

@@ -822,3 +822,17 @@ def test_continuation_ttest_compares_lsts_ct_with_lsts_on_interactions():
     lines = format_ttests({"ttest": None, "ttest_interactions": None, "ttest_continuation": t})
     assert "LSTS^ct 2.03e+05 vs LSTS 2.8e+05" in lines
     assert ttest_continuation({"lsts": res["lsts"]}) is None
+
+
+def test_a_dirl_seed_entry_says_whether_the_run_ended_at_a_dead_end():
+    """summary.json's DiRL entries carry ``stuck``; entries of states without it (the flat baselines) do not."""
+    from types import SimpleNamespace
+
+    from lsts_jax.driver import seed_entry
+
+    ev = SimpleNamespace(success_rate=np.array([0.0, 0.5]), episodes=np.array([4, 4]), path=np.full((2, 1), -1))
+    base = dict(interactions=np.array([10, 20]), converged_at=np.array([0, 0]), nan=np.array([False, False]))
+    dirl = SimpleNamespace(stuck=np.array([True, False]), **base)
+    conv = np.array([False, False])
+    assert [seed_entry(None, dirl, i, i, conv, ev)["stuck"] for i in (0, 1)] == [True, False]
+    assert "stuck" not in seed_entry(None, SimpleNamespace(**base), 0, 0, conv, ev)
