@@ -70,10 +70,6 @@ def edge_counters(state: Any, index: int) -> dict[str, Any]:
     return out
 
 
-STATUS_NAMES = {teacher_lib.INACTIVE: "inactive", teacher_lib.ACTIVE: "active", teacher_lib.LEARNED: "learned",
-                teacher_lib.DISCARDED: "discarded"}
-
-
 def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
     """Per edge, what its convergence test saw at the end of the run, so a seed that never converges says
     why: ``status``, the teacher ring's success over its last episodes (``ring_rate`` of ``ring_count``
@@ -100,7 +96,7 @@ def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
     for e in range(hist.shape[0]):
         k = int(min(count[e], h))
         idx = (count[e] - 1 - np.arange(k)) % h
-        row = {"status": STATUS_NAMES.get(int(status[e]), str(int(status[e]))),
+        row = {"status": teacher_lib.STATUS_NAMES.get(int(status[e]), str(int(status[e]))),
                "ring_rate": round(float(hist[e, idx].mean()), 4) if k else None, "ring_count": int(count[e])}
         if start is not None:
             rate, n, oldest, it = start

@@ -40,6 +40,8 @@ __all__ = [
 ]
 
 INACTIVE, ACTIVE, LEARNED, DISCARDED = 0, 1, 2, 3
+#: each edge status's name (summary.json's ``edge_tests``, plot legends)
+STATUS_NAMES = {INACTIVE: "inactive", ACTIVE: "active", LEARNED: "learned", DISCARDED: "discarded"}
 SIGNALS = ("progress", "return")
 
 

@@ -1,5 +1,6 @@
 """Start-ordered success windows (lsts_jax.cohorts): the bias they remove, and their bookkeeping."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -106,3 +107,29 @@ def test_buckets_needed_and_config_checks():
     for make, prefix in ((scratch.FullTaskConfig, ""), (qrm.QRMConfig, "qrm."), (tscl.TSCLConfig, "tscl.")):
         with pytest.raises(ValueError, match=f"{prefix}window_order must be one of 'start', 'completion'"):
             make(window_order="finish")
+
+
+def test_summary_edge_tests_report_ring_and_start_windows_per_edge():
+    """``results.edge_tests``: per edge the status name, the ring's rate over its newest outcomes, and the
+    start-ordered window the test reads (complete buckets only) with the age of the oldest open episode."""
+    from types import SimpleNamespace
+
+    from lsts_jax import results
+
+    # one seed, two edges, ring of 4: edge 0 saw 6 outcomes (newest four: 1, 1, 0, 1), edge 1 none
+    hist = np.array([[[1.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]]])  # slots: count 6 -> newest at slot 1
+    teacher = SimpleNamespace(hist=hist, hist_count=np.array([[6, 0]]),
+                              status=np.array([[teacher_lib.LEARNED, teacher_lib.ACTIVE]]))
+    c = cohorts.init(2, 8)
+    c = cohorts.record(c, jnp.array([0, 0, 0, 1]), jnp.array([1.0, 0.0, 1.0, 1.0]), jnp.ones(4, bool),
+                       jnp.array([0, 0, 1, 5]))
+    c = cohorts.set_running(c, jnp.array([1]), jnp.array([True]), jnp.array([3]))  # edge 1: one open since 3
+    state = SimpleNamespace(teacher=teacher, cohorts=jax.tree.map(lambda x: np.asarray(x)[None], c),
+                            iteration=np.array([7]))
+    e0, e1 = results.edge_tests(state, 0)
+    assert e0 == {"status": "learned", "ring_rate": 0.75, "ring_count": 6, "start_rate": round(2 / 3, 4),
+                  "start_count": 3, "open_buckets": 0}
+    # edge 1's outcome started in bucket 5, after its open episode (bucket 3): not yet complete
+    assert e1 == {"status": "active", "ring_rate": None, "ring_count": 0, "start_rate": None, "start_count": 0,
+                  "open_buckets": 4}
+    assert results.edge_tests(SimpleNamespace(), 0) is None
