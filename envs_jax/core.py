@@ -11,9 +11,13 @@ Two families implement it:
   public ``step`` of gymnax 1.0 returns 6 values and auto-resets),
 * brax-API environments (MJX Panda): ``reset(rng) -> State``, ``step(state, action) -> State``.
 
-Both expose ``propositions`` and ``labels``. Environments that support the reference run's start mode
-(``start=reset``: begin an edge episode in a hand-built state of the edge's source node) also implement
-``reset_to_props``.
+Both expose ``propositions`` and ``labels``. A gymnax env's ``get_obs(state, params)`` must be the observation
+its ``reset_env`` / ``step_env`` return for that state (gymnax's own contract): the edge-task env observes
+only the state each step ends in. An env whose observations are not a function of the state (noise drawn
+from the step's key) sets the class attribute ``obs_from_state = False``.
+
+Environments that support the reference run's start mode (``start=reset``: begin an edge episode in a
+hand-built state of the edge's source node) also implement ``reset_to_props``.
 """
 
 from __future__ import annotations

@@ -176,6 +176,17 @@ def step_outcome(
     return success, ~success & ~holds
 
 
+def observes_state(env: Any) -> bool:
+    """Whether an auto-resetting step may observe only the state it ends in (``env.get_obs(state, params)``).
+
+    Then the step selects between the stepped and the fresh state first and observes once, and XLA drops the
+    two observations ``step_env`` and the reset computed. It needs gymnax's contract that those are
+    ``get_obs`` of their states; an env whose observations are not a function of the state sets
+    ``obs_from_state = False``.
+    """
+    return hasattr(env, "get_obs") and bool(getattr(env, "obs_from_state", True))
+
+
 class EdgeTaskEnv:
     """Wraps a gymnax-style labelled env into edge episodes (single env; vmap for a batch)."""
 
@@ -197,6 +208,7 @@ class EdgeTaskEnv:
         self.env, self.params, self.arrays, self.config = env, env_params, arrays, config
         self.teacher_config = teacher_config
         self.num_actions = int(env.num_actions)
+        self.observe_once = observes_state(env)
 
     # -- episode start ---------------------------------------------------------------------------
     def _first_edge(self, node: jax.Array, target: jax.Array, route: jax.Array) -> jax.Array:
@@ -290,7 +302,10 @@ class EdgeTaskEnv:
         )
         obs_reset, fresh = self.reset(k_reset, ctx)
         new_state = jax.tree.map(lambda a, b: jnp.where(episode_done, a, b), fresh, cont)
-        obs = jnp.where(episode_done, obs_reset, obs)
+        if self.observe_once:
+            obs = self.env.get_obs(new_state.env, self.params)
+        else:
+            obs = jnp.where(episode_done, obs_reset, obs)
         return obs, new_state, info
 
 
@@ -313,6 +328,7 @@ class FullTaskEnv:
     def __init__(self, env: Any, env_params: Any, arrays: SpecArrays, budget: int = 500):
         self.env, self.params, self.arrays, self.budget = env, env_params, arrays, budget
         self.num_actions = int(env.num_actions)
+        self.observe_once = observes_state(env)
 
     def reset(self, key: jax.Array) -> tuple[jax.Array, FullTaskState]:
         """A fresh full-task episode from S0 at the automaton's q0."""
@@ -345,4 +361,5 @@ class FullTaskEnv:
         obs_r, fresh = self.reset(k_reset)
         cont = FullTaskState(env=env_state, node=next_node, t=t)
         new = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, cont)
-        return jnp.where(done, obs_r, obs), new, reward, done, info
+        obs = self.env.get_obs(new.env, self.params) if self.observe_once else jnp.where(done, obs_r, obs)
+        return obs, new, reward, done, info

@@ -41,7 +41,7 @@ class ScriptedPPO(PPO):
         super().__init__(config, num_actions, num_edges)
         self.script = script
 
-    def act(self, params, obs, edge, key, greedy=False):
+    def act_log_probs(self, params, obs, edge, key, greedy=False):
         logits, value = self.apply(params, obs, edge)
         if self.script == "spin":
             action = jnp.zeros(obs.shape[0], jnp.int32)
@@ -49,8 +49,9 @@ class ScriptedPPO(PPO):
             heading = jnp.argmax(obs[..., 10:14].reshape(obs.shape[0], -1, 4).max(1), -1)
             ys = jnp.argmax(obs[..., 9].max(2), -1)  # the agent's row (obs is [B, y, x, C])
             action = jnp.where(heading != NORTH, 1, jnp.where(ys == 2, 3, 2)).astype(jnp.int32)
-        logp = jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], -1)[:, 0]
-        return action, logp, value
+        log_probs = jax.nn.log_softmax(logits)
+        logp = jnp.take_along_axis(log_probs, action[:, None], -1)[:, 0]
+        return action, logp, value, log_probs
 
 
 def _setup(doorkey, task: TaskConfig, script: str, teacher=None, target=KEY2, num_envs=4):

@@ -187,6 +187,14 @@ def test_kl_stop_and_rollback_act_only_on_the_edge_that_moved():
         same = all(np.array_equal(a, b) for a, b in zip(old_leaves, new_leaves, strict=True))
         assert same == kept, f"edge {e}: rolled back = {same}"
     assert _adam_count(new).tolist() == [0, steps]
+    # a rollout's stored log-probabilities of the old policy stand in for its forward pass: same check
+    stored = jax.nn.log_softmax(learner.apply(state.params, obs, tr.edge.reshape(-1))[0]).reshape(T, B, 3)
+    new2, metrics2 = jax.jit(learner.update)(state, tr.replace(log_probs=stored), jnp.zeros(B), jax.random.PRNGKey(7))
+    np.testing.assert_allclose(np.asarray(metrics2["update_kl"]), np.asarray(metrics["update_kl"]),
+                               rtol=1e-5, atol=1e-7)
+    assert np.asarray(metrics2["rolled_back"]).tolist() == [True, False]
+    for a, b in zip(jax.tree.leaves(new.params), jax.tree.leaves(new2.params), strict=True):
+        assert np.array_equal(a, b)
 
 
 # ------------------------------------------------------------------------------------- edge tasks

@@ -113,6 +113,9 @@ class Transition:
     value: jax.Array
     reward: jax.Array
     done: jax.Array  # the edge's segment ended at this step (success, failure or time-out)
+    # log-probabilities of every action under the acting policy [..., A] (``PPO.act_log_probs``), kept for the
+    # update's rollback check so that it needs no forward pass with the old parameters; None: recomputed
+    log_probs: jax.Array | None = None
 
 
 @struct.dataclass
@@ -225,13 +228,21 @@ class PPO:
 
         ``greedy`` may be a traced bool, so that one compiled evaluation serves both policy modes.
         """
+        return self.act_log_probs(params, obs, edge, key, greedy)[:3]
+
+    def act_log_probs(
+        self, params: Any, obs: jax.Array, edge: jax.Array, key: jax.Array, greedy: bool | jax.Array = False
+    ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        """``act``'s (action, log-prob, value) and the log-probabilities of all actions [B, A] (a rollout
+        stores them in ``Transition.log_probs`` for the update's rollback check)."""
         logits, value = self.apply(params, obs, edge)
         if isinstance(greedy, bool):
             action = jnp.argmax(logits, -1) if greedy else jax.random.categorical(key, logits)
         else:
             action = jnp.where(greedy, jnp.argmax(logits, -1), jax.random.categorical(key, logits))
-        logp = jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], -1)[:, 0]
-        return action.astype(jnp.int32), logp, value
+        log_probs = jax.nn.log_softmax(logits)
+        logp = jnp.take_along_axis(log_probs, action[:, None], -1)[:, 0]
+        return action.astype(jnp.int32), logp, value, log_probs
 
     def loss(self, params: Any, mb: Transition, adv: jax.Array, ret: jax.Array) -> tuple[jax.Array, Any]:
         """Sum over edges of each edge's mean clipped-PPO loss on its own samples.
@@ -342,7 +353,9 @@ class PPO:
             adv = ret - traj.value
         else:
             adv, ret = gae(traj.reward, traj.value, traj.done, last_value, cfg.gamma, cfg.gae_lambda)
-        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (traj, adv, ret))
+        old_log_probs = None if traj.log_probs is None else traj.log_probs.reshape((-1,) + traj.log_probs.shape[2:])
+        # the minibatches leave the stored log-probabilities out (only the rollback check reads them)
+        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (traj.replace(log_probs=None), adv, ret))
         n = adv.size
         any_learn = jnp.any(traj.learn)
 
@@ -365,8 +378,9 @@ class PPO:
         out = {k: v[-1, -1] for k, v in metrics.items()}
         out["loss"] = loss[-1, -1]
         out |= update_means(metrics, any_learn)
-        if cfg.rollback_kl is not None:  # two more forward passes over the batch (None skips them)
-            out["update_kl"] = self._update_kl(state.params, new_state.params, constrain_envs(flat[0], 0))
+        if cfg.rollback_kl is not None:  # one more forward pass over the batch (two without stored log-probs)
+            out["update_kl"] = self._update_kl(state.params, new_state.params, constrain_envs(flat[0], 0),
+                                               old_log_probs)
             back = out["rolled_back"] = out["update_kl"] > cfg.rollback_kl
             new_state = PPOState(
                 params=where_edges(back, state.params, new_state.params),
@@ -375,20 +389,24 @@ class PPO:
             )
         return new_state, out
 
-    def _update_kl(self, old_params: Any, new_params: Any, flat: Transition) -> jax.Array:
+    def _update_kl(self, old_params: Any, new_params: Any, flat: Transition,
+                   old_log_probs: jax.Array | None = None) -> jax.Array:
         """KL(old || new) [E] of each edge's policy, averaged over the edge's own samples, exact over the actions.
 
         Exact rather than the sampled estimator (ratio - 1) - log ratio: for a near-deterministic old policy
         the sampled actions are (almost) always the same one, and that estimator then reads a fraction of
         the true KL (0.19 instead of 0.69 when the action's probability drops from 1 to 0.5).
+        ``old_log_probs`` ([N, A], the rollout's, whose policy is ``old_params``) saves the old forward pass.
         """
         E = jax.tree.leaves(new_params)[0].shape[0]
-        kl = jax.lax.stop_gradient(self.action_kl(old_params, new_params, flat.obs, flat.edge))
+        kl = jax.lax.stop_gradient(self.action_kl(old_params, new_params, flat.obs, flat.edge, old_log_probs))
         return _edge_mean(kl, flat.edge, flat.learn, E)[0]
 
-    def action_kl(self, old_params: Any, new_params: Any, obs: jax.Array, edge: jax.Array) -> jax.Array:
+    def action_kl(self, old_params: Any, new_params: Any, obs: jax.Array, edge: jax.Array,
+                  old_log_probs: jax.Array | None = None) -> jax.Array:
         """KL(old || new) [N] of the action distributions at each of N observations, each under its own edge's
-        policy, exact over the discrete actions (the rollback's measure; bench/_dirl's per-sample zooms)."""
-        lp_old = jax.nn.log_softmax(self.apply(old_params, obs, edge)[0])
+        policy, exact over the discrete actions (the rollback's measure; bench/_dirl's per-sample zooms).
+        ``old_log_probs`` [N, A]: the old policy's log-probabilities where already known (no forward pass)."""
+        lp_old = jax.nn.log_softmax(self.apply(old_params, obs, edge)[0]) if old_log_probs is None else old_log_probs
         lp_new = jax.nn.log_softmax(self.apply(new_params, obs, edge)[0])
         return jnp.sum(jnp.exp(lp_old) * (lp_old - lp_new), -1)

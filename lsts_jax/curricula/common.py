@@ -92,7 +92,7 @@ def rollout(
         b = carry
         k_act, k_env = jax.random.split(k)
         edge = b.state.exec_edge
-        action, logp, value = learner.act(params, b.obs, edge, k_act, greedy=greedy)
+        action, logp, value, log_probs = learner.act_log_probs(params, b.obs, edge, k_act, greedy=greedy)
         obs, state, info = step_env(jax.random.split(k_env, num_envs), b.state, action, ctx)
         if trainable is not None:
             ok = trainable[edge]
@@ -109,6 +109,7 @@ def rollout(
             value=value,
             reward=info.reward,
             done=info.done,
+            log_probs=log_probs,
         )
         return EnvBatch(obs=obs, state=state), (tr, info)
 

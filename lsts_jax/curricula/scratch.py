@@ -256,11 +256,12 @@ class FullTaskRun(ChunkedRun, SuccessEvaluation):
         def one(carry, k):
             obs, es = carry
             k_act, k_env = jax.random.split(k)
-            action, logp, value = self.agent.act(params, obs, edge, k_act, greedy=greedy)
+            action, logp, value, log_probs = self.agent.act_log_probs(params, obs, edge, k_act, greedy=greedy)
             obs2, es2, reward, done, info = step(jax.random.split(k_env, num_envs), es, action)
             tr = Transition(
                 obs=obs, edge=edge, learn=jnp.ones(num_envs, bool), action=action, logp=logp, value=value,
                 reward=reward + self.shaping(info["node"], info["next_node"], done), done=done,
+                log_probs=log_probs,
             )
             return (obs2, es2), (tr, info["success"], info["t"])
 
