@@ -8,8 +8,9 @@
   of our edges, the same num_envs / num_steps / epochs / minibatches, seeds vmapped the same way.
 
 env steps/s = seeds * num_envs * num_steps * iterations / seconds (median of ``--runs`` timed calls after
-one warm-up call; the ahead-of-time compile is timed separately). Prints a table, writes JSON after each
-row (``--json``).
+one warm-up call; the ahead-of-time compile is timed separately). The programs of one size (ours, the
+anchor, the ablations) are timed in turns, so a slow spell of a shared machine hits all of them alike.
+Prints a table, writes JSON after each group (``--json``).
 
     python -m bench.run train                                   # CPU default (small)
     python -m bench.run train --ci                              # < 30 s smoke
@@ -229,18 +230,35 @@ def prepare(learner: str, net: str, num_envs: int, seeds: int, num_steps: int, i
 
 def time_prepared(p: dict[str, Any], runs: int) -> dict[str, Any]:
     """One warm-up call, then ``runs`` timed calls of the compiled step; returns one result row."""
-    learner, net, num_envs, seeds, num_steps, iters, overrides = p["args"]
-    prog, compiled = p["prog"], p["step"]
-    state = jax.block_until_ready(p["init"](p["keys"]))
-    state = jax.block_until_ready(compiled(state))  # warm-up
-    rates, secs = [], []
+    return time_interleaved([p], runs)[0]
+
+
+def time_interleaved(group: list[dict[str, Any]], runs: int) -> list[dict[str, Any]]:
+    """Warm every program of ``group`` up, then time them in turns (A B C A B C ...), ``runs`` calls each.
+
+    Taking turns spreads a slow spell of a shared machine over every program of the group instead of one,
+    so the ratios of a group are measured under the same conditions. Returns one result row per program.
+    """
+    states = []
+    for p in group:
+        state = jax.block_until_ready(p["init"](p["keys"]))
+        states.append(jax.block_until_ready(p["step"](state)))  # warm-up
+    rates: list[list[float]] = [[] for _ in group]
+    secs: list[list[float]] = [[] for _ in group]
     for _ in range(runs):
-        before = prog.steps_done(state)
-        t = time.perf_counter()
-        state = jax.block_until_ready(compiled(state))
-        dt = time.perf_counter() - t
-        secs.append(dt)
-        rates.append((prog.steps_done(state) - before) / dt)
+        for i, p in enumerate(group):
+            before = p["prog"].steps_done(states[i])
+            t = time.perf_counter()
+            states[i] = jax.block_until_ready(p["step"](states[i]))
+            dt = time.perf_counter() - t
+            secs[i].append(dt)
+            rates[i].append((p["prog"].steps_done(states[i]) - before) / dt)
+    return [_row(p, r, s) for p, r, s in zip(group, rates, secs, strict=True)]
+
+
+def _row(p: dict[str, Any], rates: list[float], secs: list[float]) -> dict[str, Any]:
+    learner, net, num_envs, seeds, num_steps, iters, overrides = p["args"]
+    prog = p["prog"]
     ppo = prog.ppo
     return {
         "learner": learner, "net": net, "num_envs": num_envs, "seeds": seeds, "num_steps": num_steps,
@@ -303,33 +321,38 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
                 for name in ablations if "ours" in learners else []:
                     configs.append((f"ours:{name}", net, n, seeds, a.num_steps, a.iters,
                                     overrides | ABLATIONS[name]))
+    groups: dict[tuple, list[tuple]] = {}  # (net, num_envs, seeds): ours, the anchor and the ablations
+    for c in configs:
+        groups.setdefault((c[1], c[2], c[3]), []).append(c)
     if a.compile_workers > 1:
         from concurrent.futures import ThreadPoolExecutor
 
         t = time.perf_counter()
         with ThreadPoolExecutor(a.compile_workers) as pool:
-            futures = [pool.submit(prepare, *c) for c in configs]
-            prepared = [f.result() for f in futures]
+            futures = {k: [pool.submit(prepare, *c) for c in cs] for k, cs in groups.items()}
+            prepared = {k: [f.result() for f in fs] for k, fs in futures.items()}
         report.set("parallel_compile_wall_s", time.perf_counter() - t)
         print(f"compiled {len(configs)} programs in {time.perf_counter() - t:.1f} s ({a.compile_workers} threads)",
               flush=True)
-        todo = iter(prepared)
+        todo = iter(prepared.values())
     else:
-        todo = (prepare(*c) for c in configs)
-    rows, last = [], {}
-    for p in todo:
-        r = time_prepared(p, a.runs)
-        r["compile_parallel"] = a.compile_workers > 1
-        p.clear()  # free the compiled program and its buffers
-        key = (r["net"], r["num_envs"], r["seeds"])
-        last.setdefault(key, {})[r["learner"]] = r
-        group = last[key]
-        if "anchor" in group:  # the anchor of a group is timed right after ours, before the ablations
-            group["anchor"]["ratio_vs_anchor"] = 1.0
-            for row in group.values():
-                row["ratio_vs_anchor"] = row["steps_per_s"] / group["anchor"]["steps_per_s"]
-        rows.append(r)
-        report.add(r)
+        todo = ([prepare(*c) for c in cs] for cs in groups.values())
+    rows = []
+    for group in todo:  # one group's programs are timed in turns
+        timed = time_interleaved(group, a.runs)
+        for p in group:
+            p.clear()  # free the compiled programs and their buffers
+        anchor = next((r for r in timed if r["learner"] == "anchor"), None)
+        for r in timed:
+            r["compile_parallel"] = a.compile_workers > 1
+            r["timing"] = "interleaved"
+            if anchor is not None:
+                r["ratio_vs_anchor"] = r["steps_per_s"] / anchor["steps_per_s"]
+                # the median over the turns of this call's rate / the anchor's call beside it (less noisy)
+                r["ratio_vs_anchor_paired"] = median([x / y for x, y in zip(
+                    r["runs_steps_per_s"], anchor["runs_steps_per_s"], strict=True)])
+            rows.append(r)
+            report.add(r)
     report.flush()
     print()
     print_table(rows, [("learner", "learner"), ("net", "net"), ("num_envs", "num_envs"), ("seeds", "seeds"),
