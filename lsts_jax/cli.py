@@ -237,6 +237,9 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--overwrite", action="store_true",
                     help="replace the table in a non-empty --out (kept in --out/.replaced/ until the new "
                          "results.json is written)")
+    tb.add_argument("--serial-compile", action="store_true",
+                    help="compile each row when it starts (default: the next row compiles in a background thread "
+                         "while the current one runs)")
     _add_compile_flags(tb, "row")
     _retired(tb, RETIRED_TABLE_FLAGS)
 
@@ -340,7 +343,8 @@ def cmd_table(args: argparse.Namespace) -> int:
                             eval_episodes=args.eval_episodes, progress=not args.no_progress, resume=args.resume,
                             compact_seeds=args.compact_seeds, checkpoint_every=args.checkpoint_every,
                             deadline=deadline, checkpoint_root=args.checkpoint_dir, plan=plan,
-                            overwrite=args.overwrite, memory_check=_memory_check(args), env_options=env_options)
+                            overwrite=args.overwrite, memory_check=_memory_check(args), env_options=env_options,
+                            background_compile=not args.serial_compile)
     except ValueError as e:
         raise CLIError(str(e)) from None
     budget = max(c.budget for c in configs.values())

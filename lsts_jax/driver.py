@@ -209,6 +209,34 @@ def compile_evaluation(run: Any, state: Any, num_seeds: int, episodes: int) -> A
     return _evaluation_fn(run, episodes).lower(shapes, keys, jax.ShapeDtypeStruct((), bool)).compile()
 
 
+@dataclass
+class Precompiled:
+    """A run's programs compiled ahead of time (:func:`precompile`), for ``train(precompiled=...)``: a table
+    compiles its next row while the current one runs."""
+
+    num_seeds: int  # the seed count the programs were compiled for
+    init: Any  # jit(vmap(algo.init)), compiled for the seeds' keys
+    chunk: Any  # jit(vmap(algo.chunk)), compiled for the init's output
+    evaluation: Any  # compile_evaluation's program (None where it failed: evaluate_seeds compiles then)
+    seconds: float  # wall time of the three compiles (in the background: not waited for)
+
+
+def precompile(algo: Any, seeds: Sequence[int], eval_episodes: int = 100) -> Precompiled:
+    """Compile ``algo``'s init, chunk and final evaluation for ``seeds`` (unsharded), as ``train`` would.
+    Thread-safe; run it in a :class:`Background` thread beside another run."""
+    t = time.time()
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    init_fn = jax.jit(jax.vmap(algo.init))
+    init = init_fn.lower(keys).compile()
+    shapes = jax.eval_shape(init_fn, keys)
+    chunk = jax.jit(jax.vmap(algo.chunk)).lower(shapes).compile()
+    try:
+        evaluation = compile_evaluation(algo, shapes, len(seeds), eval_episodes)
+    except Exception:  # noqa: BLE001 - evaluate_seeds compiles it itself then
+        evaluation = None
+    return Precompiled(len(seeds), init, chunk, evaluation, time.time() - t)
+
+
 def evaluate_seeds(run: Any, state: Any, seeds: list[int], episodes: int, sharding: Any = None,
                    compiled: Any = None) -> tuple[Any, Any]:
     """The final evaluation of every seed, as summary.json reports it: (main, greedy) ``EvalResult``s on the
@@ -287,6 +315,7 @@ def train(
     _run_dir: Any = None,
     logger: str = "csv",
     env_shards: int = 1,
+    precompiled: Precompiled | None = None,
 ) -> dict[str, Any] | tuple[dict[str, Any], Any]:
     """Run ``algo`` (an ``Algorithm``, :func:`lsts_jax.make_algo`) for every seed in one vmapped program;
     returns the summary dict (summary.json).
@@ -408,12 +437,19 @@ def train(
         chunk_fn = jax.jit(jax.vmap(algo.chunk), in_shardings=(state_sharding,), out_shardings=state_sharding)
 
     t0 = time.time()
+    if precompiled is not None and (sharding is not None or precompiled.num_seeds != len(seeds)):
+        precompiled = None  # compiled for another layout: compile here
     with dist.env_axis(mesh):  # traced here: the learner's batches split over the env axis
-        state = init_fn(keys)
-        # the final evaluation compiles beside the chunk's compile and the run (an unsharded run's summary)
-        eval_program = (None if sharding is not None or table_row
-                        else Background(compile_evaluation, algo, state, len(seeds), eval_episodes))
-        compiled = {len(seeds): chunk_fn.lower(state).compile()}  # the compiled chunk per batch size
+        if precompiled is not None:  # compiled beforehand (a table's next row): nothing to wait for
+            state = precompiled.init(keys)
+            eval_program = None
+            compiled = {len(seeds): precompiled.chunk}
+        else:
+            state = init_fn(keys)
+            # the final evaluation compiles beside the chunk's compile and the run (an unsharded run's summary)
+            eval_program = (None if sharding is not None or table_row
+                            else Background(compile_evaluation, algo, state, len(seeds), eval_episodes))
+            compiled = {len(seeds): chunk_fn.lower(state).compile()}  # the compiled chunk per batch size
     compile_seconds = time.time() - t0
 
     chunks = 0
@@ -557,6 +593,8 @@ def train(
         "processes": jax.process_count(),
         "jax_version": jax.__version__,
         "compile_seconds": compile_seconds + recompile_seconds,
+        # compiled beforehand in the background (a table's row while the row before it ran): not waited for
+        "background_compile_seconds": 0.0 if precompiled is None else precompiled.seconds,
         "run_seconds": run_seconds,
         "wall_seconds": time.time() - t_start,
         "chunks": chunks,

@@ -28,7 +28,7 @@ from lsts_jax.algorithms import ALGOS, LSTS_FAMILY, Algorithm, config_of, derive
 from lsts_jax.config import check_overrides, has_field, load_config, to_dict
 from lsts_jax.config import preset as preset_config
 from lsts_jax.curricula import dirl
-from lsts_jax.driver import COMPACT_SEEDS, RowInterrupted, evaluate_seeds, train
+from lsts_jax.driver import COMPACT_SEEDS, Background, Precompiled, RowInterrupted, evaluate_seeds, precompile, train
 from lsts_jax.results import figure_png_bytes
 from lsts_jax.rundir import atomic_write_bytes, prepare_run_dir
 from lsts_jax.spec import SpecGraph
@@ -158,7 +158,8 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
                   progress: bool = True, compact_seeds: str = "auto", checkpoint_dir: str | None = None,
                   checkpoint_every: float = 300.0, resume: bool = False,
                   stop: StopRequest | None = None, memory_check: bool = True,
-                  env_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                  env_options: Mapping[str, Any] | None = None,
+                  precompiled: Precompiled | None = None) -> dict[str, Any]:
     """One row: ``algo`` for every seed through :func:`lsts_jax.driver.train` (``table_row=True``), then
     ``eval_episodes`` evaluation episodes per seed; returns the row's results entry.
 
@@ -170,7 +171,8 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
     one an uninterrupted run gives (same chunk function, same batch sizes: tested). A finished row deletes its
     checkpoints, so a row of a long table on a CPU (hours per row) can be run over several calls.
     ``env_options``: the constructor options the env was built with, kept in the row's checkpoint metadata
-    (a checkpoint made with other options is not continued).
+    (a checkpoint made with other options is not continued). ``precompiled``: the row's programs compiled
+    beforehand (:func:`lsts_jax.driver.precompile`, the table's background compile).
     """
     require_positive_int("eval_episodes", eval_episodes)
     name, cfg = algo.name, config_of(algo)
@@ -179,10 +181,17 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
                           eval_episodes=eval_episodes,
                           progress=progress, checkpoint=bool(checkpoint_dir), checkpoint_every=checkpoint_every,
                           stop=stop if stop is not None else (lambda: False), compact_seeds=compact_seeds,
-                          checkpoint_dir=checkpoint_dir, table_row=True, memory_check=memory_check)
+                          checkpoint_dir=checkpoint_dir, table_row=True, memory_check=memory_check,
+                          precompiled=precompiled)
     # summary.json's evaluation: the main mode, and greedy where the algorithm has a second mode (LSTS samples
     # its policies; a converged chain should also work deterministically)
-    main_ev, greedy_ev = evaluate_seeds(algo, host, list(seeds), eval_episodes)
+    try:
+        main_ev, greedy_ev = evaluate_seeds(algo, host, list(seeds), eval_episodes,
+                                            compiled=None if precompiled is None else precompiled.evaluation)
+    except (TypeError, ValueError):  # the host state's types do not fit the precompiled program
+        if precompiled is None or precompiled.evaluation is None:
+            raise
+        main_ev, greedy_ev = evaluate_seeds(algo, host, list(seeds), eval_episodes)
     success = np.asarray(main_ev.success_rate)
     greedy = np.asarray(greedy_ev.success_rate) if len(set(algo.eval_modes)) > 1 else None
     converged = np.asarray(summary["converged"])
@@ -213,6 +222,7 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
         "config": to_dict(cfg),
         "device": _device_name(),
         "compile_seconds": summary["compile_seconds_total"],
+        "background_compile_seconds": summary["background_compile_seconds"],
         "run_seconds": summary["run_seconds_total"],
         "batch_sizes": summary["batch_sizes"],  # seeds per chunk: more than one size = compacted
         "wall_seconds": wall_before + time.time() - t_start,
@@ -475,7 +485,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
               checkpoint_every: float = 300.0, deadline: float | None = None,
               checkpoint_root: str | None = None, plan: Mapping[str, Any] | None = None,
               overwrite: bool = False, memory_check: bool = True,
-              env_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+              env_options: Mapping[str, Any] | None = None, background_compile: bool = True) -> dict[str, Any]:
     """Every algorithm of ``configs`` (name -> config, :func:`table_configs`) x seeds; writes results.json,
     table.md and curves.png under ``out``. ``plan`` (e.g. the preset, sizes and overrides) is stored as the
     file's ``settings``; ``env_options`` (the constructor options ``env`` was built with, ``--env-set`` and
@@ -495,6 +505,9 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
     ``out`` is a run directory (:mod:`lsts_jax.rundir`): locked for the whole table; one that already holds
     anything is refused unless ``resume`` or ``overwrite``. table.md and curves.png are written atomically
     before results.json. ``memory_check``: each row's :func:`lsts_jax.memory.check_fits` before it compiles.
+    ``background_compile``: while a row runs, the next row's programs compile in a background thread
+    (:func:`lsts_jax.driver.precompile`), so only the first row waits for its compile; each row records
+    ``background_compile_seconds`` beside the ``compile_seconds`` it waited for.
     """
     if compact_seeds not in COMPACT_SEEDS:
         raise ValueError(f"--compact-seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
@@ -513,10 +526,11 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
         with prepare_run_dir(out, resume=resume, overwrite=overwrite) as run_dir:
             return _run_table(env, env_params, env_name, spec, configs, seeds, run_dir, eval_episodes, progress,
                               resume, compact_seeds, checkpoint_every, deadline, checkpoint_root, plan,
-                              memory_check, algos, budget, eval_budget, with_paper, env_options)
+                              memory_check, algos, budget, eval_budget, with_paper, env_options,
+                              background_compile)
     return _run_table(env, env_params, env_name, spec, configs, seeds, None, eval_episodes, progress, resume,
                       compact_seeds, checkpoint_every, deadline, checkpoint_root, plan, memory_check, algos,
-                      budget, eval_budget, with_paper, env_options)
+                      budget, eval_budget, with_paper, env_options, background_compile)
 
 
 def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs: Mapping[str, Any],
@@ -524,7 +538,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                compact_seeds: str, checkpoint_every: float, deadline: float | None, checkpoint_root: str | None,
                plan: Mapping[str, Any] | None, memory_check: bool, algos: list[str], budget: int,
                eval_budget: int | None, with_paper: bool,
-               env_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+               env_options: Mapping[str, Any] | None = None, background_compile: bool = True) -> dict[str, Any]:
     """:func:`run_table` with its run directory (None: no ``out``) prepared and locked."""
     out = run_dir.path if run_dir is not None else None
     t0 = time.time()
@@ -597,19 +611,30 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
     checkpointing = bool(root) and checkpoint_every > 0
 
     message = f"SIGTERM: the row stops after its current chunk{' and saves its state' if checkpointing else ''}"
+    todo = [a for a in algos if a not in results]
+    built: dict[str, Any] = {}
+    ahead: dict[str, Background] = {}  # the next row's programs, compiling while this row runs
+
+    def algo_of(a: str) -> Any:
+        if a not in built:
+            built[a] = make_algo(a, configs[a], env, env_params, spec)
+        return built[a]
+
     with sigterm_sets(stop, message):
-        for a in algos:
-            if a in results:
-                continue
+        for i, a in enumerate(todo):
             if progress:
                 print(f"== {a}", file=sys.stderr, flush=True)
             ckpt_dir = os.path.join(root, a) if checkpointing else None
             try:
-                algo = make_algo(a, configs[a], env, env_params, spec)
+                algo = algo_of(a)
+                pre = ahead.pop(a).result() if a in ahead else None
+                if background_compile and i + 1 < len(todo):
+                    nxt = todo[i + 1]
+                    ahead[nxt] = Background(precompile, algo_of(nxt), seeds, eval_episodes)
                 results[a] = run_algorithm(algo, seeds, env_name, eval_episodes, progress, compact_seeds,
                                            checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every,
                                            resume=resume, stop=stop, memory_check=memory_check,
-                                           env_options=env_options)
+                                           env_options=env_options, precompiled=pre)
                 # the share of the row spent by the calls that began it
                 wall_before += results[a].get("wall_seconds_before_resume", 0.0)
             except RowInterrupted as e:
