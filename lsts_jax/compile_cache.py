@@ -6,7 +6,8 @@ compiled programs on disk keyed by the program, the backend and the compiler ver
 run only traces and lowers. The cache lives in the user's cache directory (``$XDG_CACHE_HOME/lsts-jax/xla``,
 else ``~/.cache/lsts-jax/xla``). ``LSTS_COMPILATION_CACHE=0`` (or ``lsts ... --no-compile-cache``) turns it
 off, ``LSTS_COMPILATION_CACHE=/some/dir`` moves it, and a cache the user configured for JAX already
-(``JAX_COMPILATION_CACHE_DIR`` or ``jax.config``) is left as it is.
+(``JAX_COMPILATION_CACHE_DIR`` or ``jax.config``) is left as it is. The traced programs themselves are
+kept beside it (:mod:`lsts_jax.program_cache`, ``<cache>-programs``) under the same switch.
 """
 
 from __future__ import annotations
@@ -43,10 +44,14 @@ def enable(enabled: bool = True) -> str | None:
     nothing is changed and None is returned. An unusable directory disables the cache with no error: a run
     must never fail because its cache cannot be written.
     """
+    from lsts_jax import program_cache
+
     current = jax.config.jax_compilation_cache_dir
     if current:
+        program_cache.set_directory(current.rstrip("/") + "-programs" if enabled else None)
         return current
     path = cache_dir_setting(enabled)
+    program_cache.set_directory(None if path is None else path.rstrip("/") + "-programs")
     if path is None:
         return None
     try:
@@ -54,6 +59,7 @@ def enable(enabled: bool = True) -> str | None:
     except OSError:
         return None
     if not os.access(path, os.W_OK):
+        program_cache.set_directory(None)
         return None
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lsts_jax import distributed as dist
-from lsts_jax import metrics, policies, results
+from lsts_jax import metrics, policies, program_cache, results
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.config import to_dict
 from lsts_jax.rundir import RunLock, prepare_run_dir
@@ -209,6 +209,25 @@ def compile_evaluation(run: Any, state: Any, num_seeds: int, episodes: int) -> A
     return _evaluation_fn(run, episodes).lower(shapes, keys, jax.ShapeDtypeStruct((), bool)).compile()
 
 
+def compile_programs(algo: Any, keys: jax.Array, env_name: str | None = None,
+                     env_options: Mapping[str, Any] | None = None) -> tuple[Any, Any]:
+    """``jit(vmap(algo.init))`` compiled for ``keys`` and ``jit(vmap(algo.chunk))`` for its output, through
+    the traced-program cache (:mod:`lsts_jax.program_cache`: a warm start does not trace them again)."""
+    from lsts_jax.algorithms import config_of
+
+    env = getattr(algo, "env", None)
+    parts = {"algo": algo.name, "config": to_dict(config_of(algo)), "spec": algo.spec.text, "env": env_name,
+             "env_options": dict(env_options or {}), "env_class": None if env is None else type(env).__qualname__,
+             "env_state": program_cache.fingerprint(env), "env_params": repr(getattr(algo, "env_params", None))}
+    objects = (env,) if env is not None else ()
+    init, _ = program_cache.compile_cached(jax.vmap(algo.init), keys,
+                                           program_cache.program_key("init", parts, keys, *objects))
+    shapes = jax.eval_shape(init, keys) if not hasattr(init, "out_info") else init.out_info
+    chunk, _ = program_cache.compile_cached(jax.vmap(algo.chunk), shapes,
+                                            program_cache.program_key("chunk", parts, shapes, *objects))
+    return init, chunk
+
+
 @dataclass
 class Precompiled:
     """A run's programs compiled ahead of time (:func:`precompile`), for ``train(precompiled=...)``: a table
@@ -221,15 +240,14 @@ class Precompiled:
     seconds: float  # wall time of the three compiles (in the background: not waited for)
 
 
-def precompile(algo: Any, seeds: Sequence[int], eval_episodes: int = 100) -> Precompiled:
+def precompile(algo: Any, seeds: Sequence[int], eval_episodes: int = 100, env_name: str | None = None,
+               env_options: Mapping[str, Any] | None = None) -> Precompiled:
     """Compile ``algo``'s init, chunk and final evaluation for ``seeds`` (unsharded), as ``train`` would.
     Thread-safe; run it in a :class:`Background` thread beside another run."""
     t = time.time()
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    init_fn = jax.jit(jax.vmap(algo.init))
-    init = init_fn.lower(keys).compile()
-    shapes = jax.eval_shape(init_fn, keys)
-    chunk = jax.jit(jax.vmap(algo.chunk)).lower(shapes).compile()
+    init, chunk = compile_programs(algo, keys, env_name, env_options)
+    shapes = jax.eval_shape(jax.vmap(algo.init), keys)
     try:
         evaluation = compile_evaluation(algo, shapes, len(seeds), eval_episodes)
     except Exception:  # noqa: BLE001 - evaluate_seeds compiles it itself then
@@ -444,12 +462,17 @@ def train(
             state = precompiled.init(keys)
             eval_program = None
             compiled = {len(seeds): precompiled.chunk}
+        elif sharding is None:
+            init_program, chunk_program = compile_programs(algo, keys, env_name, env_options)
+            state = init_program(keys)
+            # the final evaluation compiles beside the chunk's compile and the run (an unsharded run's summary)
+            eval_program = (None if table_row
+                            else Background(compile_evaluation, algo, state, len(seeds), eval_episodes))
+            compiled = {len(seeds): chunk_program}  # the compiled chunk per batch size
         else:
             state = init_fn(keys)
-            # the final evaluation compiles beside the chunk's compile and the run (an unsharded run's summary)
-            eval_program = (None if sharding is not None or table_row
-                            else Background(compile_evaluation, algo, state, len(seeds), eval_episodes))
-            compiled = {len(seeds): chunk_fn.lower(state).compile()}  # the compiled chunk per batch size
+            eval_program = None
+            compiled = {len(seeds): chunk_fn.lower(state).compile()}
     compile_seconds = time.time() - t0
 
     chunks = 0

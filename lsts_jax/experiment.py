@@ -630,7 +630,8 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                 pre = ahead.pop(a).result() if a in ahead else None
                 if background_compile and i + 1 < len(todo):
                     nxt = todo[i + 1]
-                    ahead[nxt] = Background(precompile, algo_of(nxt), seeds, eval_episodes)
+                    ahead[nxt] = Background(precompile, algo_of(nxt), seeds, eval_episodes, env_name,
+                                            env_options)
                 results[a] = run_algorithm(algo, seeds, env_name, eval_episodes, progress, compact_seeds,
                                            checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every,
                                            resume=resume, stop=stop, memory_check=memory_check,

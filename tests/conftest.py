@@ -6,6 +6,9 @@ import os
 import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# tests monkeypatch library functions, which a stored traced program would not see (tests of the program
+# cache itself switch it on)
+os.environ.setdefault("LSTS_PROGRAM_CACHE", "0")
 
 import jax  # noqa: E402
 

@@ -6,13 +6,14 @@ tests/test_lsts.py, with ``XDG_CACHE_HOME`` in a temporary folder so the user's 
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 
 import pytest
 
-from lsts_jax import compile_cache
+from lsts_jax import compile_cache, program_cache
 
 TINY = ["--seeds", "1", "--no-progress", "--no-checkpoint", "--eval-episodes", "4",
         "--set", "ppo.num_envs=8", "--set", "ppo.num_steps=8", "--set", "ppo.update_epochs=1",
@@ -20,9 +21,14 @@ TINY = ["--seeds", "1", "--no-progress", "--no-checkpoint", "--eval-episodes", "
         "--set", "teacher.window=8", "--set", "budget=768", "--set", "chunk_iterations=3"]
 
 
-def _train(tmp_path, out: str, **env_vars: str) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+def _env(tmp_path, **env_vars: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", program_cache.ENV_VAR)}
     env.update(XDG_CACHE_HOME=str(tmp_path / "cache"), **env_vars)
+    return env
+
+
+def _train(tmp_path, out: str, **env_vars: str) -> subprocess.CompletedProcess:
+    env = _env(tmp_path, **env_vars)
     return subprocess.run([sys.executable, "-m", "lsts_jax.cli", "train", "--out", str(tmp_path / out), *TINY],
                           env=env, capture_output=True, text=True, timeout=600)
 
@@ -36,6 +42,43 @@ def test_a_second_identical_run_hits_the_cache(tmp_path):
     second = _train(tmp_path, "b")
     assert second.returncode == 0, second.stderr[-2000:]
     assert compile_cache.entries(cache) == n  # every stored program came from the cache: nothing new
+    # the traced programs (init, chunk) are kept beside it; the second run loaded them, with the same results
+    programs = cache + "-programs"
+    assert program_cache.entries(programs) == 2
+    runs = [json.loads((tmp_path / d / "summary.json").read_text()) for d in ("a", "b")]
+    assert runs[0]["seeds"] == runs[1]["seeds"]
+
+
+def test_program_cache_falls_back_on_a_damaged_file_and_keys_on_the_env(tmp_path, monkeypatch):
+    import jax.numpy as jnp
+
+    from envs_jax import make
+
+    monkeypatch.delenv(program_cache.ENV_VAR, raising=False)
+    program_cache.set_directory(str(tmp_path))
+    try:
+        x = jnp.arange(4.0)
+        f = lambda v: {"y": v * 2.0}  # noqa: E731
+        first, hit = program_cache.compile_cached(f, x, "k")
+        assert not hit and program_cache.entries() == 1
+        again, hit = program_cache.compile_cached(f, x, "k")
+        assert hit and float(again(x)["y"][3]) == 6.0
+        (tmp_path / "k.pkl").write_bytes(b"not a program")
+        fallback, hit = program_cache.compile_cached(f, x, "k")
+        assert not hit and float(fallback(x)["y"][1]) == 2.0  # traced again, and the file replaced
+        assert program_cache.compile_cached(f, x, "k")[1]
+    finally:
+        program_cache.set_directory(None)
+    a, b = make("doorkey")[0], make("doorkey", obs_mode="minigrid")[0]
+    assert program_cache.fingerprint(a) != program_cache.fingerprint(b)
+    assert program_cache.fingerprint(a) == program_cache.fingerprint(make("doorkey")[0])
+    class Mine(type(a)):  # a user's env class: its file enters the key
+        pass
+
+    assert program_cache.source_digest(Mine()) != program_cache.source_digest(a)
+    parts = {"config": {"lr": 1e-3}}
+    assert program_cache.program_key("chunk", parts, x) != program_cache.program_key("chunk", {"config": {}}, x)
+    assert program_cache.program_key("chunk", parts, x) != program_cache.program_key("init", parts, x)
 
 
 JIT_ONE = ("from lsts_jax import compile_cache; import jax, jax.numpy as jnp; jax.config.update("
