@@ -210,9 +210,10 @@ def compile_evaluation(run: Any, state: Any, num_seeds: int, episodes: int) -> A
 
 
 def compile_programs(algo: Any, keys: jax.Array, env_name: str | None = None,
-                     env_options: Mapping[str, Any] | None = None) -> tuple[Any, Any]:
+                     env_options: Mapping[str, Any] | None = None) -> tuple[Any, Any, Any]:
     """``jit(vmap(algo.init))`` compiled for ``keys`` and ``jit(vmap(algo.chunk))`` for its output, through
-    the traced-program cache (:mod:`lsts_jax.program_cache`: a warm start does not trace them again)."""
+    the traced-program cache (:mod:`lsts_jax.program_cache`: a warm start does not trace them again), and
+    the init's output shapes."""
     from lsts_jax.algorithms import config_of
 
     env = getattr(algo, "env", None)
@@ -222,10 +223,10 @@ def compile_programs(algo: Any, keys: jax.Array, env_name: str | None = None,
     objects = (env,) if env is not None else ()
     init, _ = program_cache.compile_cached(jax.vmap(algo.init), keys,
                                            program_cache.program_key("init", parts, keys, *objects))
-    shapes = jax.eval_shape(init, keys) if not hasattr(init, "out_info") else init.out_info
+    shapes = init.out_info
     chunk, _ = program_cache.compile_cached(jax.vmap(algo.chunk), shapes,
                                             program_cache.program_key("chunk", parts, shapes, *objects))
-    return init, chunk
+    return init, chunk, shapes
 
 
 @dataclass
@@ -246,8 +247,7 @@ def precompile(algo: Any, seeds: Sequence[int], eval_episodes: int = 100, env_na
     Thread-safe; run it in a :class:`Background` thread beside another run."""
     t = time.time()
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    init, chunk = compile_programs(algo, keys, env_name, env_options)
-    shapes = jax.eval_shape(jax.vmap(algo.init), keys)
+    init, chunk, shapes = compile_programs(algo, keys, env_name, env_options)
     try:
         evaluation = compile_evaluation(algo, shapes, len(seeds), eval_episodes)
     except Exception:  # noqa: BLE001 - evaluate_seeds compiles it itself then
@@ -463,7 +463,7 @@ def train(
             eval_program = None
             compiled = {len(seeds): precompiled.chunk}
         elif sharding is None:
-            init_program, chunk_program = compile_programs(algo, keys, env_name, env_options)
+            init_program, chunk_program, _ = compile_programs(algo, keys, env_name, env_options)
             state = init_program(keys)
             # the final evaluation compiles beside the chunk's compile and the run (an unsharded run's summary)
             eval_program = (None if table_row

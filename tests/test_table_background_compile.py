@@ -8,7 +8,7 @@ import pytest
 from envs_jax.registry import make
 from lsts_jax import experiment
 from lsts_jax.spec import parse_spec
-from tests.test_baselines import _configs, _staggered_run
+from tests.test_baselines import _configs
 
 
 @pytest.fixture(scope="module")
@@ -21,18 +21,10 @@ def _outcome(row):
     return [(e["seed"], e["interactions"], e["converged_at"], e["success_rate"]) for e in row["seeds"]]
 
 
-def test_background_compile_of_staggered_rows(doorkey, monkeypatch):
+def test_background_compile_of_staggered_rows(doorkey, staggered):
     """Fake staggered rows (seed s stops after a few chunks): the second row runs on its precompiled
     programs and gives the first row's outcome, as compiled in the foreground."""
     env, params, spec = doorkey
-
-    def fake_make(name, config, env, env_params, spec):
-        run = _staggered_run(spec)
-        run.name, run.config = name, config
-        return run
-
-    monkeypatch.setattr(experiment, "make_algo", fake_make)
-    monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
     seeds = [0, 1, 2]
     for mode in (True, False):
         s = experiment.run_table(env, params, "doorkey", spec, _configs(["gsrs", "scratch"]), seeds,

@@ -28,19 +28,6 @@ def doorkey():
     return env, params, parse_spec(env.default_spec)
 
 
-@pytest.fixture
-def staggered(monkeypatch):
-    """``make_algo`` returns the fake staggered run (seed s stops after STOPS[s] chunks); no real compile."""
-
-    def fake_make(name, config, env, env_params, spec):
-        run = _staggered_run(spec)
-        run.name, run.config = name, config
-        return run
-
-    monkeypatch.setattr(experiment, "make_algo", fake_make)
-    monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
-
-
 class StopAfter(experiment.StopRequest):
     """Asks the row to stop before its chunk number ``n`` (0-based)."""
 
