@@ -29,7 +29,7 @@ from lsts_jax.config import check_overrides, has_field, load_config, to_dict
 from lsts_jax.config import preset as preset_config
 from lsts_jax.curricula import dirl
 from lsts_jax.driver import COMPACT_SEEDS, Background, Precompiled, RowInterrupted, evaluate_seeds, precompile, train
-from lsts_jax.results import figure_png_bytes
+from lsts_jax.results import edge_tests, figure_png_bytes, route_fields
 from lsts_jax.rundir import atomic_write_bytes, prepare_run_dir
 from lsts_jax.spec import SpecGraph
 from lsts_jax.stopping import StopRequest, sigterm_sets
@@ -212,6 +212,9 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
             "nan": bool(host.nan[i]),
             "curve": {"interactions": [int(v) for v in x], "success": [round(float(v), 4) for v in y]},
             **seed_extras(host, i),
+            # the route: learned path, learned and discarded edges, and per edge what its test saw
+            **route_fields(algo.spec, host, i, main_ev),
+            **({"edge_tests": tests} if (tests := edge_tests(host, i)) is not None else {}),
         })
     inter = np.array([e["interactions_to_converge"] for e in per_seed], float)
     spent = np.array([e["interactions"] for e in per_seed], float)

@@ -27,8 +27,6 @@ def edge_label(spec: SpecGraph, e: int) -> str:
 
 def seed_summary(spec: SpecGraph, seed: int, state: Any, ev: Any, index: int) -> dict[str, Any]:
     """One entry of summary.json's ``seeds`` list from the batched final state and eval result."""
-    status = np.asarray(state.teacher.status[index])
-    path = [int(e) for e in np.asarray(ev.path[index]) if e >= 0]
     converged = bool(state.teacher.done[index])
     out = {
         "seed": int(seed),
@@ -38,14 +36,31 @@ def seed_summary(spec: SpecGraph, seed: int, state: Any, ev: Any, index: int) ->
         "rollin_interactions": int(state.rollin_interactions[index]),
         "success_rate": float(ev.success_rate[index]),
         "eval_episodes": int(ev.episodes[index]),
-        "path": ["&".join(sorted(spec.edges[e][2])) for e in path] if converged else [],
-        "path_edges": path if converged else [],
-        "learned_edges": [int(e) for e in np.flatnonzero(status == teacher_lib.LEARNED)],
-        "discarded_edges": [int(e) for e in np.flatnonzero(status == teacher_lib.DISCARDED)],
+        **route_fields(spec, state, index, ev),
         "teacher_steps": int(state.teacher_steps[index]),
         "nan": bool(state.nan[index]),
     }
     return out | edge_counters(state, index)
+
+
+def route_fields(spec: SpecGraph, state: Any, index: int, ev: Any = None) -> dict[str, Any]:
+    """Which route a seed learned: ``path`` (the learned path's labels; [] before convergence) and
+    ``path_edges`` (its edge ids) where ``ev`` has a path, ``learned_edges`` and ``discarded_edges`` (the
+    teacher's final statuses). Empty for states without a teacher (the full-task baselines). Shared by
+    summary.json and the table's rows, so a table says per seed which alternative route was discarded."""
+    teacher = getattr(state, "teacher", None)
+    if teacher is None or not hasattr(teacher, "status"):
+        return {}
+    status = np.asarray(teacher.status[index])
+    out: dict[str, Any] = {}
+    if ev is not None and hasattr(ev, "path"):
+        converged = bool(np.asarray(teacher.done[index]))
+        path = [int(e) for e in np.asarray(ev.path[index]) if e >= 0] if converged else []
+        out["path"] = ["&".join(sorted(spec.edges[e][2])) for e in path]
+        out["path_edges"] = path
+    out["learned_edges"] = [int(e) for e in np.flatnonzero(status == teacher_lib.LEARNED)]
+    out["discarded_edges"] = [int(e) for e in np.flatnonzero(status == teacher_lib.DISCARDED)]
+    return out
 
 
 def edge_counters(state: Any, index: int) -> dict[str, Any]:

@@ -836,3 +836,71 @@ def test_a_dirl_seed_entry_says_whether_the_run_ended_at_a_dead_end():
     conv = np.array([False, False])
     assert [seed_entry(None, dirl, i, i, conv, ev)["stuck"] for i in (0, 1)] == [True, False]
     assert "stuck" not in seed_entry(None, SimpleNamespace(**base), 0, 0, conv, ev)
+
+
+def test_table_rows_say_which_route_each_seed_learned_and_why_an_edge_failed(doorkey):
+    """A table row's seeds carry the route fields of summary.json (learned and discarded edges, the learned
+    path) and each edge's test state, so a seed that did not converge, or dropped an alternative route, says
+    which edge it was; the full-task baselines (no teacher) carry none of them."""
+    from types import SimpleNamespace
+
+    from flax import struct
+
+    from lsts_jax import experiment, results
+    from lsts_jax import teacher as teacher_lib
+    from lsts_jax.curricula.scratch import curve_append, curve_init
+
+    _, _, spec = doorkey
+    E = spec.num_edges
+    # Door-Key: Key2 (1) -> Door (3) -> Goal (4) learned, Key1 (0) and its Door (2) discarded
+    status = jnp.array([teacher_lib.DISCARDED, teacher_lib.LEARNED, teacher_lib.DISCARDED,
+                        teacher_lib.LEARNED, teacher_lib.LEARNED], jnp.int32)
+    state = SimpleNamespace(teacher=SimpleNamespace(status=status[None], done=jnp.array([True])))
+    ev = SimpleNamespace(path=jnp.array([[1, 3, 4, -1]]))
+    assert results.route_fields(spec, state, 0, ev) == {
+        "path": ["Key2", "Door", "Goal"], "path_edges": [1, 3, 4], "learned_edges": [1, 3, 4],
+        "discarded_edges": [0, 2]}
+    assert results.route_fields(spec, SimpleNamespace(), 0, ev) == {}
+
+    @struct.dataclass
+    class Teacher:
+        status: jax.Array
+        done: jax.Array
+        hist: jax.Array
+        hist_count: jax.Array
+
+    @struct.dataclass
+    class State:
+        interactions: jax.Array
+        nan: jax.Array
+        converged_at: jax.Array
+        teacher: Teacher
+        curve: object
+
+        @property
+        def finished(self):
+            return self.interactions >= 200
+
+    class Run(_FakeAlgo):  # stops at 200 interactions with edge 4 still active at 3 of 4 outcomes
+        def init(self, key):
+            z = jnp.zeros((), jnp.int32)
+            hist = jnp.zeros((E, 4)).at[4].set(jnp.array([1.0, 1.0, 0.0, 1.0]))
+            t = Teacher(status.at[4].set(teacher_lib.ACTIVE), jnp.array(False), hist,
+                        jnp.array([0, 9, 0, 9, 4], jnp.int32))
+            return State(z, jnp.array(False), z - 1, t, curve_init(8))
+
+        def chunk(self, s):
+            i = s.interactions + 100
+            return s.replace(interactions=i, curve=curve_append(s.curve, i, jnp.float32(0.0)))
+
+        def converged(self, s):
+            return s.converged_at >= 0
+
+        def make_evaluate(self, episodes):
+            return lambda s, key: jnp.float32(0.0)
+
+    r = experiment.run_algorithm(Run(spec, "lsts"), [0, 1], progress=False)
+    for seed in r["seeds"]:
+        assert seed["learned_edges"] == [1, 3] and seed["discarded_edges"] == [0, 2]
+        assert [t["status"] for t in seed["edge_tests"]][3:] == ["learned", "active"]
+        assert seed["edge_tests"][4]["ring_rate"] == 0.75 and seed["edge_tests"][4]["ring_count"] == 4
