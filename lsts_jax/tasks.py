@@ -239,9 +239,15 @@ class EdgeTaskEnv:
 
     # -- one step --------------------------------------------------------------------------------
     def step(
-        self, key: jax.Array, state: EdgeEnvState, action: jax.Array, ctx: TaskContext
+        self, key: jax.Array, state: EdgeEnvState, action: jax.Array, ctx: TaskContext,
+        may_continue: jax.Array | bool = True,
     ) -> tuple[jax.Array, EdgeEnvState, StepInfo]:
-        """Step the env, judge the executing edge, continue/auto-reset; returns (obs, state, info)."""
+        """Step the env, judge the executing edge, continue/auto-reset; returns (obs, state, info).
+
+        ``may_continue=False``: a success of the learned edge ends the episode even under LSTS^ct (the
+        greedy test envs: their steps train nothing, and a continuation would keep them from starting the
+        next episode of the edge under test, so its test window would span many more updates).
+        """
         cfg, arr = self.config, self.arrays
         k_env, k_next, k_reset = jax.random.split(key, 3)
         obs, env_state, _, terminated, _ = self.env.step_env(k_env, state.env, action, self.params)
@@ -265,7 +271,7 @@ class EdgeTaskEnv:
         if cfg.continue_tasks:
             cands = arr.out_edges[node] & (ctx.teacher.status != teacher_lib.DISCARDED)
             ct_next = teacher_lib.sample(ctx.teacher, k_next, self.teacher_config, candidates=cands)
-            can_continue = success & state.learning & ~at_accept & (ct_next >= 0)
+            can_continue = success & state.learning & ~at_accept & (ct_next >= 0) & may_continue
         else:
             ct_next = jnp.int32(-1)
             can_continue = jnp.zeros((), bool)

@@ -93,6 +93,23 @@ def test_continuation_samples_reach_the_continuation_edges_update_and_outcome_ri
     assert moved, "the PPO update must train Key2 -> Door on its continuation samples"
 
 
+def test_greedy_test_envs_take_no_continuation_tasks(doorkey):
+    """Under LSTS^ct the sampled envs continue after the learned edge's success; the greedy envs, whose
+    outcomes are the edge's test and whose steps train nothing, start the edge's next episode instead (a
+    continuation would spread the test window over many more updates)."""
+    setup = _setup(doorkey, TaskConfig(edge_budget=10, continue_tasks=True), "key2")
+    greedy = jnp.array([True, True, False, False])
+    _, teacher, _, infos, _ = _iterate(setup, greedy=greedy)
+    on_door = np.asarray(infos.edge) == KEY2_DOOR  # [T, B]
+    assert not on_door[:, :2].any(), "a greedy env ran a continuation task"
+    assert on_door[:, 2:].any(), "the sampled envs should still continue into Key2 -> Door"
+    # the ring holds the greedy envs' outcomes only: Key2's tests, none of the continuation edge
+    assert int(teacher.hist_count[KEY2]) > 0 and int(teacher.hist_count[KEY2_DOOR]) == 0
+    key2_ends = np.asarray(infos.done & (infos.edge == KEY2))[:, :2]
+    restarted = np.asarray(infos.episode_done)[:, :2]
+    assert (restarted[key2_ends]).all(), "a greedy env's Key2 segment must end its episode"
+
+
 def test_without_continue_tasks_the_success_ends_the_episode(doorkey):
     setup = _setup(doorkey, TaskConfig(edge_budget=10), "key2")
     _, teacher, _, infos, _ = _iterate(setup)

@@ -83,17 +83,20 @@ def rollout(
     that are trainable too where they run as an LSTS^ct continuation task (Algorithm 1 line 19 trains
     P[e~] on the continuation, though e~ is not active yet). A failed roll-in's outcome belongs to the
     episode's target (``StepInfo.rollin_failed``) and is kept where the target is trainable. ``greedy``: a
-    bool, or bool[B] per env (those envs run every policy, roll-ins included, with argmax actions).
+    bool, or bool[B] per env (those envs run every policy, roll-ins included, with argmax actions, and
+    take no continuation tasks: their episodes end with the edge they test).
     """
     num_envs = batch.obs.shape[0]
-    step_env = jax.vmap(task_env.step, in_axes=(0, 0, 0, None))
+    # greedy envs test the edge they run and train nothing: they take no LSTS^ct continuation tasks
+    may_continue = ~jnp.broadcast_to(jnp.asarray(greedy, bool), (num_envs,))
+    step_env = jax.vmap(task_env.step, in_axes=(0, 0, 0, None, 0))
 
     def one(carry, k):
         b = carry
         k_act, k_env = jax.random.split(k)
         edge = b.state.exec_edge
         action, logp, value, log_probs = learner.act_log_probs(params, b.obs, edge, k_act, greedy=greedy)
-        obs, state, info = step_env(jax.random.split(k_env, num_envs), b.state, action, ctx)
+        obs, state, info = step_env(jax.random.split(k_env, num_envs), b.state, action, ctx, may_continue)
         if trainable is not None:
             ok = trainable[edge]
             if continuation is not None:
