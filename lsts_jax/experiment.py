@@ -100,17 +100,24 @@ def curve_of(algo: Algorithm, host: Any, i: int) -> tuple[np.ndarray, np.ndarray
     return x, np.asarray(est)
 
 
-def seed_extras(host: Any, i: int) -> dict[str, Any]:
+def seed_extras(host: Any, i: int, spec: SpecGraph | None = None, ev: Any = None) -> dict[str, Any]:
     """Per-seed fields only some algorithms have: ``edge_interactions`` (learning steps per spec edge, like
-    ``lsts train``'s summary) where the state counts them (LSTS, LSTS^ct, DiRL, DiRL^c), and
+    ``lsts train``'s summary) where the state counts them (LSTS, LSTS^ct, DiRL, DiRL^c),
     ``completion_passed_at`` (interactions at which a completion-ordered success window first passed the
-    test, None if never; the full-task baselines and TSCL, whose test reads start order: lsts_jax.cohorts)."""
+    test, None if never; the full-task baselines and TSCL, whose test reads start order: lsts_jax.cohorts),
+    and where the state has a teacher the route (``results.route_fields`` of ``spec`` and the evaluation
+    ``ev``: learned path, learned and discarded edges) and each edge's ``edge_tests``."""
     extras: dict[str, Any] = {}
     if hasattr(host, "edge_interactions"):
         extras["edge_interactions"] = [int(v) for v in np.asarray(host.edge_interactions[i])]
     if hasattr(host, "completion_passed_at"):
         at = int(host.completion_passed_at[i])
         extras["completion_passed_at"] = at if at >= 0 else None
+    if spec is not None:
+        extras |= route_fields(spec, host, i, ev)
+    tests = edge_tests(host, i)
+    if tests is not None:
+        extras["edge_tests"] = tests
     return extras
 
 
@@ -211,10 +218,7 @@ def run_algorithm(algo: Algorithm, seeds: list[int], env_name: str = "doorkey", 
             "eval_episodes": int(eval_episodes),
             "nan": bool(host.nan[i]),
             "curve": {"interactions": [int(v) for v in x], "success": [round(float(v), 4) for v in y]},
-            **seed_extras(host, i),
-            # the route: learned path, learned and discarded edges, and per edge what its test saw
-            **route_fields(algo.spec, host, i, main_ev),
-            **({"edge_tests": tests} if (tests := edge_tests(host, i)) is not None else {}),
+            **seed_extras(host, i, algo.spec, main_ev),
         })
     inter = np.array([e["interactions_to_converge"] for e in per_seed], float)
     spent = np.array([e["interactions"] for e in per_seed], float)

@@ -23,7 +23,6 @@ import json
 import os
 import pickle
 import sys
-import tempfile
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -186,19 +185,15 @@ def compile_cached(fn: Callable[..., Any], args: Any, key: str) -> tuple[Any, bo
 def _store(path: str, exported: Any) -> None:
     """Pickle ``exported`` atomically (its VJP builder, a local function, is dropped: runs never
     differentiate a whole program); a directory that cannot be written is skipped."""
+    from lsts_jax.rundir import atomic_write_bytes
+
     names = {f.name for f in dataclasses.fields(exported)}
     slim = dataclasses.replace(exported, **{k: None for k in ("_get_vjp",) if k in names})
     try:
         os.makedirs(os.path.dirname(path), exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            pickle.dump(slim, f)
-        os.replace(tmp, path)
-    except Exception:  # noqa: BLE001 - a full disk or read-only cache: the run goes on
-        try:
-            os.unlink(tmp)
-        except (OSError, UnboundLocalError):
-            pass
+        atomic_write_bytes(path, pickle.dumps(slim))
+    except Exception:  # noqa: BLE001 - a full disk, a read-only cache or an unpicklable program: the run goes on
+        pass
 
 
 def entries(path: str | None = None) -> int:
