@@ -48,7 +48,7 @@ LEARNERS = ("ours", "anchor")
 ABLATIONS: dict[str, dict[str, str]] = {
     "no_rollback": {"ppo.rollback_kl": "none"},  # no rollback-KL check (its two extra forward passes)
     "no_greedy": {"greedy_fraction": "0"},  # no greedy share (one sampling path for every env)
-    "completion": {"window_order": "completion"},  # no start-ordered cohorts (the ring only)
+    "completion": {"window_order": "completion", "confirm_learned": "false"},  # the ring only, no cohorts
     "no_avoid": {"task.avoid_other_edges": "false"},  # the edge test without the other out-edges
     "select": {"ppo.network.edge_apply": "select"},  # every edge's network on the batch, then select
 }

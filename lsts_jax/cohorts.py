@@ -100,9 +100,12 @@ def set_running(c: Cohorts, task: jax.Array, running: jax.Array, start_bucket: j
     return c.replace(oldest=jnp.minimum(oldest, NO_RUNNING).astype(jnp.int32))
 
 
-def window_rate(c: Cohorts, window: int) -> tuple[jax.Array, jax.Array]:
-    """(success rate f32[K], episodes f32[K]) over the newest complete buckets holding >= ``window``."""
+def window_rate(c: Cohorts, window: int, since: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """(success rate f32[K], episodes f32[K]) over the newest complete buckets holding >= ``window``; with
+    ``since`` (i32[K]) only the buckets from ``since[k]`` on count for task k."""
     complete = (c.bucket >= 0) & (c.bucket < c.oldest[:, None])
+    if since is not None:
+        complete = complete & (c.bucket >= jnp.asarray(since, jnp.int32)[:, None])
     order = jnp.argsort(-jnp.where(complete, c.bucket, -1), axis=1)  # newest complete first
     n = jnp.take_along_axis(jnp.where(complete, c.n, 0.0), order, 1)
     s = jnp.take_along_axis(jnp.where(complete, c.s, 0.0), order, 1)

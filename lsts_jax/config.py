@@ -128,6 +128,7 @@ def reference_preset(env: str = "doorkey") -> LSTSConfig:
       ``task.avoid_other_edges=false`` give the reference run's hand-built starts and no avoid test.
     * the env's grid is [y, x] where MiniGrid's is [x, y]: a transposed image, the same network up to
       transposed kernels (both spatial axes pool alike).
+    * an edge is learned at its first passed test (``confirm_learned=false``, Algorithm 1 as written).
     * DiRL's K and the full-task baselines' 500-step episodes are the paper preset's; QRM keeps the paper
       preset's DQN (it has no PPO).
     """
@@ -142,7 +143,7 @@ def reference_preset(env: str = "doorkey") -> LSTSConfig:
         rollback_kl=None, network=NetworkConfig(arch="reference", conv_channels=(8, 16)),
     )
     return LSTSConfig(teacher=TeacherConfig(), task=TaskConfig(edge_budget=500), ppo=ppo, budget=50_000_000,
-                      chunk_iterations=10, train_edges="current")
+                      chunk_iterations=10, train_edges="current", confirm_learned=False)
 
 
 def preset_env_options(name: str, env: str) -> dict[str, Any]:
@@ -242,26 +243,34 @@ def _coerce(value: Any, current: Any, path: str, optional: bool = False) -> Any:
 
 
 def apply_overrides(config: Any, overrides: Mapping[str, Any]) -> Any:
-    """Return ``config`` with dotted-path overrides applied, e.g. ``{"ppo.network.arch": "paper"}``."""
-    for path, value in overrides.items():
-        config = _set(config, path.split("."), value, path)
-    return config
+    """Return ``config`` with dotted-path overrides applied, e.g. ``{"ppo.network.arch": "paper"}``.
+
+    The overrides of one config level are applied together (one ``dataclasses.replace`` per level, innermost
+    first), so fields that are only valid in combination (``window_order=completion`` with
+    ``confirm_learned=false``) can be set in any order; a later override of the same path wins."""
+    return _set_all(config, [(path.split("."), value, path) for path, value in overrides.items()])
 
 
-def _set(obj: Any, parts: list[str], value: Any, path: str) -> Any:
+def _set_all(obj: Any, items: list[tuple[list[str], Any, str]]) -> Any:
     fields = {f.name: f for f in dataclasses.fields(obj)}
-    name = parts[0]
-    if name not in fields:
-        raise ValueError(f"unknown config field {path!r}; allowed at this level: {', '.join(sorted(fields))}")
-    current = getattr(obj, name)
-    if len(parts) > 1:
-        if not dataclasses.is_dataclass(current):
-            raise ValueError(f"config field {'.'.join(parts[:1])!r} in {path!r} has no sub-fields")
-        return dataclasses.replace(obj, **{name: _set(current, parts[1:], value, path)})
-    if dataclasses.is_dataclass(current):
-        raise ValueError(f"config field {path!r} is a group; set one of its fields, e.g. {path}.<field>")
-    optional = "None" in str(fields[name].type)  # annotations are strings here (``from __future__``)
-    return dataclasses.replace(obj, **{name: _coerce(value, current, path, optional)})
+    leaves: dict[str, Any] = {}
+    groups: dict[str, list[tuple[list[str], Any, str]]] = {}
+    for parts, value, path in items:
+        name = parts[0]
+        if name not in fields:
+            raise ValueError(f"unknown config field {path!r}; allowed at this level: {', '.join(sorted(fields))}")
+        current = getattr(obj, name)
+        if len(parts) > 1:
+            if not dataclasses.is_dataclass(current):
+                raise ValueError(f"config field {'.'.join(parts[:1])!r} in {path!r} has no sub-fields")
+            groups.setdefault(name, []).append((parts[1:], value, path))
+            continue
+        if dataclasses.is_dataclass(current):
+            raise ValueError(f"config field {path!r} is a group; set one of its fields, e.g. {path}.<field>")
+        optional = "None" in str(fields[name].type)  # annotations are strings here (``from __future__``)
+        leaves[name] = _coerce(value, current, path, optional)
+    changes = {name: _set_all(getattr(obj, name), sub) for name, sub in groups.items()} | leaves
+    return dataclasses.replace(obj, **changes) if changes else obj
 
 
 def parse_env_options(env: str, raw: Mapping[str, str]) -> dict[str, Any]:

@@ -52,10 +52,12 @@ def init_for(config: Any, num_edges: int, num_nodes: int, num_envs: int, share: 
 
 
 def observe(c: cohorts_lib.Cohorts, iteration: jax.Array, num_steps: int, infos: Any, env_state: Any,
-            rollin_failures_count: bool, envs: jax.Array | None = None) -> cohorts_lib.Cohorts:
+            rollin_failures_count: bool, envs: jax.Array | None = None,
+            running_envs: jax.Array | None = None) -> cohorts_lib.Cohorts:
     """One rollout (iteration ``iteration``, ``infos`` [T, B]) seen by the edge cohorts: the outcomes the
-    teacher's ring gets (``teacher_outcomes``, of the envs marked in ``envs`` bool[B] if given), and the
-    episodes still running after it (``env_state``: the batch's ``EdgeEnvState``)."""
+    teacher's ring gets (``teacher_outcomes``, of the envs marked in ``envs``, bool[B] or per step bool[T, B],
+    if given), and the episodes still running after it (``env_state``: the batch's ``EdgeEnvState``; of the
+    envs marked in ``running_envs`` bool[B], by default ``envs`` when it is bool[B])."""
     from lsts_jax.curricula.common import teacher_outcomes  # common imports the curricula's pieces
 
     edge, success, valid = teacher_outcomes(infos, rollin_failures_count)
@@ -66,20 +68,50 @@ def observe(c: cohorts_lib.Cohorts, iteration: jax.Array, num_steps: int, infos:
     elapsed = jnp.where(continuing, st.seg_t, st.ep_t)
     running = jnp.ones(run_edge.shape, bool)
     if envs is not None:
-        valid = valid & envs[None, :]
-        running = running & envs
+        envs = jnp.asarray(envs, bool)
+        valid = valid & (envs if envs.ndim == 2 else envs[None, :])
+        if running_envs is None and envs.ndim == 1:
+            running_envs = envs
+    if running_envs is not None:
+        running = running & running_envs
     return cohorts_lib.observe(c, iteration, num_steps, edge, success, valid, length, run_edge, running, elapsed)
 
 
 def passed(order: str, c: cohorts_lib.Cohorts, teacher: teacher_lib.TeacherState,
-           config: teacher_lib.TeacherConfig) -> jax.Array:
+           config: teacher_lib.TeacherConfig, since: jax.Array | None = None) -> jax.Array:
     """bool[E]: each edge's convergence test, its window read in ``order`` ("start": these cohorts, with
-    the ring's ``min_count``; "completion": ``teacher.converged`` on the ring)."""
+    the ring's ``min_count``, from bucket ``since[e]`` on if given; "completion": ``teacher.converged`` on
+    the ring)."""
     edges = jnp.arange(teacher.hist_count.shape[0])
     if order == "completion":
         return jax.vmap(lambda e: teacher_lib.converged(teacher, e, config))(edges)
-    rate, count = cohorts_lib.window_rate(c, config.window)
+    rate, count = cohorts_lib.window_rate(c, config.window, since)
     return (count >= config.window) & (rate > config.threshold) & (teacher.hist_count > config.min_count)
+
+
+def confirm(c: cohorts_lib.Cohorts, teacher: teacher_lib.TeacherState, config: teacher_lib.TeacherConfig,
+            held: jax.Array, since: jax.Array, edge: jax.Array, next_bucket: jax.Array
+            ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The two-window test of ``confirm_learned``: (passed bool[E] for the teacher, held, since).
+
+    Why: the parameters that pass a test are never quite the ones that produced its window. A window holds
+    only complete start buckets, so its newest outcome is at least an edge budget old, and the policy kept
+    training meanwhile; with a greedy test, an argmax that flips in those updates freezes an edge that fails
+    from some starts, and every later edge's test (run through that roll-in) is capped below the threshold.
+    So when the current ``edge`` first passes, it is *held*: frozen, its window restarted at
+    ``next_bucket`` (the next rollout's start bucket). It is passed to the teacher (marked learned) when a
+    full window of the held policy's own episodes passes too, and released (trains again) when such a full
+    window fails; its window then keeps starting at ``since``, so the failing outcomes age out of it."""
+    e = jnp.maximum(edge, 0)
+    ok = passed("start", c, teacher, config, since)
+    full = cohorts_lib.window_rate(c, config.window, since)[1] >= config.window
+    active = (edge >= 0) & (teacher.status[e] == teacher_lib.ACTIVE)
+    start = active & ~held[e] & ok[e]
+    confirmed = active & held[e] & ok[e]
+    release = active & held[e] & full[e] & ~ok[e]
+    held = held.at[e].set(jnp.where(start, True, jnp.where(confirmed | release, False, held[e])))
+    since = since.at[e].set(jnp.where(start, jnp.asarray(next_bucket, jnp.int32), since[e]))
+    return jnp.zeros_like(ok).at[e].set(confirmed), held, since
 
 
 def check_order(order: str, config: teacher_lib.TeacherConfig, prefix: str = "") -> None:

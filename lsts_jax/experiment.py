@@ -454,7 +454,7 @@ RESULT_NEUTRAL_FIELDS = ("network.edge_apply",)
 
 #: Fields added after results were stored, with the value that reproduces the behaviour from before they
 #: existed: a stored row that lacks one matches today's config when today's holds that value.
-ADDED_FIELDS: dict[str, Any] = {"keep_tested_params": False}
+ADDED_FIELDS: dict[str, Any] = {"keep_tested_params": False, "confirm_learned": False}
 
 
 def stale_fields(row: dict[str, Any], config: Any) -> list[str]:

@@ -90,8 +90,10 @@ def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
     why: ``status``, the teacher ring's success over its last episodes (``ring_rate`` of ``ring_count``
     recorded ever, in completion order) and, with start-ordered windows, the window the test reads
     (``start_rate`` over ``start_count`` episodes of complete start buckets) and ``open_buckets``, how many
-    iterations back the edge's oldest still-running episode started (0: none running). None for states
-    without a teacher."""
+    iterations back the edge's oldest still-running episode started (0: none running); under
+    ``confirm_learned`` the window is the one the test reads (from the edge's ``since`` bucket), ``held``
+    says the edge is held now and ``holds`` how often it was (every hold but a learned edge's last was
+    released). None for states without a teacher."""
     teacher = getattr(state, "teacher", None)
     if teacher is None or not hasattr(teacher, "hist"):
         return None
@@ -103,10 +105,15 @@ def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
     start = None
     if c is not None and np.asarray(c.n).shape[-1] > 1:
         one = jax.tree.map(lambda x: np.asarray(x)[index], c)
-        rate, n = (np.asarray(x) for x in cohorts_lib.window_rate(one, h))
+        since = getattr(state, "since", None)
+        since = None if since is None else np.asarray(since)[index]
+        rate, n = (np.asarray(x) for x in cohorts_lib.window_rate(one, h, since))
         oldest = np.asarray(one.oldest)
         it = int(np.asarray(state.iteration[index])) if hasattr(state, "iteration") else None
         start = rate, n, oldest, it
+    holds = getattr(state, "holds", None)
+    if holds is not None:
+        held, holds = np.asarray(state.held)[index], np.asarray(holds)[index]
     rows = []
     for e in range(hist.shape[0]):
         k = int(min(count[e], h))
@@ -119,6 +126,8 @@ def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
             row["start_count"] = int(n[e])
             running = int(oldest[e]) != int(cohorts_lib.NO_RUNNING) and it is not None
             row["open_buckets"] = it - int(oldest[e]) if running else 0
+        if holds is not None:
+            row["held"], row["holds"] = bool(held[e]), int(holds[e])
         rows.append(row)
     return rows
 

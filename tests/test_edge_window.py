@@ -72,7 +72,7 @@ def test_start_order_is_validated_on_the_host():
         LSTSConfig(window_order="newest")
     with pytest.raises(ValueError, match="cannot be combined with teacher.plateau"):
         LSTSConfig(teacher=teacher_lib.TeacherConfig(plateau=True))
-    LSTSConfig(teacher=teacher_lib.TeacherConfig(plateau=True), window_order="completion")
+    LSTSConfig(teacher=teacher_lib.TeacherConfig(plateau=True), window_order="completion", confirm_learned=False)
     with pytest.raises(ValueError, match="dirl.window_order must be one of"):
         dirl.DiRLConfig(window_order="x")
 

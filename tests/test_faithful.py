@@ -165,6 +165,90 @@ def test_greedy_envs_are_counted_kept_out_of_the_loss_and_fill_the_ring(doorkey)
     assert int(episodes[KEY2]) == int((rec[:, 1:] & (edge[:, 1:] == KEY2)).sum())
 
 
+def test_a_held_edge_trains_nothing_and_every_episode_of_it_tests_greedily(doorkey):
+    """``confirm_learned``'s held edge: its samples are no training data, and every env whose episode
+    targets it acts greedily and feeds the ring (not only the greedy share); the step score gets none."""
+    setup = _setup(doorkey, TaskConfig(edge_budget=10), "key2")
+    greedy = jnp.arange(4) < 1
+    held = jnp.zeros(5, bool).at[KEY2].set(True)
+    _, teacher, _, infos, _ = _iterate(setup, greedy=greedy, frozen=held, greedy_targets=held)
+    edge, rec = np.asarray(infos.edge), np.asarray(infos.record)
+    assert not np.asarray(infos.learn).any()
+    n_all = int((rec & (edge == KEY2)).sum())
+    assert n_all > int((rec[:, :1] & (edge[:, :1] == KEY2)).sum()) and int(teacher.hist_count[KEY2]) == n_all
+    from lsts_jax.curricula.common import tested_envs
+
+    tested = tested_envs(greedy[None, :], held, infos.target)
+    assert bool(tested.all())
+    episodes, _ = per_edge_outcomes(infos, 5, envs=~tested)
+    assert int(episodes[KEY2]) == 0
+
+
+def test_confirm_holds_an_edge_then_learns_or_releases_it_on_a_fresh_window():
+    """``edge_window.confirm``: a first pass holds the edge and restarts its window; a full fresh window that
+    passes marks it learned, one that fails releases it."""
+    from lsts_jax import cohorts, edge_window
+
+    cfg = teacher_lib.TeacherConfig(window=4, threshold=0.7, min_episodes=1)
+    teacher = teacher_lib.init(parse_spec("A").arrays, cfg)
+    teacher = teacher.replace(hist_count=jnp.full_like(teacher.hist_count, 100))
+    c = cohorts.init(1, 8)
+
+    def fill(c, bucket, successes):
+        n = len(successes)
+        return cohorts.record(c, jnp.zeros(n, jnp.int32), jnp.asarray(successes), jnp.ones(n, bool),
+                              jnp.full(n, bucket, jnp.int32))
+
+    held, since, e = jnp.zeros(1, bool), jnp.full(1, -1, jnp.int32), jnp.int32(0)
+    c = fill(c, 0, [True] * 4).replace(oldest=jnp.full(1, cohorts.NO_RUNNING, jnp.int32))
+    passed, held, since = edge_window.confirm(c, teacher, cfg, held, since, e, jnp.int32(1))
+    assert not bool(passed[0]) and bool(held[0]) and int(since[0]) == 1  # held, window restarts at bucket 1
+    passed, held2, _ = edge_window.confirm(c, teacher, cfg, held, since, e, jnp.int32(1))
+    assert not bool(passed[0]) and bool(held2[0])  # the old window does not count, nothing fresh yet
+    good = fill(c, 1, [True, True, True, True])
+    passed, held_g, _ = edge_window.confirm(good, teacher, cfg, held, since, e, jnp.int32(2))
+    assert bool(passed[0]) and not bool(held_g[0])  # confirmed: learned
+    bad = fill(c, 1, [True, False, False, True])
+    passed, held_b, since_b = edge_window.confirm(bad, teacher, cfg, held, since, e, jnp.int32(2))
+    assert not bool(passed[0]) and not bool(held_b[0]) and int(since_b[0]) == 1  # released, trains again
+
+
+def test_confirmed_edges_are_learned_with_exactly_the_parameters_their_fresh_window_tested(doorkey):
+    """In a tiny LSTS run an edge is held (frozen) at its first pass and learned later with unchanged
+    parameters; with ``confirm_learned=false`` the first pass marks it learned."""
+    import dataclasses
+
+    from lsts_jax.curricula.lsts import LSTSConfig, make_run
+
+    env, params, _ = doorkey
+    spec = parse_spec("!Lava ; Key1")  # a !Lava edge holds at the first step: it passes at once
+    base = LSTSConfig(
+        ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
+        teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8), budget=8 * 8 * 60, chunk_iterations=3,
+        greedy_fraction=0.25)
+    first = lambda tree: jax.tree.map(lambda x: np.asarray(x[0]), tree)  # noqa: E731
+    for confirm in (True, False):
+        run = make_run(dataclasses.replace(base, confirm_learned=confirm), env, params, spec)
+        step = jax.jit(run._iteration)
+        s, held_at, held_params = run.init(jax.random.PRNGKey(3)), None, None
+        for i in range(60):
+            s = step(s)
+            if held_at is None and bool(s.held[0]):
+                held_at, held_params = i, first(s.learner.params)
+            if int(s.teacher.status[0]) == teacher_lib.LEARNED:
+                break
+        assert int(s.teacher.status[0]) == teacher_lib.LEARNED
+        if confirm:
+            assert held_at is not None and held_at < i and not bool(s.held[0])
+            same = jax.tree.map(np.array_equal, first(s.learner.params), held_params)
+            assert all(jax.tree.leaves(same))
+        else:
+            assert held_at is None
+    with pytest.raises(ValueError, match="confirm_learned=True needs window_order='start'"):
+        LSTSConfig(window_order="completion")
+    LSTSConfig(window_order="completion", confirm_learned=False)
+
+
 def test_greedy_fraction_config():
     from lsts_jax.curricula.lsts import LSTSConfig
 

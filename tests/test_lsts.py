@@ -530,7 +530,8 @@ def test_keep_tested_params_gives_a_newly_learned_edge_the_parameters_its_test_r
     spec = parse_spec("!Lava ; Key1")
     results = {}
     for keep in (False, True):
-        cfg = dataclasses.replace(TINY, keep_tested_params=keep, greedy_fraction=0.0, budget=8 * 8 * 40)
+        cfg = dataclasses.replace(TINY, keep_tested_params=keep, greedy_fraction=0.0, budget=8 * 8 * 40,
+                                  confirm_learned=False)
         run = make_run(cfg, env, params, spec)
         step = jax.jit(run._iteration)
         s = run.init(jax.random.PRNGKey(3))

@@ -78,3 +78,19 @@ def test_scalar_helpers():
         require_counter_range("n", 2**31, x64=False)
     with pytest.raises(TypeError):
         check_config(LSTSConfig)  # the class, not an instance
+
+
+def test_overrides_that_are_only_valid_together_apply_in_any_order():
+    """``--set`` overrides of one config level are applied together: ``window_order=completion`` needs
+    ``confirm_learned=false``, and either order works; alone it is one clear error naming both fields."""
+    from lsts_jax.config import apply_overrides, load_config
+
+    cfg = load_config("lsts", "doorkey", "quick")
+    for over in ({"window_order": "completion", "confirm_learned": "false"},
+                 {"confirm_learned": "false", "window_order": "completion"}):
+        out = apply_overrides(cfg, over)
+        assert out.window_order == "completion" and out.confirm_learned is False
+    with pytest.raises(ValueError, match="confirm_learned=True needs window_order='start'"):
+        apply_overrides(cfg, {"window_order": "completion"})
+    nested = apply_overrides(cfg, {"ppo.lr": "2e-3", "ppo.network.hidden": "32", "budget": "1000"})
+    assert (nested.ppo.lr, nested.ppo.network.hidden, nested.budget) == (2e-3, 32, 1000)

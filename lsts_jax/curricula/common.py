@@ -74,6 +74,8 @@ def rollout(
     greedy: bool | jax.Array = False,
     trainable: jax.Array | None = None,
     continuation: jax.Array | None = None,
+    frozen: jax.Array | None = None,
+    greedy_targets: jax.Array | None = None,
 ) -> tuple[EnvBatch, Transition, StepInfo, jax.Array]:
     """``num_steps`` steps of every env; returns (batch, transitions [T, B], infos [T, B], last_value [B]).
 
@@ -84,18 +86,22 @@ def rollout(
     P[e~] on the continuation, though e~ is not active yet). A failed roll-in's outcome belongs to the
     episode's target (``StepInfo.rollin_failed``) and is kept where the target is trainable. ``greedy``: a
     bool, or bool[B] per env (those envs run every policy, roll-ins included, with argmax actions, and
-    take no continuation tasks: their episodes end with the edge they test).
+    take no continuation tasks: their episodes end with the edge they test). ``frozen`` (bool[E]): edges
+    whose outcomes are recorded but whose samples are no training data (``confirm_learned``'s held edges);
+    ``greedy_targets`` (bool[E]): episodes whose target is one of these act greedily too (see
+    :func:`tested_envs`).
     """
     num_envs = batch.obs.shape[0]
-    # greedy envs test the edge they run and train nothing: they take no LSTS^ct continuation tasks
-    may_continue = ~jnp.broadcast_to(jnp.asarray(greedy, bool), (num_envs,))
     step_env = jax.vmap(task_env.step, in_axes=(0, 0, 0, None, 0))
 
     def one(carry, k):
         b = carry
         k_act, k_env = jax.random.split(k)
         edge = b.state.exec_edge
-        action, logp, value, log_probs = learner.act_log_probs(params, b.obs, edge, k_act, greedy=greedy)
+        act_greedy = greedy if greedy_targets is None else tested_envs(greedy, greedy_targets, b.state.target)
+        # greedy envs test the edge they run and train nothing: they take no LSTS^ct continuation tasks
+        may_continue = ~jnp.broadcast_to(jnp.asarray(act_greedy, bool), (num_envs,))
+        action, logp, value, log_probs = learner.act_log_probs(params, b.obs, edge, k_act, greedy=act_greedy)
         obs, state, info = step_env(jax.random.split(k_env, num_envs), b.state, action, ctx, may_continue)
         if trainable is not None:
             ok = trainable[edge]
@@ -103,6 +109,8 @@ def rollout(
                 ok = ok | (info.continuation & continuation[edge])
             info = info.replace(learn=info.learn & ok, record=info.record & ok,
                                 rollin_failed=info.rollin_failed & trainable[info.target])
+        if frozen is not None:
+            info = info.replace(learn=info.learn & ~frozen[edge])
         tr = Transition(
             obs=b.obs,
             edge=edge,
@@ -121,6 +129,20 @@ def rollout(
     return batch, traj, infos, last_value
 
 
+def tested_envs(greedy: bool | jax.Array | None, greedy_targets: jax.Array | None, target: jax.Array) -> jax.Array:
+    """bool of ``target``'s shape ([B] or [T, B]): the envs whose episodes act greedily and feed the
+    convergence test: the greedy share (``greedy``, bool[B]) and, with ``greedy_targets`` (bool[E]), every
+    env whose episode targets one of those edges (a held edge trains on nothing, so each of its episodes
+    can be a test episode, and the test window fills ``1 / greedy_fraction`` times faster)."""
+    out = jnp.zeros(target.shape, bool)
+    if greedy is not None:
+        g = jnp.asarray(greedy, bool)
+        out = out | (g if g.ndim == 0 else jnp.broadcast_to(g, target.shape))
+    if greedy_targets is not None:
+        out = out | greedy_targets[target]
+    return out
+
+
 def teacher_outcomes(infos: StepInfo, rollin_failures_count: bool = False) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(edge, success, valid), each of the infos' shape: the outcomes a block of steps hands the teacher.
 
@@ -137,10 +159,11 @@ def per_edge_outcomes(
     infos: StepInfo, num_edges: int, rollin_failures_count: bool = False, envs: jax.Array | None = None
 ) -> tuple[jax.Array, jax.Array]:
     """(episodes [E], successes [E]) of the outcomes (``teacher_outcomes``) in a [T, B] block of infos,
-    optionally of the envs marked in ``envs`` (bool[B]) only."""
+    optionally of the envs marked in ``envs`` (bool[B], or per step bool[T, B]) only."""
     edge, success, valid = teacher_outcomes(infos, rollin_failures_count)
     if envs is not None:
-        valid = valid & envs[None, :]
+        envs = jnp.asarray(envs, bool)
+        valid = valid & (envs if envs.ndim == 2 else envs[None, :])
     w = valid.astype(jnp.float32).reshape(-1)
     edge = edge.reshape(-1)
     episodes = edge_sum(w, edge, num_edges)
@@ -185,6 +208,8 @@ def learn_iteration(
     rollin_failures_count: bool = False,
     greedy: jax.Array | None = None,
     stats: chunk_metrics.ChunkMetrics | None = None,
+    frozen: jax.Array | None = None,
+    greedy_targets: jax.Array | None = None,
 ) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array, chunk_metrics.ChunkMetrics | None]:
     """One edge-learning iteration shared by the edge curricula (LSTS, DiRL).
 
@@ -194,8 +219,9 @@ def learn_iteration(
     update (restricted to the ``focus`` edges if given, see ``PPO.update``), keep the old learner if a
     loss became NaN, and add the update's means to ``stats`` (if given). ``greedy`` (bool[B]): those envs
     act with argmax actions; their steps are counted but are no training data, and only their outcomes go
-    to the teacher's ring (the convergence test). Returns (envs, teacher, learner_state, infos [T, B], nan,
-    stats).
+    to the teacher's ring (the convergence test). ``frozen`` / ``greedy_targets``: see :func:`rollout`; the
+    episodes ``greedy_targets`` makes greedy feed the ring as the greedy share's do. Returns (envs, teacher,
+    learner_state, infos [T, B], nan, stats).
     """
     if trainable is None:
         trainable = teacher.status == teacher_lib.ACTIVE
@@ -205,11 +231,13 @@ def learn_iteration(
     envs, traj, infos, last_value = rollout(
         learner, task_env, learner_state.params, envs, ctx, k_roll, num_steps,
         greedy=False if greedy is None else greedy, trainable=trainable, continuation=continuation,
+        frozen=frozen, greedy_targets=greedy_targets,
     )
     edge, success, valid = teacher_outcomes(infos, rollin_failures_count)
     if greedy is not None:
-        traj = traj.replace(learn=traj.learn & ~greedy[None, :])
-        valid = valid & greedy[None, :]
+        tested = tested_envs(greedy[None, :], greedy_targets, infos.target)
+        traj = traj.replace(learn=traj.learn & ~tested)
+        valid = valid & tested
     teacher = teacher_lib.record(teacher, edge.reshape(-1), success.reshape(-1), valid.reshape(-1))
     new_learner, metrics = learner.update(learner_state, traj, last_value, k_upd, focus=focus)
     nan = jnp.isnan(metrics["loss"]) | nan

@@ -36,6 +36,7 @@ from lsts_jax.curricula.common import (
     per_edge_outcomes,
     reset_batch,
     run_iterations,
+    tested_envs,
 )
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import TaskConfig, make_context
@@ -79,10 +80,21 @@ class LSTSConfig:
     # iteration in which it converged is dropped for it (that update ran after the outcomes the test read,
     # and a near-tie argmax can flip in it). False: the edge keeps that last update (Algorithm 1 as written).
     keep_tested_params: bool = False
+    # An edge that passes its test is first *held*: frozen (no more updates; every env whose episode targets
+    # it acts greedily and feeds its test) and marked learned only when a fresh window of the frozen policy's
+    # own episodes passes too; a full fresh window that fails releases it to train on
+    # (``edge_window.confirm``). The learned chain is then exactly the policy that was tested. Needs
+    # ``window_order="start"``. False: the first pass marks the edge learned (Algorithm 1 as written).
+    confirm_learned: bool = True
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
         edge_window.check_order(self.window_order, self.teacher)
+        if not isinstance(self.confirm_learned, bool):
+            raise ValueError(f"confirm_learned must be a bool, got {self.confirm_learned!r}")
+        if self.confirm_learned and self.window_order != "start":
+            raise ValueError("confirm_learned=True needs window_order='start' (the held edge's fresh window is "
+                             "read from its start buckets); set confirm_learned=false or window_order=start")
         if not isinstance(self.keep_tested_params, bool):
             raise ValueError(f"keep_tested_params must be a bool, got {self.keep_tested_params!r}")
         require_train_until(self)
@@ -164,6 +176,9 @@ class RunState(TeacherStepState):
     envs: EnvBatch
     stats: chunk_metrics.ChunkMetrics  # this chunk's PPO metrics per edge (``chunk_metrics.PPO_METRICS``)
     cohorts: cohorts_lib.Cohorts  # the edges' start-ordered outcomes (``window_order="start"``; else unused)
+    held: jax.Array  # bool[E]: edges passed once and frozen until a fresh window confirms (``confirm_learned``)
+    since: jax.Array  # i32[E]: first start bucket each edge's test reads (-1: all; ``confirm_learned``)
+    holds: jax.Array  # i32[E]: times each edge was held (each but a learned edge's last one was released)
 
 
 def init_log(capacity: int, num_edges: int) -> CurveLog:
@@ -335,7 +350,9 @@ class LSTSRun(EdgeCurriculum):
         stats = chunk_metrics.init(chunk_metrics.PPO_METRICS, self.agent.num_edges)
         return RunState(
             key=key, teacher=teacher, learner=learner, envs=envs, cur_edge=cur, stats=stats,
-            cohorts=self._init_cohorts(), **fresh_counters(E, cfg.log_capacity),
+            cohorts=self._init_cohorts(), held=jnp.zeros(E, bool), since=jnp.full(E, -1, jnp.int32),
+            holds=jnp.zeros(E, jnp.int32),
+            **fresh_counters(E, cfg.log_capacity),
         )
 
     def _init_cohorts(self) -> cohorts_lib.Cohorts:
@@ -359,6 +376,8 @@ class LSTSRun(EdgeCurriculum):
             active = s.teacher.status == teacher_lib.ACTIVE
             trainable = jnp.where(s.teacher.done, learned_path_mask(s.teacher, self.arrays, E), active)
         greedy = self.greedy_envs
+        frozen = s.held if cfg.confirm_learned else None
+        greedy_targets = frozen if greedy is not None else None
         envs, teacher, learner, infos, nan, stats = learn_iteration(
             self.agent,
             self.task_env,
@@ -375,10 +394,13 @@ class LSTSRun(EdgeCurriculum):
             rollin_failures_count=cfg.rollin_failures_count,
             greedy=greedy,
             stats=s.stats,
+            frozen=frozen,
+            greedy_targets=greedy_targets,
         )
+        tested = None if greedy is None else tested_envs(greedy[None, :], greedy_targets, infos.target)
         # the teacher step's score (progress signal, episodes_per_step): the sampling envs' outcomes
         episodes, successes = per_edge_outcomes(
-            infos, E, cfg.rollin_failures_count, envs=None if greedy is None else ~greedy
+            infos, E, cfg.rollin_failures_count, envs=None if tested is None else ~tested
         )
 
         s = count_iteration(
@@ -386,11 +408,15 @@ class LSTSRun(EdgeCurriculum):
             nan=nan, stats=stats, step_episodes=s.step_episodes + episodes,
             step_successes=s.step_successes + successes,
         )
-        s = self._observe(s, infos)
+        s = self._observe(s, infos, tested, greedy_targets)
 
         def teacher_step(st: RunState) -> RunState:
             passed = None if cfg.window_order != "start" else edge_window.passed(
                 cfg.window_order, st.cohorts, st.teacher, tcfg)
+            if cfg.confirm_learned:
+                passed, held, since = edge_window.confirm(
+                    st.cohorts, st.teacher, tcfg, st.held, st.since, st.cur_edge, st.iteration)
+                st = st.replace(held=held, since=since, holds=st.holds + (held & ~st.held).astype(jnp.int32))
             return maybe_end_teacher_step(
                 st, k_sample, self.arrays, tcfg, cfg.log_capacity, continue_tasks=cfg.task.continue_tasks,
                 passed=passed,
@@ -416,14 +442,19 @@ class LSTSRun(EdgeCurriculum):
             opt_state=where_edges(newly, old.opt_state, new.opt_state),
         ))
 
-    def _observe(self, s: RunState, infos: Any) -> RunState:
+    def _observe(self, s: RunState, infos: Any, tested: jax.Array | None, greedy_targets: jax.Array | None
+                 ) -> RunState:
         """See the iteration's step reports ([T, B]) before the teacher step may end: the edge cohorts of
-        ``window_order="start"`` (the outcomes the ring got: the greedy share's)."""
+        ``window_order="start"`` (the outcomes the ring got: ``tested``, the greedy share's and, with
+        ``greedy_targets``, those of the episodes of held edges)."""
         cfg = self.config
         if cfg.window_order != "start":
             return s
+        running = None
+        if tested is not None:
+            running = tested_envs(self.greedy_envs, greedy_targets, s.envs.state.target)
         c = edge_window.observe(s.cohorts, s.iteration - 1, cfg.ppo.num_steps, infos, s.envs.state,
-                                cfg.rollin_failures_count, envs=self.greedy_envs)
+                                cfg.rollin_failures_count, envs=tested, running_envs=running)
         return s.replace(cohorts=c)
 
     def run(self, key: jax.Array) -> RunState:

@@ -119,7 +119,8 @@ class TSCLConfig:
         task = TaskConfig(edge_budget=self.episode_budget, start="rollin", avoid_other_edges=False)
         return LSTSConfig(teacher=teacher, task=task, ppo=self.ppo, budget=self.budget,
                           log_capacity=self.log_capacity, chunk_iterations=self.chunk_iterations,
-                          rollin_failures_count=False, greedy_fraction=0.0, window_order="completion")
+                          rollin_failures_count=False, greedy_fraction=0.0, window_order="completion",
+                          confirm_learned=False)
 
     @property
     def target_config(self) -> teacher_lib.TeacherConfig:
@@ -171,7 +172,7 @@ class TSCLRun(ChunkedRun, SuccessEvaluation, LSTSRun):
                          completion_passed_at=jnp.full((), -1, jnp.int32),
                          curve=curve_init(self.config.log_capacity))
 
-    def _observe(self, s: TSCLState, infos) -> TSCLState:
+    def _observe(self, s: TSCLState, infos, *_: Any) -> TSCLState:
         st = s.envs.state
         c = cohorts_lib.observe(s.cohorts, s.iteration - 1, self.config.ppo.num_steps, infos.edge, infos.success,
                                 infos.record, infos.seg_len, st.exec_edge, st.learning, st.seg_t)
