@@ -133,3 +133,8 @@ def test_summary_edge_tests_report_ring_and_start_windows_per_edge():
     assert e1 == {"status": "active", "ring_rate": None, "ring_count": 0, "start_rate": None, "start_count": 0,
                   "open_buckets": 4}
     assert results.edge_tests(SimpleNamespace(), 0) is None
+    # ``confirm_learned``: edge 0 held since bucket 1 reads only its outcome of bucket 1, and says so
+    held = SimpleNamespace(**vars(state), held=np.array([[True, False]]), holds=np.array([[2, 0]]),
+                           since=np.array([[1, -1]]))
+    e0, _ = results.edge_tests(held, 0)
+    assert (e0["start_rate"], e0["start_count"], e0["held"], e0["holds"]) == (1.0, 1, True, 2)
