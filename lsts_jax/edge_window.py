@@ -85,8 +85,15 @@ def passed(order: str, c: cohorts_lib.Cohorts, teacher: teacher_lib.TeacherState
     edges = jnp.arange(teacher.hist_count.shape[0])
     if order == "completion":
         return jax.vmap(lambda e: teacher_lib.converged(teacher, e, config))(edges)
+    return _start_test(c, teacher, config, since)[0]
+
+
+def _start_test(c: cohorts_lib.Cohorts, teacher: teacher_lib.TeacherState, config: teacher_lib.TeacherConfig,
+                since: jax.Array | None) -> tuple[jax.Array, jax.Array]:
+    """(passed bool[E], window full bool[E]) of the start-ordered test, one read of the cohorts."""
     rate, count = cohorts_lib.window_rate(c, config.window, since)
-    return (count >= config.window) & (rate > config.threshold) & (teacher.hist_count > config.min_count)
+    full = count >= config.window
+    return full & (rate > config.threshold) & (teacher.hist_count > config.min_count), full
 
 
 def confirm(c: cohorts_lib.Cohorts, teacher: teacher_lib.TeacherState, config: teacher_lib.TeacherConfig,
@@ -103,8 +110,7 @@ def confirm(c: cohorts_lib.Cohorts, teacher: teacher_lib.TeacherState, config: t
     full window of the held policy's own episodes passes too, and released (trains again) when such a full
     window fails; its window then keeps starting at ``since``, so the failing outcomes age out of it."""
     e = jnp.maximum(edge, 0)
-    ok = passed("start", c, teacher, config, since)
-    full = cohorts_lib.window_rate(c, config.window, since)[1] >= config.window
+    ok, full = _start_test(c, teacher, config, since)
     active = (edge >= 0) & (teacher.status[e] == teacher_lib.ACTIVE)
     start = active & ~held[e] & ok[e]
     confirmed = active & held[e] & ok[e]

@@ -411,12 +411,13 @@ class LSTSRun(EdgeCurriculum):
         s = self._observe(s, infos, tested, greedy_targets)
 
         def teacher_step(st: RunState) -> RunState:
-            passed = None if cfg.window_order != "start" else edge_window.passed(
-                cfg.window_order, st.cohorts, st.teacher, tcfg)
-            if cfg.confirm_learned:
+            if cfg.confirm_learned:  # (implies window_order="start")
                 passed, held, since = edge_window.confirm(
                     st.cohorts, st.teacher, tcfg, st.held, st.since, st.cur_edge, st.iteration)
                 st = st.replace(held=held, since=since, holds=st.holds + (held & ~st.held).astype(jnp.int32))
+            else:
+                passed = None if cfg.window_order != "start" else edge_window.passed(
+                    cfg.window_order, st.cohorts, st.teacher, tcfg)
             return maybe_end_teacher_step(
                 st, k_sample, self.arrays, tcfg, cfg.log_capacity, continue_tasks=cfg.task.continue_tasks,
                 passed=passed,
