@@ -32,6 +32,7 @@ import numpy as np  # noqa: E402
 from bench._common import csv_ints, median  # noqa: E402
 from envs_jax import make  # noqa: E402
 from lsts_jax import distributed as dist  # noqa: E402
+from lsts_jax.compile_cache import compiler_options  # noqa: E402
 from lsts_jax.config import apply_overrides, preset  # noqa: E402
 from lsts_jax.curricula.lsts import make_run  # noqa: E402
 from lsts_jax.spec import parse_spec  # noqa: E402
@@ -51,7 +52,7 @@ def measure(run, cfg, seeds: int, devices: int, env_shards: int, runs: int) -> d
     t0 = time.time()
     with dist.env_axis(mesh):
         state = init(keys)
-        step = chunk.lower(state).compile()
+        step = chunk.lower(state).compile(compiler_options())
     compile_s = time.time() - t0
     state = jax.block_until_ready(step(state))  # warm-up
     times = []

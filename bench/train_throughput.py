@@ -36,6 +36,7 @@ from bench._common import Report, csv_ints, csv_strs, median, print_table  # noq
 from envs_jax import make  # noqa: E402
 from lsts_jax.agents.networks import make_network  # noqa: E402
 from lsts_jax.agents.ppo import PPOConfig  # noqa: E402
+from lsts_jax.compile_cache import compiler_options  # noqa: E402
 from lsts_jax.config import apply_overrides, parse_set_args, preset  # noqa: E402
 from lsts_jax.curricula.lsts import make_run  # noqa: E402
 from lsts_jax.spec import parse_spec  # noqa: E402
@@ -219,10 +220,10 @@ def prepare(learner: str, net: str, num_envs: int, seeds: int, num_steps: int, i
     t0 = time.perf_counter()
     prog = BUILDERS[learner.split(":")[0]](net, num_envs, num_steps, iters, overrides)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-    init = prog.init.lower(keys).compile()
+    init = prog.init.lower(keys).compile(compiler_options())
     state_shape = jax.eval_shape(prog.init, keys)
     t1 = time.perf_counter()
-    step = prog.step.lower(state_shape).compile()
+    step = prog.step.lower(state_shape).compile(compiler_options())  # as `lsts train` compiles
     t2 = time.perf_counter()
     return {"prog": prog, "keys": keys, "init": init, "step": step, "build_s": t1 - t0, "compile_s": t2 - t1,
             "args": (learner, net, num_envs, seeds, num_steps, iters, overrides)}

@@ -22,7 +22,10 @@ import gymnasium
 import jax
 import jax.numpy as jnp
 import numpy as np
-from gymnax.environments.spaces import gymnax_space_to_gym_space
+
+from envs_jax.gymnax_api import spaces
+
+gymnax_space_to_gym_space = spaces.gymnax_space_to_gym_space
 
 
 class GymnasiumEnv(gymnasium.Env):

@@ -20,7 +20,8 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-from gymnax.environments import environment
+
+from envs_jax.gymnax_api import environment
 
 _ATOM = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 

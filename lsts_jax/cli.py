@@ -638,11 +638,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             args = parser.parse_args(argv)
         except SystemExit as e:  # a bad flag (one line, _Parser.error) or --help: the status, not the exception
             return e.code if isinstance(e.code, int) else 2
-    if args.command in CACHED_COMMANDS:  # bench measures cold compiles: no cache there
-        from lsts_jax import compile_cache
-
-        compile_cache.enable(not getattr(args, "no_compile_cache", False))
     try:
+        if args.command in CACHED_COMMANDS:  # bench measures cold compiles: no cache there
+            from lsts_jax import compile_cache
+
+            compile_cache.enable(not getattr(args, "no_compile_cache", False))
+            try:
+                compile_cache.compiler_options()  # LSTS_CPU_OPT_LEVEL: refused before anything runs
+            except ValueError as e:
+                raise CLIError(str(e)) from None
         if args.command in COMMANDS:
             return COMMANDS[args.command](args)
     except Exception as e:

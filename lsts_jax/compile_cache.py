@@ -8,6 +8,11 @@ else ``~/.cache/lsts-jax/xla``). ``LSTS_COMPILATION_CACHE=0`` (or ``lsts ... --n
 off, ``LSTS_COMPILATION_CACHE=/some/dir`` moves it, and a cache the user configured for JAX already
 (``JAX_COMPILATION_CACHE_DIR`` or ``jax.config``) is left as it is. The traced programs themselves are
 kept beside it (:mod:`lsts_jax.program_cache`, ``<cache>-programs``) under the same switch.
+
+:func:`compiler_options` are the XLA options every program of a run is compiled with: on a CPU, LLVM's
+optimisation level 1 instead of XLA's default 2, which cuts the main job's cold compile by about a quarter
+and leaves its programs' speed as it was (the kernels that matter are XLA's own fusions and Eigen's
+matmuls, not LLVM's late passes).
 """
 
 from __future__ import annotations
@@ -18,6 +23,27 @@ import jax
 
 ENV_VAR = "LSTS_COMPILATION_CACHE"
 _OFF = ("0", "off", "false", "no", "none")
+#: ``LSTS_CPU_OPT_LEVEL=0..3`` sets the CPU's LLVM optimisation level; ``default`` leaves XLA's own (2).
+OPT_LEVEL_VAR = "LSTS_CPU_OPT_LEVEL"
+CPU_OPT_LEVEL = 1
+_OPT_FLAG = "xla_backend_optimization_level"
+
+
+def compiler_options(backend: str | None = None) -> dict[str, int]:
+    """The ``compiler_options`` of ``Lowered.compile`` for a run's programs on ``backend`` (default: JAX's).
+
+    On a CPU: ``{"xla_backend_optimization_level": 1}`` (:data:`OPT_LEVEL_VAR` sets another level), else
+    nothing. A level that ``XLA_FLAGS`` sets already is the user's and stays. Raises ValueError (one line)
+    for a level that is not 0-3 or ``default``.
+    """
+    if (backend or jax.default_backend()) != "cpu" or _OPT_FLAG in os.environ.get("XLA_FLAGS", ""):
+        return {}
+    value = os.environ.get(OPT_LEVEL_VAR, "").strip().lower()
+    if value == "default":
+        return {}
+    if value and value not in ("0", "1", "2", "3"):
+        raise ValueError(f"{OPT_LEVEL_VAR} must be one of 0, 1, 2, 3, default; got {value!r}")
+    return {_OPT_FLAG: int(value) if value else CPU_OPT_LEVEL}
 
 
 def default_cache_dir() -> str:

@@ -27,8 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lsts_jax import compile_cache, metrics, policies, program_cache, results
 from lsts_jax import distributed as dist
-from lsts_jax import metrics, policies, program_cache, results
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.config import to_dict
 from lsts_jax.rundir import RunLock, prepare_run_dir
@@ -196,24 +196,54 @@ def _evaluation_fn(run: Any, episodes: int) -> Any:
     def evaluate(st: Any, key: jax.Array, greedy: jax.Array) -> Any:
         return run.evaluator(episodes=episodes, greedy=greedy)(st, key)
 
-    return jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
+    # the run's compiler options on both paths (this AOT one and ``lsts eval``'s plain call): same numbers
+    return jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)), compiler_options=compile_cache.compiler_options())
 
 
 def compile_evaluation(run: Any, state: Any, num_seeds: int, episodes: int) -> Any:
     """The final evaluation compiled ahead of time for states shaped like ``state`` (arrays or
     ``ShapeDtypeStruct``s) and ``num_seeds`` seeds, for ``evaluate_seeds(compiled=...)``. Thread-safe: the
-    driver compiles it beside the training run, so a run does not wait for it at the end."""
+    driver compiles it beside the chunk's compile, so a run does not wait for it at the end."""
     shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), state)
     key = eval_key(0)
     keys = jax.ShapeDtypeStruct((num_seeds, *key.shape), key.dtype)
     return _evaluation_fn(run, episodes).lower(shapes, keys, jax.ShapeDtypeStruct((), bool)).compile()
 
 
+class _Compile:
+    """``lowered.compile(options)`` in a thread (XLA's compile releases the GIL, so it runs on another core
+    while Python traces the next program); ``result()`` returns it or raises what it raised."""
+
+    def __init__(self, lowered: Any, options: dict[str, Any]):
+        self._box: list[Any] = []
+        self._thread = threading.Thread(target=self._run, args=(lowered, options), daemon=True)
+        self._thread.start()
+
+    def _run(self, lowered: Any, options: dict[str, Any]) -> None:
+        try:
+            self._box.append((True, lowered.compile(options)))
+        except BaseException as e:  # noqa: BLE001 - re-raised in result()
+            self._box.append((False, e))
+
+    def result(self) -> Any:
+        self._thread.join()
+        ok, value = self._box[0]
+        if not ok:
+            raise value
+        return value
+
+
 def compile_programs(algo: Any, keys: jax.Array, env_name: str | None = None,
-                     env_options: Mapping[str, Any] | None = None) -> tuple[Any, Any, Any]:
+                     env_options: Mapping[str, Any] | None = None,
+                     eval_episodes: int | None = None) -> tuple[Any, Any, Any, Background | None]:
     """``jit(vmap(algo.init))`` compiled for ``keys`` and ``jit(vmap(algo.chunk))`` for its output, through
-    the traced-program cache (:mod:`lsts_jax.program_cache`: a warm start does not trace them again), and
-    the init's output shapes."""
+    the traced-program cache (:mod:`lsts_jax.program_cache`: a warm start does not trace them again), the
+    init's output shapes, and (``eval_episodes`` given) the final evaluation's :func:`compile_evaluation`
+    as a :class:`Background` (else None).
+
+    The three overlap: the init compiles while the chunk is traced, and the evaluation is traced and
+    compiled while the chunk compiles, so on two cores the cold compile is about the chunk's trace and
+    compile alone."""
     from lsts_jax.algorithms import config_of
 
     env = getattr(algo, "env", None)
@@ -221,12 +251,17 @@ def compile_programs(algo: Any, keys: jax.Array, env_name: str | None = None,
              "env_options": dict(env_options or {}), "env_class": None if env is None else type(env).__qualname__,
              "env_state": program_cache.fingerprint(env), "env_params": repr(getattr(algo, "env_params", None))}
     objects = (env,) if env is not None else ()
-    init, _ = program_cache.compile_cached(jax.vmap(algo.init), keys,
-                                           program_cache.program_key("init", parts, keys, *objects))
-    shapes = init.out_info
-    chunk, _ = program_cache.compile_cached(jax.vmap(algo.chunk), shapes,
-                                            program_cache.program_key("chunk", parts, shapes, *objects))
-    return init, chunk, shapes
+    options = compile_cache.compiler_options()
+    init_lowered, _ = program_cache.lower_cached(jax.vmap(algo.init), keys,
+                                                 program_cache.program_key("init", parts, keys, *objects))
+    init = _Compile(init_lowered, options)
+    shapes = init_lowered.out_info
+    chunk_lowered, _ = program_cache.lower_cached(jax.vmap(algo.chunk), shapes,
+                                                  program_cache.program_key("chunk", parts, shapes, *objects))
+    evaluation = (None if eval_episodes is None
+                  else Background(compile_evaluation, algo, shapes, keys.shape[0], eval_episodes))
+    chunk = chunk_lowered.compile(options)
+    return init.result(), chunk, shapes, evaluation
 
 
 @dataclass
@@ -247,12 +282,8 @@ def precompile(algo: Any, seeds: Sequence[int], eval_episodes: int = 100, env_na
     Thread-safe; run it in a :class:`Background` thread beside another run."""
     t = time.time()
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    init, chunk, shapes = compile_programs(algo, keys, env_name, env_options)
-    try:
-        evaluation = compile_evaluation(algo, shapes, len(seeds), eval_episodes)
-    except Exception:  # noqa: BLE001 - evaluate_seeds compiles it itself then
-        evaluation = None
-    return Precompiled(len(seeds), init, chunk, evaluation, time.time() - t)
+    init, chunk, _, evaluation = compile_programs(algo, keys, env_name, env_options, eval_episodes)
+    return Precompiled(len(seeds), init, chunk, evaluation.result(), time.time() - t)
 
 
 def evaluate_seeds(run: Any, state: Any, seeds: list[int], episodes: int, sharding: Any = None,
@@ -463,16 +494,15 @@ def train(
             eval_program = None
             compiled = {len(seeds): precompiled.chunk}
         elif sharding is None:
-            init_program, chunk_program, _ = compile_programs(algo, keys, env_name, env_options)
+            # the final evaluation compiles beside the chunk's compile (an unsharded run's summary)
+            init_program, chunk_program, _, eval_program = compile_programs(
+                algo, keys, env_name, env_options, None if table_row else eval_episodes)
             state = init_program(keys)
-            # the final evaluation compiles beside the chunk's compile and the run (an unsharded run's summary)
-            eval_program = (None if table_row
-                            else Background(compile_evaluation, algo, state, len(seeds), eval_episodes))
             compiled = {len(seeds): chunk_program}  # the compiled chunk per batch size
         else:
             state = init_fn(keys)
             eval_program = None
-            compiled = {len(seeds): chunk_fn.lower(state).compile()}
+            compiled = {len(seeds): chunk_fn.lower(state).compile(compile_cache.compiler_options())}
     compile_seconds = time.time() - t0
 
     chunks = 0
@@ -486,7 +516,7 @@ def train(
         nonlocal recompile_seconds
         if n not in compiled:
             t_c = time.time()
-            compiled[n] = chunk_fn.lower(_take(st, batch)).compile()
+            compiled[n] = chunk_fn.lower(_take(st, batch)).compile(compile_cache.compiler_options())
             recompile_seconds += time.time() - t_c
 
     if saved_meta is not None:

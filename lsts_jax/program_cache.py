@@ -158,28 +158,37 @@ def program_key(name: str, parts: Mapping[str, Any], args: Any, *objects: Any) -
     return hashlib.sha256(json.dumps(material, sort_keys=True, default=str).encode()).hexdigest()[:32]
 
 
-def compile_cached(fn: Callable[..., Any], args: Any, key: str) -> tuple[Any, bool]:
-    """``jax.jit(fn)`` compiled for ``args`` (arrays or ``ShapeDtypeStruct``s, one positional argument):
-    from the stored program of ``key`` when there is one (returns ``(compiled, True)``), else traced now
-    and stored (``(compiled, False)``). With the cache off, a plain ``jit(fn).lower(args).compile()``."""
+def lower_cached(fn: Callable[..., Any], args: Any, key: str) -> tuple[Any, bool]:
+    """``jax.jit(fn)`` lowered for ``args`` (arrays or ``ShapeDtypeStruct``s, one positional argument): from
+    the stored program of ``key`` when there is one (returns ``(lowered, True)``), else traced now and stored
+    (``(lowered, False)``). With the cache off, a plain ``jit(fn).lower(args)``. Compile it with
+    ``compile_cache.compiler_options()``, as :func:`compile_cached` does."""
     shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), args)
     if _dir is None:
-        return jax.jit(fn).lower(args).compile(), False
+        return jax.jit(fn).lower(args), False
     path = os.path.join(_dir, f"{key}.pkl")
     if os.path.exists(path):
         try:
             with open(path, "rb") as f:
                 exported = pickle.load(f)
-            return jax.jit(exported.call).lower(shapes).compile(), True
+            return jax.jit(exported.call).lower(shapes), True
         except Exception:  # noqa: BLE001 - an unreadable or foreign file: trace again (and replace it)
             pass
     try:
         exported = jax.export.export(jax.jit(fn))(shapes)
     except Exception:  # noqa: BLE001 - not exportable (e.g. a custom call): the normal path
-        return jax.jit(fn).lower(args).compile(), False
-    compiled = jax.jit(exported.call).lower(shapes).compile()
+        return jax.jit(fn).lower(args), False
+    lowered = jax.jit(exported.call).lower(shapes)
     _store(path, exported)
-    return compiled, False
+    return lowered, False
+
+
+def compile_cached(fn: Callable[..., Any], args: Any, key: str) -> tuple[Any, bool]:
+    """:func:`lower_cached`'s program compiled with the run's compiler options: ``(compiled, hit)``."""
+    from lsts_jax.compile_cache import compiler_options
+
+    lowered, hit = lower_cached(fn, args, key)
+    return lowered.compile(compiler_options()), hit
 
 
 def _store(path: str, exported: Any) -> None:

@@ -17,6 +17,10 @@ from lsts_jax import teacher as teacher_lib
 from lsts_jax.rundir import atomic_write_bytes, atomic_write_json, atomic_write_text
 from lsts_jax.spec import SpecGraph
 
+#: ``cohorts.window_rate`` as one program (the summary reads it per seed; op by op it compiles a dozen tiny
+#: programs, about a second of a cold run's end).
+_window_rate = jax.jit(cohorts_lib.window_rate, static_argnums=1)
+
 
 def edge_label(spec: SpecGraph, e: int) -> str:
     """``q<src>->q<dst> <literals>`` label of edge ``e`` (curves.csv and plot titles)."""
@@ -107,7 +111,7 @@ def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
         one = jax.tree.map(lambda x: np.asarray(x)[index], c)
         since = getattr(state, "since", None)
         since = None if since is None else np.asarray(since)[index]
-        rate, n = (np.asarray(x) for x in cohorts_lib.window_rate(one, h, since))
+        rate, n = (np.asarray(x) for x in _window_rate(one, int(h), since))
         oldest = np.asarray(one.oldest)
         it = int(np.asarray(state.iteration[index])) if hasattr(state, "iteration") else None
         start = rate, n, oldest, it

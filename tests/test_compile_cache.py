@@ -108,3 +108,32 @@ def test_cache_dir_setting(monkeypatch, tmp_path):
     monkeypatch.setenv(compile_cache.ENV_VAR, str(tmp_path / "elsewhere"))
     assert compile_cache.cache_dir_setting() == str(tmp_path / "elsewhere")
     assert compile_cache.entries(None) == 0 and compile_cache.entries(str(tmp_path / "missing")) == 0
+
+
+def test_compiler_options_lower_llvms_level_on_the_cpu_only(monkeypatch):
+    """On a CPU a run compiles with LLVM's optimisation level 1 (a quarter off the cold compile, the same
+    program speed); ``LSTS_CPU_OPT_LEVEL`` picks another or XLA's default; a level in ``XLA_FLAGS`` is the
+    user's; other backends get nothing; a bad value is one ValueError naming the variable."""
+    monkeypatch.delenv(compile_cache.OPT_LEVEL_VAR, raising=False)
+    monkeypatch.setenv("XLA_FLAGS", "")
+    assert compile_cache.compiler_options("cpu") == {"xla_backend_optimization_level": 1}
+    assert compile_cache.compiler_options("gpu") == {} and compile_cache.compiler_options("tpu") == {}
+    monkeypatch.setenv(compile_cache.OPT_LEVEL_VAR, "3")
+    assert compile_cache.compiler_options("cpu") == {"xla_backend_optimization_level": 3}
+    monkeypatch.setenv(compile_cache.OPT_LEVEL_VAR, "default")
+    assert compile_cache.compiler_options("cpu") == {}
+    monkeypatch.setenv(compile_cache.OPT_LEVEL_VAR, "fast")
+    with pytest.raises(ValueError, match="LSTS_CPU_OPT_LEVEL must be one of 0, 1, 2, 3, default"):
+        compile_cache.compiler_options("cpu")
+    monkeypatch.setenv("XLA_FLAGS", "--xla_backend_optimization_level=2")
+    assert compile_cache.compiler_options("cpu") == {}
+
+
+def test_a_bad_opt_level_is_one_line_before_anything_runs(tmp_path):
+    env = _env(tmp_path, LSTS_CPU_OPT_LEVEL="fast")
+    r = subprocess.run([sys.executable, "-m", "lsts_jax.cli", "train", "--out", str(tmp_path / "r"), *TINY],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        "lsts train: error: LSTS_CPU_OPT_LEVEL must be one of 0, 1, 2, 3, default; got 'fast'"]
+    assert not (tmp_path / "r").exists()

@@ -564,3 +564,36 @@ def test_the_evaluation_compiled_ahead_of_time_gives_the_summarys_numbers(tiny_r
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert Background(lambda: 1 / 0).result() is None
+
+
+def test_overlapped_compiles_give_the_plain_programs_and_raise_what_failed(tiny_run):
+    """``compile_programs`` compiles the init in a thread while it traces the chunk, and the evaluation
+    while the chunk compiles: the programs compute what plain ``jit`` computes, and a compile that fails in
+    its thread raises in the caller (only the evaluation's failure is swallowed, as ``Background``'s)."""
+    from lsts_jax import compile_cache
+    from lsts_jax.driver import _Compile, compile_programs, evaluate_seeds
+
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in (0, 1)])
+    init, chunk, shapes, evaluation = compile_programs(tiny_run, keys, eval_episodes=8)
+    plain = jax.jit(jax.vmap(tiny_run.init))(keys)
+    state = init(keys)
+    for x, y in zip(jax.tree.leaves(state), jax.tree.leaves(plain), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert jax.tree.structure(shapes) == jax.tree.structure(plain)
+    after = chunk(state)
+    options = compile_cache.compiler_options()  # the CPU's LLVM level changes float rounding: compare like with like
+    plain_chunk = jax.jit(jax.vmap(tiny_run.chunk)).lower(plain).compile(options)
+    for x, y in zip(jax.tree.leaves(after), jax.tree.leaves(plain_chunk(plain)), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    a = evaluate_seeds(tiny_run, after, [0, 1], 8)
+    b = evaluate_seeds(tiny_run, after, [0, 1], 8, compiled=evaluation.result())
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert compile_programs(tiny_run, keys)[3] is None  # no evaluation asked for
+
+    class Broken:
+        def compile(self, options):
+            raise RuntimeError("XLA said no")
+
+    with pytest.raises(RuntimeError, match="XLA said no"):
+        _Compile(Broken(), {}).result()

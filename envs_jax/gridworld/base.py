@@ -12,9 +12,9 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 from flax import struct
-from gymnax.environments import environment, spaces
 
 from envs_jax.gridworld import grid as g
+from envs_jax.gymnax_api import environment, spaces
 
 OBS_MODES = ("onehot", "minigrid")
 

@@ -30,7 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from gymnax.environments import environment
+
+from envs_jax.gymnax_api import environment
 
 # Tile codes (int8), shared by all maps; a carried object is stored by its tile code (0 = nothing).
 EMPTY, WALL, LAVA, GOAL = 0, 1, 2, 3

@@ -71,7 +71,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
-from gymnax.environments import environment, spaces
+
+from envs_jax.gymnax_api import environment, spaces
 
 FORWARD, BACKWARD, LEFT, RIGHT, PICKUP, DROP = range(6)
 #: What a camera ray can hit, in the order of the per-ray one-hot.
