@@ -454,7 +454,12 @@ RESULT_NEUTRAL_FIELDS = ("network.edge_apply",)
 
 #: Fields added after results were stored, with the value that reproduces the behaviour from before they
 #: existed: a stored row that lacks one matches today's config when today's holds that value.
-ADDED_FIELDS: dict[str, Any] = {"keep_tested_params": False, "confirm_learned": False}
+#: A callable entry gives that value from the row's own flat config and the field's dotted key (``test_start``:
+#: under roll-in starts a test episode always began at S0).
+ADDED_FIELDS: dict[str, Any] = {
+    "keep_tested_params": False, "confirm_learned": False,
+    "test_start": lambda have, k: "s0" if have.get(k.rsplit(".", 1)[0] + ".start", "rollin") == "rollin" else "start",
+}
 
 
 def stale_fields(row: dict[str, Any], config: Any) -> list[str]:
@@ -467,7 +472,10 @@ def stale_fields(row: dict[str, Any], config: Any) -> list[str]:
 
     def added(k: str) -> bool:
         name = k.rsplit(".", 1)[-1]
-        return k not in have and name in ADDED_FIELDS and want.get(k, _MISSING) == ADDED_FIELDS[name]
+        if k in have or name not in ADDED_FIELDS:
+            return False
+        earlier = ADDED_FIELDS[name]
+        return want.get(k, _MISSING) == (earlier(have, k) if callable(earlier) else earlier)
 
     return sorted(k for k in want.keys() | have.keys() if want.get(k, _MISSING) != have.get(k, _MISSING)
                   and not k.endswith(RESULT_NEUTRAL_FIELDS) and not added(k))

@@ -27,20 +27,30 @@ from lsts_jax import teacher as teacher_lib
 from lsts_jax.spec import SpecArrays
 
 START_MODES = ("rollin", "reset")
+TEST_STARTS = ("s0", "start")
 
 
 @dataclass(frozen=True)
 class TaskConfig:
-    """Edge-episode semantics. Defaults: the paper's (roll-in starts, reach-avoid, T = 100)."""
+    """Edge-episode semantics. Defaults: the paper's (roll-in starts, reach-avoid, T = 100).
+
+    ``test_start``: under ``start="reset"`` training episodes begin at hand-built node starts, and the greedy
+    test episodes either at S0, rolling in along the learned route (``"s0"``: appendix B's eq. 1 defines an
+    edge's success from S0, prefix included, so the test reads the edge where the composed chain runs it),
+    or at the hand-built start too (``"start"``). Under ``start="rollin"`` every episode begins at S0.
+    """
 
     edge_budget: int = 100  # T: steps of an edge episode (and of each roll-in segment)
     start: str = "rollin"  # where edge episodes start: roll-in from S0, or reset to the node
     avoid_other_edges: bool = True  # reach-avoid: triggering another out-edge ends the episode as a failure
     continue_tasks: bool = False  # LSTS^ct: a finished edge episode continues with a next edge
+    test_start: str = "s0"  # where start=reset tests an edge: s0 (roll-in from S0, as appendix B) or start
 
     def __post_init__(self) -> None:
         if self.start not in START_MODES:
             raise ValueError(f"task.start must be one of {START_MODES}, got {self.start!r}")
+        if self.test_start not in TEST_STARTS:
+            raise ValueError(f"task.test_start must be one of {TEST_STARTS}, got {self.test_start!r}")
         if not isinstance(self.edge_budget, int) or self.edge_budget < 1:
             raise ValueError(f"task.edge_budget must be an integer >= 1, got {self.edge_budget!r}")
 
@@ -215,13 +225,23 @@ class EdgeTaskEnv:
         src = self.arrays.edge_src[target]
         return jnp.where(node == src, target, route[node, src])
 
-    def reset(self, key: jax.Array, ctx: TaskContext) -> tuple[jax.Array, EdgeEnvState]:
-        """Start an episode for ``ctx.new_target`` (roll-in from S0 or the hand-built node start)."""
+    def reset(self, key: jax.Array, ctx: TaskContext, test: jax.Array | bool = False) -> tuple[jax.Array, EdgeEnvState]:
+        """Start an episode for ``ctx.new_target`` (roll-in from S0 or the hand-built node start).
+
+        ``test``: the episode is a greedy test episode; under ``start="reset"`` with ``test_start="s0"`` it
+        starts from S0 and rolls in along the learned route, so the test reads the edge where the composed
+        chain runs it (training episodes keep the hand-built starts)."""
         target = ctx.new_target
         src = self.arrays.edge_src[target]
         if self.config.start == "reset":
             obs, env_state = self.env.reset_to_props(key, self.params, ctx.node_seen[src])
             node = src
+            if self.config.test_start == "s0":
+                obs0, state0 = self.env.reset_env(key, self.params)
+                test = jnp.asarray(test, bool)
+                obs = jnp.where(test, obs0, obs)
+                env_state = jax.tree.map(lambda a, b: jnp.where(test, a, b), state0, env_state)
+                node = jnp.where(test, 0, node).astype(jnp.int32)
         else:
             obs, env_state = self.env.reset_env(key, self.params)
             node = jnp.zeros((), jnp.int32)
@@ -306,7 +326,8 @@ class EdgeTaskEnv:
             seg_t=jnp.where(seg_done, 0, seg_t),
             ep_t=state.ep_t + 1,
         )
-        obs_reset, fresh = self.reset(k_reset, ctx)
+        # an env that runs greedily (may_continue=False) starts its next episode as a test episode too
+        obs_reset, fresh = self.reset(k_reset, ctx, ~jnp.asarray(may_continue, bool))
         new_state = jax.tree.map(lambda a, b: jnp.where(episode_done, a, b), fresh, cont)
         if self.observe_once:
             obs = self.env.get_obs(new_state.env, self.params)

@@ -523,6 +523,41 @@ def test_reset_start_mode_begins_at_the_source_node(doorkey):
     assert labels[env.propositions.index("Key2")] and not labels[env.propositions.index("Door")]
 
 
+def test_reset_mode_tests_an_edge_from_s0_through_its_learned_route(doorkey):
+    """``task.start="reset"`` trains from hand-built node starts, but a greedy test episode (``test``) starts
+    at S0 and rolls in along the learned route (appendix B's eq. 1), so the test reads the edge where the
+    chain runs it; ``test_start="start"`` tests from the hand-built start as well; LSTS's greedy share starts
+    its first episodes as tests, and after a greedy env's episode ends its next one is a test again."""
+    env, params, spec = doorkey
+    arrays = spec.arrays_for(env.propositions)
+    tcfg = teacher_lib.TeacherConfig()
+    t = teacher_lib.on_learned(teacher_lib.init(arrays, tcfg), jnp.int32(1), arrays, tcfg)
+    ctx = make_context(t, arrays, jnp.int32(3))  # q2 -Door-> q3, with Key2 (edge 1) learned
+    task_env = EdgeTaskEnv(env, params, arrays, TaskConfig(start="reset"))
+    _, s = task_env.reset(jax.random.PRNGKey(0), ctx, True)
+    assert int(s.node) == 0 and int(s.exec_edge) == 1 and not bool(s.learning)  # rolls in through Key2
+    _, s = task_env.reset(jax.random.PRNGKey(0), ctx, False)
+    assert int(s.node) == 2 and int(s.exec_edge) == 3 and bool(s.learning)
+    plain = EdgeTaskEnv(env, params, arrays, TaskConfig(start="reset", test_start="start"))
+    _, s = plain.reset(jax.random.PRNGKey(0), ctx, True)
+    assert int(s.node) == 2 and bool(s.learning)
+    with pytest.raises(ValueError, match="task.test_start must be one of"):
+        TaskConfig(test_start="anywhere")
+    # a greedy env (may_continue=False) that finishes its episode starts the next from S0
+    _, s = task_env.reset(jax.random.PRNGKey(1), ctx, False)
+    s = s.replace(seg_t=jnp.int32(task_env.config.edge_budget - 1))  # its last step: a time-out ends it
+    _, greedy_next, _ = task_env.step(jax.random.PRNGKey(2), s, jnp.int32(0), ctx, False)
+    _, sampled_next, _ = task_env.step(jax.random.PRNGKey(2), s, jnp.int32(0), ctx, True)
+    assert int(greedy_next.node) == 0 and int(sampled_next.node) == 2
+    # LSTS: the greedy share's first episodes are tests (at S0), the other envs start at their node
+    cfg = dataclasses.replace(TINY, task=TaskConfig(start="reset"))
+    run = make_run(cfg, env, params, parse_spec("Key2 ; Door"))
+    st = run.init(jax.random.PRNGKey(0))
+    g = cfg.num_greedy_envs
+    assert g > 0 and (np.asarray(st.envs.state.node) == 0).all()  # the first edge starts at S0 anyway
+    assert run.greedy_envs is not None and int(np.asarray(run.greedy_envs).sum()) == g
+
+
 def test_keep_tested_params_gives_a_newly_learned_edge_the_parameters_its_test_read(doorkey):
     """``keep_tested_params``: the iteration that marks an edge learned drops that edge's update; other edges
     and the default (False) keep it. A ``!Lava`` edge holds at the first step, so it converges at once."""

@@ -57,9 +57,12 @@ class EnvBatch:
     state: EdgeEnvState  # [B]
 
 
-def reset_batch(task_env: EdgeTaskEnv, key: jax.Array, ctx: TaskContext, num_envs: int) -> EnvBatch:
-    """``num_envs`` fresh edge episodes for ``ctx.new_target`` (vmapped reset)."""
-    obs, state = jax.vmap(task_env.reset, in_axes=(0, None))(jax.random.split(key, num_envs), ctx)
+def reset_batch(task_env: EdgeTaskEnv, key: jax.Array, ctx: TaskContext, num_envs: int,
+                test: jax.Array | None = None) -> EnvBatch:
+    """``num_envs`` fresh edge episodes for ``ctx.new_target`` (vmapped reset); ``test`` (bool[num_envs]):
+    the greedy test envs (``EdgeTaskEnv.reset``'s ``test``)."""
+    test = jnp.zeros(num_envs, bool) if test is None else jnp.asarray(test, bool)
+    obs, state = jax.vmap(task_env.reset, in_axes=(0, None, 0))(jax.random.split(key, num_envs), ctx, test)
     return EnvBatch(obs=obs, state=state)
 
 

@@ -345,7 +345,8 @@ class LSTSRun(EdgeCurriculum):
         k_learner, k_sample, k_env, key = jax.random.split(key, 4)
         teacher = teacher_lib.init(self.arrays, cfg.teacher)
         cur = teacher_lib.sample(teacher, k_sample, cfg.teacher)
-        envs = reset_batch(self.task_env, k_env, make_context(teacher, self.arrays, cur), cfg.ppo.num_envs)
+        envs = reset_batch(self.task_env, k_env, make_context(teacher, self.arrays, cur), cfg.ppo.num_envs,
+                           self.greedy_envs)
         learner = self.agent.init(k_learner, envs.obs[0])
         stats = chunk_metrics.init(chunk_metrics.PPO_METRICS, self.agent.num_edges)
         return RunState(
