@@ -171,21 +171,25 @@ def eval_key(seed: int) -> jax.Array:
 
 class Background:
     """``fn(*args)`` in a daemon thread (an interrupted run does not wait for it); ``result()`` is its value,
-    or None if it raised (the caller then does the work itself)."""
+    or None if it raised (the caller then does the work itself); ``result(reraise=True)`` raises what it
+    raised instead (work the caller cannot do without)."""
 
     def __init__(self, fn: Callable[..., Any], *args: Any):
         self._value: Any = None
+        self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True)
         self._thread.start()
 
     def _run(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
         try:
             self._value = fn(*args)
-        except Exception:  # noqa: BLE001 - a failed background compile only costs the foreground one
-            self._value = None
+        except BaseException as e:  # noqa: BLE001 - kept for result(): a failed background compile only
+            self._error = e  # costs the foreground one, unless the caller asks for it to be raised
 
-    def result(self) -> Any:
+    def result(self, reraise: bool = False) -> Any:
         self._thread.join()
+        if reraise and self._error is not None:
+            raise self._error
         return self._value
 
 
@@ -210,29 +214,6 @@ def compile_evaluation(run: Any, state: Any, num_seeds: int, episodes: int) -> A
     return _evaluation_fn(run, episodes).lower(shapes, keys, jax.ShapeDtypeStruct((), bool)).compile()
 
 
-class _Compile:
-    """``lowered.compile(options)`` in a thread (XLA's compile releases the GIL, so it runs on another core
-    while Python traces the next program); ``result()`` returns it or raises what it raised."""
-
-    def __init__(self, lowered: Any, options: dict[str, Any]):
-        self._box: list[Any] = []
-        self._thread = threading.Thread(target=self._run, args=(lowered, options), daemon=True)
-        self._thread.start()
-
-    def _run(self, lowered: Any, options: dict[str, Any]) -> None:
-        try:
-            self._box.append((True, lowered.compile(options)))
-        except BaseException as e:  # noqa: BLE001 - re-raised in result()
-            self._box.append((False, e))
-
-    def result(self) -> Any:
-        self._thread.join()
-        ok, value = self._box[0]
-        if not ok:
-            raise value
-        return value
-
-
 def compile_programs(algo: Any, keys: jax.Array, env_name: str | None = None,
                      env_options: Mapping[str, Any] | None = None,
                      eval_episodes: int | None = None) -> tuple[Any, Any, Any, Background | None]:
@@ -254,14 +235,14 @@ def compile_programs(algo: Any, keys: jax.Array, env_name: str | None = None,
     options = compile_cache.compiler_options()
     init_lowered, _ = program_cache.lower_cached(jax.vmap(algo.init), keys,
                                                  program_cache.program_key("init", parts, keys, *objects))
-    init = _Compile(init_lowered, options)
+    init = Background(init_lowered.compile, options)  # XLA's compile releases the GIL: another core
     shapes = init_lowered.out_info
     chunk_lowered, _ = program_cache.lower_cached(jax.vmap(algo.chunk), shapes,
                                                   program_cache.program_key("chunk", parts, shapes, *objects))
     evaluation = (None if eval_episodes is None
                   else Background(compile_evaluation, algo, shapes, keys.shape[0], eval_episodes))
     chunk = chunk_lowered.compile(options)
-    return init.result(), chunk, shapes, evaluation
+    return init.result(reraise=True), chunk, shapes, evaluation
 
 
 @dataclass

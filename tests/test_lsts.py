@@ -606,7 +606,7 @@ def test_overlapped_compiles_give_the_plain_programs_and_raise_what_failed(tiny_
     while the chunk compiles: the programs compute what plain ``jit`` computes, and a compile that fails in
     its thread raises in the caller (only the evaluation's failure is swallowed, as ``Background``'s)."""
     from lsts_jax import compile_cache
-    from lsts_jax.driver import _Compile, compile_programs, evaluate_seeds
+    from lsts_jax.driver import Background, compile_programs, evaluate_seeds
 
     keys = jnp.stack([jax.random.PRNGKey(s) for s in (0, 1)])
     init, chunk, shapes, evaluation = compile_programs(tiny_run, keys, eval_episodes=8)
@@ -626,9 +626,9 @@ def test_overlapped_compiles_give_the_plain_programs_and_raise_what_failed(tiny_
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert compile_programs(tiny_run, keys)[3] is None  # no evaluation asked for
 
-    class Broken:
-        def compile(self, options):
-            raise RuntimeError("XLA said no")
+    def broken(options):
+        raise RuntimeError("XLA said no")
 
     with pytest.raises(RuntimeError, match="XLA said no"):
-        _Compile(Broken(), {}).result()
+        Background(broken, {}).result(reraise=True)  # how compile_programs waits for the init's compile
+    assert Background(broken, {}).result() is None
