@@ -359,9 +359,15 @@ def cmd_table(args: argparse.Namespace) -> int:
     print(f"wrote {os.path.join(args.out, 'results.json')}, table.md, curves.png")
     if summary["interrupted"]:
         stopped = summary["interrupted"]
-        where = f"its state is in {stopped['checkpoint']}" if stopped["checkpoint"] else "it kept no checkpoint"
+        where = (f"its state is in {stopped['checkpoint']}; the same command with --resume continues it"
+                 if stopped["checkpoint"] else
+                 "it kept no checkpoint (--checkpoint-every 0); the same command with --resume keeps the finished "
+                 "rows and runs this one again")
         print(f"INCOMPLETE: {stopped['algo']} stopped at {stopped['interactions_mean']:,.0f} interactions per seed; "
-              f"{where}; the same command with --resume continues it")
+              f"{where}")
+        for e in stopped.get("edges") or []:
+            print(f"  {e['edge']}: success {e['success_mean']:.2f}, learned on {e['learned_seeds']} seed(s), "
+                  f"discarded on {e['discarded_seeds']}")
         return 3
     return 0
 
@@ -662,5 +668,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 2
 
 
+def entry() -> None:
+    """The ``lsts`` console script: :func:`main`'s status as the process's exit status.
+
+    A command that stops early (a user error, ``--time-limit``, SIGTERM) may leave a background compile
+    running (the next table row's, the evaluation's); finalising Python under it makes XLA abort the
+    process (status 134, "terminate called ..."). Then the process flushes its output and ends at once.
+    """
+    def background_running() -> bool:
+        driver = sys.modules.get("lsts_jax.driver")  # imported by every command that starts one
+        return driver is not None and driver.Background.running()
+
+    try:
+        code = main()
+    except BaseException:  # a bug's traceback (or Ctrl-C) is printed before the process ends at once
+        if not background_running():
+            raise
+        import traceback
+
+        traceback.print_exc()
+        code = 1
+    if background_running():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    else:
+        sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

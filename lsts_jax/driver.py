@@ -46,10 +46,12 @@ class RowInterrupted(Exception):
     """A table row stopped before its end (deadline or SIGTERM) after saving its state; ``--resume``
     continues it."""
 
-    def __init__(self, algo: str, interactions_mean: float, checkpoint_dir: str | None):
+    def __init__(self, algo: str, interactions_mean: float, checkpoint_dir: str | None,
+                 edges: list[dict[str, Any]] | None = None):
         where = f"its state is in {checkpoint_dir}" if checkpoint_dir else "no checkpoint was kept"
         super().__init__(f"{algo} stopped at {interactions_mean:,.0f} interactions per seed (mean); {where}")
         self.algo, self.interactions_mean, self.checkpoint_dir = algo, interactions_mean, checkpoint_dir
+        self.edges = edges  # Progress.edge_states at the stop: where each sub-task stands
 
 
 @dataclass
@@ -125,17 +127,28 @@ class Progress:
         in_batch = f", {batch} in the batch" if batch is not None and batch < len(seeds) else ""
         print(f"  [{label}{' ' if label else ''}{time.time() - self._t0:6.0f}s] interactions {inter.mean():,.0f} "
               f"({100 * min(inter.mean() / budget, 1):.0f}% of budget), converged "
-              f"{int(conv.sum())}/{len(seeds)}{in_batch}", file=sys.stderr, flush=True)
+              f"{int(conv.sum())}/{len(seeds)}{in_batch}" + self.edge_text(state), file=sys.stderr, flush=True)
+
+    def edge_states(self, state: Any) -> list[dict[str, Any]] | None:
+        """Per edge: its label, the teacher's success (mean over seeds) and the seeds on which it is learned or
+        discarded; None without edge labels or a teacher config (a baseline)."""
+        if self._success is None or not self.edge_labels or not hasattr(state, "teacher") or any(
+                isinstance(x, jax.ShapeDtypeStruct) for x in jax.tree.leaves(state.teacher)):
+            return None
+        success = np.asarray(self._success(state.teacher)).mean(0)
+        status = np.asarray(state.teacher.status)
+        return [{"edge": label, "success_mean": round(float(success[e]), 4),
+                 "learned_seeds": int((status[:, e] == teacher_lib.LEARNED).sum()),
+                 "discarded_seeds": int((status[:, e] == teacher_lib.DISCARDED).sum())}
+                for e, label in enumerate(self.edge_labels)]
 
     def edge_text(self, state: Any) -> str:
         """``; edges: <label> <success> L<n> D<n>, ...`` (empty without edge labels or a teacher config)."""
-        if self._success is None or not self.edge_labels:
+        edges = self.edge_states(state)
+        if edges is None:
             return ""
-        success = np.asarray(self._success(state.teacher)).mean(0)
-        status = np.asarray(state.teacher.status)
-        parts = [f"{label} {success[e]:.2f} L{int((status[:, e] == teacher_lib.LEARNED).sum())}"
-                 f" D{int((status[:, e] == teacher_lib.DISCARDED).sum())}" for e, label in enumerate(self.edge_labels)]
-        return "; edges: " + ", ".join(parts)
+        return "; edges: " + ", ".join(f"{x['edge']} {x['success_mean']:.2f} L{x['learned_seeds']}"
+                                       f" D{x['discarded_seeds']}" for x in edges)
 
     def close(self) -> None:
         """Stop the live display (if any)."""
@@ -174,11 +187,20 @@ class Background:
     or None if it raised (the caller then does the work itself); ``result(reraise=True)`` raises what it
     raised instead (work the caller cannot do without)."""
 
+    _threads: list[threading.Thread] = []  # every one started, for :meth:`running`
+
     def __init__(self, fn: Callable[..., Any], *args: Any):
         self._value: Any = None
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True)
+        Background._threads = [t for t in Background._threads if t.is_alive()] + [self._thread]
         self._thread.start()
+
+    @staticmethod
+    def running() -> bool:
+        """Whether a background compile is still running (a process that exits now must not finalise
+        Python under it: XLA aborts the process, ``lsts_jax.cli.entry``)."""
+        return any(t.is_alive() for t in Background._threads)
 
     def _run(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
         try:
@@ -596,7 +618,7 @@ def train(
                 if ckpt is not None and dist.agree(time.time() - last_save >= checkpoint_every):
                     save()
                 if table_row and progress:
-                    bar.line(seeds, state, config.budget, conv_fn(state), len(batch), label=name)
+                    bar.line(seeds, dist.host_view(state), config.budget, conv_fn(state), len(batch), label=name)
                 else:
                     bar.update(seeds, dist.host_view(state), config.budget)
         finally:
@@ -611,7 +633,8 @@ def train(
         if table_row and finished:
             shutil.rmtree(ckpt_dir, ignore_errors=True)
     if table_row and stopped:
-        raise RowInterrupted(name, float(np.asarray(state.interactions).mean()), ckpt_dir if ckpt else None)
+        raise RowInterrupted(name, float(np.asarray(state.interactions).mean()), ckpt_dir if ckpt else None,
+                             bar.edge_states(dist.host_view(state)) if hasattr(state, "teacher_steps") else None)
     converged = dist.to_host(conv_fn(state))
     summary = {
         "env": env_name,

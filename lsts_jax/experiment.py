@@ -429,7 +429,8 @@ def plot_curves(path: str, results: dict[str, dict[str, Any]], budget: int, titl
     ax.set_ylabel("success (training estimate)")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # an interrupted first row has no curve yet
+        ax.legend(fontsize=8)
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
@@ -649,12 +650,14 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                                             env_options)
                 results[a] = run_algorithm(algo, seeds, env_name, eval_episodes, progress, compact_seeds,
                                            checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every,
-                                           resume=resume, stop=stop, memory_check=memory_check,
+                                           resume=resume and checkpointing, stop=stop,
+                                           memory_check=memory_check,
                                            env_options=env_options, precompiled=pre)
                 # the share of the row spent by the calls that began it
                 wall_before += results[a].get("wall_seconds_before_resume", 0.0)
             except RowInterrupted as e:
-                interrupted = {"algo": a, "interactions_mean": e.interactions_mean, "checkpoint": ckpt_dir}
+                interrupted = {"algo": a, "interactions_mean": e.interactions_mean, "checkpoint": ckpt_dir,
+                               "edges": e.edges}
                 if progress:
                     print(f"stopped: {e}; rerun with --resume to continue it", file=sys.stderr, flush=True)
                 break

@@ -396,3 +396,30 @@ def test_help_states_what_devices_gives(capsys):
                  "another sample of the same distribution", "The same seeds on the same N repeat bit for bit",
                  "--skip-memory-check", "LSTS_SKIP_MEMORY_CHECK=1", "--overwrite"):
         assert part in text, part
+
+
+def test_the_console_script_ends_at_once_while_a_background_compile_runs(monkeypatch):
+    """``lsts`` (``cli.entry``): a command that returns while a background compile still runs (a user error
+    after the next row's compile started, a time limit) ends with os._exit and main's status, not by
+    finalising Python under XLA (which aborts with status 134); with none running it is sys.exit."""
+    import threading
+
+    from lsts_jax import driver
+
+    release = threading.Event()
+    exits = []
+    monkeypatch.setattr(cli, "main", lambda: 2)
+    monkeypatch.setattr(cli.os, "_exit", exits.append)
+    driver.Background(release.wait)
+    try:
+        assert driver.Background.running()
+        cli.entry()
+        assert exits == [2]
+    finally:
+        release.set()
+    for t in driver.Background._threads:
+        t.join()
+    assert not driver.Background.running()
+    with pytest.raises(SystemExit) as done:
+        cli.entry()
+    assert done.value.code == 2 and exits == [2]

@@ -632,3 +632,33 @@ def test_overlapped_compiles_give_the_plain_programs_and_raise_what_failed(tiny_
     with pytest.raises(RuntimeError, match="XLA said no"):
         Background(broken, {}).result(reraise=True)  # how compile_programs waits for the init's compile
     assert Background(broken, {}).result() is None
+
+
+def test_a_stopped_table_row_says_where_each_edge_stands(doorkey, tmp_path, capsys):
+    """A table row's progress line and its RowInterrupted carry each edge's teacher success and the seeds on
+    which it is learned / discarded, so a long row stopped at its time limit (PandaPush2) shows which
+    sub-task it was stuck on; results.json's ``interrupted`` keeps the list."""
+    from lsts_jax import experiment
+    from lsts_jax.results import edge_label
+
+    env, params, spec = doorkey
+
+    class StopAfterOne(experiment.StopRequest):
+        def __init__(self):
+            super().__init__()
+            self.asked = 0
+
+        def __call__(self) -> bool:
+            self.asked += 1
+            return self.asked > 2
+
+    with pytest.raises(experiment.RowInterrupted) as stopped:
+        experiment.run_algorithm(make_algo("lsts", TINY, env, params, spec), [0, 1], progress=True,
+                                 compact_seeds="off", checkpoint_dir=str(tmp_path / "ck"), checkpoint_every=1e9,
+                                 stop=StopAfterOne())
+    edges = stopped.value.edges
+    assert [e["edge"] for e in edges] == [edge_label(spec, e) for e in range(spec.num_edges)]
+    for e in edges:
+        assert 0.0 <= e["success_mean"] <= 1.0 and 0 <= e["learned_seeds"] + e["discarded_seeds"] <= 2
+    err = capsys.readouterr().err
+    assert "; edges: " + edges[0]["edge"] in err

@@ -167,6 +167,25 @@ def test_table_cli_time_limit_exits_3_and_resume_finishes(doorkey, staggered, tm
     assert "--checkpoint-every" in capsys.readouterr().err
 
 
+def test_table_resume_without_checkpoints_keeps_finished_rows_and_reruns_the_stopped_one(doorkey, staggered,
+                                                                                        tmp_path, capsys):
+    """``--resume --checkpoint-every 0`` (no row checkpoints): the finished rows are reused and a stopped row
+    runs again from its start, instead of the driver's "resume needs checkpoints" error."""
+    from lsts_jax.cli import main
+
+    out = str(tmp_path / "t")
+    args = ["table", "--quick", "--seeds", "6", "--out", out, "--no-progress", "--checkpoint-every", "0"]
+    assert main([*args, "--algos", "scratch"]) == 0
+    assert main([*args, "--algos", "scratch,gsrs", "--resume", "--time-limit", "1e-6"]) == 3
+    printed = capsys.readouterr().out
+    assert "INCOMPLETE: gsrs stopped" in printed and "runs this one again" in printed
+    s = json.loads((tmp_path / "t" / "results.json").read_text())
+    assert list(s["results"]) == ["scratch"] and s["interrupted"]["checkpoint"] is None
+    assert not os.path.exists(os.path.join(out, "checkpoints"))
+    assert main([*args, "--algos", "scratch,gsrs", "--resume"]) == 0
+    assert json.loads((tmp_path / "t" / "results.json").read_text())["complete"]
+
+
 TINY = {"budget": 4_000, "ppo.num_envs": "4", "ppo.num_steps": "8", "ppo.num_minibatches": "1",
         "ppo.update_epochs": "1", "chunk_iterations": "2", "qrm.num_envs": "4"}
 
