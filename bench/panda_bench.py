@@ -8,8 +8,8 @@ random actions; skipped with a message where panda-gym / pybullet are not instal
 ``--push2-algos``, LSTS / DiRL^c / DiRL with DDPG + HER edges, on PandaPush2 through the training driver until
 every seed converged or ``--push2-cap`` seconds of running: interactions to converge, roll-ins included,
 composed success, compile and run seconds; ``--push2-dir`` keeps run directories that the same command
-continues). ``--env-set n_substeps=N`` sets the physics step of every stage (5: 8 ms, the default; 20: 2 ms,
-panda-gym's); each row records it. Compile time is
+continues). ``--env-set n_substeps=N`` sets the physics step of every stage (20: 2 ms, panda-gym's and the
+default; 5: 8 ms); each row records it. Compile time is
 measured separately from run time everywhere; throughputs are medians of ``--runs`` (>= 3) timed calls. A
 global ``--deadline`` (seconds) skips stages that would not fit. Prints a table; writes JSON after every
 stage to ``--json`` (default ``$OUT/panda_bench.json`` when ``OUT`` is set).
@@ -20,7 +20,7 @@ slower than a loop over single envs; on GPU it is ``vmap``.
     python -m bench.run panda --stages physics,learner,pybullet --sizes 1024,4096,16384     # GPU
     python bench/panda_bench.py --stages reach,push,physics,learner --deadline 300
     python -m bench.run panda --ci     # CPU smoke: physics at 2 envs (lax.map), PyBullet anchor
-    python -m bench.run panda --stages push2 --push2-algos lsts,dirl_c --env-set n_substeps=20 --push2-dir runs/p2
+    python -m bench.run panda --stages push2 --push2-algos lsts,dirl_c --push2-dir runs/p2
 """
 
 from __future__ import annotations

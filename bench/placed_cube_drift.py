@@ -98,7 +98,7 @@ def main() -> None:
     ap.add_argument("--after", default="still,lift", help="comma list of still (zero action), lift (+z)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--push-steps", default="0.03,0.01", help="comma list: pusher speed, m per 0.04 s step")
-    ap.add_argument("--substeps", default="5", help="comma list: physics steps per 0.04 s (5 = 8 ms, the default)")
+    ap.add_argument("--substeps", default="5", help="physics steps per 0.04 s, comma list (5 = 8 ms; 20 = 2 ms)")
     ap.add_argument("--iterations", default=None, help="comma list: solver iterations (default: the MJCF's 4)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()

@@ -159,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="config override, e.g. ppo.lr=3e-4, budget=3e6, task.start=reset (lsts config show "
                         "lists every key)")
     t.add_argument("--env-set", action="append", metavar="KEY=VALUE",
-                   help="environment constructor option, e.g. n_substeps=20 (panda: 2 ms physics steps); "
+                   help="environment constructor option, e.g. n_substeps=5 (panda: 8 ms physics steps, not 2 ms); "
                         "it overrides the preset's (reference: obs_mode=minigrid, key_colours=same)")
     t.add_argument("--eval-episodes", type=int, default=100)
     t.add_argument("--out", default="runs/latest",

@@ -16,7 +16,7 @@ import pytest
 from brax.envs.base import State
 
 from envs_jax import registry
-from envs_jax.panda.base import NEUTRAL_Q, load_model
+from envs_jax.panda.base import DEFAULT_SUBSTEPS, NEUTRAL_Q, load_model
 from envs_jax.panda.push import PandaPush
 from envs_jax.panda.push2 import MIN_SEPARATION, PandaPush2
 from envs_jax.panda.reach import GOAL_HIGH, GOAL_LOW, PandaReach
@@ -86,9 +86,13 @@ def test_models_compile_offline_with_primitive_geometry():
 
 
 def test_physics_options_set_the_model_and_reject_bad_values():
-    env = PandaReach(n_substeps=20, solver_iterations=12)  # no MJX compile: only the host model is read
-    assert (env.mj_model.opt.timestep, env.mj_model.opt.iterations) == (0.002, 12)
-    assert PandaReach().mj_model.opt.iterations == 4  # the MJCF's
+    env = PandaReach(n_substeps=5, solver_iterations=12)  # no MJX compile: only the host model is read
+    assert (env.mj_model.opt.timestep, env.mj_model.opt.iterations) == (0.008, 12)
+    default = PandaReach()
+    assert default.mj_model.opt.iterations == 4  # the MJCF's
+    # the default physics step is panda-gym's 2 ms (at 8 ms a placed cube slides out of its target)
+    assert default.n_substeps == DEFAULT_SUBSTEPS == 20 and default.mj_model.opt.timestep == pytest.approx(0.002)
+    assert PandaPush2().n_substeps == 20
     with pytest.raises(ValueError, match="solver_iterations must be >= 1"):
         PandaReach(solver_iterations=0)
     with pytest.raises(ValueError, match="n_substeps must be >= 1"):
@@ -145,7 +149,10 @@ def test_scripted_reach_succeeds_with_sparse_reward(reach):
     assert np.all(np.abs(s.obs[:, 3:6]) < 0.05 / 0.04 * 1.3)
 
 
-def test_step_works_under_vmap(reach):
+def test_step_works_under_vmap():
+    """vmap of the step equals the batched step (a property of the step, not of its physics step: at 8 ms,
+    a quarter of the default's CPU time)."""
+    reach = Compiled(PandaReach(n_substeps=5))
     s = reach.reset(keys(11))
     a = jnp.array([[1.0, -0.5, 0.3], [-0.2, 0.8, -1.0]])
     vs = jax.jit(jax.vmap(reach.env.step))(s, a)

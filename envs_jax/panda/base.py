@@ -42,6 +42,10 @@ ASSETS = os.path.join(os.path.dirname(__file__), "assets")
 #: panda-gym's neutral joint values (7 arm joints; the fingers are welded closed).
 NEUTRAL_Q = np.array([0.00, 0.41, 0.00, -1.85, 0.00, 2.26, 0.79], dtype=np.float32)
 CTRL_DT = 0.04  # panda-gym control period
+#: Physics steps per control step: 20 (2 ms), panda-gym's. At 8 ms (5) a control step costs 3.8x less, but a
+#: cube that has just reached its target slides out of it in 8-36 % of scripted pushes (0-3 % at 2 ms), which
+#: PandaPush2's "the first cube stays placed" cannot survive, and Reach and Push need 1.3-1.8x the env steps.
+DEFAULT_SUBSTEPS = 20
 EPISODE_LENGTH = 50  # panda-gym's TimeLimit
 ACTION_SCALE = 0.05  # metres per control step at |action| = 1
 DISTANCE_THRESHOLD = 0.05  # success distance
@@ -88,10 +92,11 @@ class PandaEnv(Env):
     default_params = None
 
     def __init__(
-        self, n_substeps: int = 5, ik_damping: float = 0.05, null_gain: float = 0.1, rot_gain: float = 1.0,
-        solver_iterations: int | None = None,
+        self, n_substeps: int = DEFAULT_SUBSTEPS, ik_damping: float = 0.05, null_gain: float = 0.1,
+        rot_gain: float = 1.0, solver_iterations: int | None = None,
     ):
-        """``n_substeps`` physics steps per 0.04 s control step (5: 8 ms); ``solver_iterations``: the
+        """``n_substeps`` physics steps per 0.04 s control step (20: 2 ms, panda-gym's and the default, see
+        :data:`DEFAULT_SUBSTEPS`; 5: 8 ms, 3.8x cheaper per control step); ``solver_iterations``: the
         constraint solver's iterations (None: the MJCF's 4)."""
         if n_substeps < 1:
             raise ValueError(f"n_substeps must be >= 1, got {n_substeps}")
