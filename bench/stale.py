@@ -6,7 +6,9 @@ records a configuration is checked against the configuration today's code builds
 * an ``lsts table`` results.json (``*_table.json``): each row's stored config against
   :func:`lsts_jax.experiment.table_configs` for the table's stored plan (preset, sizes, overrides);
 * a file of ``runs``, each an ``lsts train`` command with its summary.json as ``output``: the summary's
-  config against the config that command builds today.
+  config against the config that command builds today;
+* both: the env's constructor options (``env_config``, the physics step of the Panda envs ...) against
+  today's defaults for the stored ``env_options`` (``env.<option>`` in the differing fields).
 
 A row whose stored config differs is stale: its numbers must be rerun or marked stale in bench/RESULTS.md
 (``tests/test_published_results.py`` checks the marking). Runs of other commands record no config here and
@@ -27,10 +29,29 @@ from typing import Any
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from bench._common import print_table  # noqa: E402
+from envs_jax.registry import constructor_options  # noqa: E402
 from lsts_jax import experiment  # noqa: E402
 from lsts_jax.config import load_config, parse_set_args  # noqa: E402
 
 RESULTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+
+#: For files written before runs recorded ``env_config``: the constructor defaults that have changed since,
+#: at their value then (an option the run did not set had it).
+ENV_DEFAULTS_BEFORE_RECORDING: dict[str, dict[str, Any]] = {
+    env: {"n_substeps": 5} for env in ("panda_reach", "panda_push", "panda_push2")  # 8 ms until 2026-12-24
+}
+
+
+def env_staleness(env: str | None, env_options: Mapping[str, Any] | None,
+                  env_config: Mapping[str, Any] | None) -> list[str]:
+    """``env.<option>`` for each env constructor option whose stored value differs from what the stored
+    ``env_options`` build today (nothing for an env outside the registry)."""
+    today = constructor_options(env, env_options) if env else None
+    if today is None:
+        return []
+    if env_config is None:
+        env_config = {**today, **ENV_DEFAULTS_BEFORE_RECORDING.get(env, {}), **dict(env_options or {})}
+    return [f"env.{k}" for k in sorted(today) if k in env_config and env_config[k] != today[k]]
 
 
 def table_plan(data: Mapping[str, Any]) -> tuple[str, str, dict[str, Any]]:
@@ -61,7 +82,8 @@ def table_staleness(data: Mapping[str, Any]) -> dict[str, list[str]]:
     preset, sizes, overrides = table_plan(data)
     rows = data["results"]
     configs = experiment.table_configs(list(rows), data["env"], preset, sizes, overrides)
-    return {a: experiment.stale_fields(row, configs[a]) for a, row in rows.items()}
+    env = env_staleness(data["env"], data.get("env_options"), data.get("env_config"))
+    return {a: experiment.stale_fields(row, configs[a]) + env for a, row in rows.items()}
 
 
 def train_staleness(command: str, summary: Mapping[str, Any]) -> list[str] | None:
@@ -74,7 +96,9 @@ def train_staleness(command: str, summary: Mapping[str, Any]) -> list[str] | Non
         return None
     args = cli.build_parser().parse_args(words[1:])
     config = load_config(args.algo, args.env, args.preset, parse_set_args(args.set))
-    return experiment.stale_fields(summary, config)
+    return experiment.stale_fields(summary, config) + env_staleness(summary.get("env", args.env),
+                                                                    summary.get("env_options"),
+                                                                    summary.get("env_config"))
 
 
 def check_file(path: str) -> list[dict[str, Any]]:

@@ -6,6 +6,8 @@ Modules are imported only when their environment is made, so ``make("doorkey")``
 from __future__ import annotations
 
 import importlib
+import inspect
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -83,6 +85,20 @@ def env_class(name: str) -> type:
     """The environment's class (imports its module)."""
     e = entry(name)
     return getattr(importlib.import_module(e.module), e.cls)
+
+
+def constructor_options(name: str, options: Mapping[str, Any] | None = None) -> dict[str, Any] | None:
+    """Every constructor option the registry env ``name`` is built with: the signature's defaults, the
+    entry's kwargs, then ``options`` (JSON-able values only). A run records it, so a later change of an
+    env's default (the Panda physics step) makes the run stale (``bench/stale.py``); None for
+    ``module:attr`` envs, whose defaults are the user's."""
+    if name not in _BY_NAME:
+        return None
+    params = inspect.signature(env_class(name).__init__).parameters
+    out = {k: p.default for k, p in params.items()
+           if k != "self" and p.default is not inspect.Parameter.empty and p.kind is p.POSITIONAL_OR_KEYWORD}
+    out |= dict(entry(name).kwargs) | dict(options or {})
+    return {k: v for k, v in out.items() if v is None or isinstance(v, (bool, int, float, str))}
 
 
 

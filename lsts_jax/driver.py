@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs_jax.registry import constructor_options
 from lsts_jax import compile_cache, metrics, policies, program_cache, results
 from lsts_jax import distributed as dist
 from lsts_jax import teacher as teacher_lib
@@ -639,6 +640,7 @@ def train(
     summary = {
         "env": env_name,
         "env_options": meta_expected["env_options"],
+        "env_config": constructor_options(env_name, meta_expected["env_options"]),
         "algo": name,
         "learner": algo.learner,
         "spec": spec.text,

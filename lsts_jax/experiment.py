@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs_jax.registry import constructor_options
 from lsts_jax import stats
 from lsts_jax.algorithms import ALGOS, LSTS_FAMILY, Algorithm, config_of, derive_config, entry, make_algo
 from lsts_jax.config import check_overrides, has_field, load_config, to_dict
@@ -593,6 +594,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
         return {
             "env": env_name,
             "env_options": _jsonable(dict(env_options or {})),
+            "env_config": _jsonable(constructor_options(env_name, env_options)),
             "spec": spec.text,
             "settings": _jsonable({**dict(plan or {}), "budget": budget, "eval_budget": eval_budget}),
             "seeds": seeds,

@@ -322,8 +322,9 @@ def test_resume_reproduces_uninterrupted_run(doorkey, full_tiny_run, tmp_path):
     assert resumed["wall_seconds_total"] > resumed["wall_seconds"] + part["compile_seconds"]
     on_disk = json.loads((tmp_path / "cut" / "summary.json").read_text())
     for key in ("env", "algo", "spec", "config", "device", "jax_version", "compile_seconds", "wall_seconds",
-                "seeds", "aggregate"):
+                "seeds", "aggregate", "env_config"):
         assert key in on_disk
+    assert on_disk["env_config"]["max_steps_in_episode"] == 500  # every constructor option, defaults included
     for s in on_disk["seeds"]:
         for key in ("seed", "converged", "interactions", "success_rate", "eval_episodes", "path",
                     "learned_edges", "discarded_edges", "edge_interactions"):

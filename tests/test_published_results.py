@@ -88,3 +88,19 @@ def test_a_row_stored_before_a_field_existed_matches_only_that_fields_earlier_va
     del row["config"]["keep_tested_params"]
     assert stale_fields(row, cfg) == []
     assert stale_fields(row, dataclasses.replace(cfg, keep_tested_params=True)) == ["keep_tested_params"]
+
+
+def test_a_changed_env_default_makes_a_stored_run_stale():
+    """The env's constructor options are checked too: a Panda run stored before ``env_config`` existed, with
+    no ``n_substeps`` set, ran at the old 8 ms step and is stale; one that set it explicitly is not; a
+    recorded ``env_config`` is compared as stored."""
+    from bench import stale
+    from envs_jax.registry import constructor_options
+
+    assert stale.env_staleness("panda_push2", {}, None) == ["env.n_substeps"]
+    assert stale.env_staleness("panda_push2", {"n_substeps": 5}, None) == []
+    assert stale.env_staleness("doorkey", {}, None) == [] and stale.env_staleness("my_envs:make", {}, None) == []
+    recorded = constructor_options("doorkey", {})
+    assert stale.env_staleness("doorkey", {}, recorded) == []
+    assert stale.env_staleness("doorkey", {}, {**recorded, "max_steps_in_episode": 100}) == [
+        "env.max_steps_in_episode"]

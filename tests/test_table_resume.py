@@ -181,6 +181,9 @@ def test_table_resume_without_checkpoints_keeps_finished_rows_and_reruns_the_sto
     assert "INCOMPLETE: gsrs stopped" in printed and "runs this one again" in printed
     s = json.loads((tmp_path / "t" / "results.json").read_text())
     assert list(s["results"]) == ["scratch"] and s["interrupted"]["checkpoint"] is None
+    from envs_jax.registry import constructor_options
+
+    assert s["env_config"] == constructor_options("doorkey") and s["env_config"]["max_steps_in_episode"] == 500
     assert not os.path.exists(os.path.join(out, "checkpoints"))
     assert main([*args, "--algos", "scratch,gsrs", "--resume"]) == 0
     assert json.loads((tmp_path / "t" / "results.json").read_text())["complete"]
