@@ -434,7 +434,8 @@ def train(
                             " (nothing was saved there); drop --resume to start afresh")
     from lsts_jax import memory
 
-    if memory_check and _run_dir is None and not memory.skip_requested():
+    check_memory = memory_check and not memory.skip_requested()
+    if check_memory and _run_dir is None:
 
         n_dev = len(jax.devices()) if devices == "all" else devices
         n_dev = int(n_dev) if str(n_dev).isdigit() and int(n_dev) >= 1 else 1  # a bad value: seed_sharding says so
@@ -494,6 +495,8 @@ def train(
         precompiled = None  # compiled for another layout: compile here
     with dist.env_axis(mesh):  # traced here: the learner's batches split over the env axis
         if precompiled is not None:  # compiled beforehand (a table's next row): nothing to wait for
+            if check_memory:
+                memory.check_compiled_fits(precompiled.chunk, len(seeds))
             state = precompiled.init(keys)
             eval_program = None
             compiled = {len(seeds): precompiled.chunk}
@@ -501,6 +504,8 @@ def train(
             # the final evaluation compiles beside the chunk's compile (an unsharded run's summary)
             init_program, chunk_program, _, eval_program = compile_programs(
                 algo, keys, env_name, env_options, None if table_row else eval_episodes)
+            if check_memory:  # before the state exists: its buffers are part of the program's need
+                memory.check_compiled_fits(chunk_program, len(seeds))
             state = init_program(keys)
             compiled = {len(seeds): chunk_program}  # the compiled chunk per batch size
         else:
@@ -603,11 +608,17 @@ def train(
                     batch = np.flatnonzero(act)
                     compile_for(len(batch), state)
                     sizes_used.add(len(batch))
-                if len(batch) == len(seeds):
-                    new_state = compiled[len(batch)](state)
-                else:
-                    new_state = _put(state, batch, compiled[len(batch)](_take(state, batch)))
-                jax.block_until_ready(new_state)
+                try:
+                    if len(batch) == len(seeds):
+                        new_state = compiled[len(batch)](state)
+                    else:
+                        new_state = _put(state, batch, compiled[len(batch)](_take(state, batch)))
+                    jax.block_until_ready(new_state)
+                except jax.errors.JaxRuntimeError as e:
+                    if "RESOURCE_EXHAUSTED" not in str(e):
+                        raise
+                    raise TrainingError(f"out of device memory in a chunk of {len(batch)} seed(s) "
+                                        f"({str(e).splitlines()[0]}): use fewer seeds or envs") from None
                 if not table_row and bool(np.any(nan := dist.to_host(new_state.nan))):
                     bad = [s for s, n in zip(seeds, nan, strict=True) if n]
                     good = ckpt.verified_step if ckpt is not None else None

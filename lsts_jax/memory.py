@@ -132,3 +132,37 @@ def check_fits(init_fn: Callable[[jax.Array], Any], key: jax.Array, num_seeds: i
         f"x{factor:g} while a chunk runs) but {_gib(available)} is free: {advice}"
         + (" or shard them over more --devices" if fit >= 1 else "; use a smaller config")
     )
+
+
+def compiled_bytes(compiled: Any) -> int | None:
+    """Bytes a compiled program holds while it runs, by XLA's memory analysis: arguments + outputs +
+    temporaries, less the outputs that reuse argument buffers; None where the backend does not say."""
+    try:
+        m = compiled.memory_analysis()
+        total = m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes
+    except Exception:  # noqa: BLE001 - no analysis on this backend / object: nothing to check
+        return None
+    return int(total)
+
+
+def check_compiled_fits(compiled: Any, num_seeds: int, *, available: int | None = None, device: Any = None,
+                        what: str = "chunk") -> int | None:
+    """Raise :class:`MemoryEstimateError` (one line) unless the compiled program of ``num_seeds`` vmapped
+    seeds fits the free memory, before it first runs; returns its bytes (None: unknown, nothing refused).
+
+    The state-size check (:func:`check_fits`) runs before compiling, but a program's temporaries can be far
+    larger than its state (the paper network's patch tensors for 10 seeds x 256 envs on a CPU: 26 GB), and
+    then the first chunk dies inside XLA's allocator after the whole compile."""
+    need = compiled_bytes(compiled)
+    if need is None or num_seeds < 1:
+        return need
+    if available is None:
+        available = device_memory_bytes(device)
+    if available is None or need <= available:
+        return need
+    fit = int(available // (need / num_seeds))
+    advice = (f"at most about {fit} seed(s) fit; use --seeds {fit}" if fit >= 1 else
+              "not even one seed fits; use fewer envs (--set ppo.num_envs=...) or a smaller preset")
+    raise MemoryEstimateError(
+        f"the compiled {what} of {num_seeds} seed(s) needs {_gib(need)} while it runs (XLA's memory analysis: "
+        f"state, outputs and temporaries) but {_gib(available)} is free: {advice}")

@@ -83,3 +83,58 @@ def test_nothing_is_computed():
     assert state_bytes_per_seed(big, KEY) == 2**42
     with pytest.raises(MemoryEstimateError):
         check_fits(big, KEY, 2)
+
+
+def test_a_compiled_program_whose_temporaries_do_not_fit_is_refused_before_it_runs():
+    """The state can be small while the program's temporaries are not (the paper network's patch tensors):
+    XLA's memory analysis of the compiled chunk is checked against the free memory, with the seeds that fit."""
+    def chunk(x):  # a 4-byte-per-element state, a 64x larger temporary
+        return (jnp.outer(x, x)[:, :64] * 2.0).sum(axis=1)
+
+    x = jnp.ones((4 * 4096,), jnp.float32)
+    compiled = jax.jit(jax.vmap(chunk)).lower(x.reshape(4, 4096)).compile()
+    need = memory.compiled_bytes(compiled)
+    assert need is not None and need >= 4 * 4096 * 4  # at least the argument
+    assert memory.check_compiled_fits(compiled, 4, available=need) == need
+    with pytest.raises(MemoryEstimateError, match=r"compiled chunk of 4 seed\(s\) needs .* use --seeds 2"):
+        memory.check_compiled_fits(compiled, 4, available=need // 2 + 1)
+    with pytest.raises(MemoryEstimateError, match="not even one seed fits"):
+        memory.check_compiled_fits(compiled, 4, available=1)
+    assert memory.compiled_bytes(object()) is None  # no analysis: nothing is refused
+    assert memory.check_compiled_fits(object(), 4, available=1) is None
+
+
+def test_the_driver_refuses_a_chunk_that_does_not_fit_and_turns_an_allocator_failure_into_one_line(monkeypatch):
+    """``train`` checks the compiled chunk before the first one runs (MemoryEstimateError), and an
+    out-of-memory inside a chunk ends as a TrainingError line instead of XLA's traceback."""
+    from envs_jax import make
+    from lsts_jax.algorithms import make_algo
+    from lsts_jax.config import apply_overrides, preset
+    from lsts_jax.driver import TrainingError, train
+    from lsts_jax.spec import parse_spec
+
+    env, params = make("doorkey")
+    cfg = apply_overrides(preset("quick"), {"ppo.num_envs": "4", "ppo.num_steps": "8", "chunk_iterations": "1",
+                                            "budget": "64", "ppo.num_minibatches": "1"})
+    algo = make_algo("lsts", cfg, env, params, parse_spec(env.default_spec))
+    monkeypatch.setattr(memory, "device_memory_bytes", lambda device=None: 1024)
+    monkeypatch.setattr(memory, "check_fits", lambda *a, **k: 0)  # only the compiled check is under test
+    with pytest.raises(MemoryEstimateError, match="compiled chunk of 1 seed"):
+        train(algo, [0], progress=False, eval_episodes=1)
+
+    monkeypatch.undo()
+
+    def exhausted(*a, **k):
+        raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 26479004440 bytes.")
+
+    from lsts_jax import driver
+
+    real = driver.compile_programs
+
+    def failing_chunk(*a, **k):
+        init, chunk, shapes, evaluation = real(*a, **k)
+        return init, exhausted, shapes, evaluation
+
+    monkeypatch.setattr(driver, "compile_programs", failing_chunk)
+    with pytest.raises(TrainingError, match="out of device memory in a chunk of 1 seed.*26479004440"):
+        train(algo, [0], progress=False, eval_episodes=1)
