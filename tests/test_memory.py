@@ -104,7 +104,7 @@ def test_a_compiled_program_whose_temporaries_do_not_fit_is_refused_before_it_ru
     assert memory.check_compiled_fits(object(), 4, available=1) is None
 
 
-def test_the_driver_refuses_a_chunk_that_does_not_fit_and_turns_an_allocator_failure_into_one_line(monkeypatch):
+def test_the_driver_refuses_a_chunk_that_does_not_fit_and_an_allocator_failure_is_one_line(monkeypatch):
     """``train`` checks the compiled chunk before the first one runs (MemoryEstimateError), and an
     out-of-memory inside a chunk ends as a TrainingError line instead of XLA's traceback."""
     from envs_jax import make
@@ -124,17 +124,11 @@ def test_the_driver_refuses_a_chunk_that_does_not_fit_and_turns_an_allocator_fai
 
     monkeypatch.undo()
 
-    def exhausted(*a, **k):
+    def exhausted(state):
         raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 26479004440 bytes.")
 
-    from lsts_jax import driver
+    from lsts_jax.driver import run_chunk
 
-    real = driver.compile_programs
-
-    def failing_chunk(*a, **k):
-        init, chunk, shapes, evaluation = real(*a, **k)
-        return init, exhausted, shapes, evaluation
-
-    monkeypatch.setattr(driver, "compile_programs", failing_chunk)
-    with pytest.raises(TrainingError, match="out of device memory in a chunk of 1 seed.*26479004440"):
-        train(algo, [0], progress=False, eval_episodes=1)
+    with pytest.raises(TrainingError, match="out of device memory in a chunk of 3 seed.*26479004440"):
+        run_chunk(exhausted, {"x": jnp.zeros((3, 2))})
+    assert float(run_chunk(lambda st: st["x"].sum(), {"x": jnp.ones((3, 2))})) == 6.0
