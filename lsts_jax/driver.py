@@ -216,17 +216,16 @@ class Background:
         return self._value
 
 
-def run_chunk(program: Callable[[Any], Any], state: Any) -> Any:
-    """``program(state)``, waited for; an allocator failure inside it is one :class:`TrainingError` line
-    (the seeds in the batch and XLA's first line) instead of XLA's traceback."""
+def run_chunk(program: Callable[[Any], Any], state: Any, num_seeds: int) -> Any:
+    """``program(state)`` for a batch of ``num_seeds`` seeds, waited for; an allocator failure inside it is
+    one :class:`TrainingError` line (the seeds in the batch and XLA's first line) instead of XLA's traceback."""
     try:
         return jax.block_until_ready(program(state))
     except jax.errors.JaxRuntimeError as e:
         if "RESOURCE_EXHAUSTED" not in str(e):
             raise
-        seeds = jax.tree.leaves(state)[0].shape[0] if jax.tree.leaves(state) else "?"
-        raise TrainingError(f"out of device memory in a chunk of {seeds} seed(s) ({str(e).splitlines()[0]}): "
-                            "use fewer seeds or envs") from None
+        raise TrainingError(f"out of device memory in a chunk of {num_seeds} seed(s) "
+                            f"({str(e).splitlines()[0]}): use fewer seeds or envs") from None
 
 
 def _evaluation_fn(run: Any, episodes: int) -> Any:
@@ -623,9 +622,9 @@ def train(
                     sizes_used.add(len(batch))
                 program = compiled[len(batch)]
                 if len(batch) == len(seeds):
-                    new_state = run_chunk(program, state)
+                    new_state = run_chunk(program, state, len(batch))
                 else:
-                    new_state = _put(state, batch, run_chunk(program, _take(state, batch)))
+                    new_state = _put(state, batch, run_chunk(program, _take(state, batch), len(batch)))
                 if not table_row and bool(np.any(nan := dist.to_host(new_state.nan))):
                     bad = [s for s, n in zip(seeds, nan, strict=True) if n]
                     good = ckpt.verified_step if ckpt is not None else None

@@ -130,5 +130,5 @@ def test_the_driver_refuses_a_chunk_that_does_not_fit_and_an_allocator_failure_i
     from lsts_jax.driver import run_chunk
 
     with pytest.raises(TrainingError, match="out of device memory in a chunk of 3 seed.*26479004440"):
-        run_chunk(exhausted, {"x": jnp.zeros((3, 2))})
-    assert float(run_chunk(lambda st: st["x"].sum(), {"x": jnp.ones((3, 2))})) == 6.0
+        run_chunk(exhausted, {"x": jnp.zeros((3, 2))}, 3)
+    assert float(run_chunk(lambda st: st["x"].sum(), {"x": jnp.ones((3, 2))}, 3)) == 6.0
