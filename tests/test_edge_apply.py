@@ -107,3 +107,19 @@ def test_present_mode_runs_the_lsts_program_of_select_bit_for_bit(doorkey):
     assert int(jnp.sum(out["present"].rollin_interactions)) > 0
     for a, b in zip(jax.tree.leaves(out["select"]), jax.tree.leaves(out["present"]), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("mode", ["present", "group", "select", "gather"])
+def test_a_one_edge_stack_is_the_plain_network(mode):
+    """The focus update's K = 1 stack runs the network itself, without an edge axis (no batched matmuls, no
+    selection), as the single-task PPO it is compared with does: the same program as ``net.apply``."""
+    net, params, obs, _ = _stack("mlp")
+    one = jax.tree.map(lambda x: x[:, :1], params)
+    edge = jnp.zeros(obs.shape[:2], jnp.int32)
+    got = _apply(net, mode)(one, obs, edge)
+    plain = jax.jit(jax.vmap(lambda p, o: net.apply(jax.tree.map(lambda x: x[0], p), o)))(one, obs)
+    for a, b in zip(got, plain, strict=True):
+        np.testing.assert_array_equal(a, b)
+    hlo = jax.jit(lambda p, o: apply_stack(net, p, o, edge[0], mode)).lower(
+        jax.tree.map(lambda x: x[0], one), obs[0]).as_text()
+    assert "one_hot" not in hlo and "batch_dims" not in hlo.replace("lhs_batch_dims = []", "")

@@ -292,12 +292,15 @@ def apply_stack(
     num_edges = jax.tree.leaves(params)[0].shape[0]
     if mode not in EDGE_APPLY:
         raise ValueError(f"edge_apply must be one of {EDGE_APPLY}, got {mode!r}")
+    if num_edges == 1:  # a one-edge stack (the focus update): one network without the edge axis, as a
+        # single-task PPO applies it (a vmap over an axis of 1 makes XLA:CPU batch every matmul)
+        return module.apply(jax.tree.map(lambda p: p[0], params), obs)
     edge = jnp.clip(edge, 0, num_edges - 1)
     if mode == "present" and num_edges > 1:
         return apply_present(module, params, obs, edge)
     if mode == "group" and num_edges > 1:
         return apply_grouped(module, params, obs, edge)
-    if mode in ("select", "group", "present"):  # a one-edge stack (the focus update) costs one network here
+    if mode in ("select", "group", "present"):
         logits_all, values_all = jax.vmap(lambda p: module.apply(p, obs))(params)  # [E, B, A], [E, B]
         onehot = jax.nn.one_hot(edge, logits_all.shape[0], dtype=logits_all.dtype)  # [B, E]
         logits = jnp.einsum("eba,be->ba", logits_all, onehot)
