@@ -358,18 +358,30 @@ def cmd_table(args: argparse.Namespace) -> int:
         print("no paper columns: the paper's Table 1 is the Door-Key gridworld's")
     print(f"wrote {os.path.join(args.out, 'results.json')}, table.md, curves.png")
     if summary["interrupted"]:
-        stopped = summary["interrupted"]
-        where = (f"its state is in {stopped['checkpoint']}; the same command with --resume continues it"
-                 if stopped["checkpoint"] else
-                 "it kept no checkpoint (--checkpoint-every 0); the same command with --resume keeps the finished "
-                 "rows and runs this one again")
-        print(f"INCOMPLETE: {stopped['algo']} stopped at {stopped['interactions_mean']:,.0f} interactions per seed; "
-              f"{where}")
-        for e in stopped.get("edges") or []:
-            print(f"  {e['edge']}: success {e['success_mean']:.2f}, learned on {e['learned_seeds']} seed(s), "
-                  f"discarded on {e['discarded_seeds']}")
+        print_incomplete(summary["interrupted"])
         return 3
     return 0
+
+
+#: how the INCOMPLETE lines name the DDPG + HER outcome counts (``lsts_her.OUTCOMES``)
+OUTCOME_WORDS = {"success": "success", "broken": "broken", "timeout": "time-out", "rollin_failed": "failed roll-in"}
+
+
+def print_incomplete(stopped: dict) -> None:
+    """The INCOMPLETE lines of a table whose row stopped (results.json's ``interrupted``): where its state is,
+    and where each edge stood (with DDPG + HER edges, how its teacher episodes ended so far)."""
+    where = (f"its state is in {stopped['checkpoint']}; the same command with --resume continues it"
+             if stopped["checkpoint"] else
+             "it kept no checkpoint (--checkpoint-every 0); the same command with --resume keeps the finished "
+             "rows and runs this one again")
+    print(f"INCOMPLETE: {stopped['algo']} stopped at {stopped['interactions_mean']:,.0f} interactions per seed; "
+          f"{where}")
+    for e in stopped.get("edges") or []:
+        ended = ("; its teacher episodes so far: " + ", ".join(f"{v} {OUTCOME_WORDS.get(k, k)}"
+                                                             for k, v in e["outcomes"].items())
+                 if "outcomes" in e else "")
+        print(f"  {e['edge']}: success {e['success_mean']:.2f}, learned on {e['learned_seeds']} seed(s), "
+              f"discarded on {e['discarded_seeds']}{ended}")
 
 
 def _join_processes(args: argparse.Namespace) -> None:

@@ -138,18 +138,33 @@ class Progress:
             return None
         success = np.asarray(self._success(state.teacher)).mean(0)
         status = np.asarray(state.teacher.status)
-        return [{"edge": label, "success_mean": round(float(success[e]), 4),
-                 "learned_seeds": int((status[:, e] == teacher_lib.LEARNED).sum()),
-                 "discarded_seeds": int((status[:, e] == teacher_lib.DISCARDED).sum())}
-                for e, label in enumerate(self.edge_labels)]
+        # DDPG + HER runs count how each edge's teacher episodes ended (lsts_her.OUTCOMES), summed over seeds
+        counts = getattr(state, "edge_outcomes", None)
+        counts = None if counts is None else np.asarray(counts).sum(0)
+        out = []
+        for e, label in enumerate(self.edge_labels):
+            row = {"edge": label, "success_mean": round(float(success[e]), 4),
+                   "learned_seeds": int((status[:, e] == teacher_lib.LEARNED).sum()),
+                   "discarded_seeds": int((status[:, e] == teacher_lib.DISCARDED).sum())}
+            if counts is not None:
+                from lsts_jax.curricula.lsts_her import OUTCOMES
+
+                row["outcomes"] = dict(zip(OUTCOMES, map(int, counts[e]), strict=True))
+            out.append(row)
+        return out
 
     def edge_text(self, state: Any) -> str:
-        """``; edges: <label> <success> L<n> D<n>, ...`` (empty without edge labels or a teacher config)."""
+        """``; edges: <label> <success> L<n> D<n>, ...`` (empty without edge labels or a teacher config); with
+        DDPG + HER edges each edge also shows its teacher episodes so far by outcome, ``[s/b/t/r]``: success,
+        broken constraint, time-out, failed roll-in (summed over seeds), which says why an edge stays at 0."""
         edges = self.edge_states(state)
         if edges is None:
             return ""
-        return "; edges: " + ", ".join(f"{x['edge']} {x['success_mean']:.2f} L{x['learned_seeds']}"
-                                       f" D{x['discarded_seeds']}" for x in edges)
+        head = "; edges [success/broken/timeout/failed roll-in]: " if "outcomes" in edges[0] else "; edges: "
+        return head + ", ".join(
+            f"{x['edge']} {x['success_mean']:.2f} L{x['learned_seeds']} D{x['discarded_seeds']}"
+            + (" [" + "/".join(str(v) for v in x["outcomes"].values()) + "]" if "outcomes" in x else "")
+            for x in edges)
 
     def close(self) -> None:
         """Stop the live display (if any)."""

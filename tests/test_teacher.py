@@ -393,3 +393,36 @@ def test_progress_line_shows_each_edges_window_success_and_status(arrays, capsys
     assert f"{labels[K1]} 0.50 L1 D0" in err  # (0.75 + 0.25) / 2
     assert f"{labels[K2]} 0.00 L0 D1" in err
     assert Progress(enabled=True).edge_text(state) == ""  # no labels / teacher: the old line
+    assert "outcomes" not in bar.edge_states(state)[K1]  # PPO edges: no outcome counts
+
+    # DDPG + HER edges count their teacher episodes by outcome: the line and the stopped row's record show
+    # the sums over seeds, so an edge stuck at 0 says whether its episodes break a constraint or time out
+    counts = np.zeros((2, spec.num_edges, 4), np.int32)
+    counts[0, K1] = [3, 1, 0, 0]
+    counts[1, K1] = [1, 2, 4, 5]
+    her = SimpleNamespace(**vars(state), edge_outcomes=counts)
+    row = bar.edge_states(her)[K1]
+    assert row["outcomes"] == {"success": 4, "broken": 3, "timeout": 4, "rollin_failed": 5}
+    line = bar.edge_text(her)
+    assert line.startswith("; edges [success/broken/timeout/failed roll-in]: ")
+    assert f"{labels[K1]} 0.50 L1 D0 [4/3/4/5]" in line and f"{labels[K2]} 0.00 L0 D1 [0/0/0/0]" in line
+
+
+def test_the_incomplete_lines_name_each_edges_outcomes(capsys):
+    """``lsts table``'s INCOMPLETE lines: the stopped row's checkpoint and each edge's state, with the outcome
+    counts where the row's edges have them (DDPG + HER)."""
+    from lsts_jax.cli import print_incomplete
+
+    edges = [{"edge": "q0->q1 p1", "success_mean": 0.96, "learned_seeds": 4, "discarded_seeds": 0,
+              "outcomes": {"success": 700, "broken": 3, "timeout": 20, "rollin_failed": 0}},
+             {"edge": "q1->q3 p2", "success_mean": 0.0, "learned_seeds": 0, "discarded_seeds": 0,
+              "outcomes": {"success": 0, "broken": 410, "timeout": 90, "rollin_failed": 12}}]
+    print_incomplete({"algo": "lsts", "interactions_mean": 2.5e6, "checkpoint": "/ck/lsts", "edges": edges})
+    out = capsys.readouterr().out
+    assert "INCOMPLETE: lsts stopped at 2,500,000 interactions per seed; its state is in /ck/lsts" in out
+    assert ("q1->q3 p2: success 0.00, learned on 0 seed(s), discarded on 0; its teacher episodes so far: "
+            "0 success, 410 broken, 90 time-out, 12 failed roll-in") in out
+    print_incomplete({"algo": "gsrs", "interactions_mean": 10, "checkpoint": None,
+                      "edges": [{k: v for k, v in edges[0].items() if k != "outcomes"}]})
+    out = capsys.readouterr().out
+    assert "runs this one again" in out and out.rstrip().endswith("discarded on 0")
