@@ -6,10 +6,14 @@ the episode as broken as soon as that placed cube leaves the ball, so drift afte
 failure no second-edge policy can prevent. This script pushes cube 1 with the env tests' scripted pusher
 (``envs_jax.panda.scripted``) from random PandaPush2 resets, at two pushing speeds. From the first step p1
 holds it either holds the arm still (zero action) or lifts it straight up, and it reports how often p1 is
-lost in the next ``--hold`` steps.
+lost in the next ``--hold`` steps. ``--after push2`` instead pushes cube 2 with the same controller (it
+rises before it flies) for ``--hold`` steps and scores that segment as the second edge's test does
+(``tasks.step_outcome`` with the hold: success = p2 while p1 still holds, broken = p1 lost first,
+time-out): whether the held second push is feasible for a policy that leaves the placed cube alone.
 
     python bench/placed_cube_drift.py --episodes 64 --json placed_cube_drift.json
     python bench/placed_cube_drift.py --episodes 32 --after still --substeps 5,10,20   # against the timestep
+    python bench/placed_cube_drift.py --episodes 32 --after push2 --hold 50 --substeps 20 --push-steps 0.03
 """
 
 from __future__ import annotations
@@ -40,23 +44,26 @@ def run(episodes: int, hold: int, after: str, seed: int, push_step: float, subst
             s, placed_at, t = carry
             a, d = env.edge_goal_from_goals(s.info["achieved_goal"][None], s.info["desired_goal"][None], 0)
             push = scripted_push_action(s.obs[None, :3], a, d, push_step)[0]
+            a2, d2 = env.edge_goal_from_goals(s.info["achieved_goal"][None], s.info["desired_goal"][None], 1)
+            push2 = scripted_push_action(s.obs[None, :3], a2, d2, push_step)[0]
             placed = placed_at >= 0
-            s = env.step(s, jnp.where(placed, lift, push))
-            p1 = env.labels(s)[0]
+            s = env.step(s, jnp.where(placed, push2 if after == "push2" else lift, push))
+            labels = env.labels(s)
+            p1 = labels[0]
             placed_at = jnp.where(~placed & p1, t, placed_at)
             a, d = env.edge_goal_from_goals(s.info["achieved_goal"][None], s.info["desired_goal"][None], 0)
             dist = jnp.linalg.norm(a[0] - d[0])
-            return (s, placed_at, t + 1), (p1, dist, a[0, :2])
+            return (s, placed_at, t + 1), (p1, labels[1], dist, a[0, :2])
 
         s = env.reset(key)
-        (_, placed_at, _), (p1, dist, xy) = jax.lax.scan(body, (s, jnp.int32(-1), jnp.int32(0)), None,
-                                                         env.episode_length + hold)
-        return placed_at, p1, dist, xy
+        (_, placed_at, _), (p1, p2, dist, xy) = jax.lax.scan(body, (s, jnp.int32(-1), jnp.int32(0)), None,
+                                                             env.episode_length + hold)
+        return placed_at, p1, p2, dist, xy
 
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     t0 = time.time()
     out = jax.jit(lambda ks: jax.lax.map(episode, ks))(keys)  # lax.map: CPU-fast MJX
-    placed_at, p1, dist, xy = (np.asarray(x) for x in out)
+    placed_at, p1, p2, dist, xy = (np.asarray(x) for x in out)
     speed = np.linalg.norm(np.diff(xy, axis=1), axis=-1) / CTRL_DT  # cube 1's xy speed, m/s [episodes, T - 1]
     seconds = time.time() - t0
     rows = []
@@ -65,8 +72,10 @@ def run(episodes: int, hold: int, after: str, seed: int, push_step: float, subst
         window = slice(t, t + hold + 1)  # the step p1 first held, then `hold` steps of the chosen action
         rows.append({"placed_at": int(t), "lost": bool(not p1[i, window].all()),
                      "dist_at_placing": float(dist[i, t]), "max_dist_after": float(dist[i, window].max()),
-                     "final_dist": float(dist[i, t + hold]), "peak_speed_after": float(speed[i, t:t + hold].max())})
+                     "final_dist": float(dist[i, t + hold]), "peak_speed_after": float(speed[i, t:t + hold].max()),
+                     "second": second_outcome(p1[i, t + 1:t + hold + 1], p2[i, t + 1:t + hold + 1])})
     lost = [r["lost"] for r in rows]
+    seconds_ = [r["second"] for r in rows]
     return {
         "after": after, "push_step": push_step, "episodes": episodes, "hold_steps": hold, "seed": seed,
         "placed": len(rows), "placed_fraction": len(rows) / episodes,
@@ -76,9 +85,23 @@ def run(episodes: int, hold: int, after: str, seed: int, push_step: float, subst
         "peak_speed_after_median": float(np.median([r["peak_speed_after"] for r in rows])) if rows else None,
         # every episode's fastest cube step before the hold can start (the pushing phase)
         "peak_speed_pushing_median": float(np.median(speed[:, :env.episode_length].max(1))),
+        "second_edge": ({k: seconds_.count(k) / len(rows) for k in ("success", "broken", "timeout")}
+                        if after == "push2" and rows else None),
         "substeps": substeps, "solver_iterations": iterations,
         "seconds_incl_compile": seconds, "rows": rows,
     }
+
+
+def second_outcome(p1: np.ndarray, p2: np.ndarray) -> str:
+    """The held second edge's outcome over its steps (bool[T] each, from the step after the hand-over): the
+    first decisive event, as ``tasks.step_outcome`` with ``hold_reached``: "success" where p2 holds while p1
+    still does, "broken" where p1 is lost first (or with p2), else "timeout"."""
+    for a, b in zip(p1, p2, strict=True):
+        if not a:
+            return "broken"
+        if b:
+            return "success"
+    return "timeout"
 
 
 def _ints(text: str, name: str) -> list[int]:
@@ -95,7 +118,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=64)
     ap.add_argument("--hold", type=int, default=10, help="steps after p1 first holds")
-    ap.add_argument("--after", default="still,lift", help="comma list of still (zero action), lift (+z)")
+    ap.add_argument("--after", default="still,lift",
+                    help="comma list of still (zero action), lift (+z), push2 (push cube 2, scored as the held edge)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--push-steps", default="0.03,0.01", help="comma list: pusher speed, m per 0.04 s step")
     ap.add_argument("--substeps", default="5", help="physics steps per 0.04 s, comma list (5 = 8 ms; 20 = 2 ms)")
@@ -103,9 +127,9 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     modes = args.after.split(",")
-    bad = [m for m in modes if m not in ("still", "lift")]
+    bad = [m for m in modes if m not in ("still", "lift", "push2")]
     if bad or args.episodes < 1 or args.hold < 1:
-        ap.error(f"--after takes still,lift (got {bad}); --episodes and --hold must be >= 1")
+        ap.error(f"--after takes still, lift, push2 (got {bad}); --episodes and --hold must be >= 1")
     steps = [float(x) for x in args.push_steps.split(",")]
     subs = _ints(args.substeps, "--substeps")
     iters = [None] if args.iterations is None else _ints(args.iterations, "--iterations")
@@ -122,6 +146,11 @@ def main() -> None:
                        ("peak_speed_after_median", ".2f"), ("peak_speed_pushing_median", ".2f")):
             cells.append("-" if r[k] is None else format(r[k], fmt))
         print("| " + " | ".join(cells) + " |")
+    for r in out:
+        if r["second_edge"] is not None:
+            print(f"scripted push of cube 2 after p1, {CTRL_DT / r['substeps'] * 1000:g} ms, {r['placed']} placed "
+                  f"episodes, {r['hold_steps']} steps, scored as the held edge: "
+                  + ", ".join(f"{k} {v:.2f}" for k, v in r["second_edge"].items()))
     if args.json:
         os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
         with open(args.json, "w") as f:

@@ -241,3 +241,19 @@ def test_train_bench_ablations_are_valid_overrides_and_unknown_ones_are_refused(
     with pytest.raises(SystemExit):
         tt.main(["--ci", "--ablate", "no_such_piece"])
     assert "--ablate: unknown ['no_such_piece']" in capsys.readouterr().err
+
+
+def test_placed_cube_drift_scores_the_second_push_as_the_held_edge():
+    """``placed_cube_drift --after push2`` scores cube 2's scripted push by its first decisive event, as the
+    second edge's test does with the hold: p1 lost before (or with) p2 is broken, p2 with p1 still placed is a
+    success, neither a time-out."""
+    import numpy as np
+
+    from bench.placed_cube_drift import second_outcome
+
+    T, F = True, False
+    assert second_outcome(np.array([T, T, T]), np.array([F, T, F])) == "success"
+    assert second_outcome(np.array([T, F, F]), np.array([F, F, T])) == "broken"
+    assert second_outcome(np.array([T, F]), np.array([F, T])) == "broken"
+    assert second_outcome(np.array([F, T]), np.array([T, T])) == "broken"  # p2 with p1 lost: no success
+    assert second_outcome(np.array([T, T]), np.array([F, F])) == "timeout"
