@@ -556,11 +556,13 @@ def train(
             recompile_seconds += time.time() - t_c
 
     if saved_meta is not None:
+        t_restore = time.time()
         restored = ckpt.restore(state)
         assert restored is not None
         state, meta = restored
         if sharding is not None:
             state = dist.global_array(state, state_sharding)
+        restore_seconds = time.time() - t_restore
         chunks = int(meta["chunks"])
         # checkpoints written before these fields existed count as one call of unknown time (a table row's
         # older checkpoints name them without "_total")
@@ -574,9 +576,11 @@ def train(
         if table_row:
             if progress:
                 print(f"  [{name}] resumed from {ckpt_dir} at {np.asarray(state.interactions).mean():,.0f} "
-                      f"interactions per seed, {len(batch)} seeds in the batch", file=sys.stderr, flush=True)
+                      f"interactions per seed, {len(batch)} seeds in the batch (compile {compile_seconds:.0f} s, "
+                      f"restore {restore_seconds:.0f} s)", file=sys.stderr, flush=True)
         elif progress:
-            print(f"resumed from checkpoint step {chunks} in {ckpt.directory}", file=sys.stderr)
+            print(f"resumed from checkpoint step {chunks} in {ckpt.directory} (compile {compile_seconds:.1f} s, "
+                  f"restore {restore_seconds:.1f} s)", file=sys.stderr)
     sizes_used = {len(seeds), len(batch), *before["batch_sizes"]}
 
     running_fn = jax.jit(jax.vmap(algo.running))  # the run's own loop condition (``train_until`` included)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -302,13 +303,17 @@ def full_tiny_run(doorkey, tmp_path_factory):
     return _train(env, params, spec, out=str(tmp_path_factory.mktemp("full")), **RESUME_KW)
 
 
-def test_resume_reproduces_uninterrupted_run(doorkey, full_tiny_run, tmp_path):
+def test_resume_reproduces_uninterrupted_run(doorkey, full_tiny_run, tmp_path, capsys):
     env, params, spec = doorkey
     kw = RESUME_KW
     full = full_tiny_run
     part = _train(env, params, spec, out=str(tmp_path / "cut"), max_chunks=2, **kw)
     assert part["chunks"] == 2 and not part["finished"]
-    resumed = _train(env, params, spec, out=str(tmp_path / "cut"), resume=True, **kw)
+    capsys.readouterr()
+    resumed = _train(env, params, spec, out=str(tmp_path / "cut"), resume=True, **(kw | {"progress": True}))
+    # the resume line says what the call spent before its first chunk (a long run's checkpoint is large)
+    assert re.search(r"resumed from checkpoint step 2 in .* \(compile [0-9.]+ s, restore [0-9.]+ s\)",
+                     capsys.readouterr().err)
     assert resumed["chunks"] == full["chunks"]
     assert _strip_timing(resumed) == _strip_timing(full)
     # timing over both calls: the *_total fields add the first call's share
