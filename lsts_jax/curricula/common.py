@@ -114,20 +114,13 @@ def rollout(
                                 rollin_failed=info.rollin_failed & trainable[info.target])
         if frozen is not None:
             info = info.replace(learn=info.learn & ~frozen[edge])
-        tr = Transition(
-            obs=b.obs,
-            edge=edge,
-            learn=info.learn,
-            action=action,
-            logp=logp,
-            value=value,
-            reward=info.reward,
-            done=info.done,
-            log_probs=log_probs,
-        )
-        return EnvBatch(obs=obs, state=state), (tr, info)
+        # the step's policy outputs; the fields a Transition shares with the info (edge, learn, reward,
+        # done: the same arrays) are taken from the stacked infos below, so the scan stacks each once
+        return EnvBatch(obs=obs, state=state), ((b.obs, action, logp, value, log_probs), info)
 
-    batch, (traj, infos) = jax.lax.scan(one, batch, jax.random.split(key, num_steps))
+    batch, ((obs, action, logp, value, log_probs), infos) = jax.lax.scan(one, batch, jax.random.split(key, num_steps))
+    traj = Transition(obs=obs, edge=infos.edge, learn=infos.learn, action=action, logp=logp, value=value,
+                      reward=infos.reward, done=infos.done, log_probs=log_probs)
     _, last_value = learner.apply(params, batch.obs, batch.state.exec_edge)
     return batch, traj, infos, last_value
 
