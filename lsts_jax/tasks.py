@@ -268,8 +268,18 @@ class EdgeTaskEnv:
         greedy test envs: their steps train nothing, and a continuation would keep them from starting the
         next episode of the edge under test, so its test window would span many more updates).
         """
+        return self.step_split(jax.random.split(key, 3), state, action, ctx, may_continue)
+
+    def step_split(
+        self, keys: jax.Array, state: EdgeEnvState, action: jax.Array, ctx: TaskContext,
+        may_continue: jax.Array | bool = True,
+    ) -> tuple[jax.Array, EdgeEnvState, StepInfo]:
+        """:meth:`step` with its key already split in three (``jax.random.split(key, 3)``: the env's step, the
+        LSTS^ct continuation's draw, the auto-reset), the same result bit for bit. A rollout splits the keys
+        of all its steps in one batched call before its scan: a split inside the scan body is one small
+        threefry loop per step, which XLA:CPU runs as dozens of thunks."""
         cfg, arr = self.config, self.arrays
-        k_env, k_next, k_reset = jax.random.split(key, 3)
+        k_env, k_next, k_reset = keys[0], keys[1], keys[2]
         obs, env_state, _, terminated, _ = self.env.step_env(k_env, state.env, action, self.params)
         labels = self.env.labels(env_state, self.params)
 

@@ -88,3 +88,20 @@ def test_an_env_with_state_free_observations_opts_out():
         obs_from_state = False
 
     assert observes_state(env) and not observes_state(Noisy())
+
+
+def test_step_split_is_step_with_its_key_split_beforehand():
+    """The rollout splits every step's keys before its scan and calls ``step_split``; that is ``step`` bit for
+    bit (the same obs, state and info), so the hoisting changes no result."""
+    task_env, ctx = _edge_env("doorkey", "rollin", True)
+    obs, state = jax.vmap(task_env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(0), B), ctx)
+    keys = jax.random.split(jax.random.PRNGKey(1), STEPS)
+    for t in range(STEPS):
+        action = jax.random.randint(jax.random.fold_in(keys[t], 7), (B,), 0, task_env.num_actions)
+        env_keys = jax.random.split(keys[t], B)
+        a = jax.vmap(task_env.step, in_axes=(0, 0, 0, None))(env_keys, state, action, ctx)
+        split = jax.vmap(lambda k: jax.random.split(k, 3))(env_keys)
+        b = jax.vmap(task_env.step_split, in_axes=(0, 0, 0, None))(split, state, action, ctx)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            np.testing.assert_array_equal(x, y)
+        obs, state, _ = a

@@ -95,17 +95,20 @@ def rollout(
     :func:`tested_envs`).
     """
     num_envs = batch.obs.shape[0]
-    step_env = jax.vmap(task_env.step, in_axes=(0, 0, 0, None, 0))
+    step_env = jax.vmap(task_env.step_split, in_axes=(0, 0, 0, None, 0))
+    # every step's keys, split before the scan in batched calls (the same keys as splitting inside it)
+    k_act, k_env = jnp.moveaxis(jax.vmap(jax.random.split)(jax.random.split(key, num_steps)), 1, 0)
+    env_keys = jax.vmap(lambda k: jax.vmap(lambda e: jax.random.split(e, 3))(jax.random.split(k, num_envs)))(k_env)
 
-    def one(carry, k):
+    def one(carry, ks):
         b = carry
-        k_act, k_env = jax.random.split(k)
+        k_act, k_envs = ks
         edge = b.state.exec_edge
         act_greedy = greedy if greedy_targets is None else tested_envs(greedy, greedy_targets, b.state.target)
         # greedy envs test the edge they run and train nothing: they take no LSTS^ct continuation tasks
         may_continue = ~jnp.broadcast_to(jnp.asarray(act_greedy, bool), (num_envs,))
         action, logp, value, log_probs = learner.act_log_probs(params, b.obs, edge, k_act, greedy=act_greedy)
-        obs, state, info = step_env(jax.random.split(k_env, num_envs), b.state, action, ctx, may_continue)
+        obs, state, info = step_env(k_envs, b.state, action, ctx, may_continue)
         if trainable is not None:
             ok = trainable[edge]
             if continuation is not None:
@@ -118,7 +121,7 @@ def rollout(
         # done: the same arrays) are taken from the stacked infos below, so the scan stacks each once
         return EnvBatch(obs=obs, state=state), ((b.obs, action, logp, value, log_probs), info)
 
-    batch, ((obs, action, logp, value, log_probs), infos) = jax.lax.scan(one, batch, jax.random.split(key, num_steps))
+    batch, ((obs, action, logp, value, log_probs), infos) = jax.lax.scan(one, batch, (k_act, env_keys))
     traj = Transition(obs=obs, edge=infos.edge, learn=infos.learn, action=action, logp=logp, value=value,
                       reward=infos.reward, done=infos.done, log_probs=log_probs)
     _, last_value = learner.apply(params, batch.obs, batch.state.exec_edge)
