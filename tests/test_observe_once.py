@@ -95,13 +95,14 @@ def test_step_split_is_step_with_its_key_split_beforehand():
     bit (the same obs, state and info), so the hoisting changes no result."""
     task_env, ctx = _edge_env("doorkey", "rollin", True)
     obs, state = jax.vmap(task_env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(0), B), ctx)
+    step = jax.jit(jax.vmap(task_env.step, in_axes=(0, 0, 0, None)))
+    step_split = jax.jit(jax.vmap(task_env.step_split, in_axes=(0, 0, 0, None)))
     keys = jax.random.split(jax.random.PRNGKey(1), STEPS)
     for t in range(STEPS):
         action = jax.random.randint(jax.random.fold_in(keys[t], 7), (B,), 0, task_env.num_actions)
         env_keys = jax.random.split(keys[t], B)
-        a = jax.vmap(task_env.step, in_axes=(0, 0, 0, None))(env_keys, state, action, ctx)
-        split = jax.vmap(lambda k: jax.random.split(k, 3))(env_keys)
-        b = jax.vmap(task_env.step_split, in_axes=(0, 0, 0, None))(split, state, action, ctx)
+        a = step(env_keys, state, action, ctx)
+        b = step_split(jax.vmap(lambda k: jax.random.split(k, 3))(env_keys), state, action, ctx)
         for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
             np.testing.assert_array_equal(x, y)
         obs, state, _ = a
