@@ -140,16 +140,14 @@ class Progress:
         status = np.asarray(state.teacher.status)
         # DDPG + HER runs count how each edge's teacher episodes ended (lsts_her.OUTCOMES), summed over seeds
         counts = getattr(state, "edge_outcomes", None)
-        counts = None if counts is None else np.asarray(counts).sum(0)
+        outcomes = None if counts is None else results.outcome_counts(np.asarray(counts).sum(0))
         out = []
         for e, label in enumerate(self.edge_labels):
             row = {"edge": label, "success_mean": round(float(success[e]), 4),
                    "learned_seeds": int((status[:, e] == teacher_lib.LEARNED).sum()),
                    "discarded_seeds": int((status[:, e] == teacher_lib.DISCARDED).sum())}
-            if counts is not None:
-                from lsts_jax.curricula.lsts_her import OUTCOMES
-
-                row["outcomes"] = dict(zip(OUTCOMES, map(int, counts[e]), strict=True))
+            if outcomes is not None:
+                row["outcomes"] = outcomes[e]
             out.append(row)
         return out
 

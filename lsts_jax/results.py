@@ -67,6 +67,13 @@ def route_fields(spec: SpecGraph, state: Any, index: int, ev: Any = None) -> dic
     return out
 
 
+def outcome_counts(counts: Any) -> list[dict[str, int]]:
+    """Per edge, a DDPG + HER run's episode counts ([E, 4], ``lsts_her.OUTCOMES``' columns) by outcome name."""
+    from lsts_jax.curricula.lsts_her import OUTCOMES
+
+    return [dict(zip(OUTCOMES, map(int, row), strict=True)) for row in np.asarray(counts)]
+
+
 def edge_counters(state: Any, index: int) -> dict[str, Any]:
     """The per-seed counters a state has of these: ``rollin_interactions``, ``edge_interactions`` (learning
     steps per edge), ``edge_episodes`` and, with DDPG + HER edges, ``edge_outcomes`` (the teacher's / the
@@ -79,10 +86,7 @@ def edge_counters(state: Any, index: int) -> dict[str, Any]:
             out[name] = [int(x) for x in np.asarray(getattr(state, name)[index])]
     outcomes = getattr(state, "edge_outcomes", None)
     if outcomes is not None:
-        from lsts_jax.curricula.lsts_her import OUTCOMES
-
-        out["edge_outcomes"] = [dict(zip(OUTCOMES, map(int, row), strict=True))
-                                for row in np.asarray(outcomes[index])]
+        out["edge_outcomes"] = outcome_counts(outcomes[index])
     tests = edge_tests(state, index)
     if tests is not None:
         out["edge_tests"] = tests

@@ -296,11 +296,11 @@ def apply_stack(
         # single-task PPO applies it (a vmap over an axis of 1 makes XLA:CPU batch every matmul)
         return module.apply(jax.tree.map(lambda p: p[0], params), obs)
     edge = jnp.clip(edge, 0, num_edges - 1)
-    if mode == "present" and num_edges > 1:
+    if mode == "present":
         return apply_present(module, params, obs, edge)
-    if mode == "group" and num_edges > 1:
+    if mode == "group":
         return apply_grouped(module, params, obs, edge)
-    if mode in ("select", "group", "present"):
+    if mode == "select":
         logits_all, values_all = jax.vmap(lambda p: module.apply(p, obs))(params)  # [E, B, A], [E, B]
         onehot = jax.nn.one_hot(edge, logits_all.shape[0], dtype=logits_all.dtype)  # [B, E]
         logits = jnp.einsum("eba,be->ba", logits_all, onehot)
