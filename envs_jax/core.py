@@ -73,3 +73,18 @@ def object_goal_view(achieved: jax.Array, desired: jax.Array, i: jax.Array | int
     d = desired.reshape(desired.shape[:-1] + (-1, dim))
     idx = jnp.broadcast_to(jnp.asarray(i, jnp.int32), a.shape[:-2])[..., None, None]
     return jnp.take_along_axis(a, idx, -2)[..., 0, :], jnp.take_along_axis(d, idx, -2)[..., 0, :]
+
+
+def other_targets(desired: jax.Array, i: jax.Array | int, dim: int) -> jax.Array:
+    """The targets of every object but i, in object order (``[..., (n - 1) * dim]``); ``i`` may be traced.
+
+    The context of an edge whose proposition is "object i at its target": its goal view carries target i
+    (relabelled by HER), and this carries the targets it is not relabelled towards, so that a constraint on
+    another object ("the cube placed first stays within 0.05 m of its target") is a function of the
+    policy's input, as it is for panda-gym's policy, which sees the whole desired goal."""
+    d = desired.reshape(desired.shape[:-1] + (-1, dim))
+    n = d.shape[-2]
+    j = jnp.arange(n - 1, dtype=jnp.int32)
+    idx = j + (j >= jnp.asarray(i, jnp.int32)[..., None]).astype(jnp.int32)  # skip object i
+    idx = jnp.broadcast_to(idx, d.shape[:-2] + (n - 1,))[..., None]
+    return jnp.take_along_axis(d, idx, -2).reshape(d.shape[:-2] + ((n - 1) * dim,))

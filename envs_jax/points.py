@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import State
 
-from envs_jax.core import object_goal_view
+from envs_jax.core import object_goal_view, other_targets
 
 RADIUS = 0.1  # p_i: point i within RADIUS of target i
 
@@ -27,6 +27,10 @@ class TwoPointGoals:
     @staticmethod
     def edge_goal_from_goals(achieved: jax.Array, desired: jax.Array, i: jax.Array | int):
         return object_goal_view(achieved, desired, i, 2)
+
+    @staticmethod
+    def edge_context_from_goals(desired: jax.Array, i: jax.Array | int) -> jax.Array:
+        return other_targets(desired, i, 2)
 
     def compute_reward(self, achieved: jax.Array, desired: jax.Array) -> jax.Array:
         return (jnp.linalg.norm(achieved - desired, axis=-1) < RADIUS).astype(jnp.float32) - 1.0

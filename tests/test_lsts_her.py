@@ -133,6 +133,37 @@ def test_second_edge_outcomes_on_hand_set_push2_states():
 
 
 # ---- (b) the jitted program: counting, focus, roll-in, evaluation ------------------------------------
+def test_other_targets_skips_object_i_in_order():
+    from envs_jax.core import other_targets
+
+    d = jnp.arange(12.0).reshape(2, 6)  # two samples of three 2-D targets
+    np.testing.assert_array_equal(other_targets(d, 0, 2), d[:, 2:])
+    np.testing.assert_array_equal(other_targets(d, 1, 2), d[:, [0, 1, 4, 5]])
+    np.testing.assert_array_equal(other_targets(d, jnp.array([2, 1]), 2), [[0, 1, 2, 3], [6, 7, 10, 11]])
+
+
+def test_an_edge_policy_sees_the_other_targets(run):
+    """edge_context (default): an edge of proposition i sees the env's observation and every other target
+    (never relabelled), so a held edge's constraint on the placed point is a function of its input; the
+    stored episodes and the roll-in see the same; off, the observation alone."""
+    key = jax.random.PRNGKey(0)
+    s = run._reset(jax.random.split(key, 3))
+    pts, targets = s.obs[:, :4], s.obs[:, 8:12]
+    assert (run.context_size, run.obs_size) == (2, 6)
+    for prop, other in ((0, slice(2, 4)), (1, slice(0, 2))):
+        o, _, dg = run._views(s, jnp.int32(prop))
+        np.testing.assert_array_equal(o, jnp.concatenate([pts, targets[:, other]], -1))
+        np.testing.assert_array_equal(dg, targets[:, 2 * prop: 2 * prop + 2])
+    state = jax.jit(run.init)(key)
+    c = run.collect(state.learner, state.teacher, jnp.int32(1), key)  # q0 -p2-> q3: context = target 1
+    obs = np.asarray(c.episodes.obs)
+    assert obs.shape == (TINY.ddpg.num_envs, TINY.task.edge_budget + 1, 6)
+    np.testing.assert_array_equal(obs[..., 4:], np.broadcast_to(obs[:, :1, 4:], obs[..., 4:].shape))
+    off = lsts_her.make_run(replace(TINY, edge_context=False), TwoPoints(), None, parse_spec(SPEC))
+    assert (off.context_size, off.obs_size) == (0, 4)
+    np.testing.assert_array_equal(off._views(s, jnp.int32(1))[0], pts)
+
+
 def test_one_cycle_counts_and_trains_only_the_sampled_edge(run):
     s0 = jax.jit(run.init)(jax.random.PRNGKey(0))
     e = int(s0.cur_edge)

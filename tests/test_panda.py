@@ -234,6 +234,12 @@ def test_push2_labels_and_edge_goal(push2):
     a, d = env.edge_goal_from_goals(s.info["achieved_goal"], s.info["desired_goal"], jnp.array([1, 0]))
     np.testing.assert_allclose(a, jnp.stack([cubes[0, 1], cubes[1, 0]]), atol=1e-6)
     np.testing.assert_allclose(d, jnp.stack([targets[0, 1], targets[1, 0]]), atol=1e-6)
+    # the edge context of cube i is the other cube's target, for a traced index too
+    for i in (0, 1):
+        np.testing.assert_allclose(env.edge_context_from_goals(s.info["desired_goal"], i), targets[:, 1 - i],
+                                   atol=1e-6)
+    c = env.edge_context_from_goals(s.info["desired_goal"], jnp.array([1, 0]))
+    np.testing.assert_allclose(c, jnp.stack([targets[0, 0], targets[1, 1]]), atol=1e-6)
     sl = env.goal_slices
     assert (sl["observation"].stop, sl["desired_goal"].stop) == (30, 42)
 

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import State
 
-from envs_jax.core import object_goal_view
+from envs_jax.core import object_goal_view, other_targets
 from envs_jax.panda.base import OBJECT_HALF, TABLE_CENTRE, PandaEnv, sample_separated
 from envs_jax.panda.push import XY_RANGE
 
@@ -44,6 +44,11 @@ class PandaPush2(PandaEnv):
     def edge_goal_from_goals(achieved: jax.Array, desired: jax.Array, i: jax.Array | int):
         """(cube i position, target i) from the 6-D goals; ``i`` may be traced (0 = p1, 1 = p2)."""
         return object_goal_view(achieved, desired, i, 3)
+
+    @staticmethod
+    def edge_context_from_goals(desired: jax.Array, i: jax.Array | int) -> jax.Array:
+        """The other cube's target (3-D): what an edge policy of cube i sees besides its goal view."""
+        return other_targets(desired, i, 3)
 
     def edge_goal(self, state: State, i: jax.Array | int) -> tuple[jax.Array, jax.Array]:
         """Goal-conditioned view of the edge whose target proposition is ``p{i+1}``: (achieved, desired).

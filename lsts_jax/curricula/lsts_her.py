@@ -14,7 +14,8 @@ one DDPG + HER cycle for the teacher's current edge e = (q, p):
    for HER; all counted as e's interactions); with ``greedy_fraction`` > 0 that fraction of them runs e's
    deterministic policy instead, and only those outcomes go to the teacher (step 4). The policy sees
    ``concat(observation, desired goal of p)``, where the 3-D goal view is
-   ``env.edge_goal_from_goals(achieved, desired, i)`` for e's proposition i.
+   ``env.edge_goal_from_goals(achieved, desired, i)`` for e's proposition i; with ``edge_context``
+   (default) the observation also carries the other propositions' targets (``env.edge_context_from_goals``).
    The outcome is the first decisive event (``tasks.step_outcome``): success = p holds and, with
    ``hold_reached`` (default), every proposition reached on the way to q still holds (the cube placed
    first is still at its target); failure = reach-avoid violated (another out-edge of q triggers, or a
@@ -89,6 +90,12 @@ class LSTSHERConfig:
     # target, another out-edge triggered), so the learner sees the task the teacher measures. False:
     # the plain goal-reaching reward of e's cube (sessions <= 29).
     avoid_reward: bool = True
+    # The edge policy also sees the targets of the other propositions (``env.edge_context_from_goals``; never
+    # relabelled), as panda-gym's policy sees the whole desired goal. Without them the held edge's
+    # constraint, "the cube placed first stays within 0.05 m of its target", depends on a target the
+    # policy and critic never see, and the first edges cannot tell where the other cube must not go.
+    # False: the edge's own 3-D goal view only (before this field existed).
+    edge_context: bool = True
     budget: int = 20_000_000  # env interactions per seed, roll-ins included
     log_capacity: int = 1024  # teacher steps kept for learning curves
     chunk_iterations: int = 50  # DDPG cycles per host round-trip
@@ -156,8 +163,8 @@ class HEREdgeRun:
 
     The env follows the brax API (``reset(key)``, ``step(state, action)``) and adds ``labels``,
     ``goal_slices``, ``obs_dim``, ``action_size``, ``compute_reward`` and
-    ``edge_goal_from_goals(achieved, desired, i)`` (envs_jax.panda.push2.PandaPush2 does). The config has
-    the fields of ``LSTSHERConfig``.
+    ``edge_goal_from_goals(achieved, desired, i)``, optionally ``edge_context_from_goals(desired, i)``
+    (envs_jax.panda.push2.PandaPush2 has both). The config has the fields of ``LSTSHERConfig``.
     """
 
     learner = "ddpg_her"
@@ -180,10 +187,15 @@ class HEREdgeRun:
         M = config.ddpg.num_envs
         #: deterministic signal episodes per cycle (0: the teacher sees every, exploring, episode)
         self.greedy_envs = 0 if config.greedy_fraction == 0 else min(M, max(1, round(config.greedy_fraction * M)))
-        self.obs_size, self.act_size = int(env.obs_dim), int(env.action_size)
         sl = env.goal_slices
         probe = jnp.zeros(sl["achieved_goal"].stop - sl["achieved_goal"].start)
         self.goal_size = int(jax.eval_shape(lambda a: env.edge_goal_from_goals(a, a, 0)[0], probe).shape[-1])
+        #: the edge context's size (0 without ``edge_context`` or where the env has none)
+        self.context_size = 0
+        if config.edge_context and hasattr(env, "edge_context_from_goals"):
+            self.context_size = int(jax.eval_shape(lambda d: env.edge_context_from_goals(d, 0), probe).shape[-1])
+        #: the policy's observation: the env's observation, then the edge context
+        self.obs_size, self.act_size = int(env.obs_dim) + self.context_size, int(env.action_size)
         self.agent = ddpg_her.DDPGHER(config.ddpg, self.obs_size, self.goal_size, self.act_size, self.num_edges)
         batched = lambda f: env_batched(f, config.ddpg.env_batch)
         self._reset = batched(env.reset)
@@ -192,11 +204,15 @@ class HEREdgeRun:
 
     # -- views of an env state ----------------------------------------------------------------------
     def _views(self, states: Any, prop: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """(observation, achieved, desired) of the batch, the goals in proposition ``prop``'s view."""
+        """(observation with the edge context, achieved, desired) of the batch, the goals in proposition
+        ``prop``'s view."""
         sl = self.env.goal_slices
-        obs = states.obs
-        ag, dg = self.env.edge_goal_from_goals(obs[..., sl["achieved_goal"]], obs[..., sl["desired_goal"]], prop)
-        return obs[..., sl["observation"]], ag, dg
+        obs, desired = states.obs, states.obs[..., sl["desired_goal"]]
+        ag, dg = self.env.edge_goal_from_goals(obs[..., sl["achieved_goal"]], desired, prop)
+        o = obs[..., sl["observation"]]
+        if self.context_size:
+            o = jnp.concatenate([o, self.env.edge_context_from_goals(desired, prop)], -1)
+        return o, ag, dg
 
     def _outcome(self, seen: jax.Array, edge: jax.Array, labels: jax.Array) -> tuple[jax.Array, jax.Array]:
         cfg = self.config
