@@ -9,7 +9,7 @@ runs through point 1; point 2 drags point 1 along when it comes within ``contact
 Both settings run the same LSTS + DDPG/HER program (``lsts_jax.driver``), vmapped over seeds; the table
 shows, per setting, how the teacher's episodes of q1 -p2-> q2 ended and the composed success from S0.
 
-    python bench/avoid_reward_toy.py               # 2 seeds, 1.5e5 interactions per seed (~3 min, 2 cores)
+    python bench/avoid_reward_toy.py               # 2 seeds, 1.5e5 interactions per seed (~1 min, 2 cores)
     python bench/avoid_reward_toy.py --seeds 4 --budget 300000 --json /tmp/avoid.json
 """
 
@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from envs_jax.points import TwoPointGoals
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.ddpg_her import DDPGHERConfig
+from lsts_jax.algorithms import make_algo
 from lsts_jax.curricula import lsts_her
 from lsts_jax.driver import train
 from lsts_jax.spec import parse_spec
@@ -78,6 +79,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--budget", type=int, default=150_000, help="interactions per seed")
+    ap.add_argument("--no-edge-context", action="store_true",
+                    help="edge policies see their own goal view only (edge_context=False)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     spec = parse_spec("p1 ; p2")
@@ -85,9 +88,10 @@ def main() -> None:
     for avoid in (False, True):
         t = time.time()
         with tempfile.TemporaryDirectory() as out:
-            s = train(Detour(), None, "detour", spec, replace(config(args.budget), avoid_reward=avoid),
-                      seeds=list(range(args.seeds)), out=out, eval_episodes=200, progress=False,
-                      checkpoint=False)
+            cfg = replace(config(args.budget), avoid_reward=avoid, edge_context=not args.no_edge_context)
+            algo = make_algo("lsts", cfg, Detour(), None, spec)
+            s = train(algo, seeds=list(range(args.seeds)), out=out, env_name="detour", eval_episodes=200,
+                      progress=False, checkpoint=False)
             with open(os.path.join(out, "curves.csv")) as f:  # the teacher's last window of q1 -p2-> q2
                 last = {int(r["seed"]): float(r["success_rate"]) for r in csv.DictReader(f) if r["edge"] == "1"}
         for seed in s["seeds"]:
@@ -107,7 +111,8 @@ def main() -> None:
               f"{r['e1_broken']:.2f} | {r['e1_timeout']:.2f} |")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"rows": rows, "budget": args.budget, "device": str(jax.devices()[0])}, f, indent=2)
+            json.dump({"rows": rows, "budget": args.budget, "edge_context": not args.no_edge_context,
+                       "device": str(jax.devices()[0])}, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -445,7 +445,7 @@ def test_cli_prints_the_edge_outcomes(capsys):
 def test_avoid_reward_teaches_the_second_edge_to_spare_the_placed_point(tmp_path):
     """The Detour toy of bench/avoid_reward_toy.py at a third of its budget: the straight path to target 2 drags
     point 1 off its target. Without avoid_reward the second edge's teacher window stays at 0 and most of
-    its episodes end broken; with it the learner detours (measured: windows 0.70 / 0.90 at 6e4)."""
+    its episodes end broken; with it the learner detours."""
     import csv
     import sys
     from pathlib import Path
