@@ -160,7 +160,7 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
         dt = time.time() - t
         run_s, call_s, chunks, this_call = run_s + dt, call_s + dt, chunks + 1, this_call + 1
         ev = [float(v) for v in m["eval_success"][:, -1]]
-        shown = ev[0] if seeds == 1 else ev  # a number for one seed (the JSON of earlier sessions), else a list
+        shown = ev[0] if seeds == 1 else ev  # a number for one seed (the older JSON form), else a list
         steps = int(m["env_steps"][0, -1])
         curve.append(
             {

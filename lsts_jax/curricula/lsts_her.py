@@ -88,7 +88,7 @@ class LSTSHERConfig:
     greedy_fraction: float = 0.0
     # The HER reward is -1 where e's reach-avoid constraints are broken (a placed cube knocked off its
     # target, another out-edge triggered), so the learner sees the task the teacher measures. False:
-    # the plain goal-reaching reward of e's cube (sessions <= 29).
+    # the plain goal-reaching reward of e's cube (the reward before this field existed).
     avoid_reward: bool = True
     # The edge policy also sees the targets of the other propositions (``env.edge_context_from_goals``; never
     # relabelled), as panda-gym's policy sees the whole desired goal. Without them the held edge's
