@@ -243,6 +243,10 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--serial-compile", action="store_true",
                     help="compile each row when it starts (default: the next row compiles in a background thread "
                          "while the current one runs)")
+    tb.add_argument("--rows-at-once", type=int, default=1, metavar="N",
+                    help="run N rows at a time on the same devices, each in its own thread (a row of small batches "
+                         "leaves a GPU mostly idle); each row's results are those it gives alone; the rows share "
+                         "the devices' memory")
     _add_compile_flags(tb, "row")
     _retired(tb, RETIRED_TABLE_FLAGS)
 
@@ -347,7 +351,7 @@ def cmd_table(args: argparse.Namespace) -> int:
                             compact_seeds=args.compact_seeds, checkpoint_every=args.checkpoint_every,
                             deadline=deadline, checkpoint_root=args.checkpoint_dir, plan=plan,
                             overwrite=args.overwrite, memory_check=_memory_check(args), env_options=env_options,
-                            background_compile=not args.serial_compile)
+                            background_compile=not args.serial_compile, rows_at_once=args.rows_at_once)
     except ValueError as e:
         raise CLIError(str(e)) from None
     budget = max(c.budget for c in configs.values())
@@ -361,7 +365,8 @@ def cmd_table(args: argparse.Namespace) -> int:
         print("no paper columns: the paper's Table 1 is the Door-Key gridworld's")
     print(f"wrote {os.path.join(args.out, 'results.json')}, table.md, curves.png")
     if summary["interrupted"]:
-        print_incomplete(summary["interrupted"])
+        for stopped in summary["interrupted_rows"]:
+            print_incomplete(stopped)
         return 3
     return 0
 

@@ -14,9 +14,11 @@ from __future__ import annotations
 import json
 import os
 import sys
+import threading
 import time
 import warnings
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import jax
@@ -502,7 +504,8 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
               checkpoint_every: float = 300.0, deadline: float | None = None,
               checkpoint_root: str | None = None, plan: Mapping[str, Any] | None = None,
               overwrite: bool = False, memory_check: bool = True,
-              env_options: Mapping[str, Any] | None = None, background_compile: bool = True) -> dict[str, Any]:
+              env_options: Mapping[str, Any] | None = None, background_compile: bool = True,
+              rows_at_once: int = 1) -> dict[str, Any]:
     """Every algorithm of ``configs`` (name -> config, :func:`table_configs`) x seeds; writes results.json,
     table.md and curves.png under ``out``. ``plan`` (e.g. the preset, sizes and overrides) is stored as the
     file's ``settings``; ``env_options`` (the constructor options ``env`` was built with, ``--env-set`` and
@@ -525,7 +528,16 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
     ``background_compile``: while a row runs, the next row's programs compile in a background thread
     (:func:`lsts_jax.driver.precompile`), so only the first row waits for its compile; each row records
     ``background_compile_seconds`` beside the ``compile_seconds`` it waited for.
+
+    ``rows_at_once`` > 1 runs that many rows at a time, each in its own thread on the same devices (each
+    compiling when it starts): a row of small batches leaves an accelerator mostly waiting on its loop's
+    host round-trips and kernel launches, and concurrent rows fill those gaps. Each row runs the programs and
+    keys it runs alone, so its results are the same; the rows share the devices' memory (the memory check
+    reads each row alone). At a deadline or SIGTERM every running row saves and stops, rows not yet started
+    stay missing (``--resume`` runs them), and ``interrupted_rows`` lists the stopped rows (``interrupted``
+    is the first of them, in ``configs`` order).
     """
+    require_positive_int("--rows-at-once", rows_at_once)
     if compact_seeds not in COMPACT_SEEDS:
         raise ValueError(f"--compact-seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
     if not checkpoint_every >= 0:
@@ -544,10 +556,10 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
             return _run_table(env, env_params, env_name, spec, configs, seeds, run_dir, eval_episodes, progress,
                               resume, compact_seeds, checkpoint_every, deadline, checkpoint_root, plan,
                               memory_check, algos, budget, eval_budget, with_paper, env_options,
-                              background_compile)
+                              background_compile, rows_at_once)
     return _run_table(env, env_params, env_name, spec, configs, seeds, None, eval_episodes, progress, resume,
                       compact_seeds, checkpoint_every, deadline, checkpoint_root, plan, memory_check, algos,
-                      budget, eval_budget, with_paper, env_options, background_compile)
+                      budget, eval_budget, with_paper, env_options, background_compile, rows_at_once)
 
 
 def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs: Mapping[str, Any],
@@ -555,7 +567,8 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                compact_seeds: str, checkpoint_every: float, deadline: float | None, checkpoint_root: str | None,
                plan: Mapping[str, Any] | None, memory_check: bool, algos: list[str], budget: int,
                eval_budget: int | None, with_paper: bool,
-               env_options: Mapping[str, Any] | None = None, background_compile: bool = True) -> dict[str, Any]:
+               env_options: Mapping[str, Any] | None = None, background_compile: bool = True,
+               rows_at_once: int = 1) -> dict[str, Any]:
     """:func:`run_table` with its run directory (None: no ``out``) prepared and locked."""
     out = run_dir.path if run_dir is not None else None
     t0 = time.time()
@@ -606,6 +619,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
             "results": ordered,
             "complete": all(a in results for a in algos),
             "interrupted": interrupted,
+            "interrupted_rows": list(stopped_rows),  # every stopped row (more than one with rows_at_once)
             "ttest": ttest(ordered, eval_budget),
             "ttest_interactions": ttest_interactions(ordered),
             "ttest_continuation": ttest_continuation(ordered),
@@ -624,6 +638,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                               summary, summary_name="results.json")
 
     interrupted: dict[str, Any] | None = None
+    stopped_rows: list[dict[str, Any]] = []
     stop = StopRequest(deadline)
     root = checkpoint_root or (os.path.join(out, "checkpoints") if out else None)
     checkpointing = bool(root) and checkpoint_every > 0
@@ -638,32 +653,72 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
             built[a] = make_algo(a, configs[a], env, env_params, spec)
         return built[a]
 
+    def run_row(a: str, pre: Precompiled | None = None) -> dict[str, Any]:
+        return run_algorithm(algo_of(a), seeds, env_name, eval_episodes, progress, compact_seeds,
+                             checkpoint_dir=os.path.join(root, a) if checkpointing else None,
+                             checkpoint_every=checkpoint_every, resume=resume and checkpointing, stop=stop,
+                             memory_check=memory_check, env_options=env_options, precompiled=pre)
+
+    def stopped(a: str, e: RowInterrupted) -> None:
+        stopped_rows.append({"algo": a, "interactions_mean": e.interactions_mean,
+                             "checkpoint": os.path.join(root, a) if checkpointing else None, "edges": e.edges})
+        stopped_rows.sort(key=lambda r: algos.index(r["algo"]))
+        if progress:
+            print(f"stopped: {e}; rerun with --resume to continue it", file=sys.stderr, flush=True)
+
+    def finished(a: str, row: dict[str, Any]) -> None:
+        nonlocal wall_before
+        results[a] = row
+        wall_before += row.get("wall_seconds_before_resume", 0.0)  # the share of the calls that began it
+        write(summarise(), plot=False)
+
     with sigterm_sets(stop, message):
-        for i, a in enumerate(todo):
-            if progress:
-                print(f"== {a}", file=sys.stderr, flush=True)
-            ckpt_dir = os.path.join(root, a) if checkpointing else None
-            try:
-                algo = algo_of(a)
-                pre = ahead.pop(a).result() if a in ahead else None
-                if background_compile and i + 1 < len(todo):
-                    nxt = todo[i + 1]
-                    ahead[nxt] = Background(precompile, algo_of(nxt), seeds, eval_episodes, env_name,
-                                            env_options)
-                results[a] = run_algorithm(algo, seeds, env_name, eval_episodes, progress, compact_seeds,
-                                           checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every,
-                                           resume=resume and checkpointing, stop=stop,
-                                           memory_check=memory_check,
-                                           env_options=env_options, precompiled=pre)
-                # the share of the row spent by the calls that began it
-                wall_before += results[a].get("wall_seconds_before_resume", 0.0)
-            except RowInterrupted as e:
-                interrupted = {"algo": a, "interactions_mean": e.interactions_mean, "checkpoint": ckpt_dir,
-                               "edges": e.edges}
+        if rows_at_once == 1:
+            for i, a in enumerate(todo):
                 if progress:
-                    print(f"stopped: {e}; rerun with --resume to continue it", file=sys.stderr, flush=True)
-                break
-            write(summarise(), plot=False)
+                    print(f"== {a}", file=sys.stderr, flush=True)
+                try:
+                    pre = ahead.pop(a).result() if a in ahead else None
+                    if background_compile and i + 1 < len(todo):
+                        nxt = todo[i + 1]
+                        ahead[nxt] = Background(precompile, algo_of(nxt), seeds, eval_episodes, env_name,
+                                                env_options)
+                    row = run_row(a, pre)
+                except RowInterrupted as e:
+                    stopped(a, e)
+                    break
+                finished(a, row)
+        else:
+            lock = threading.Lock()
+            failures: list[BaseException] = []
+
+            def worker(a: str) -> None:
+                with lock:
+                    if stopped_rows or failures:  # the table is stopping: leave this row to --resume
+                        return
+                    if progress:
+                        print(f"== {a}", file=sys.stderr, flush=True)
+                try:
+                    row = run_row(a)
+                except RowInterrupted as e:
+                    with lock:
+                        stopped(a, e)
+                    return
+                except BaseException as e:  # noqa: BLE001 - raised below, once the other rows have saved
+                    with lock:
+                        failures.append(e)
+                    stop.signalled = True  # the other running rows save and stop
+                    return
+                with lock:
+                    finished(a, row)
+
+            with ThreadPoolExecutor(min(rows_at_once, max(len(todo), 1)), thread_name_prefix="row") as pool:
+                list(pool.map(worker, todo))
+            if failures:
+                interrupted = stopped_rows[0] if stopped_rows else None
+                write(summarise(), plot=False)
+                raise failures[0]
+    interrupted = stopped_rows[0] if stopped_rows else None
     summary = summarise()
     write(summary, plot=True)
     if run_dir is not None:

@@ -104,6 +104,7 @@ def test_bad_train_flags_leave_the_run_alone(capsys, copy, extra, needle):
 @pytest.mark.parametrize("args, needle", [
     (["table", "--quick", "--algos", "lsts", "--eval-episodes", "0"], "--eval-episodes must be"),
     (["table", "--quick", "--algos", "lsts", "--time-limit", "-5"], "--time-limit must be"),
+    (["table", "--quick", "--algos", "lsts", "--rows-at-once", "0"], "--rows-at-once must be an integer >= 1"),
     (["table", "--quick", "--algos", "nope"], "--algos: unknown nope"),
     (["config", "show", "--set", "ppo.lr=nan"], "ppo.lr must be a finite number"),
     (["bench", "no_such_benchmark"], "unknown benchmark"),

@@ -209,3 +209,67 @@ def test_every_algorithms_run_state_survives_a_checkpoint(doorkey, tmp_path, alg
     for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(back), strict=True):
         assert a.shape == b.shape and a.dtype == b.dtype
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_rows_at_once_give_each_row_its_own_result(doorkey, staggered, tmp_path):
+    """Two rows at a time, each in its own thread: the same per-seed outcome as one row at a time, results in
+    the table's order, both rows written to results.json."""
+    env, params, spec = doorkey
+    algos = ["gsrs", "scratch", "dirl_c"]
+    runs = {n: experiment.run_table(env, params, "doorkey", spec, _configs(algos), SEEDS, out=str(tmp_path / str(n)),
+                                    progress=False, compact_seeds="on", rows_at_once=n) for n in (1, 2)}
+    assert list(runs[2]["results"]) == algos and runs[2]["complete"] and runs[2]["interrupted_rows"] == []
+    for a in algos:
+        assert _outcome(runs[2]["results"][a]) == _outcome(runs[1]["results"][a])
+    on_disk = json.loads((tmp_path / "2" / "results.json").read_text())
+    assert list(on_disk["results"]) == algos
+    with pytest.raises(ValueError, match="--rows-at-once must be an integer >= 1"):
+        experiment.run_table(env, params, "doorkey", spec, _configs(algos), SEEDS, progress=False, rows_at_once=0)
+
+
+def test_rows_at_once_stop_together_and_resume(doorkey, staggered, tmp_path):
+    """A deadline already past with two rows at a time: both running rows save before their first chunk and
+    are listed in ``interrupted_rows`` (``interrupted`` is the first), the third row is not started; --resume
+    finishes all three as an uninterrupted table gives them."""
+    env, params, spec = doorkey
+    algos = ["gsrs", "scratch", "dirl_c"]
+    out = str(tmp_path / "t")
+    kw = dict(out=out, progress=False, compact_seeds="on", rows_at_once=2)
+    s = experiment.run_table(env, params, "doorkey", spec, _configs(algos), SEEDS, deadline=0.0, **kw)
+    assert not s["complete"] and s["results"] == {}
+    assert [r["algo"] for r in s["interrupted_rows"]] == ["gsrs", "scratch"]
+    assert s["interrupted"] == s["interrupted_rows"][0]
+    assert s["interrupted_rows"][1]["checkpoint"] == os.path.join(out, "checkpoints", "scratch")
+    s = experiment.run_table(env, params, "doorkey", spec, _configs(algos), SEEDS, resume=True, **kw)
+    assert s["complete"] and s["interrupted"] is None and list(s["results"]) == algos
+    whole = experiment.run_table(env, params, "doorkey", spec, _configs(algos), SEEDS, out=str(tmp_path / "w"),
+                                 progress=False, compact_seeds="on")
+    for a in algos:
+        assert _outcome(s["results"][a]) == _outcome(whole["results"][a])
+
+
+def test_rows_at_once_a_failing_row_stops_the_others(doorkey, tmp_path, monkeypatch):
+    """One row raising stops the row running beside it (it saves and stops at its next chunk) and the table
+    re-raises the error after writing results.json with the stopped row."""
+    import threading
+
+    env, params, spec = doorkey
+    monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
+    started = threading.Event()
+
+    def fake_run(algo, *args, stop=None, **kwargs):
+        if algo.name == "gsrs":
+            started.wait(10)
+            raise RuntimeError("boom")
+        started.set()
+        while not stop():  # a row between its chunks
+            pass
+        raise experiment.RowInterrupted(algo.name, 123.0, kwargs["checkpoint_dir"])
+
+    monkeypatch.setattr(experiment, "run_algorithm", fake_run)
+    out = str(tmp_path / "t")
+    with pytest.raises(RuntimeError, match="boom"):
+        experiment.run_table(env, params, "doorkey", spec, _configs(["gsrs", "scratch"]), SEEDS, out=out,
+                             progress=False, rows_at_once=2)
+    on_disk = json.loads((tmp_path / "t" / "results.json").read_text())
+    assert [r["algo"] for r in on_disk["interrupted_rows"]] == ["scratch"] and not on_disk["complete"]
