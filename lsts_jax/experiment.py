@@ -660,9 +660,11 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                              memory_check=memory_check, env_options=env_options, precompiled=pre)
 
     def stopped(a: str, e: RowInterrupted) -> None:
+        nonlocal interrupted
         stopped_rows.append({"algo": a, "interactions_mean": e.interactions_mean,
                              "checkpoint": os.path.join(root, a) if checkpointing else None, "edges": e.edges})
         stopped_rows.sort(key=lambda r: algos.index(r["algo"]))
+        interrupted = stopped_rows[0]
         if progress:
             print(f"stopped: {e}; rerun with --resume to continue it", file=sys.stderr, flush=True)
 
@@ -712,13 +714,18 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                 with lock:
                     finished(a, row)
 
-            with ThreadPoolExecutor(min(rows_at_once, max(len(todo), 1)), thread_name_prefix="row") as pool:
+            pool = ThreadPoolExecutor(min(rows_at_once, max(len(todo), 1)), thread_name_prefix="row")
+            try:
                 list(pool.map(worker, todo))
+            except BaseException:  # Ctrl-C: every running row saves and stops after its chunk
+                stop.signalled = True
+                raise
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+                if failures or stop.signalled:
+                    write(summarise(), plot=False)
             if failures:
-                interrupted = stopped_rows[0] if stopped_rows else None
-                write(summarise(), plot=False)
                 raise failures[0]
-    interrupted = stopped_rows[0] if stopped_rows else None
     summary = summarise()
     write(summary, plot=True)
     if run_dir is not None:
