@@ -75,14 +75,14 @@ def config(budget: int) -> lsts_her.LSTSHERConfig:
     )
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--budget", type=int, default=150_000, help="interactions per seed")
     ap.add_argument("--no-edge-context", action="store_true",
                     help="edge policies see their own goal view only (edge_context=False)")
     ap.add_argument("--json", default=None)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     spec = parse_spec("p1 ; p2")
     rows = []
     for avoid in (False, True):
@@ -96,11 +96,11 @@ def main() -> None:
                 last = {int(r["seed"]): float(r["success_rate"]) for r in csv.DictReader(f) if r["edge"] == "1"}
         for seed in s["seeds"]:
             o = seed["edge_outcomes"][1]  # q1 -p2-> q2
-            n = max(sum(o.values()), 1)
+            n = sum(o.values())
             rows.append({"avoid_reward": avoid, "seed": seed["seed"], "converged": seed["converged"],
                          "interactions": seed["interactions"], "composed_success": seed["success_rate"],
-                         "e1_window": last[seed["seed"]],
-                         "e1_episodes": n, **{f"e1_{k}": v / n for k, v in o.items()}})
+                         "e1_window": last.get(seed["seed"], float("nan")),  # nan: no teacher step of it yet
+                         "e1_episodes": n, **{f"e1_{k}": v / max(n, 1) for k, v in o.items()}})
         print(f"avoid_reward={avoid}: {time.time() - t:.0f} s (compile {s['compile_seconds']:.0f} s)", flush=True)
     print("\n| avoid_reward | seed | converged | interactions | composed success | q1->q2 last window | "
           "q1->q2 episodes | success | broken | timeout |")
@@ -113,6 +113,7 @@ def main() -> None:
         with open(args.json, "w") as f:
             json.dump({"rows": rows, "budget": args.budget, "edge_context": not args.no_edge_context,
                        "device": str(jax.devices()[0])}, f, indent=2)
+    return rows
 
 
 if __name__ == "__main__":

@@ -468,3 +468,24 @@ def test_avoid_reward_teaches_the_second_edge_to_spare_the_placed_point(tmp_path
             assert min(broken) > 0.7, broken
     assert max(last[False].values()) <= 0.1, last
     assert min(last[True].values()) >= 0.5, last
+
+
+def test_avoid_reward_toy_script_runs(tmp_path):  # ~17 s on the 2-core CPU: two small programs compile
+    """bench/avoid_reward_toy.py end to end at a tiny budget: one row per (setting, seed) with the second
+    edge's outcome shares, and its JSON."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from bench import avoid_reward_toy
+
+    rows = avoid_reward_toy.main(["--seeds", "1", "--budget", "400", "--no-edge-context",
+                                  "--json", str(tmp_path / "a.json")])
+    assert [r["avoid_reward"] for r in rows] == [False, True]
+    assert all(r["interactions"] >= 400 for r in rows)
+    for r in rows:  # the second edge's outcome shares: none yet, or summing to 1
+        shares = sum(r[f"e1_{k}"] for k in ("success", "broken", "timeout", "rollin_failed"))
+        assert (r["e1_episodes"] == 0 and shares == 0) or abs(shares - 1) < 1e-9, r
+    saved = json.loads((tmp_path / "a.json").read_text())
+    assert saved["edge_context"] is False and len(saved["rows"]) == 2
