@@ -532,10 +532,11 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
     ``rows_at_once`` > 1 runs that many rows at a time, each in its own thread on the same devices (each
     compiling when it starts): a row of small batches leaves an accelerator mostly waiting on its loop's
     host round-trips and kernel launches, and concurrent rows fill those gaps. Each row runs the programs and
-    keys it runs alone, so its results are the same; the rows share the devices' memory (the memory check
-    reads each row alone). At a deadline or SIGTERM every running row saves and stops, rows not yet started
-    stay missing (``--resume`` runs them), and ``interrupted_rows`` lists the stopped rows (``interrupted``
-    is the first of them, in ``configs`` order).
+    keys it runs alone, so its results are the same; the rows share the devices' memory (each row's memory
+    check sees what is free when it starts, not what the rows beside it will still allocate). At a deadline
+    or SIGTERM every running row saves and stops, rows not yet started stay missing (``--resume`` runs them),
+    and ``interrupted_rows`` lists the stopped rows (``interrupted`` is the first of them, in ``configs``
+    order).
     """
     require_positive_int("--rows-at-once", rows_at_once)
     if compact_seeds not in COMPACT_SEEDS:
