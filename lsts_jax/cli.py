@@ -234,9 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="where the running row keeps its checkpoints (default: --out/checkpoints)")
     tb.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                     help="stop between two chunks once SECONDS have passed since the command started (compiles "
-                         "included), saving the running row (exit 3). The row stops at the end of the chunk that "
-                         "is running then and saves its checkpoint after it, so under a job's hard limit leave "
-                         "a chunk's time plus the save free")
+                         "included), saving the running row (every running row with --rows-at-once; exit 3). "
+                         "A row stops at the end of the chunk that is running then and saves its checkpoint "
+                         "after it, so under a job's hard limit leave a chunk's time plus the save free")
     tb.add_argument("--overwrite", action="store_true",
                     help="replace the table in a non-empty --out (kept in --out/.replaced/ until the new "
                          "results.json is written)")
