@@ -273,3 +273,17 @@ def test_rows_at_once_a_failing_row_stops_the_others(doorkey, tmp_path, monkeypa
                              progress=False, rows_at_once=2)
     on_disk = json.loads((tmp_path / "t" / "results.json").read_text())
     assert [r["algo"] for r in on_disk["interrupted_rows"]] == ["scratch"] and not on_disk["complete"]
+
+
+def test_cli_table_rows_at_once_prints_every_stopped_row(staggered, tmp_path, capsys):
+    """``lsts table --rows-at-once 2`` past its time limit: both running rows stop, each gets its INCOMPLETE
+    lines, the exit status is 3, and the same command with --resume finishes the table."""
+    from lsts_jax import cli
+
+    args = ["table", "--quick", "--algos", "gsrs,scratch", "--seeds", "2", "--out", str(tmp_path / "t"),
+            "--rows-at-once", "2", "--no-progress"]
+    assert cli.main([*args, "--time-limit", "0.001"]) == 3
+    out = capsys.readouterr().out
+    assert out.count("INCOMPLETE: ") == 2 and "INCOMPLETE: gsrs stopped" in out and "INCOMPLETE: scratch" in out
+    assert cli.main([*args, "--resume"]) == 0
+    assert "INCOMPLETE" not in capsys.readouterr().out
