@@ -395,9 +395,13 @@ def rows_of(results: dict) -> list[dict]:
                              "ratio_vs_pybullet": v["env_steps_per_s"] / anchor if anchor else None})
     if anchor:
         rows.append({"stage": "pybullet", "num_envs": 1, **results["pybullet"], "ratio_vs_pybullet": 1.0})
-    for stage in ("reach", "push"):
+    learning = ["reach", "push", *(k for k in results if k.startswith("push["))]  # variants in run order
+    for stage in learning:
         if isinstance(results.get(stage), dict):
-            rows.append({"stage": stage, **{k: results[stage][k] for k in ("reached", "compile_s", "final_eval")}})
+            r = results[stage]
+            rows.append({"stage": stage, **{k: r[k] for k in ("reached", "compile_s", "final_eval")},
+                         **({"num_envs": r["config"]["num_envs"], "n_batches": r["config"]["n_batches"]}
+                            if "config" in r else {})})
     return rows
 
 
@@ -426,6 +430,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
                    help="override a DDPGHERConfig field of the push stage, e.g. --push-set n_batches=40")
     p.add_argument("--env-set", action="append", default=[], metavar="KEY=VALUE",
                    help="PandaReach/PandaPush constructor option (learning and physics stages), e.g. n_substeps=20")
+    p.add_argument("--push-variant", action="append", default=[], metavar="FIELD=VALUE[,FIELD=VALUE...]",
+                   help="push stage: one more Push run after the first, with these overrides on top of "
+                        "--push-set (repeatable; each runs to the threshold or --push-cap in turn, and gets its "
+                        "own row), e.g. --push-variant num_envs=1216,n_batches=1280")
     p.add_argument("--push-seeds", type=int, default=1, help="independent Push seeds vmapped in one program")
     p.add_argument("--push-ckpt", default=None, metavar="DIR",
                    help="checkpoint the push run in DIR (every --push-ckpt-every s and at its end) and continue "
@@ -492,6 +500,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
             PUSH = ddpg_overrides(PUSH, a.push_set)
         except ValueError as e:
             p.error(f"--push-set: {e}")
+    variants = {}  # stage name -> config, checked before any stage runs
+    for v in a.push_variant:
+        try:
+            variants[f"push[{v}]"] = ddpg_overrides(PUSH, [x for x in v.split(",") if x])
+        except ValueError as e:
+            p.error(f"--push-variant {v}: {e}")
+    if variants and a.push_ckpt:
+        p.error("--push-variant and --push-ckpt exclude each other (one checkpoint folder per run)")
     try:
         env_options = parse_env_options("panda_push", parse_set_args(a.env_set, flag="--env-set"))
     except ValueError as e:
@@ -512,6 +528,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
             else "skipped (deadline)"
         )
         save()
+        for name, cfg in variants.items():  # side by side with the first push run, one after the other
+            cap = min(a.push_cap, left(a.deadline) - 60)
+            RESULTS[name] = (train_to(name, PandaPush(**env_options), cfg, 0.9, cap, seeds=a.push_seeds)
+                             if cap > 20 else "skipped (deadline)")
+            save()
     if "physics" in stages:
         physics(sizes, a.physics_steps, a.deadline, a.runs, mode, env=PandaPush(**env_options))
     if "learner" in stages:

@@ -257,3 +257,33 @@ def test_placed_cube_drift_scores_the_second_push_as_the_held_edge():
     assert second_outcome(np.array([T, F]), np.array([F, T])) == "broken"
     assert second_outcome(np.array([F, T]), np.array([T, T])) == "broken"  # p2 with p1 lost: no success
     assert second_outcome(np.array([T, T]), np.array([F, F])) == "timeout"
+
+
+def test_panda_bench_push_variants_run_after_the_push_run_with_their_own_rows(monkeypatch, capsys):
+    """``--push-variant``: each variant is one more push run with its overrides on top of --push-set, run in
+    the given order, with its own row (num_envs, n_batches); a bad field fails before any stage runs."""
+    sys.path.insert(0, str(ROOT))
+    from bench import panda_bench as pb
+
+    ran = []
+
+    def fake_train_to(name, env, cfg, threshold, cap_s, **kw):
+        ran.append((name, cfg.num_envs, cfg.n_batches, cfg.gamma))
+        return {"config": {"num_envs": cfg.num_envs, "n_batches": cfg.n_batches}, "reached": None,
+                "compile_s": 1.0, "final_eval": 0.5, "curve": []}
+
+    monkeypatch.setattr(pb, "train_to", fake_train_to)
+    monkeypatch.setattr(pb, "PandaPush", lambda **kw: None)
+    for name in ("PUSH", "REACH", "RESULTS", "JSON_PATH", "T0"):  # main() rebinds them: restored afterwards
+        monkeypatch.setattr(pb, name, getattr(pb, name))
+    rows = pb.main(["--stages", "push", "--push-set", "gamma=0.9", "--push-variant", "num_envs=1216,n_batches=1280",
+                    "--push-variant", "num_envs=1216"])
+    assert ran == [("push", 304, 640, 0.9), ("push[num_envs=1216,n_batches=1280]", 1216, 1280, 0.9),
+                   ("push[num_envs=1216]", 1216, 640, 0.9)]
+    assert [(r["stage"], r["num_envs"], r["n_batches"]) for r in rows] == [
+        ("push", 304, 640), ("push[num_envs=1216,n_batches=1280]", 1216, 1280), ("push[num_envs=1216]", 1216, 640)]
+    assert "| push[num_envs=1216] | not reached |" in capsys.readouterr().out
+    ran.clear()
+    with pytest.raises(SystemExit):
+        pb.main(["--stages", "push", "--push-variant", "num_env=8"])
+    assert ran == [] and "unknown config field 'num_env'" in capsys.readouterr().err
