@@ -654,16 +654,19 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
             built[a] = make_algo(a, configs[a], env, env_params, spec)
         return built[a]
 
+    def ckpt_dir_of(a: str) -> str | None:
+        return os.path.join(root, a) if checkpointing else None
+
     def run_row(a: str, pre: Precompiled | None = None) -> dict[str, Any]:
         return run_algorithm(algo_of(a), seeds, env_name, eval_episodes, progress, compact_seeds,
-                             checkpoint_dir=os.path.join(root, a) if checkpointing else None,
+                             checkpoint_dir=ckpt_dir_of(a),
                              checkpoint_every=checkpoint_every, resume=resume and checkpointing, stop=stop,
                              memory_check=memory_check, env_options=env_options, precompiled=pre)
 
     def stopped(a: str, e: RowInterrupted) -> None:
         nonlocal interrupted
         stopped_rows.append({"algo": a, "interactions_mean": e.interactions_mean,
-                             "checkpoint": os.path.join(root, a) if checkpointing else None, "edges": e.edges})
+                             "checkpoint": ckpt_dir_of(a), "edges": e.edges})
         stopped_rows.sort(key=lambda r: algos.index(r["algo"]))
         interrupted = stopped_rows[0]
         if progress:
@@ -720,12 +723,12 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                 list(pool.map(worker, todo))
             except BaseException:  # Ctrl-C: every running row saves and stops after its chunk
                 stop.signalled = True
-                raise
-            finally:
                 pool.shutdown(wait=True, cancel_futures=True)
-                if failures or stop.signalled:
-                    write(summarise(), plot=False)
-            if failures:
+                write(summarise(), plot=False)
+                raise
+            pool.shutdown(wait=True)
+            if failures:  # the other rows have saved: the table as it stands, then the error
+                write(summarise(), plot=False)
                 raise failures[0]
     summary = summarise()
     write(summary, plot=True)
