@@ -18,7 +18,7 @@ import threading
 import time
 import warnings
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import jax
@@ -335,9 +335,11 @@ def _fmt_e6(mean: float, std: float) -> str:
     return f"({mean / 1e6:.3f} +- {std / 1e6:.3f}) e6"
 
 
-def markdown_table(results: dict[str, dict[str, Any]], budget: int, with_paper: bool = True) -> str:
+def markdown_table(results: dict[str, dict[str, Any]], budget: int, with_paper: bool = True,
+                   table_wall: float | None = None) -> str:
     """The paper's Table 1 format, our rows beside the paper's, then the IQM [95 % CI] columns (interactions
-    to converge, a seed that did not converge counting what it spent; success)."""
+    to converge, a seed that did not converge counting what it spent; success). ``table_wall``: the
+    table's own wall time, named in the footer where its rows overlapped (``rows_at_once``)."""
     head = "| approach | interactions to converge | success of final policy | converged |"
     sep = "|---|---|---|---|"
     # the greedy column where a row evaluated a second mode (LSTS's sampled policies run deterministically)
@@ -374,11 +376,12 @@ def markdown_table(results: dict[str, dict[str, Any]], budget: int, with_paper: 
     if greedy:
         lines.append("Greedy success: the same evaluation with every policy run deterministically (argmax); "
                      "-: the row has one policy mode, the one it trains with.")
-    return "\n".join(lines + _provenance(results))
+    return "\n".join(lines + _provenance(results, table_wall))
 
 
-def _provenance(results: dict[str, dict[str, Any]]) -> list[str]:
-    """Footer: the table's wall time (sum of its rows) and, per device, the rows run there.
+def _provenance(results: dict[str, dict[str, Any]], table_wall: float | None = None) -> list[str]:
+    """Footer: the table's wall time (sum of its rows, or ``table_wall`` where the rows ran at the same
+    time) and, per device, the rows run there.
 
     A resumed table can join rows from several calls, so neither figure is the last call's alone.
     """
@@ -392,7 +395,10 @@ def _provenance(results: dict[str, dict[str, Any]]) -> list[str]:
     if until:
         out.append(f"Success evaluated at {', '.join(f'{u:.3g}' for u in until)} interactions: rows that converged "
                    "earlier trained on until then (LSTS: the learned path's edges); DiRL rows where they stopped.")
-    if walls:
+    if walls and table_wall is not None and table_wall < 0.95 * sum(walls):  # rows overlapped
+        out.append(f"Wall time: {table_wall:.0f} s for the table, its {len(walls)} rows running at the same time "
+                   f"(their own wall times, compile + run + evaluation, sum to {sum(walls):.0f} s).")
+    elif walls:
         out.append(f"Wall time: {sum(walls):.0f} s for the {len(walls)} rows (compile + run + evaluation).")
     if by_device:
         out.append("Rows ran on: " + "; ".join(f"{d} ({', '.join(n)})" for d, n in by_device.items()) + ".")
@@ -605,6 +611,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
 
     def summarise() -> dict[str, Any]:
         ordered = {a: with_iqm(results[a]) for a in algos if a in results}
+        wall = wall_before + time.time() - t0  # this call's plus the resumed rows' own
         return {
             "env": env_name,
             "env_options": _jsonable(dict(env_options or {})),
@@ -614,7 +621,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
             "seeds": seeds,
             "device": _device_name(),
             "jax_version": jax.__version__,
-            "wall_seconds": wall_before + time.time() - t0,  # this call's plus the resumed rows' own
+            "wall_seconds": wall,
             "load_average_before": list(load_before),
             "load_average_after": list(os.getloadavg()),
             "results": ordered,
@@ -625,7 +632,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
             "ttest_interactions": ttest_interactions(ordered),
             "ttest_continuation": ttest_continuation(ordered),
             "paper_rows": {k: list(v) for k, v in PAPER_ROWS.items()} if with_paper else {},
-            "table_markdown": markdown_table(ordered, budget, with_paper=with_paper),
+            "table_markdown": markdown_table(ordered, budget, with_paper=with_paper, table_wall=wall),
         }
 
     def write(summary: dict[str, Any], plot: bool) -> None:
@@ -697,15 +704,34 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
         else:
             lock = threading.Lock()
             failures: list[BaseException] = []
+            # One row traces and compiles at a time, in the table's order, while the compiled rows run:
+            # eight rows compiling at once contend for the GIL and the host's cores, and each took longer
+            # than the eight one after the other (bench/RESULTS.md, the Door-Key table).
+            programs: dict[str, Future] = {a: Future() for a in todo}
+
+            def compile_in_order() -> None:
+                for a in todo:
+                    if stop() or stopped_rows or failures:
+                        break
+                    try:
+                        programs[a].set_result(precompile(algo_of(a), seeds, eval_episodes, env_name, env_options))
+                    except Exception:  # noqa: BLE001 - the row then compiles its programs itself
+                        programs[a].set_result(None)
+                for f in programs.values():
+                    if not f.done():
+                        f.set_result(None)
+
+            compiler = Background(compile_in_order) if background_compile else None
 
             def worker(a: str) -> None:
+                pre = programs[a].result() if compiler is not None else None
                 with lock:
                     if stopped_rows or failures:  # the table is stopping: leave this row to --resume
                         return
                     if progress:
                         print(f"== {a}", file=sys.stderr, flush=True)
                 try:
-                    row = run_row(a)
+                    row = run_row(a, pre)
                 except RowInterrupted as e:
                     with lock:
                         stopped(a, e)
@@ -727,6 +753,8 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                 write(summarise(), plot=False)
                 raise
             pool.shutdown(wait=True)
+            if compiler is not None:
+                compiler.result()  # every program compiled or skipped: no compile left running at exit
             if failures:  # the other rows have saved: the table as it stands, then the error
                 write(summarise(), plot=False)
                 raise failures[0]

@@ -373,6 +373,10 @@ def test_table_footer_sums_row_walls_and_names_devices():
     assert "Wall time: 170 s for the 3 rows" in md
     assert "Rows ran on: gpu:A (LSTS, DiRL^c); gpu:B (QRM)." in md
     assert "Wall time" not in markdown_table({"lsts": _fake([0.9], conv_at=1000)}, 1000)
+    assert "Wall time: 170 s for the 3 rows" in markdown_table(res, 1000, table_wall=165.0)  # one after another
+    concurrent = markdown_table(res, 1000, table_wall=101.0)  # rows run at once (--rows-at-once)
+    assert "Wall time: 101 s for the table, its 3 rows running at the same time" in concurrent
+    assert "sum to 170 s" in concurrent
 
 
 def test_table_and_ttest():
