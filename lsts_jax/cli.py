@@ -246,8 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--rows-at-once", type=int, default=1, metavar="N",
                     help="run N rows at a time on the same devices, each in its own thread (a row of small batches "
                          "leaves a GPU mostly idle); each row's results are those it gives alone; the rows share "
-                         "the devices' memory. Rows compile one at a time in --algos order while the compiled "
-                         "ones run, so list the longest rows first")
+                         "the devices' memory")
     _add_compile_flags(tb, "row")
     _retired(tb, RETIRED_TABLE_FLAGS)
 

@@ -18,7 +18,7 @@ import threading
 import time
 import warnings
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import jax
@@ -704,34 +704,15 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
         else:
             lock = threading.Lock()
             failures: list[BaseException] = []
-            # One row traces and compiles at a time, in the table's order, while the compiled rows run:
-            # eight rows compiling at once contend for the GIL and the host's cores, and each took longer
-            # than the eight one after the other (bench/RESULTS.md, the Door-Key table).
-            programs: dict[str, Future] = {a: Future() for a in todo}
-
-            def compile_in_order() -> None:
-                for a in todo:
-                    if stop() or stopped_rows or failures:
-                        break
-                    try:
-                        programs[a].set_result(precompile(algo_of(a), seeds, eval_episodes, env_name, env_options))
-                    except Exception:  # noqa: BLE001 - the row then compiles its programs itself
-                        programs[a].set_result(None)
-                for f in programs.values():
-                    if not f.done():
-                        f.set_result(None)
-
-            compiler = Background(compile_in_order) if background_compile else None
 
             def worker(a: str) -> None:
-                pre = programs[a].result() if compiler is not None else None
                 with lock:
                     if stopped_rows or failures:  # the table is stopping: leave this row to --resume
                         return
                     if progress:
                         print(f"== {a}", file=sys.stderr, flush=True)
                 try:
-                    row = run_row(a, pre)
+                    row = run_row(a)
                 except RowInterrupted as e:
                     with lock:
                         stopped(a, e)
@@ -753,8 +734,6 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                 write(summarise(), plot=False)
                 raise
             pool.shutdown(wait=True)
-            if compiler is not None:
-                compiler.result()  # every program compiled or skipped: no compile left running at exit
             if failures:  # the other rows have saved: the table as it stands, then the error
                 write(summarise(), plot=False)
                 raise failures[0]

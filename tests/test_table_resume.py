@@ -211,34 +211,13 @@ def test_every_algorithms_run_state_survives_a_checkpoint(doorkey, tmp_path, alg
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_rows_at_once_give_each_row_its_own_result(doorkey, staggered, tmp_path, monkeypatch):
+def test_rows_at_once_give_each_row_its_own_result(doorkey, staggered, tmp_path):
     """Two rows at a time, each in its own thread: the same per-seed outcome as one row at a time, results in
-    the table's order, both rows written to results.json. The rows' programs compile one row at a time, in
-    the table's order, and each row runs the programs compiled for it."""
-    import threading
-
+    the table's order, both rows written to results.json."""
     env, params, spec = doorkey
     algos = ["gsrs", "scratch", "dirl_c"]
-
-    def table(n):
-        return experiment.run_table(env, params, "doorkey", spec, _configs(algos), SEEDS, out=str(tmp_path / str(n)),
-                                    progress=False, compact_seeds="on", rows_at_once=n)
-
-    runs = {1: table(1)}
-    compiles, busy, real = [], threading.Lock(), experiment.precompile
-
-    def one_at_a_time(algo, *args, **kwargs):
-        assert busy.acquire(blocking=False), "two rows compiled at once"
-        try:
-            compiles.append(algo.name)
-            return real(algo, *args, **kwargs)
-        finally:
-            busy.release()
-
-    monkeypatch.setattr(experiment, "precompile", one_at_a_time)
-    runs[2] = table(2)
-    assert compiles == algos
-    assert all(r["background_compile_seconds"] > 0 for r in runs[2]["results"].values())
+    runs = {n: experiment.run_table(env, params, "doorkey", spec, _configs(algos), SEEDS, out=str(tmp_path / str(n)),
+                                    progress=False, compact_seeds="on", rows_at_once=n) for n in (1, 2)}
     assert list(runs[2]["results"]) == algos and runs[2]["complete"] and runs[2]["interrupted_rows"] == []
     for a in algos:
         assert _outcome(runs[2]["results"][a]) == _outcome(runs[1]["results"][a])
@@ -276,7 +255,6 @@ def test_rows_at_once_a_failing_row_stops_the_others(doorkey, tmp_path, monkeypa
 
     env, params, spec = doorkey
     monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
-    monkeypatch.setattr(experiment, "precompile", lambda *a, **k: None)  # the fake rows compile nothing
     started = threading.Event()
 
     def fake_run(algo, *args, stop=None, **kwargs):
