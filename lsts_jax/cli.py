@@ -244,9 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="compile each row when it starts (default: the next row compiles in a background thread "
                          "while the current one runs)")
     tb.add_argument("--rows-at-once", type=int, default=1, metavar="N",
-                    help="run N rows at a time on the same devices, each in its own thread (a row of small batches "
-                         "leaves a GPU mostly idle); each row's results are those it gives alone; the rows share "
-                         "the devices' memory")
+                    help="run N rows at a time on the same devices, each in its own thread; each row's results are "
+                         "those it gives alone; the rows share the devices' memory and time, and the host's "
+                         "cores, so each runs slower than alone")
     _add_compile_flags(tb, "row")
     _retired(tb, RETIRED_TABLE_FLAGS)
 
