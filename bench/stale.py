@@ -6,7 +6,8 @@ records a configuration is checked against the configuration today's code builds
 * an ``lsts table`` results.json (``*_table.json``): each row's stored config against
   :func:`lsts_jax.experiment.table_configs` for the table's stored plan (preset, sizes, overrides);
 * a file of ``runs``, each an ``lsts train`` command with its summary.json as ``output``: the summary's
-  config against the config that command builds today;
+  config against the config that command builds today (an ``lsts table`` command's results.json as
+  ``output``: row by row, as above);
 * both: the env's constructor options (``env_config``, the physics step of the Panda envs ...) against
   today's defaults for the stored ``env_options`` (``env.<option>`` in the differing fields).
 
@@ -101,6 +102,11 @@ def train_staleness(command: str, summary: Mapping[str, Any]) -> list[str] | Non
                                                                     summary.get("env_config"))
 
 
+def _is_table(data: Any) -> bool:
+    """Whether ``data`` is an ``lsts table`` results.json (its rows under ``results``, its plan in ``settings``)."""
+    return isinstance(data, Mapping) and isinstance(data.get("results"), Mapping) and "settings" in data
+
+
 def check_file(path: str) -> list[dict[str, Any]]:
     """One row per table row or run of ``path``: ``file``, ``row``, ``status`` (current / stale / unchecked)
     and ``fields`` (the differing ones)."""
@@ -108,12 +114,17 @@ def check_file(path: str) -> list[dict[str, Any]]:
         data = json.load(f)
     name = os.path.basename(path)
     out = []
-    if isinstance(data, Mapping) and isinstance(data.get("results"), Mapping) and "settings" in data:
+    if _is_table(data):
         for algo, fields in table_staleness(data).items():
             out.append({"file": name, "row": algo, "status": "stale" if fields else "current", "fields": fields})
         return out
     for i, run in enumerate(data.get("runs", []) if isinstance(data, Mapping) else []):
         summary = run.get("output") if isinstance(run, Mapping) else None
+        if _is_table(summary):  # an lsts table command: its results.json, row by row
+            for algo, fields in table_staleness(summary).items():
+                out.append({"file": name, "row": f"run {i}: {algo}", "status": "stale" if fields else "current",
+                            "fields": fields})
+            continue
         fields = None
         if isinstance(summary, Mapping) and "config" in summary and run.get("command"):
             fields = train_staleness(run["command"], summary)

@@ -33,6 +33,10 @@ def test_every_result_file_with_a_config_is_checked(rows):
     assert "doorkey_table.json" in tables  # an lsts table results.json is read row by row
     assert {r["status"] for r in rows} <= {"current", "stale", "unchecked"}
     assert any(r["status"] != "unchecked" for r in rows if r["row"].startswith("run "))  # lsts train runs too
+    # a file of runs whose output is an lsts table's results.json is read row by row too
+    table_runs = [r for r in rows if r["file"] == "doorkey_table_rows_at_once_h200.json"]
+    assert table_runs and all(r["row"].startswith("run ") and ": " in r["row"] for r in table_runs)
+    assert {r["status"] for r in table_runs} <= {"current", "stale"}
 
 
 def test_stale_results_are_marked_stale_in_results_md(rows):
