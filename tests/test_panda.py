@@ -163,16 +163,21 @@ def test_step_works_under_vmap():
 
 
 def test_joint_limits_respected_under_extreme_actions(reach):
+    """Down onto the table (the gripper stops just above it within about 15 steps), then up and back until a
+    joint is at its limit (about 35 steps on): the joints never leave their range."""
     s = reach.reset(keys(4))
     lo, hi = np.asarray(reach.env.q_low), np.asarray(reach.env.q_high)
-    for a in ([1.0, 1.0, -1.0], [-1.0, 0.0, 1.0]):
+    margin = np.inf
+    for a, steps in (([1.0, 1.0, -1.0], 40), ([-1.0, 0.0, 1.0], 40)):
         act = jnp.broadcast_to(jnp.asarray(a), (B, 3))
-        for _ in range(40):
+        for _ in range(steps):
             s = reach.step(s, act)
             q = np.asarray(s.pipeline_state.qpos[:, :7])
             assert np.all(q >= lo - 1e-3) and np.all(q <= hi + 1e-3)
+            margin = min(margin, float(np.minimum(q - lo, hi - q).min()))
         assert np.all(np.isfinite(np.asarray(s.obs)))
-    assert np.all(np.asarray(s.obs[:, 2]) > -0.01)  # never below the table top
+        assert np.all(np.asarray(s.obs[:, 2]) > -0.01)  # never below the table top
+    assert margin < 0.01  # a limit was reached, so the clamp was exercised
 
 
 # ---- push --------------------------------------------------------------------------------------------
