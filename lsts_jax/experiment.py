@@ -538,9 +538,9 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
     ``rows_at_once`` > 1 runs that many rows at a time, each in its own thread on the same devices (each
     compiling when it starts). The rows share the devices and the host's cores, so each runs slower than
     alone (on one H200 the Door-Key table took 394 s with 8 rows at once; bench/RESULTS.md). Each row runs
-    the programs and keys it runs alone, so its results are the same; the rows share the devices' memory (each
-    row's memory
-    check sees what is free when it starts, not what the rows beside it will still allocate). At a deadline
+    the programs and keys it runs alone, so its results are the same; the rows share the devices' memory
+    (each row's memory check sees what is free when it starts, not what the rows beside it will still
+    allocate). At a deadline
     or SIGTERM every running row saves and stops, rows not yet started stay missing (``--resume`` runs them),
     and ``interrupted_rows`` lists the stopped rows (``interrupted`` is the first of them, in ``configs``
     order).
