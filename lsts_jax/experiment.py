@@ -540,10 +540,9 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
     alone (on one H200 the Door-Key table took 394 s with 8 rows at once; bench/RESULTS.md). Each row runs
     the programs and keys it runs alone, so its results are the same; the rows share the devices' memory
     (each row's memory check sees what is free when it starts, not what the rows beside it will still
-    allocate). At a deadline
-    or SIGTERM every running row saves and stops, rows not yet started stay missing (``--resume`` runs them),
-    and ``interrupted_rows`` lists the stopped rows (``interrupted`` is the first of them, in ``configs``
-    order).
+    allocate). At a deadline or SIGTERM every running row saves and stops, rows not yet started stay missing
+    (``--resume`` runs them), and ``interrupted_rows`` lists the stopped rows (``interrupted`` is the first of
+    them, in ``configs`` order).
     """
     require_positive_int("--rows-at-once", rows_at_once)
     if compact_seeds not in COMPACT_SEEDS:
