@@ -626,7 +626,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
             "load_average_after": list(os.getloadavg()),
             "results": ordered,
             "complete": all(a in results for a in algos),
-            "interrupted": interrupted,
+            "interrupted": stopped_rows[0] if stopped_rows else None,  # the first stopped row, in table order
             "interrupted_rows": list(stopped_rows),  # every stopped row (more than one with rows_at_once)
             "ttest": ttest(ordered, eval_budget),
             "ttest_interactions": ttest_interactions(ordered),
@@ -645,7 +645,6 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
         run_dir.write_outputs({"table.md": summary["table_markdown"] + "\n\n" + format_ttests(summary) + "\n"},
                               summary, summary_name="results.json")
 
-    interrupted: dict[str, Any] | None = None
     stopped_rows: list[dict[str, Any]] = []
     stop = StopRequest(deadline)
     root = checkpoint_root or (os.path.join(out, "checkpoints") if out else None)
@@ -671,11 +670,9 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                              memory_check=memory_check, env_options=env_options, precompiled=pre)
 
     def stopped(a: str, e: RowInterrupted) -> None:
-        nonlocal interrupted
         stopped_rows.append({"algo": a, "interactions_mean": e.interactions_mean,
                              "checkpoint": ckpt_dir_of(a), "edges": e.edges})
         stopped_rows.sort(key=lambda r: algos.index(r["algo"]))
-        interrupted = stopped_rows[0]
         if progress:
             print(f"stopped: {e}; rerun with --resume to continue it", file=sys.stderr, flush=True)
 
