@@ -520,18 +520,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
             "reach", PandaReach(**env_options), REACH, 0.95, min(a.reach_cap, left(a.deadline) - 60)
         )
         save()
-    if "push" in stages:
-        cap = min(a.push_cap, left(a.deadline) - 60)
-        RESULTS["push"] = (
-            train_to("push", PandaPush(**env_options), PUSH, 0.9, cap, seeds=a.push_seeds, ckpt_dir=a.push_ckpt,
-                     ckpt_every=a.push_ckpt_every) if cap > 20
-            else "skipped (deadline)"
-        )
-        save()
-        for name, cfg in variants.items():  # side by side with the first push run, one after the other
+    if "push" in stages:  # the push run, then its variants side by side, one after the other
+        for name, cfg in {"push": PUSH, **variants}.items():  # (with variants there is no --push-ckpt)
             cap = min(a.push_cap, left(a.deadline) - 60)
-            RESULTS[name] = (train_to(name, PandaPush(**env_options), cfg, 0.9, cap, seeds=a.push_seeds)
-                             if cap > 20 else "skipped (deadline)")
+            RESULTS[name] = (
+                train_to(name, PandaPush(**env_options), cfg, 0.9, cap, seeds=a.push_seeds, ckpt_dir=a.push_ckpt,
+                         ckpt_every=a.push_ckpt_every) if cap > 20
+                else "skipped (deadline)"
+            )
             save()
     if "physics" in stages:
         physics(sizes, a.physics_steps, a.deadline, a.runs, mode, env=PandaPush(**env_options))
