@@ -107,6 +107,12 @@ def _is_table(data: Any) -> bool:
     return isinstance(data, Mapping) and isinstance(data.get("results"), Mapping) and "settings" in data
 
 
+def _table_rows(name: str, table: Mapping[str, Any], prefix: str = "") -> list[dict[str, Any]]:
+    """``check_file``'s rows for a table's results.json, one per algorithm (named ``prefix`` + algo)."""
+    return [{"file": name, "row": prefix + algo, "status": "stale" if fields else "current", "fields": fields}
+            for algo, fields in table_staleness(table).items()]
+
+
 def check_file(path: str) -> list[dict[str, Any]]:
     """One row per table row or run of ``path``: ``file``, ``row``, ``status`` (current / stale / unchecked)
     and ``fields`` (the differing ones)."""
@@ -115,15 +121,11 @@ def check_file(path: str) -> list[dict[str, Any]]:
     name = os.path.basename(path)
     out = []
     if _is_table(data):
-        for algo, fields in table_staleness(data).items():
-            out.append({"file": name, "row": algo, "status": "stale" if fields else "current", "fields": fields})
-        return out
+        return _table_rows(name, data)
     for i, run in enumerate(data.get("runs", []) if isinstance(data, Mapping) else []):
         summary = run.get("output") if isinstance(run, Mapping) else None
         if _is_table(summary):  # an lsts table command: its results.json, row by row
-            for algo, fields in table_staleness(summary).items():
-                out.append({"file": name, "row": f"run {i}: {algo}", "status": "stale" if fields else "current",
-                            "fields": fields})
+            out += _table_rows(name, summary, f"run {i}: ")
             continue
         fields = None
         if isinstance(summary, Mapping) and "config" in summary and run.get("command"):
