@@ -101,7 +101,8 @@ def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
     iterations back the edge's oldest still-running episode started (0: none running); under
     ``confirm_learned`` the window is the one the test reads (from the edge's ``since`` bucket), ``held``
     says the edge is held now and ``holds`` how often it was (every hold but a learned edge's last was
-    released). None for states without a teacher."""
+    released); under ``sampled_test`` ``sampled_rate`` over ``sampled_count`` is the sampling envs' window,
+    the second test. None for states without a teacher."""
     teacher = getattr(state, "teacher", None)
     if teacher is None or not hasattr(teacher, "hist"):
         return None
@@ -119,6 +120,11 @@ def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
         oldest = np.asarray(one.oldest)
         it = int(np.asarray(state.iteration[index])) if hasattr(state, "iteration") else None
         start = rate, n, oldest, it
+    sc = getattr(state, "sampled_cohorts", None)
+    sampled = None
+    if sc is not None and np.asarray(sc.n).shape[-1] > 1:
+        sampled = (np.asarray(x) for x in _window_rate(jax.tree.map(lambda x: np.asarray(x)[index], sc), int(h), None))
+        sampled = tuple(sampled)
     holds = getattr(state, "holds", None)
     if holds is not None:
         held, holds = np.asarray(state.held)[index], np.asarray(holds)[index]
@@ -134,6 +140,9 @@ def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
             row["start_count"] = int(n[e])
             running = int(oldest[e]) != int(cohorts_lib.NO_RUNNING) and it is not None
             row["open_buckets"] = it - int(oldest[e]) if running else 0
+        if sampled is not None:
+            row["sampled_rate"] = round(float(sampled[0][e]), 4) if sampled[1][e] else None
+            row["sampled_count"] = int(sampled[1][e])
         if holds is not None:
             row["held"], row["holds"] = bool(held[e]), int(holds[e])
         rows.append(row)

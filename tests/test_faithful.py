@@ -213,6 +213,61 @@ def test_confirm_holds_an_edge_then_learns_or_releases_it_on_a_fresh_window():
     assert not bool(passed[0]) and not bool(held_b[0]) and int(since_b[0]) == 1  # released, trains again
 
 
+def test_confirm_holds_an_edge_only_when_its_second_test_passes_too():
+    """``edge_window.confirm(also=...)`` (``sampled_test``): a passing greedy window does not hold the edge
+    while the sampled window fails; it does once that passes."""
+    from lsts_jax import cohorts, edge_window
+
+    cfg = teacher_lib.TeacherConfig(window=4, threshold=0.7, min_episodes=1)
+    teacher = teacher_lib.init(parse_spec("A").arrays, cfg)
+    teacher = teacher.replace(hist_count=jnp.full_like(teacher.hist_count, 100))
+    c = cohorts.record(cohorts.init(1, 8), jnp.zeros(4, jnp.int32), jnp.ones(4, bool), jnp.ones(4, bool),
+                       jnp.zeros(4, jnp.int32)).replace(oldest=jnp.full(1, cohorts.NO_RUNNING, jnp.int32))
+    held, since, e = jnp.zeros(1, bool), jnp.full(1, -1, jnp.int32), jnp.int32(0)
+    _, held_no, since_no = edge_window.confirm(c, teacher, cfg, held, since, e, jnp.int32(1), also=jnp.zeros(1, bool))
+    assert not bool(held_no[0]) and int(since_no[0]) == -1
+    _, held_yes, _ = edge_window.confirm(c, teacher, cfg, held, since, e, jnp.int32(1), also=jnp.ones(1, bool))
+    assert bool(held_yes[0])
+
+
+def test_sampled_test_files_the_sampling_envs_outcomes_and_gates_the_hold(doorkey):
+    """``sampled_test=true``: the sampled cohorts get the sampling envs' outcomes (the greedy cohorts the
+    greedy share's), and an edge whose sampled window has not passed is never held; false keeps one empty
+    bucket and the greedy test alone."""
+    import dataclasses
+
+    from lsts_jax.curricula.lsts import LSTSConfig, make_run
+
+    env, params, _ = doorkey
+    base = LSTSConfig(
+        ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
+        teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8), budget=8 * 8 * 40, chunk_iterations=3,
+        greedy_fraction=0.25, sampled_test=True)
+    run = make_run(base, env, params, parse_spec("!Lava ; Key1"))
+    assert run.config.tests_sampled and run.init(jax.random.PRNGKey(0)).sampled_cohorts.n.shape[-1] > 1
+    step = jax.jit(run._iteration)
+    s = run.init(jax.random.PRNGKey(3))
+    for _ in range(40):
+        before = s
+        s = step(s)
+        newly_held = np.asarray(s.held & ~before.held)
+        if newly_held.any():  # held only with a passing sampled window (read before this iteration's hold)
+            ok = edge_window_passed(s.sampled_cohorts, s.teacher, base.teacher)
+            assert ok[newly_held].all()
+    assert float(np.asarray(s.sampled_cohorts.n).sum()) > 0 and float(np.asarray(s.cohorts.n).sum()) > 0
+    off = make_run(dataclasses.replace(base, sampled_test=False), env, params, parse_spec("!Lava ; Key1"))
+    assert not off.config.tests_sampled and off.init(jax.random.PRNGKey(0)).sampled_cohorts.n.shape[-1] == 1
+    assert not dataclasses.replace(base, greedy_fraction=0.0).tests_sampled  # no greedy share: one test
+    with pytest.raises(ValueError, match="sampled_test=True needs window_order='start'"):
+        LSTSConfig(window_order="completion", confirm_learned=False, sampled_test=True)
+
+
+def edge_window_passed(c, teacher, tcfg):
+    from lsts_jax import edge_window
+
+    return np.asarray(edge_window.passed("start", c, teacher, tcfg))
+
+
 def test_confirmed_edges_are_learned_with_exactly_the_parameters_their_fresh_window_tested(doorkey):
     """In a tiny LSTS run an edge is held (frozen) at its first pass and learned later with unchanged
     parameters; with ``confirm_learned=false`` the first pass marks it learned."""

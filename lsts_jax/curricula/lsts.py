@@ -86,6 +86,14 @@ class LSTSConfig:
     # (``edge_window.confirm``). The learned chain is then exactly the policy that was tested. Needs
     # ``window_order="start"``. False: the first pass marks the edge learned (Algorithm 1 as written).
     confirm_learned: bool = True
+    # An edge passes its test only if the sampling envs' episodes of it pass too: their last
+    # ``teacher.window`` outcomes in start order, above ``teacher.threshold``, beside the greedy window. With
+    # roll-in starts and ``rollin_failures_count`` that window is the composed chain's sampled success from
+    # S0, so a converged chain works both ways (the greedy test alone freezes an edge while its sampled
+    # policy still explores). Under ``confirm_learned`` the sampled window is read when the edge would be
+    # held (a held edge's episodes are all greedy). Needs ``window_order="start"`` and a greedy share (without
+    # one every episode is sampled and feeds the one test). False: the greedy window alone.
+    sampled_test: bool = False
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
@@ -95,6 +103,11 @@ class LSTSConfig:
         if self.confirm_learned and self.window_order != "start":
             raise ValueError("confirm_learned=True needs window_order='start' (the held edge's fresh window is "
                              "read from its start buckets); set confirm_learned=false or window_order=start")
+        if not isinstance(self.sampled_test, bool):
+            raise ValueError(f"sampled_test must be a bool, got {self.sampled_test!r}")
+        if self.sampled_test and self.window_order != "start":
+            raise ValueError("sampled_test=True needs window_order='start' (the sampled window is read from start "
+                             "buckets); set sampled_test=false or window_order=start")
         if not isinstance(self.keep_tested_params, bool):
             raise ValueError(f"keep_tested_params must be a bool, got {self.keep_tested_params!r}")
         require_train_until(self)
@@ -121,6 +134,11 @@ class LSTSConfig:
         if self.greedy_fraction <= 0:
             return 0
         return min(max(1, round(self.greedy_fraction * self.ppo.num_envs)), self.ppo.num_envs - 1)
+
+    @property
+    def tests_sampled(self) -> bool:
+        """The sampled window is a second test (``sampled_test`` with a greedy share to set it beside)."""
+        return self.sampled_test and self.num_greedy_envs > 0
 
     def with_ct(self, on: bool = True) -> LSTSConfig:
         """The LSTS^ct variant of this configuration (which trains every edge with data)."""
@@ -176,6 +194,9 @@ class RunState(TeacherStepState):
     envs: EnvBatch
     stats: chunk_metrics.ChunkMetrics  # this chunk's PPO metrics per edge (``chunk_metrics.PPO_METRICS``)
     cohorts: cohorts_lib.Cohorts  # the edges' start-ordered outcomes (``window_order="start"``; else unused)
+    #: the sampling envs' start-ordered outcomes, the second test of ``sampled_test`` (one bucket, never
+    #: filled, otherwise)
+    sampled_cohorts: cohorts_lib.Cohorts
     held: jax.Array  # bool[E]: edges passed once and frozen until a fresh window confirms (``confirm_learned``)
     since: jax.Array  # i32[E]: first start bucket each edge's test reads (-1: all; ``confirm_learned``)
     holds: jax.Array  # i32[E]: times each edge was held (each but a learned edge's last one was released)
@@ -351,7 +372,8 @@ class LSTSRun(EdgeCurriculum):
         stats = chunk_metrics.init(chunk_metrics.PPO_METRICS, self.agent.num_edges)
         return RunState(
             key=key, teacher=teacher, learner=learner, envs=envs, cur_edge=cur, stats=stats,
-            cohorts=self._init_cohorts(), held=jnp.zeros(E, bool), since=jnp.full(E, -1, jnp.int32),
+            cohorts=self._init_cohorts(), sampled_cohorts=self._init_sampled_cohorts(), held=jnp.zeros(E, bool),
+            since=jnp.full(E, -1, jnp.int32),
             holds=jnp.zeros(E, jnp.int32),
             **fresh_counters(E, cfg.log_capacity),
         )
@@ -361,6 +383,14 @@ class LSTSRun(EdgeCurriculum):
         cfg = self.config
         g = cfg.num_greedy_envs or cfg.ppo.num_envs  # the envs whose outcomes feed the test
         return edge_window.init_for(cfg, self.num_edges, self.arrays.accepting.shape[0], g)
+
+    def _init_sampled_cohorts(self) -> cohorts_lib.Cohorts:
+        """The sampling envs' cohorts of ``sampled_test`` (one bucket, never filled, otherwise)."""
+        cfg = self.config
+        if not cfg.tests_sampled:
+            return cohorts_lib.init(self.num_edges, 1)
+        return edge_window.init_for(cfg, self.num_edges, self.arrays.accepting.shape[0],
+                                    cfg.ppo.num_envs - cfg.num_greedy_envs)
 
     # -- the loop --------------------------------------------------------------------------------
     def running(self, s: RunState) -> jax.Array:
@@ -412,13 +442,18 @@ class LSTSRun(EdgeCurriculum):
         s = self._observe(s, infos, tested, greedy_targets)
 
         def teacher_step(st: RunState) -> RunState:
+            sampled_ok = None
+            if cfg.tests_sampled:
+                sampled_ok = edge_window.passed("start", st.sampled_cohorts, st.teacher, tcfg)
             if cfg.confirm_learned:  # (implies window_order="start")
                 passed, held, since = edge_window.confirm(
-                    st.cohorts, st.teacher, tcfg, st.held, st.since, st.cur_edge, st.iteration)
+                    st.cohorts, st.teacher, tcfg, st.held, st.since, st.cur_edge, st.iteration, also=sampled_ok)
                 st = st.replace(held=held, since=since, holds=st.holds + (held & ~st.held).astype(jnp.int32))
             else:
                 passed = None if cfg.window_order != "start" else edge_window.passed(
                     cfg.window_order, st.cohorts, st.teacher, tcfg)
+                if sampled_ok is not None:
+                    passed = passed & sampled_ok
             return maybe_end_teacher_step(
                 st, k_sample, self.arrays, tcfg, cfg.log_capacity, continue_tasks=cfg.task.continue_tasks,
                 passed=passed,
@@ -457,7 +492,11 @@ class LSTSRun(EdgeCurriculum):
             running = tested_envs(self.greedy_envs, greedy_targets, s.envs.state.target)
         c = edge_window.observe(s.cohorts, s.iteration - 1, cfg.ppo.num_steps, infos, s.envs.state,
                                 cfg.rollin_failures_count, envs=tested, running_envs=running)
-        return s.replace(cohorts=c)
+        if not cfg.tests_sampled:
+            return s.replace(cohorts=c)
+        sc = edge_window.observe(s.sampled_cohorts, s.iteration - 1, cfg.ppo.num_steps, infos, s.envs.state,
+                                 cfg.rollin_failures_count, envs=~tested, running_envs=~running)
+        return s.replace(cohorts=c, sampled_cohorts=sc)
 
     def run(self, key: jax.Array) -> RunState:
         return jax.lax.while_loop(self.running, self._iteration, self.init(key))
