@@ -246,14 +246,16 @@ def test_sampled_test_files_the_sampling_envs_outcomes_and_gates_the_hold(doorke
     run = make_run(base, env, params, parse_spec("!Lava ; Key1"))
     assert run.config.tests_sampled and run.init(jax.random.PRNGKey(0)).sampled_cohorts.n.shape[-1] > 1
     step = jax.jit(run._iteration)
-    s = run.init(jax.random.PRNGKey(3))
+    s, holds = run.init(jax.random.PRNGKey(3)), 0
     for _ in range(40):
         before = s
         s = step(s)
         newly_held = np.asarray(s.held & ~before.held)
-        if newly_held.any():  # held only with a passing sampled window (read before this iteration's hold)
+        if newly_held.any():  # held only with a passing sampled window (the one this iteration's test read)
             ok = edge_window_passed(s.sampled_cohorts, s.teacher, base.teacher)
             assert ok[newly_held].all()
+            holds += 1
+    assert holds >= 1  # the !Lava edge passes at once and is held
     assert float(np.asarray(s.sampled_cohorts.n).sum()) > 0 and float(np.asarray(s.cohorts.n).sum()) > 0
     off = make_run(dataclasses.replace(base, sampled_test=False), env, params, parse_spec("!Lava ; Key1"))
     assert not off.config.tests_sampled and off.init(jax.random.PRNGKey(0)).sampled_cohorts.n.shape[-1] == 1
