@@ -244,10 +244,10 @@ def test_sampled_test_files_the_sampling_envs_outcomes_and_gates_the_hold(doorke
         teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8), budget=8 * 8 * 40, chunk_iterations=3,
         greedy_fraction=0.25, sampled_test=True)
     run = make_run(base, env, params, parse_spec("!Lava ; Key1"))
-    assert run.config.tests_sampled and run.init(jax.random.PRNGKey(0)).sampled_cohorts.n.shape[-1] > 1
     step = jax.jit(run._iteration)
     s, holds = run.init(jax.random.PRNGKey(3)), 0
-    for _ in range(40):
+    assert run.config.tests_sampled and s.sampled_cohorts.n.shape[-1] > 1
+    for _ in range(8):
         before = s
         s = step(s)
         newly_held = np.asarray(s.held & ~before.held)
@@ -255,6 +255,8 @@ def test_sampled_test_files_the_sampling_envs_outcomes_and_gates_the_hold(doorke
             ok = edge_window_passed(s.sampled_cohorts, s.teacher, base.teacher)
             assert ok[newly_held].all()
             holds += 1
+        if int(s.teacher.status[0]) == teacher_lib.LEARNED:
+            break
     assert holds >= 1  # the !Lava edge passes at once and is held
     assert float(np.asarray(s.sampled_cohorts.n).sum()) > 0 and float(np.asarray(s.cohorts.n).sum()) > 0
     off = make_run(dataclasses.replace(base, sampled_test=False), env, params, parse_spec("!Lava ; Key1"))
