@@ -262,8 +262,9 @@ def test_sampled_test_files_the_sampling_envs_outcomes_and_gates_the_hold(doorke
     off = make_run(dataclasses.replace(base, sampled_test=False), env, params, parse_spec("!Lava ; Key1"))
     assert not off.config.tests_sampled and off.init(jax.random.PRNGKey(0)).sampled_cohorts.n.shape[-1] == 1
     assert not dataclasses.replace(base, greedy_fraction=0.0).tests_sampled  # no greedy share: one test
-    with pytest.raises(ValueError, match="sampled_test=True needs window_order='start'"):
-        LSTSConfig(window_order="completion", confirm_learned=False, sampled_test=True)
+    assert not LSTSConfig(window_order="completion", confirm_learned=False).tests_sampled  # the ring: one test
+    with pytest.raises(ValueError, match="sampled_test must be a bool"):
+        LSTSConfig(sampled_test="yes")
 
 
 def edge_window_passed(c, teacher, tcfg):

@@ -91,9 +91,10 @@ class LSTSConfig:
     # roll-in starts and ``rollin_failures_count`` that window is the composed chain's sampled success from
     # S0, so a converged chain works both ways (the greedy test alone freezes an edge while its sampled
     # policy still explores). Under ``confirm_learned`` the sampled window is read when the edge would be
-    # held (a held edge's episodes are all greedy). Needs ``window_order="start"`` and a greedy share (without
-    # one every episode is sampled and feeds the one test). False: the greedy window alone.
-    sampled_test: bool = False
+    # held (a held edge's episodes are all greedy). Active with ``window_order="start"`` and a greedy share
+    # only (without one every episode is sampled and feeds the one test; the completion-ordered ring has
+    # no second window). False: the greedy window alone (the behaviour before this field existed).
+    sampled_test: bool = True
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
@@ -105,9 +106,6 @@ class LSTSConfig:
                              "read from its start buckets); set confirm_learned=false or window_order=start")
         if not isinstance(self.sampled_test, bool):
             raise ValueError(f"sampled_test must be a bool, got {self.sampled_test!r}")
-        if self.sampled_test and self.window_order != "start":
-            raise ValueError("sampled_test=True needs window_order='start' (the sampled window is read from start "
-                             "buckets); set sampled_test=false or window_order=start")
         if not isinstance(self.keep_tested_params, bool):
             raise ValueError(f"keep_tested_params must be a bool, got {self.keep_tested_params!r}")
         require_train_until(self)
@@ -137,8 +135,9 @@ class LSTSConfig:
 
     @property
     def tests_sampled(self) -> bool:
-        """The sampled window is a second test (``sampled_test`` with a greedy share to set it beside)."""
-        return self.sampled_test and self.num_greedy_envs > 0
+        """The sampled window is a second test (``sampled_test`` with start-ordered windows and a greedy share
+        to set it beside)."""
+        return self.sampled_test and self.window_order == "start" and self.num_greedy_envs > 0
 
     def with_ct(self, on: bool = True) -> LSTSConfig:
         """The LSTS^ct variant of this configuration (which trains every edge with data)."""
