@@ -93,6 +93,20 @@ def edge_counters(state: Any, index: int) -> dict[str, Any]:
     return out
 
 
+def _seed_cohorts(c: Any, index: int) -> Any:
+    """Seed ``index``'s cohorts as numpy, or None where there are none or they are the one-bucket stand-in of
+    a run that does not read them."""
+    if c is None or np.asarray(c.n).shape[-1] <= 1:
+        return None
+    return jax.tree.map(lambda x: np.asarray(x)[index], c)
+
+
+def _seed_window(one: Any, window: int, since: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(rate, episodes) per edge of one seed's cohorts over its test window (``cohorts.window_rate``)."""
+    rate, n = _window_rate(one, int(window), since)
+    return np.asarray(rate), np.asarray(n)
+
+
 def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
     """Per edge, what its convergence test saw at the end of the run, so a seed that never converges says
     why: ``status``, the teacher ring's success over its last episodes (``ring_rate`` of ``ring_count``
@@ -110,21 +124,16 @@ def edge_tests(state: Any, index: int) -> list[dict[str, Any]] | None:
     count = np.asarray(teacher.hist_count[index])
     status = np.asarray(teacher.status[index])
     h = hist.shape[1]
-    c = getattr(state, "cohorts", None)
+    since = getattr(state, "since", None)
+    since = None if since is None else np.asarray(since)[index]
+    one = _seed_cohorts(getattr(state, "cohorts", None), index)
     start = None
-    if c is not None and np.asarray(c.n).shape[-1] > 1:
-        one = jax.tree.map(lambda x: np.asarray(x)[index], c)
-        since = getattr(state, "since", None)
-        since = None if since is None else np.asarray(since)[index]
-        rate, n = (np.asarray(x) for x in _window_rate(one, int(h), since))
-        oldest = np.asarray(one.oldest)
+    if one is not None:
+        rate, n = _seed_window(one, h, since)
         it = int(np.asarray(state.iteration[index])) if hasattr(state, "iteration") else None
-        start = rate, n, oldest, it
-    sc = getattr(state, "sampled_cohorts", None)
-    sampled = None
-    if sc is not None and np.asarray(sc.n).shape[-1] > 1:
-        sampled = (np.asarray(x) for x in _window_rate(jax.tree.map(lambda x: np.asarray(x)[index], sc), int(h), None))
-        sampled = tuple(sampled)
+        start = rate, n, np.asarray(one.oldest), it
+    sampled_one = _seed_cohorts(getattr(state, "sampled_cohorts", None), index)
+    sampled = None if sampled_one is None else _seed_window(sampled_one, h, None)
     holds = getattr(state, "holds", None)
     if holds is not None:
         held, holds = np.asarray(state.held)[index], np.asarray(holds)[index]

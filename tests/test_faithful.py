@@ -236,6 +236,7 @@ def test_sampled_test_files_the_sampling_envs_outcomes_and_gates_the_hold(doorke
     bucket and the greedy test alone."""
     import dataclasses
 
+    from lsts_jax import edge_window
     from lsts_jax.curricula.lsts import LSTSConfig, make_run
 
     env, params, _ = doorkey
@@ -252,7 +253,7 @@ def test_sampled_test_files_the_sampling_envs_outcomes_and_gates_the_hold(doorke
         s = step(s)
         newly_held = np.asarray(s.held & ~before.held)
         if newly_held.any():  # held only with a passing sampled window (the one this iteration's test read)
-            ok = edge_window_passed(s.sampled_cohorts, s.teacher, base.teacher)
+            ok = np.asarray(edge_window.passed("start", s.sampled_cohorts, s.teacher, base.teacher))
             assert ok[newly_held].all()
             holds += 1
         if int(s.teacher.status[0]) == teacher_lib.LEARNED:
@@ -265,12 +266,6 @@ def test_sampled_test_files_the_sampling_envs_outcomes_and_gates_the_hold(doorke
     assert not LSTSConfig(window_order="completion", confirm_learned=False).tests_sampled  # the ring: one test
     with pytest.raises(ValueError, match="sampled_test must be a bool"):
         LSTSConfig(sampled_test="yes")
-
-
-def edge_window_passed(c, teacher, tcfg):
-    from lsts_jax import edge_window
-
-    return np.asarray(edge_window.passed("start", c, teacher, tcfg))
 
 
 def test_confirmed_edges_are_learned_with_exactly_the_parameters_their_fresh_window_tested(doorkey):
