@@ -40,24 +40,32 @@ def init(num_edges: int, window: int, steps: int, num_envs: int, num_steps: int,
     return cohorts_lib.init(num_edges, cohorts_lib.buckets_needed(window, steps, num_envs, num_steps, share))
 
 
-def init_for(config: Any, num_edges: int, num_nodes: int, num_envs: int, share: float = 1.0
-             ) -> cohorts_lib.Cohorts:
+def init_for(config: Any, num_edges: int, num_nodes: int, num_envs: int, share: float = 1.0,
+             from_s0: bool | None = None) -> cohorts_lib.Cohorts:
     """The edge cohorts of an edge curriculum's ``config`` (its ``window_order``, ``teacher.window``,
     ``task`` and ``ppo.num_steps``): sized by :func:`init` for ``num_envs`` test envs of which one edge gets
-    at least ``share``, or one bucket, never filled, under ``window_order="completion"``."""
+    at least ``share``, or one bucket, never filled, under ``window_order="completion"``. ``from_s0``: the
+    envs' episodes start at S0 and roll in (default: under roll-in starts, and under reset starts with
+    ``task.test_start="s0"``, where the test envs roll in from S0)."""
     if config.window_order != "start":
         return cohorts_lib.init(num_edges, 1)
-    steps = horizon(config.task.edge_budget, num_nodes - 1, config.task.start)
+    task = config.task
+    if from_s0 is None:
+        from_s0 = task.start != "reset" or getattr(task, "test_start", "s0") == "s0"
+    steps = horizon(task.edge_budget, num_nodes - 1, "rollin" if from_s0 else "reset")
     return init(num_edges, config.teacher.window, steps, num_envs, config.ppo.num_steps, share)
 
 
 def observe(c: cohorts_lib.Cohorts, iteration: jax.Array, num_steps: int, infos: Any, env_state: Any,
             rollin_failures_count: bool, envs: jax.Array | None = None,
-            running_envs: jax.Array | None = None) -> cohorts_lib.Cohorts:
+            running_envs: jax.Array | None = None, continuations: bool = True) -> cohorts_lib.Cohorts:
     """One rollout (iteration ``iteration``, ``infos`` [T, B]) seen by the edge cohorts: the outcomes the
     teacher's ring gets (``teacher_outcomes``, of the envs marked in ``envs``, bool[B] or per step bool[T, B],
     if given), and the episodes still running after it (``env_state``: the batch's ``EdgeEnvState``; of the
-    envs marked in ``running_envs`` bool[B], by default ``envs`` when it is bool[B])."""
+    envs marked in ``running_envs`` bool[B], by default ``envs`` when it is bool[B]). ``continuations=False``:
+    LSTS^ct continuation segments are left out, so each edge's window holds only the episodes started for
+    it (from S0 under roll-in starts: the composed chain's success, not that of a segment begun where the
+    previous edge just succeeded)."""
     from lsts_jax.curricula.common import teacher_outcomes  # common imports the curricula's pieces
 
     edge, success, valid = teacher_outcomes(infos, rollin_failures_count)
@@ -67,6 +75,9 @@ def observe(c: cohorts_lib.Cohorts, iteration: jax.Array, num_steps: int, infos:
     run_edge = jnp.where(continuing, st.exec_edge, st.target)
     elapsed = jnp.where(continuing, st.seg_t, st.ep_t)
     running = jnp.ones(run_edge.shape, bool)
+    if not continuations:
+        valid = valid & ~infos.continuation
+        running = ~continuing
     if envs is not None:
         envs = jnp.asarray(envs, bool)
         valid = valid & (envs if envs.ndim == 2 else envs[None, :])

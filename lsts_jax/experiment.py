@@ -469,7 +469,16 @@ RESULT_NEUTRAL_FIELDS = ("network.edge_apply",)
 ADDED_FIELDS: dict[str, Any] = {
     "keep_tested_params": False, "confirm_learned": False, "sampled_test": False,
     "test_start": lambda have, k: "s0" if have.get(k.rsplit(".", 1)[0] + ".start", "rollin") == "rollin" else "start",
+    # inert under roll-in starts, so a roll-in row that lacks it matches today's value
+    "reset_sampled_s0": lambda have, k: have.get(_sibling(k, "task.start"), "rollin") != "reset",
+    # inert without LSTS^ct continuations (its earlier behaviour, True, was to file them)
+    "sampled_window_continuations": lambda have, k: bool(have.get(_sibling(k, "task.continue_tasks"), False)),
 }
+
+
+def _sibling(key: str, name: str) -> str:
+    """The dotted key ``name`` beside ``key`` (in the same config section)."""
+    return key.rsplit(".", 1)[0] + "." + name if "." in key else name
 
 
 def stale_fields(row: dict[str, Any], config: Any) -> list[str]:

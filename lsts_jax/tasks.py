@@ -228,9 +228,10 @@ class EdgeTaskEnv:
     def reset(self, key: jax.Array, ctx: TaskContext, test: jax.Array | bool = False) -> tuple[jax.Array, EdgeEnvState]:
         """Start an episode for ``ctx.new_target`` (roll-in from S0 or the hand-built node start).
 
-        ``test``: the episode is a greedy test episode; under ``start="reset"`` with ``test_start="s0"`` it
-        starts from S0 and rolls in along the learned route, so the test reads the edge where the composed
-        chain runs it (training episodes keep the hand-built starts)."""
+        ``test``: the episode is a test episode (greedy, or a sampled one of ``reset_sampled_s0``); under
+        ``start="reset"`` with ``test_start="s0"`` it starts from S0 and rolls in along the learned route, so
+        the test reads the edge where the composed chain runs it (the other training episodes keep the
+        hand-built starts)."""
         target = ctx.new_target
         src = self.arrays.edge_src[target]
         if self.config.start == "reset":
@@ -260,19 +261,22 @@ class EdgeTaskEnv:
     # -- one step --------------------------------------------------------------------------------
     def step(
         self, key: jax.Array, state: EdgeEnvState, action: jax.Array, ctx: TaskContext,
-        may_continue: jax.Array | bool = True,
+        may_continue: jax.Array | bool = True, from_s0: jax.Array | bool | None = None,
     ) -> tuple[jax.Array, EdgeEnvState, StepInfo]:
         """Step the env, judge the executing edge, continue/auto-reset; returns (obs, state, info).
 
         ``may_continue=False``: a success of the learned edge ends the episode even under LSTS^ct (the
         greedy test envs: their steps train nothing, and a continuation would keep them from starting the
         next episode of the edge under test, so its test window would span many more updates).
+        ``from_s0``: whether an episode that ends here starts its next one as :meth:`reset`'s ``test`` does
+        (from S0 under ``start="reset"`` with ``test_start="s0"``); by default the greedy envs' episodes do
+        (``~may_continue``).
         """
-        return self.step_split(jax.random.split(key, 3), state, action, ctx, may_continue)
+        return self.step_split(jax.random.split(key, 3), state, action, ctx, may_continue, from_s0)
 
     def step_split(
         self, keys: jax.Array, state: EdgeEnvState, action: jax.Array, ctx: TaskContext,
-        may_continue: jax.Array | bool = True,
+        may_continue: jax.Array | bool = True, from_s0: jax.Array | bool | None = None,
     ) -> tuple[jax.Array, EdgeEnvState, StepInfo]:
         """:meth:`step` with its key already split in three (``jax.random.split(key, 3)``: the env's step, the
         LSTS^ct continuation's draw, the auto-reset), the same result bit for bit. A rollout splits the keys
@@ -337,7 +341,9 @@ class EdgeTaskEnv:
             ep_t=state.ep_t + 1,
         )
         # an env that runs greedily (may_continue=False) starts its next episode as a test episode too
-        obs_reset, fresh = self.reset(k_reset, ctx, ~jnp.asarray(may_continue, bool))
+        if from_s0 is None:
+            from_s0 = ~jnp.asarray(may_continue, bool)
+        obs_reset, fresh = self.reset(k_reset, ctx, from_s0)
         new_state = jax.tree.map(lambda a, b: jnp.where(episode_done, a, b), fresh, cont)
         if self.observe_once:
             obs = self.env.get_obs(new_state.env, self.params)

@@ -268,6 +268,81 @@ def test_sampled_test_files_the_sampling_envs_outcomes_and_gates_the_hold(doorke
         LSTSConfig(sampled_test="yes")
 
 
+def test_reset_sampled_s0_starts_a_sampling_share_at_s0_and_only_it_feeds_the_sampled_test(doorkey):
+    """``reset_sampled_s0`` (``task.start="reset"``): as many sampling envs as the greedy share start their
+    episodes at S0 (first and after an episode ends), the others at the hand-built node start; only that share
+    fills the sampled cohorts, and the cohorts of S0 episodes are sized for their roll-ins. Roll-in starts,
+    ``test_start="start"`` and ``reset_sampled_s0=false`` keep every sampling env as it was."""
+    import dataclasses
+
+    from lsts_jax import cohorts, edge_window
+    from lsts_jax.curricula.lsts import LSTSConfig, make_run
+
+    env, params, arrays = doorkey
+    base = LSTSConfig(
+        ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
+        teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8), budget=8 * 8 * 40, chunk_iterations=3,
+        greedy_fraction=0.25, task=TaskConfig(start="reset"))
+    assert base.num_greedy_envs == 2 and base.num_s0_sampled_envs == 2
+    for off in (dataclasses.replace(base, reset_sampled_s0=False), dataclasses.replace(base, task=TaskConfig()),
+                dataclasses.replace(base, task=TaskConfig(start="reset", test_start="start")),
+                dataclasses.replace(base, sampled_test=False)):
+        assert off.num_s0_sampled_envs == 0
+    run = make_run(base, env, params, parse_spec("!Lava ; Key1"))
+    assert np.asarray(run.s0_sampled_envs).tolist() == [False, False, True, True] + [False] * 4
+    # the starts: a target out of q2 (Key2 learned) begins at S0 for the greedy and the S0 share
+    t = teacher_lib.on_learned(teacher_lib.init(arrays, base.teacher), jnp.int32(KEY2), arrays, base.teacher)
+    ctx = make_context(t, arrays, jnp.int32(KEY2_DOOR))
+    task_env = EdgeTaskEnv(env, params, arrays, TaskConfig(start="reset"))
+    batch = reset_batch(task_env, jax.random.PRNGKey(0), ctx, 8, run._starts_s0(run.greedy_envs))
+    assert np.asarray(batch.state.node).tolist() == [0, 0, 0, 0, 2, 2, 2, 2]
+    _, s = task_env.reset(jax.random.PRNGKey(1), ctx, False)
+    s = s.replace(seg_t=jnp.int32(task_env.config.edge_budget - 1))  # its last step: a time-out ends it
+    _, s0_next, _ = task_env.step(jax.random.PRNGKey(2), s, jnp.int32(0), ctx, True, True)
+    _, plain_next, _ = task_env.step(jax.random.PRNGKey(2), s, jnp.int32(0), ctx, True)
+    assert int(s0_next.node) == 0 and int(plain_next.node) == 2
+    # every step of the first iteration ends a !Lava episode, 8 per env: the sampled cohorts get the S0 share's
+    # 2 x 8 (all 6 sampling envs' would be 48), the greedy cohorts the greedy share's
+    st = jax.jit(run._iteration)(run.init(jax.random.PRNGKey(3)))
+    assert float(np.asarray(st.sampled_cohorts.n).sum()) == 16.0 and float(np.asarray(st.cohorts.n).sum()) == 16.0
+    # ring sizes: the S0 episodes' cohorts (greedy and sampled) hold roll-ins through every learned edge
+    n_nodes = run.arrays.accepting.shape[0]
+    rollin = edge_window.horizon(base.task.edge_budget, n_nodes - 1, "rollin")
+    want = cohorts.buckets_needed(base.teacher.window, rollin, 2, base.ppo.num_steps)
+    assert run._init_cohorts().n.shape[-1] == want and run._init_sampled_cohorts().n.shape[-1] == want
+    with pytest.raises(ValueError, match="reset_sampled_s0 must be a bool"):
+        LSTSConfig(reset_sampled_s0="yes")
+
+
+def test_the_sampled_window_leaves_out_lsts_ct_continuation_segments():
+    """``sampled_window_continuations=false`` (the default): an LSTS^ct continuation segment of an edge is not
+    filed in its window (nor holds a bucket open while it runs), an episode started for it is; with true both
+    are. So the window is the chain's success from S0, not that of segments begun after the previous edge."""
+    from lsts_jax import cohorts, edge_window
+    from lsts_jax.tasks import EdgeEnvState, StepInfo
+
+    b = 3  # env 0: a continuation segment of edge 1 ends in success; env 1: an episode for edge 1 fails;
+    # env 2: a continuation of edge 1 still running after the rollout
+    f = lambda *v: jnp.asarray([v])  # noqa: E731  [T=1, B]
+    infos = StepInfo(
+        edge=f(1, 1, 0), learn=f(True, True, True), reward=f(1.0, 0.0, 1.0), done=f(True, True, True),
+        success=f(True, False, True), record=f(True, True, True), episode_done=f(False, True, False),
+        accepted=f(False, False, False), rollin=f(False, False, False), seg_len=f(5, 100, 3), target=f(0, 1, 0),
+        rollin_failed=f(False, False, False), continuation=f(True, False, False), ep_len=f(20, 100, 3))
+    # after the rollout envs 0 and 1 run fresh episodes of edge 0
+    state = EdgeEnvState(env=None, node=jnp.ones(b, jnp.int32), target=jnp.asarray([0, 0, 0]),
+                         exec_edge=jnp.asarray([0, 0, 1]), learning=jnp.asarray([True, True, True]),
+                         seg_t=jnp.asarray([0, 0, 4]), ep_t=jnp.asarray([0, 0, 9]))
+    got = {}
+    for cont in (True, False):
+        c = edge_window.observe(cohorts.init(2, 256), jnp.int32(200), 1, infos, state, True, continuations=cont)
+        got[cont] = (np.asarray(c.n).sum(axis=1).tolist(), np.asarray(c.s).sum(axis=1).tolist(),
+                     int(np.asarray(c.oldest)[1]) != cohorts.NO_RUNNING)
+    # edge 0 (env 2's target episode, filed when its segment succeeded) is the same either way
+    assert got[True] == ([1.0, 2.0], [1.0, 1.0], True)
+    assert got[False] == ([1.0, 1.0], [1.0, 0.0], False)
+
+
 def test_confirmed_edges_are_learned_with_exactly_the_parameters_their_fresh_window_tested(doorkey):
     """In a tiny LSTS run an edge is held (frozen) at its first pass and learned later with unchanged
     parameters; with ``confirm_learned=false`` the first pass marks it learned."""

@@ -79,6 +79,7 @@ def rollout(
     continuation: jax.Array | None = None,
     frozen: jax.Array | None = None,
     greedy_targets: jax.Array | None = None,
+    s0_envs: jax.Array | None = None,
 ) -> tuple[EnvBatch, Transition, StepInfo, jax.Array]:
     """``num_steps`` steps of every env; returns (batch, transitions [T, B], infos [T, B], last_value [B]).
 
@@ -92,10 +93,11 @@ def rollout(
     take no continuation tasks: their episodes end with the edge they test). ``frozen`` (bool[E]): edges
     whose outcomes are recorded but whose samples are no training data (``confirm_learned``'s held edges);
     ``greedy_targets`` (bool[E]): episodes whose target is one of these act greedily too (see
-    :func:`tested_envs`).
+    :func:`tested_envs`). ``s0_envs`` (bool[B]): sampling envs whose episodes start as the greedy envs' do
+    (from S0 under ``task.start="reset"`` with ``test_start="s0"``; ``LSTSConfig.reset_sampled_s0``).
     """
     num_envs = batch.obs.shape[0]
-    step_env = jax.vmap(task_env.step_split, in_axes=(0, 0, 0, None, 0))
+    step_env = jax.vmap(task_env.step_split, in_axes=(0, 0, 0, None, 0, 0))
     # every step's keys, split before the scan in batched calls (the same keys as splitting inside it)
     k_act, k_env = jnp.moveaxis(jax.vmap(jax.random.split)(jax.random.split(key, num_steps)), 1, 0)
     env_keys = jax.vmap(lambda k: jax.vmap(lambda e: jax.random.split(e, 3))(jax.random.split(k, num_envs)))(k_env)
@@ -107,8 +109,9 @@ def rollout(
         act_greedy = greedy if greedy_targets is None else tested_envs(greedy, greedy_targets, b.state.target)
         # greedy envs test the edge they run and train nothing: they take no LSTS^ct continuation tasks
         may_continue = ~jnp.broadcast_to(jnp.asarray(act_greedy, bool), (num_envs,))
+        from_s0 = ~may_continue if s0_envs is None else ~may_continue | s0_envs
         action, logp, value, log_probs = learner.act_log_probs(params, b.obs, edge, k_act, greedy=act_greedy)
-        obs, state, info = step_env(k_envs, b.state, action, ctx, may_continue)
+        obs, state, info = step_env(k_envs, b.state, action, ctx, may_continue, from_s0)
         if trainable is not None:
             ok = trainable[edge]
             if continuation is not None:
@@ -209,6 +212,7 @@ def learn_iteration(
     stats: chunk_metrics.ChunkMetrics | None = None,
     frozen: jax.Array | None = None,
     greedy_targets: jax.Array | None = None,
+    s0_envs: jax.Array | None = None,
 ) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array, chunk_metrics.ChunkMetrics | None]:
     """One edge-learning iteration shared by the edge curricula (LSTS, DiRL).
 
@@ -218,9 +222,9 @@ def learn_iteration(
     update (restricted to the ``focus`` edges if given, see ``PPO.update``), keep the old learner if a
     loss became NaN, and add the update's means to ``stats`` (if given). ``greedy`` (bool[B]): those envs
     act with argmax actions; their steps are counted but are no training data, and only their outcomes go
-    to the teacher's ring (the convergence test). ``frozen`` / ``greedy_targets``: see :func:`rollout`; the
-    episodes ``greedy_targets`` makes greedy feed the ring as the greedy share's do. Returns (envs, teacher,
-    learner_state, infos [T, B], nan, stats).
+    to the teacher's ring (the convergence test). ``frozen`` / ``greedy_targets`` / ``s0_envs``: see
+    :func:`rollout`; the episodes ``greedy_targets`` makes greedy feed the ring as the greedy share's do.
+    Returns (envs, teacher, learner_state, infos [T, B], nan, stats).
     """
     if trainable is None:
         trainable = teacher.status == teacher_lib.ACTIVE
@@ -230,7 +234,7 @@ def learn_iteration(
     envs, traj, infos, last_value = rollout(
         learner, task_env, learner_state.params, envs, ctx, k_roll, num_steps,
         greedy=False if greedy is None else greedy, trainable=trainable, continuation=continuation,
-        frozen=frozen, greedy_targets=greedy_targets,
+        frozen=frozen, greedy_targets=greedy_targets, s0_envs=s0_envs,
     )
     edge, success, valid = teacher_outcomes(infos, rollin_failures_count)
     if greedy is not None:

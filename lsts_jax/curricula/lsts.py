@@ -95,6 +95,19 @@ class LSTSConfig:
     # only (without one every episode is sampled and feeds the one test; the completion-ordered ring has
     # no second window). False: the greedy window alone (the behaviour before this field existed).
     sampled_test: bool = True
+    # Under ``task.start="reset"`` with ``task.test_start="s0"`` (and the sampled test active): as many sampling
+    # envs as the greedy share start their episodes at S0 too, roll in along the learned route (counted) and
+    # train on the edge; only they feed the sampled test. So each edge also trains where its test and the
+    # composed chain run it (a roll-in leaves the agent beside the key, never on the key's cell where the
+    # hand-built start puts it), and the sampled window is the chain's sampled success from S0, as under
+    # roll-in starts. False: every sampling env starts at the hand-built node start (the sampled test then
+    # reads those episodes).
+    reset_sampled_s0: bool = True
+    # LSTS^ct: whether the edge's continuation segments (begun where the previous edge just succeeded) fill its
+    # sampled window too. False: only the episodes started for the edge, so that window is the composed
+    # chain's sampled success from S0 (continuations still train and score the teacher; the greedy envs
+    # take none). True: the behaviour before this field existed, a window that overstates the chain.
+    sampled_window_continuations: bool = False
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
@@ -106,6 +119,10 @@ class LSTSConfig:
                              "read from its start buckets); set confirm_learned=false or window_order=start")
         if not isinstance(self.sampled_test, bool):
             raise ValueError(f"sampled_test must be a bool, got {self.sampled_test!r}")
+        if not isinstance(self.reset_sampled_s0, bool):
+            raise ValueError(f"reset_sampled_s0 must be a bool, got {self.reset_sampled_s0!r}")
+        if not isinstance(self.sampled_window_continuations, bool):
+            raise ValueError(f"sampled_window_continuations must be a bool, got {self.sampled_window_continuations!r}")
         if not isinstance(self.keep_tested_params, bool):
             raise ValueError(f"keep_tested_params must be a bool, got {self.keep_tested_params!r}")
         require_train_until(self)
@@ -138,6 +155,15 @@ class LSTSConfig:
         """The sampled window is a second test (``sampled_test`` with start-ordered windows and a greedy share
         to set it beside)."""
         return self.sampled_test and self.window_order == "start" and self.num_greedy_envs > 0
+
+    @property
+    def num_s0_sampled_envs(self) -> int:
+        """Sampling envs that start at S0 under reset starts (``reset_sampled_s0``; 0 where it does not apply):
+        the greedy share's size, or every sampling env if there are fewer."""
+        task = self.task
+        if not (self.reset_sampled_s0 and self.tests_sampled and task.start == "reset" and task.test_start == "s0"):
+            return 0
+        return min(self.num_greedy_envs, self.ppo.num_envs - self.num_greedy_envs)
 
     def with_ct(self, on: bool = True) -> LSTSConfig:
         """The LSTS^ct variant of this configuration (which trains every edge with data)."""
@@ -358,6 +384,11 @@ class LSTSRun(EdgeCurriculum):
         g = config.num_greedy_envs
         #: bool[B] (None without a greedy share): the envs that act greedily (``greedy_fraction``)
         self.greedy_envs = None if g == 0 else jnp.arange(config.ppo.num_envs) < g
+        n0 = config.num_s0_sampled_envs
+        index = jnp.arange(config.ppo.num_envs)
+        #: bool[B] (None unless ``reset_sampled_s0`` applies): the sampling envs that start at S0 under reset
+        #: starts and are the only ones the sampled test reads
+        self.s0_sampled_envs = None if n0 == 0 else (index >= g) & (index < g + n0)
 
     # -- construction ----------------------------------------------------------------------------
     def init(self, key: jax.Array) -> RunState:
@@ -366,7 +397,7 @@ class LSTSRun(EdgeCurriculum):
         teacher = teacher_lib.init(self.arrays, cfg.teacher)
         cur = teacher_lib.sample(teacher, k_sample, cfg.teacher)
         envs = reset_batch(self.task_env, k_env, make_context(teacher, self.arrays, cur), cfg.ppo.num_envs,
-                           self.greedy_envs)
+                           self._starts_s0(self.greedy_envs))
         learner = self.agent.init(k_learner, envs.obs[0])
         stats = chunk_metrics.init(chunk_metrics.PPO_METRICS, self.agent.num_edges)
         return RunState(
@@ -377,19 +408,28 @@ class LSTSRun(EdgeCurriculum):
             **fresh_counters(E, cfg.log_capacity),
         )
 
+    def _starts_s0(self, greedy: jax.Array | None) -> jax.Array | None:
+        """bool[B]: the envs whose episodes start as test episodes (``EdgeTaskEnv.reset``'s ``test``)."""
+        if self.s0_sampled_envs is None:
+            return greedy
+        return self.s0_sampled_envs if greedy is None else greedy | self.s0_sampled_envs
+
     def _init_cohorts(self) -> cohorts_lib.Cohorts:
         """The edge cohorts of ``window_order="start"`` (one bucket, never filled, otherwise)."""
         cfg = self.config
         g = cfg.num_greedy_envs or cfg.ppo.num_envs  # the envs whose outcomes feed the test
-        return edge_window.init_for(cfg, self.num_edges, self.arrays.accepting.shape[0], g)
+        # under reset starts the greedy test envs roll in from S0 (``task.test_start="s0"``)
+        from_s0 = cfg.task.start != "reset" or (cfg.task.test_start == "s0" and cfg.num_greedy_envs > 0)
+        return edge_window.init_for(cfg, self.num_edges, self.arrays.accepting.shape[0], g, from_s0=from_s0)
 
     def _init_sampled_cohorts(self) -> cohorts_lib.Cohorts:
         """The sampling envs' cohorts of ``sampled_test`` (one bucket, never filled, otherwise)."""
         cfg = self.config
         if not cfg.tests_sampled:
             return cohorts_lib.init(self.num_edges, 1)
-        return edge_window.init_for(cfg, self.num_edges, self.arrays.accepting.shape[0],
-                                    cfg.ppo.num_envs - cfg.num_greedy_envs)
+        n = cfg.num_s0_sampled_envs or cfg.ppo.num_envs - cfg.num_greedy_envs
+        return edge_window.init_for(cfg, self.num_edges, self.arrays.accepting.shape[0], n,
+                                    from_s0=cfg.task.start != "reset" or cfg.num_s0_sampled_envs > 0)
 
     # -- the loop --------------------------------------------------------------------------------
     def running(self, s: RunState) -> jax.Array:
@@ -426,6 +466,7 @@ class LSTSRun(EdgeCurriculum):
             stats=s.stats,
             frozen=frozen,
             greedy_targets=greedy_targets,
+            s0_envs=self.s0_sampled_envs,
         )
         tested = None if greedy is None else tested_envs(greedy[None, :], greedy_targets, infos.target)
         # the teacher step's score (progress signal, episodes_per_step): the sampling envs' outcomes
@@ -493,8 +534,12 @@ class LSTSRun(EdgeCurriculum):
                                 cfg.rollin_failures_count, envs=tested, running_envs=running)
         if not cfg.tests_sampled:
             return s.replace(cohorts=c)
+        sampled, sampled_running = ~tested, ~running
+        if self.s0_sampled_envs is not None:  # reset starts: only the sampling envs that start at S0
+            sampled, sampled_running = sampled & self.s0_sampled_envs, sampled_running & self.s0_sampled_envs
         sc = edge_window.observe(s.sampled_cohorts, s.iteration - 1, cfg.ppo.num_steps, infos, s.envs.state,
-                                 cfg.rollin_failures_count, envs=~tested, running_envs=~running)
+                                 cfg.rollin_failures_count, envs=sampled, running_envs=sampled_running,
+                                 continuations=cfg.sampled_window_continuations)
         return s.replace(cohorts=c, sampled_cohorts=sc)
 
     def run(self, key: jax.Array) -> RunState:
