@@ -702,6 +702,10 @@ def train(
     if table_row:  # the table evaluates and reports its rows itself
         summary["converged"] = [bool(c) for c in converged]
         return summary, host
+    title = f"{name} on {env_name}: {spec.text}"
+    # the plot (matplotlib, Python) renders in another thread while XLA runs the evaluation
+    curves_png = (Background(results.curves_png_bytes, spec, seeds, host.log, title)
+                  if _run_dir is not None and hasattr(host, "log") else None)
     ev_main, ev_greedy = evaluate_seeds(algo, state, seeds, eval_episodes, sharding,
                                         compiled=None if eval_program is None else eval_program.result())
     per_seed = []
@@ -716,8 +720,8 @@ def train(
         files: dict[str, bytes | str] = {}
         if hasattr(host, "log"):
             files["curves.csv"] = results.curves_csv_text(spec, seeds, host.log)
-            files["curves.png"] = results.curves_png_bytes(spec, seeds, host.log,
-                                                           title=f"{name} on {env_name}: {spec.text}")
+            png = None if curves_png is None else curves_png.result()
+            files["curves.png"] = png if png is not None else results.curves_png_bytes(spec, seeds, host.log, title)
         if hasattr(host, "teacher"):
             files["policies.msgpack"] = policies.to_bytes(host)  # small: copied off a GPU, rendered
         _run_dir.write_outputs(files, summary)
