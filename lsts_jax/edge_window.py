@@ -109,7 +109,8 @@ def _start_test(c: cohorts_lib.Cohorts, teacher: teacher_lib.TeacherState, confi
 
 def confirm(c: cohorts_lib.Cohorts, teacher: teacher_lib.TeacherState, config: teacher_lib.TeacherConfig,
             held: jax.Array, since: jax.Array, edge: jax.Array, next_bucket: jax.Array,
-            also: jax.Array | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
+            also: jax.Array | None = None, also_fresh: cohorts_lib.Cohorts | None = None
+            ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The two-window test of ``confirm_learned``: (passed bool[E] for the teacher, held, since).
 
     Why: the parameters that pass a test are never quite the ones that produced its window. A window holds
@@ -120,13 +121,19 @@ def confirm(c: cohorts_lib.Cohorts, teacher: teacher_lib.TeacherState, config: t
     ``next_bucket`` (the next rollout's start bucket). It is passed to the teacher (marked learned) when a
     full window of the held policy's own episodes passes too, and released (trains again) when such a full
     window fails; its window then keeps starting at ``since``, so the failing outcomes age out of it.
-    ``also`` (bool[E]): a second test an edge must pass too before it is held (``sampled_test``)."""
+    ``also`` (bool[E]): a second test an edge must pass too before it is held (``sampled_test``).
+    ``also_fresh``: a second set of cohorts whose fresh window (from the same bucket) must pass too before
+    a held edge is learned, and whose full failing fresh window releases it (``confirm_sampled``)."""
     e = jnp.maximum(edge, 0)
     ok, full = _start_test(c, teacher, config, since)
     active = (edge >= 0) & (teacher.status[e] == teacher_lib.ACTIVE)
     start = active & ~held[e] & ok[e] & (True if also is None else also[e])
     confirmed = active & held[e] & ok[e]
     release = active & held[e] & full[e] & ~ok[e]
+    if also_fresh is not None:
+        ok2, full2 = _start_test(also_fresh, teacher, config, since)
+        release = release | (active & held[e] & full2[e] & ~ok2[e])
+        confirmed = confirmed & ok2[e] & ~release
     held = held.at[e].set(jnp.where(start, True, jnp.where(confirmed | release, False, held[e])))
     since = since.at[e].set(jnp.where(start, jnp.asarray(next_bucket, jnp.int32), since[e]))
     return jnp.zeros_like(ok).at[e].set(confirmed), held, since

@@ -230,6 +230,69 @@ def test_confirm_holds_an_edge_only_when_its_second_test_passes_too():
     assert bool(held_yes[0])
 
 
+def test_confirm_with_a_fresh_second_window_learns_only_when_both_pass():
+    """``edge_window.confirm(also_fresh=...)`` (``confirm_sampled``): a held edge whose greedy fresh window
+    passes waits for the second cohorts' fresh window; it is learned when that passes and released when
+    that fails."""
+    from lsts_jax import cohorts, edge_window
+
+    cfg = teacher_lib.TeacherConfig(window=4, threshold=0.7, min_episodes=1)
+    teacher = teacher_lib.init(parse_spec("A").arrays, cfg)
+    teacher = teacher.replace(hist_count=jnp.full_like(teacher.hist_count, 100))
+
+    def fill(successes, bucket=1):
+        n = len(successes)
+        c = cohorts.init(1, 8).replace(oldest=jnp.full(1, cohorts.NO_RUNNING, jnp.int32))
+        return cohorts.record(c, jnp.zeros(n, jnp.int32), jnp.asarray(successes), jnp.ones(n, bool),
+                              jnp.full(n, bucket, jnp.int32))
+
+    held, since, e, nxt = jnp.ones(1, bool), jnp.ones(1, jnp.int32), jnp.int32(0), jnp.int32(2)
+    greedy_ok = fill([True] * 4)
+    waits = edge_window.confirm(greedy_ok, teacher, cfg, held, since, e, nxt, also_fresh=fill([True, True]))
+    learned = edge_window.confirm(greedy_ok, teacher, cfg, held, since, e, nxt, also_fresh=fill([True] * 4))
+    fails = edge_window.confirm(greedy_ok, teacher, cfg, held, since, e, nxt,
+                                also_fresh=fill([True, False, False, True]))
+    old_only = edge_window.confirm(greedy_ok, teacher, cfg, held, since, e, nxt, also_fresh=fill([True] * 4, 0))
+    assert [bool(r[0][0]) for r in (waits, learned, fails, old_only)] == [False, True, False, False]
+    assert [bool(r[1][0]) for r in (waits, learned, fails, old_only)] == [True, False, False, True]
+
+
+def test_confirm_sampled_keeps_sampling_envs_on_a_held_edge_and_learns_it_on_both_fresh_windows(doorkey):
+    """``confirm_sampled=true``: while an edge is held, half of the sampling envs keep sampling with the
+    frozen parameters and fill the sampled cohorts from the hold's bucket on; the edge is learned only with
+    both fresh windows passing. Off (the default) every episode of a held edge is greedy."""
+    import dataclasses
+
+    from lsts_jax import edge_window
+    from lsts_jax.curricula.lsts import LSTSConfig, make_run
+
+    env, params, _ = doorkey
+    base = LSTSConfig(
+        ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
+        teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8), budget=8 * 8 * 40, chunk_iterations=3,
+        greedy_fraction=0.25, confirm_sampled=True)
+    assert base.confirms_sampled and not LSTSConfig().confirms_sampled
+    assert not dataclasses.replace(base, sampled_test=False).confirms_sampled
+    run = make_run(base, env, params, parse_spec("!Lava ; Key1"))
+    assert np.asarray(run.held_greedy_envs).tolist() == [True] * 5 + [False] * 3  # 3 of the 6 sampling envs
+    assert make_run(dataclasses.replace(base, confirm_sampled=False), env, params,
+                    parse_spec("!Lava ; Key1")).held_greedy_envs is None
+    step = jax.jit(run._iteration)
+    s, fresh_sampled = run.init(jax.random.PRNGKey(3)), []
+    for _ in range(12):
+        before, s = s, step(s)
+        if bool(before.held[0]):  # a held iteration: its sampled outcomes from the hold's bucket on
+            fresh = np.asarray(s.sampled_cohorts.bucket[0]) >= int(before.since[0])
+            fresh_sampled.append(float(np.asarray(s.sampled_cohorts.n[0])[fresh].sum()))
+        if int(s.teacher.status[0]) == teacher_lib.LEARNED:
+            ok, _ = edge_window._start_test(s.sampled_cohorts, s.teacher, base.teacher, before.since)
+            assert bool(ok[0])  # learned with a passing fresh sampled window
+            break
+    assert int(s.teacher.status[0]) == teacher_lib.LEARNED and fresh_sampled and fresh_sampled[-1] >= 8
+    with pytest.raises(ValueError, match="confirm_sampled must be a bool"):
+        LSTSConfig(confirm_sampled=1)
+
+
 def test_sampled_test_files_the_sampling_envs_outcomes_and_gates_the_hold(doorkey):
     """``sampled_test=true``: the sampled cohorts get the sampling envs' outcomes (the greedy cohorts the
     greedy share's), and an edge whose sampled window has not passed is never held; false keeps one empty

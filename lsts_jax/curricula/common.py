@@ -80,6 +80,7 @@ def rollout(
     frozen: jax.Array | None = None,
     greedy_targets: jax.Array | None = None,
     s0_envs: jax.Array | None = None,
+    held_envs: jax.Array | None = None,
 ) -> tuple[EnvBatch, Transition, StepInfo, jax.Array]:
     """``num_steps`` steps of every env; returns (batch, transitions [T, B], infos [T, B], last_value [B]).
 
@@ -93,8 +94,9 @@ def rollout(
     take no continuation tasks: their episodes end with the edge they test). ``frozen`` (bool[E]): edges
     whose outcomes are recorded but whose samples are no training data (``confirm_learned``'s held edges);
     ``greedy_targets`` (bool[E]): episodes whose target is one of these act greedily too (see
-    :func:`tested_envs`). ``s0_envs`` (bool[B]): sampling envs whose episodes start as the greedy envs' do
-    (from S0 under ``task.start="reset"`` with ``test_start="s0"``; ``LSTSConfig.reset_sampled_s0``).
+    :func:`tested_envs`; ``held_envs`` bool[B]: only in these envs). ``s0_envs`` (bool[B]): sampling envs whose
+    episodes start as the greedy envs' do (from S0 under ``task.start="reset"`` with ``test_start="s0"``;
+    ``LSTSConfig.reset_sampled_s0``).
     """
     num_envs = batch.obs.shape[0]
     step_env = jax.vmap(task_env.step_split, in_axes=(0, 0, 0, None, 0, 0))
@@ -106,7 +108,8 @@ def rollout(
         b = carry
         k_act, k_envs = ks
         edge = b.state.exec_edge
-        act_greedy = greedy if greedy_targets is None else tested_envs(greedy, greedy_targets, b.state.target)
+        act_greedy = (greedy if greedy_targets is None
+                      else tested_envs(greedy, greedy_targets, b.state.target, held_envs))
         # greedy envs test the edge they run and train nothing: they take no LSTS^ct continuation tasks
         may_continue = ~jnp.broadcast_to(jnp.asarray(act_greedy, bool), (num_envs,))
         from_s0 = ~may_continue if s0_envs is None else ~may_continue | s0_envs
@@ -131,17 +134,20 @@ def rollout(
     return batch, traj, infos, last_value
 
 
-def tested_envs(greedy: bool | jax.Array | None, greedy_targets: jax.Array | None, target: jax.Array) -> jax.Array:
+def tested_envs(greedy: bool | jax.Array | None, greedy_targets: jax.Array | None, target: jax.Array,
+                held_envs: jax.Array | None = None) -> jax.Array:
     """bool of ``target``'s shape ([B] or [T, B]): the envs whose episodes act greedily and feed the
     convergence test: the greedy share (``greedy``, bool[B]) and, with ``greedy_targets`` (bool[E]), every
     env whose episode targets one of those edges (a held edge trains on nothing, so each of its episodes
-    can be a test episode, and the test window fills ``1 / greedy_fraction`` times faster)."""
+    can be a test episode, and the test window fills ``1 / greedy_fraction`` times faster), or with
+    ``held_envs`` (bool[B]) only those envs' (the others keep sampling: ``LSTSConfig.confirm_sampled``)."""
     out = jnp.zeros(target.shape, bool)
     if greedy is not None:
         g = jnp.asarray(greedy, bool)
         out = out | (g if g.ndim == 0 else jnp.broadcast_to(g, target.shape))
     if greedy_targets is not None:
-        out = out | greedy_targets[target]
+        held = greedy_targets[target]
+        out = out | (held if held_envs is None else held & jnp.broadcast_to(held_envs, target.shape))
     return out
 
 
@@ -213,6 +219,7 @@ def learn_iteration(
     frozen: jax.Array | None = None,
     greedy_targets: jax.Array | None = None,
     s0_envs: jax.Array | None = None,
+    held_envs: jax.Array | None = None,
 ) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array, chunk_metrics.ChunkMetrics | None]:
     """One edge-learning iteration shared by the edge curricula (LSTS, DiRL).
 
@@ -222,7 +229,7 @@ def learn_iteration(
     update (restricted to the ``focus`` edges if given, see ``PPO.update``), keep the old learner if a
     loss became NaN, and add the update's means to ``stats`` (if given). ``greedy`` (bool[B]): those envs
     act with argmax actions; their steps are counted but are no training data, and only their outcomes go
-    to the teacher's ring (the convergence test). ``frozen`` / ``greedy_targets`` / ``s0_envs``: see
+    to the teacher's ring (the convergence test). ``frozen`` / ``greedy_targets`` / ``s0_envs`` / ``held_envs``: see
     :func:`rollout`; the episodes ``greedy_targets`` makes greedy feed the ring as the greedy share's do.
     Returns (envs, teacher, learner_state, infos [T, B], nan, stats).
     """
@@ -234,11 +241,11 @@ def learn_iteration(
     envs, traj, infos, last_value = rollout(
         learner, task_env, learner_state.params, envs, ctx, k_roll, num_steps,
         greedy=False if greedy is None else greedy, trainable=trainable, continuation=continuation,
-        frozen=frozen, greedy_targets=greedy_targets, s0_envs=s0_envs,
+        frozen=frozen, greedy_targets=greedy_targets, s0_envs=s0_envs, held_envs=held_envs,
     )
     edge, success, valid = teacher_outcomes(infos, rollin_failures_count)
     if greedy is not None:
-        tested = tested_envs(greedy[None, :], greedy_targets, infos.target)
+        tested = tested_envs(greedy[None, :], greedy_targets, infos.target, held_envs)
         traj = traj.replace(learn=traj.learn & ~tested)
         valid = valid & tested
     teacher = teacher_lib.record(teacher, edge.reshape(-1), success.reshape(-1), valid.reshape(-1))

@@ -108,6 +108,13 @@ class LSTSConfig:
     # chain's sampled success from S0 (continuations still train and score the teacher; the greedy envs
     # take none). True: the behaviour before this field existed, a window that overstates the chain.
     sampled_window_continuations: bool = False
+    # Under ``confirm_learned`` with the sampled test: a held edge's episodes act greedily in half of the
+    # sampling envs only (the greedy share always does); the others keep sampling with the frozen
+    # parameters (under ``reset_sampled_s0``: the S0 share), and the edge is learned only when a fresh
+    # sampled window of the held parameters passes too (a full failing one releases it). Why: the sampled
+    # window that let an edge be held was read while the policy trained, so the frozen chain's own sampled
+    # success is otherwise never tested. False: every episode of a held edge is greedy (the behaviour before).
+    confirm_sampled: bool = False
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
@@ -121,6 +128,8 @@ class LSTSConfig:
             raise ValueError(f"sampled_test must be a bool, got {self.sampled_test!r}")
         if not isinstance(self.reset_sampled_s0, bool):
             raise ValueError(f"reset_sampled_s0 must be a bool, got {self.reset_sampled_s0!r}")
+        if not isinstance(self.confirm_sampled, bool):
+            raise ValueError(f"confirm_sampled must be a bool, got {self.confirm_sampled!r}")
         if not isinstance(self.sampled_window_continuations, bool):
             raise ValueError(f"sampled_window_continuations must be a bool, got {self.sampled_window_continuations!r}")
         if not isinstance(self.keep_tested_params, bool):
@@ -155,6 +164,11 @@ class LSTSConfig:
         """The sampled window is a second test (``sampled_test`` with start-ordered windows and a greedy share
         to set it beside)."""
         return self.sampled_test and self.window_order == "start" and self.num_greedy_envs > 0
+
+    @property
+    def confirms_sampled(self) -> bool:
+        """A held edge is confirmed on a fresh sampled window too (``confirm_sampled`` where it applies)."""
+        return self.confirm_sampled and self.confirm_learned and self.tests_sampled
 
     @property
     def num_s0_sampled_envs(self) -> int:
@@ -389,6 +403,14 @@ class LSTSRun(EdgeCurriculum):
         #: bool[B] (None unless ``reset_sampled_s0`` applies): the sampling envs that start at S0 under reset
         #: starts and are the only ones the sampled test reads
         self.s0_sampled_envs = None if n0 == 0 else (index >= g) & (index < g + n0)
+        #: bool[B] (None: all): the envs in which a held edge's episodes act greedily (``confirm_sampled``)
+        self.held_greedy_envs = None
+        if config.confirms_sampled:
+            if self.s0_sampled_envs is not None:
+                keep_sampling = self.s0_sampled_envs
+            else:
+                keep_sampling = index >= config.ppo.num_envs - max(1, (config.ppo.num_envs - g) // 2)
+            self.held_greedy_envs = ~keep_sampling
 
     # -- construction ----------------------------------------------------------------------------
     def init(self, key: jax.Array) -> RunState:
@@ -467,8 +489,10 @@ class LSTSRun(EdgeCurriculum):
             frozen=frozen,
             greedy_targets=greedy_targets,
             s0_envs=self.s0_sampled_envs,
+            held_envs=self.held_greedy_envs,
         )
-        tested = None if greedy is None else tested_envs(greedy[None, :], greedy_targets, infos.target)
+        tested = (None if greedy is None
+                  else tested_envs(greedy[None, :], greedy_targets, infos.target, self.held_greedy_envs))
         # the teacher step's score (progress signal, episodes_per_step): the sampling envs' outcomes
         episodes, successes = per_edge_outcomes(
             infos, E, cfg.rollin_failures_count, envs=None if tested is None else ~tested
@@ -487,7 +511,8 @@ class LSTSRun(EdgeCurriculum):
                 sampled_ok = edge_window.passed("start", st.sampled_cohorts, st.teacher, tcfg)
             if cfg.confirm_learned:  # (implies window_order="start")
                 passed, held, since = edge_window.confirm(
-                    st.cohorts, st.teacher, tcfg, st.held, st.since, st.cur_edge, st.iteration, also=sampled_ok)
+                    st.cohorts, st.teacher, tcfg, st.held, st.since, st.cur_edge, st.iteration, also=sampled_ok,
+                    also_fresh=st.sampled_cohorts if cfg.confirms_sampled else None)
                 st = st.replace(held=held, since=since, holds=st.holds + (held & ~st.held).astype(jnp.int32))
             else:
                 passed = None if cfg.window_order != "start" else edge_window.passed(
@@ -529,7 +554,7 @@ class LSTSRun(EdgeCurriculum):
             return s
         running = None
         if tested is not None:
-            running = tested_envs(self.greedy_envs, greedy_targets, s.envs.state.target)
+            running = tested_envs(self.greedy_envs, greedy_targets, s.envs.state.target, self.held_greedy_envs)
         c = edge_window.observe(s.cohorts, s.iteration - 1, cfg.ppo.num_steps, infos, s.envs.state,
                                 cfg.rollin_failures_count, envs=tested, running_envs=running)
         if not cfg.tests_sampled:
