@@ -108,9 +108,11 @@ TINY = {"ppo.num_envs": 8, "ppo.num_steps": 8, "ppo.update_epochs": 1, "ppo.num_
         "ppo.network.hidden": 16, "teacher.episodes_per_step": 8, "teacher.window": 8}
 
 
+@pytest.mark.slow
 def test_sharding_claim_tiny(tmp_path):
-    """What fits in about a minute on a 2-core CPU (one chunk compile): tiny PPO, 4 chunks of 16
-    iterations, sharded over 4 devices; the single-device side is only initialised."""
+    """Tiny PPO, 4 chunks of 16 iterations, sharded over 4 devices; the single-device side is only
+    initialised (over a minute on a 2-core CPU, so outside CI: ``test_sharding.py`` and
+    ``test_env_sharding.py`` check sharded runs there)."""
     check_claim(tmp_path, {**TINY, "budget": 8 * 8 * 64, "chunk_iterations": 16}, 4, full=False)
 
 
