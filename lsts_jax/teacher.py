@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from lsts_jax.spec import SpecArrays
+from lsts_jax.validation import require_bools
 
 __all__ = [
     "ACTIVE",
@@ -88,8 +89,7 @@ class TeacherConfig:
             raise ValueError(f"TeacherConfig.threshold must be in [0, 1], got {self.threshold!r}")
         if self.min_episodes is not None:
             integer("min_episodes", 0)
-        if not isinstance(self.plateau, bool):
-            raise ValueError(f"TeacherConfig.plateau must be a bool, got {self.plateau!r}")
+        require_bools(self, ("plateau",), prefix="TeacherConfig.")
         if num("plateau_tol") < 0.0:
             raise ValueError(f"TeacherConfig.plateau_tol must be >= 0, got {self.plateau_tol!r}")
 

@@ -27,6 +27,14 @@ def require_positive_ints(obj: Any, names: Iterable[str], prefix: str = "") -> N
         require_positive_int(prefix + name, getattr(obj, name), kinds=int)
 
 
+def require_bools(obj: Any, names: Iterable[str], prefix: str = "") -> None:
+    """Raise ``ValueError`` naming the field unless every ``obj.<name>`` is a bool (not 0 / 1, not a string)."""
+    for name in names:
+        v = getattr(obj, name)
+        if not isinstance(v, bool):
+            raise ValueError(f"{prefix}{name} must be a bool, got {v!r}")
+
+
 def require_train_until(obj: Any) -> None:
     """Raise ``ValueError`` unless ``obj.train_until`` is an int with 0 <= train_until <= ``obj.budget``.
 

@@ -29,7 +29,7 @@ from lsts_jax.curricula.base import ChunkedRun
 from lsts_jax.curricula.dirl import DijkstraPlanner, PlanState, plan_init, target_edge
 from lsts_jax.curricula.lsts_her import HEREdgeRun, LSTSHERConfig
 from lsts_jax.spec import SpecGraph
-from lsts_jax.validation import require_positive_int
+from lsts_jax.validation import require_bools, require_positive_int
 
 
 @dataclass(frozen=True)
@@ -46,8 +46,7 @@ class DiRLHERConfig(LSTSHERConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         require_positive_int("edge_interactions", self.edge_interactions, int)
-        if not isinstance(self.stop_on_converge, bool):
-            raise ValueError(f"stop_on_converge must be a bool, got {self.stop_on_converge!r}")
+        require_bools(self, ("stop_on_converge",))
         if not 0.0 < self.min_success < 1.0:
             raise ValueError(f"min_success must be in (0, 1), got {self.min_success}")
 

@@ -40,7 +40,7 @@ from lsts_jax.curricula.common import (
 )
 from lsts_jax.spec import SpecGraph
 from lsts_jax.tasks import TaskConfig, make_context
-from lsts_jax.validation import require_positive_ints, require_train_until
+from lsts_jax.validation import require_bools, require_positive_ints, require_train_until
 
 TRAIN_EDGES = ("all", "current")
 
@@ -119,24 +119,12 @@ class LSTSConfig:
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
         edge_window.check_order(self.window_order, self.teacher)
-        if not isinstance(self.confirm_learned, bool):
-            raise ValueError(f"confirm_learned must be a bool, got {self.confirm_learned!r}")
+        require_bools(self, ("confirm_learned", "sampled_test", "reset_sampled_s0", "confirm_sampled",
+                             "sampled_window_continuations", "keep_tested_params", "rollin_failures_count"))
         if self.confirm_learned and self.window_order != "start":
             raise ValueError("confirm_learned=True needs window_order='start' (the held edge's fresh window is "
                              "read from its start buckets); set confirm_learned=false or window_order=start")
-        if not isinstance(self.sampled_test, bool):
-            raise ValueError(f"sampled_test must be a bool, got {self.sampled_test!r}")
-        if not isinstance(self.reset_sampled_s0, bool):
-            raise ValueError(f"reset_sampled_s0 must be a bool, got {self.reset_sampled_s0!r}")
-        if not isinstance(self.confirm_sampled, bool):
-            raise ValueError(f"confirm_sampled must be a bool, got {self.confirm_sampled!r}")
-        if not isinstance(self.sampled_window_continuations, bool):
-            raise ValueError(f"sampled_window_continuations must be a bool, got {self.sampled_window_continuations!r}")
-        if not isinstance(self.keep_tested_params, bool):
-            raise ValueError(f"keep_tested_params must be a bool, got {self.keep_tested_params!r}")
         require_train_until(self)
-        if not isinstance(self.rollin_failures_count, bool):
-            raise ValueError(f"rollin_failures_count must be a bool, got {self.rollin_failures_count!r}")
         if isinstance(self.greedy_fraction, bool) or not 0.0 <= self.greedy_fraction < 1.0:
             raise ValueError(f"greedy_fraction must be in [0, 1), got {self.greedy_fraction!r}")
         if self.train_edges not in TRAIN_EDGES:

@@ -36,7 +36,7 @@ from lsts_jax.curricula.scratch import SuccessCurve, curve_append, curve_init, f
 from lsts_jax.evaluate import make_evaluator
 from lsts_jax.spec import SpecGraph, parse_spec
 from lsts_jax.tasks import TaskConfig
-from lsts_jax.validation import require_choice, require_train_until
+from lsts_jax.validation import require_bools, require_choice, require_train_until
 
 
 def with_task_id(obs: jax.Array, task: jax.Array, num_tasks: int) -> jax.Array:
@@ -104,8 +104,7 @@ class TSCLConfig:
 
     def __post_init__(self) -> None:
         require_train_until(self)
-        if not isinstance(self.task_id, bool):
-            raise ValueError(f"tscl.task_id must be a bool, got {self.task_id!r}")
+        require_bools(self, ("task_id",), prefix="tscl.")
         if len(self.tasks) < 1 or len(set(self.tasks)) != len(self.tasks):
             raise ValueError(f"tscl.tasks must be distinct proposition names, got {self.tasks!r}")
         require_choice(self, "window_order", cohorts_lib.WINDOW_ORDERS, "tscl.")
