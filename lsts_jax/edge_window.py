@@ -133,7 +133,7 @@ def confirm(c: cohorts_lib.Cohorts, teacher: teacher_lib.TeacherState, config: t
     if also_fresh is not None:
         ok2, full2 = _start_test(also_fresh, teacher, config, since)
         release = release | (active & held[e] & full2[e] & ~ok2[e])
-        confirmed = confirmed & ok2[e] & ~release
+        confirmed = confirmed & ok2[e]
     held = held.at[e].set(jnp.where(start, True, jnp.where(confirmed | release, False, held[e])))
     since = since.at[e].set(jnp.where(start, jnp.asarray(next_bucket, jnp.int32), since[e]))
     return jnp.zeros_like(ok).at[e].set(confirmed), held, since

@@ -468,7 +468,7 @@ RESULT_NEUTRAL_FIELDS = ("network.edge_apply",)
 #: under roll-in starts a test episode always began at S0).
 ADDED_FIELDS: dict[str, Any] = {
     "keep_tested_params": False, "confirm_learned": False, "sampled_test": False, "confirm_sampled": False,
-    "test_start": lambda have, k: "s0" if have.get(k.rsplit(".", 1)[0] + ".start", "rollin") == "rollin" else "start",
+    "test_start": lambda have, k: "s0" if have.get(_sibling(k, "start"), "rollin") == "rollin" else "start",
     # inert under roll-in starts, so a roll-in row that lacks it matches today's value
     "reset_sampled_s0": lambda have, k: have.get(_sibling(k, "task.start"), "rollin") != "reset",
     # inert without LSTS^ct continuations (its earlier behaviour, True, was to file them)

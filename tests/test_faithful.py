@@ -285,7 +285,7 @@ def test_confirm_sampled_keeps_sampling_envs_on_a_held_edge_and_learns_it_on_bot
             fresh = np.asarray(s.sampled_cohorts.bucket[0]) >= int(before.since[0])
             fresh_sampled.append(float(np.asarray(s.sampled_cohorts.n[0])[fresh].sum()))
         if int(s.teacher.status[0]) == teacher_lib.LEARNED:
-            ok, _ = edge_window._start_test(s.sampled_cohorts, s.teacher, base.teacher, before.since)
+            ok = edge_window.passed("start", s.sampled_cohorts, s.teacher, base.teacher, since=before.since)
             assert bool(ok[0])  # learned with a passing fresh sampled window
             break
     assert int(s.teacher.status[0]) == teacher_lib.LEARNED and fresh_sampled and fresh_sampled[-1] >= 8
