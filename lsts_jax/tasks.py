@@ -75,6 +75,7 @@ class EdgeEnvState:
     learning: jax.Array  # bool: exec_edge is being trained (False during roll-in)
     seg_t: jax.Array  # i32: steps in the current segment
     ep_t: jax.Array  # i32: steps in the episode
+    from_s0: jax.Array  # bool: the episode started at S0 (always under roll-in starts), not at a node start
 
 
 @struct.dataclass
@@ -97,6 +98,7 @@ class StepInfo:
     rollin_failed: jax.Array
     continuation: jax.Array  # `edge` is an LSTS^ct continuation task (learning, not the episode's target)
     ep_len: jax.Array  # steps of the episode so far, this one included (from S0, roll-ins included)
+    from_s0: jax.Array  # the episode started at S0 (``EdgeEnvState.from_s0``): its outcomes are the chain's
 
 
 def node_seen_table(state: teacher_lib.TeacherState, arrays: SpecArrays) -> jax.Array:
@@ -243,9 +245,13 @@ class EdgeTaskEnv:
                 obs = jnp.where(test, obs0, obs)
                 env_state = jax.tree.map(lambda a, b: jnp.where(test, a, b), state0, env_state)
                 node = jnp.where(test, 0, node).astype(jnp.int32)
+                from_s0 = test
+            else:
+                from_s0 = jnp.zeros((), bool)
         else:
             obs, env_state = self.env.reset_env(key, self.params)
             node = jnp.zeros((), jnp.int32)
+            from_s0 = jnp.ones((), bool)
         exec_edge = self._first_edge(node, target, ctx.route)
         state = EdgeEnvState(
             env=env_state,
@@ -255,6 +261,7 @@ class EdgeTaskEnv:
             learning=exec_edge == target,
             seg_t=jnp.zeros((), jnp.int32),
             ep_t=jnp.zeros((), jnp.int32),
+            from_s0=from_s0,
         )
         return obs, state
 
@@ -329,6 +336,7 @@ class EdgeTaskEnv:
             rollin_failed=seg_done & ~success & ~state.learning,
             continuation=state.learning & (e != state.target),
             ep_len=state.ep_t + 1,
+            from_s0=state.from_s0,
         )
 
         cont = EdgeEnvState(
@@ -339,6 +347,7 @@ class EdgeTaskEnv:
             learning=jnp.where(seg_done, next_learning, state.learning),
             seg_t=jnp.where(seg_done, 0, seg_t),
             ep_t=state.ep_t + 1,
+            from_s0=state.from_s0,
         )
         # an env that runs greedily (may_continue=False) starts its next episode as a test episode too
         if from_s0 is None:

@@ -260,7 +260,7 @@ def test_confirm_with_a_fresh_second_window_learns_only_when_both_pass():
 def test_confirm_sampled_keeps_sampling_envs_on_a_held_edge_and_learns_it_on_both_fresh_windows(doorkey):
     """``confirm_sampled=true``: while an edge is held, half of the sampling envs keep sampling with the
     frozen parameters and fill the sampled cohorts from the hold's bucket on; the edge is learned only with
-    both fresh windows passing. Off (the default) every episode of a held edge is greedy."""
+    both fresh windows passing (the default). Off, every episode of a held edge is greedy."""
     import dataclasses
 
     from lsts_jax import edge_window
@@ -271,7 +271,8 @@ def test_confirm_sampled_keeps_sampling_envs_on_a_held_edge_and_learns_it_on_bot
         ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
         teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8), budget=8 * 8 * 40, chunk_iterations=3,
         greedy_fraction=0.25, confirm_sampled=True)
-    assert base.confirms_sampled and not LSTSConfig().confirms_sampled
+    assert base.confirms_sampled and LSTSConfig().confirms_sampled
+    assert not LSTSConfig(confirm_sampled=False).confirms_sampled
     assert not dataclasses.replace(base, sampled_test=False).confirms_sampled
     run = make_run(base, env, params, parse_spec("!Lava ; Key1"))
     assert np.asarray(run.held_greedy_envs).tolist() == [True] * 5 + [False] * 3  # 3 of the 6 sampling envs
@@ -291,6 +292,38 @@ def test_confirm_sampled_keeps_sampling_envs_on_a_held_edge_and_learns_it_on_bot
     assert int(s.teacher.status[0]) == teacher_lib.LEARNED and fresh_sampled and fresh_sampled[-1] >= 8
     with pytest.raises(ValueError, match="confirm_sampled must be a bool"):
         LSTSConfig(confirm_sampled=1)
+
+
+def test_confirm_sampled_under_reset_starts_every_env_at_s0_while_an_edge_is_held(doorkey):
+    """Under ``task.start="reset"`` a held edge's episodes all start at S0, and its fresh sampled window fills
+    from the half of the sampling envs that keep sampling, not from the S0 share alone: only episodes that
+    started at S0 (``EdgeEnvState.from_s0``) are filed, wherever they ran."""
+    from lsts_jax.curricula.lsts import LSTSConfig, make_run
+
+    env, params, _ = doorkey
+    base = LSTSConfig(
+        ppo=PPOConfig(num_envs=8, num_steps=8, update_epochs=1, num_minibatches=2, network=NetworkConfig(hidden=16)),
+        teacher=teacher_lib.TeacherConfig(episodes_per_step=8, window=8), budget=8 * 8 * 40, chunk_iterations=3,
+        greedy_fraction=0.25, task=TaskConfig(start="reset"))
+    run = make_run(base, env, params, parse_spec("!Lava ; Key1"))
+    assert np.asarray(run.held_greedy_envs).tolist() == [True] * 5 + [False] * 3
+    assert np.asarray(run.s0_sampled_envs).tolist() == [False, False, True, True] + [False] * 4
+    step = jax.jit(run._iteration)
+    s, held_iterations = run.init(jax.random.PRNGKey(3)), 0
+    s0_share = [True] * 4 + [False] * 4  # the greedy and the S0 share (every step ends a !Lava episode)
+    for _ in range(4):
+        before, s = s, step(s)
+        filed = float(np.asarray(s.sampled_cohorts.n).sum() - np.asarray(before.sampled_cohorts.n).sum())
+        from_s0 = np.asarray(s.envs.state.from_s0).tolist()
+        if bool(before.held[0]):
+            # 3 sampling envs x 8 steps, less the first step's episodes, begun before the hold at node starts
+            # (the S0 share alone would file 2 x 8); every env's next episode starts at S0
+            assert filed == 21.0 and from_s0 == [True] * 8
+            held_iterations += 1
+        elif int(before.cur_edge) == 0:
+            assert filed == 16.0 and from_s0 == s0_share
+    assert held_iterations == 1 and int(s.teacher.status[0]) == teacher_lib.LEARNED
+    assert np.asarray(s.envs.state.from_s0).tolist() == s0_share  # the next edge trains from node starts
 
 
 def test_sampled_test_files_the_sampling_envs_outcomes_and_gates_the_hold(doorkey):
@@ -391,11 +424,12 @@ def test_the_sampled_window_leaves_out_lsts_ct_continuation_segments():
         edge=f(1, 1, 0), learn=f(True, True, True), reward=f(1.0, 0.0, 1.0), done=f(True, True, True),
         success=f(True, False, True), record=f(True, True, True), episode_done=f(False, True, False),
         accepted=f(False, False, False), rollin=f(False, False, False), seg_len=f(5, 100, 3), target=f(0, 1, 0),
-        rollin_failed=f(False, False, False), continuation=f(True, False, False), ep_len=f(20, 100, 3))
+        rollin_failed=f(False, False, False), continuation=f(True, False, False), ep_len=f(20, 100, 3),
+        from_s0=f(True, True, True))
     # after the rollout envs 0 and 1 run fresh episodes of edge 0
     state = EdgeEnvState(env=None, node=jnp.ones(b, jnp.int32), target=jnp.asarray([0, 0, 0]),
                          exec_edge=jnp.asarray([0, 0, 1]), learning=jnp.asarray([True, True, True]),
-                         seg_t=jnp.asarray([0, 0, 4]), ep_t=jnp.asarray([0, 0, 9]))
+                         seg_t=jnp.asarray([0, 0, 4]), ep_t=jnp.asarray([0, 0, 9]), from_s0=jnp.ones(b, bool))
     got = {}
     for cont in (True, False):
         c = edge_window.observe(cohorts.init(2, 256), jnp.int32(200), 1, infos, state, True, continuations=cont)

@@ -97,7 +97,8 @@ class LSTSConfig:
     sampled_test: bool = True
     # Under ``task.start="reset"`` with ``task.test_start="s0"`` (and the sampled test active): as many sampling
     # envs as the greedy share start their episodes at S0 too, roll in along the learned route (counted) and
-    # train on the edge; only they feed the sampled test. So each edge also trains where its test and the
+    # train on the edge; only sampling episodes that started at S0 feed the sampled test
+    # (``EdgeEnvState.from_s0``). So each edge also trains where its test and the
     # composed chain run it (a roll-in leaves the agent beside the key, never on the key's cell where the
     # hand-built start puts it), and the sampled window is the chain's sampled success from S0, as under
     # roll-in starts. False: every sampling env starts at the hand-built node start (the sampled test then
@@ -110,11 +111,13 @@ class LSTSConfig:
     sampled_window_continuations: bool = False
     # Under ``confirm_learned`` with the sampled test: a held edge's episodes act greedily in half of the
     # sampling envs only (the greedy share always does); the others keep sampling with the frozen
-    # parameters (under ``reset_sampled_s0``: the S0 share), and the edge is learned only when a fresh
-    # sampled window of the held parameters passes too (a full failing one releases it). Why: the sampled
-    # window that let an edge be held was read while the policy trained, so the frozen chain's own sampled
-    # success is otherwise never tested. False: every episode of a held edge is greedy (the behaviour before).
-    confirm_sampled: bool = False
+    # parameters, and the edge is learned only when a fresh sampled window of the held parameters passes
+    # too (a full failing one releases it). Why: the sampled window that let an edge be held was read while
+    # the policy trained, so the frozen chain's own sampled success is otherwise never tested. Under
+    # ``reset_sampled_s0`` every env starts its episodes at S0 while the current edge is held (nothing trains
+    # on it then), so both fresh windows read the chain from S0 and fill from half the batch, not from the
+    # S0 share alone. False: every episode of a held edge is greedy (the behaviour before).
+    confirm_sampled: bool = True
 
     def __post_init__(self) -> None:
         require_positive_ints(self, ("budget", "log_capacity", "chunk_iterations"))
@@ -389,16 +392,13 @@ class LSTSRun(EdgeCurriculum):
         n0 = config.num_s0_sampled_envs
         index = jnp.arange(config.ppo.num_envs)
         #: bool[B] (None unless ``reset_sampled_s0`` applies): the sampling envs that start at S0 under reset
-        #: starts and are the only ones the sampled test reads
+        #: starts (the sampled test reads the sampling episodes from S0: theirs, and during a
+        #: ``confirm_sampled`` hold every sampling env's)
         self.s0_sampled_envs = None if n0 == 0 else (index >= g) & (index < g + n0)
         #: bool[B] (None: all): the envs in which a held edge's episodes act greedily (``confirm_sampled``)
         self.held_greedy_envs = None
-        if config.confirms_sampled:
-            if self.s0_sampled_envs is not None:
-                keep_sampling = self.s0_sampled_envs
-            else:
-                keep_sampling = index >= config.ppo.num_envs - max(1, (config.ppo.num_envs - g) // 2)
-            self.held_greedy_envs = ~keep_sampling
+        if config.confirms_sampled:  # half of the sampling envs keep sampling (the highest indices)
+            self.held_greedy_envs = index < config.ppo.num_envs - max(1, (config.ppo.num_envs - g) // 2)
 
     # -- construction ----------------------------------------------------------------------------
     def init(self, key: jax.Array) -> RunState:
@@ -423,6 +423,14 @@ class LSTSRun(EdgeCurriculum):
         if self.s0_sampled_envs is None:
             return greedy
         return self.s0_sampled_envs if greedy is None else greedy | self.s0_sampled_envs
+
+    def _s0_envs(self, s: RunState) -> jax.Array | None:
+        """bool[B] (None unless ``reset_sampled_s0`` applies): the sampling envs whose next episode starts at
+        S0: the S0 share, and under ``confirm_sampled`` every env while the current edge is held (nothing
+        trains then, and both of its fresh windows read only episodes from S0)."""
+        if self.s0_sampled_envs is None or not self.config.confirms_sampled:
+            return self.s0_sampled_envs
+        return self.s0_sampled_envs | s.held[jnp.maximum(s.cur_edge, 0)]
 
     def _init_cohorts(self) -> cohorts_lib.Cohorts:
         """The edge cohorts of ``window_order="start"`` (one bucket, never filled, otherwise)."""
@@ -476,7 +484,7 @@ class LSTSRun(EdgeCurriculum):
             stats=s.stats,
             frozen=frozen,
             greedy_targets=greedy_targets,
-            s0_envs=self.s0_sampled_envs,
+            s0_envs=self._s0_envs(s),
             held_envs=self.held_greedy_envs,
         )
         tested = (None if greedy is None
@@ -548,8 +556,8 @@ class LSTSRun(EdgeCurriculum):
         if not cfg.tests_sampled:
             return s.replace(cohorts=c)
         sampled, sampled_running = ~tested, ~running
-        if self.s0_sampled_envs is not None:  # reset starts: only the sampling envs that start at S0
-            sampled, sampled_running = sampled & self.s0_sampled_envs, sampled_running & self.s0_sampled_envs
+        if self.s0_sampled_envs is not None:  # reset starts: only the sampling episodes that started at S0
+            sampled, sampled_running = sampled & infos.from_s0, sampled_running & s.envs.state.from_s0
         sc = edge_window.observe(s.sampled_cohorts, s.iteration - 1, cfg.ppo.num_steps, infos, s.envs.state,
                                  cfg.rollin_failures_count, envs=sampled, running_envs=sampled_running,
                                  continuations=cfg.sampled_window_continuations)
