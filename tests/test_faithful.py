@@ -110,6 +110,22 @@ def test_greedy_test_envs_take_no_continuation_tasks(doorkey):
     assert (restarted[key2_ends]).all(), "a greedy env's Key2 segment must end its episode"
 
 
+def test_a_held_edges_sampled_episodes_take_no_continuation_tasks(doorkey):
+    """``confirm_sampled``: while Key2 is held, the envs that keep sampling it (``held_envs`` False) act with
+    sampled actions but, like the greedy ones, end their episode with Key2: a hold tests the frozen chain.
+    Without the hold the same envs continue into Key2 -> Door."""
+    setup = _setup(doorkey, TaskConfig(edge_budget=10, continue_tasks=True), "key2")
+    greedy = jnp.array([True, False, False, False])
+    held_envs = jnp.array([True, True, False, False])  # envs 2, 3 keep sampling a held edge
+    frozen = jnp.zeros(setup[4].status.shape, bool).at[KEY2].set(True)
+    _, _, _, infos, _ = _iterate(setup, greedy=greedy, frozen=frozen, greedy_targets=frozen, held_envs=held_envs)
+    assert not (np.asarray(infos.edge) == KEY2_DOOR).any(), "a held edge's episode ran a continuation task"
+    key2_ends = np.asarray(infos.done & (infos.edge == KEY2))[:, 2:]
+    assert key2_ends.any() and np.asarray(infos.episode_done)[:, 2:][key2_ends].all()
+    _, _, _, free, _ = _iterate(setup, greedy=greedy)
+    assert (np.asarray(free.edge)[:, 2:] == KEY2_DOOR).any(), "the sampling envs continue when nothing is held"
+
+
 def test_without_continue_tasks_the_success_ends_the_episode(doorkey):
     setup = _setup(doorkey, TaskConfig(edge_budget=10), "key2")
     _, teacher, _, infos, _ = _iterate(setup)

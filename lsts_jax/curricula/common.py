@@ -110,8 +110,10 @@ def rollout(
         edge = b.state.exec_edge
         act_greedy = (greedy if greedy_targets is None
                       else tested_envs(greedy, greedy_targets, b.state.target, held_envs))
-        # greedy envs test the edge they run and train nothing: they take no LSTS^ct continuation tasks
-        may_continue = ~jnp.broadcast_to(jnp.asarray(act_greedy, bool), (num_envs,))
+        # test episodes take no LSTS^ct continuation tasks: the greedy envs', and every episode of a held
+        # edge (under ``held_envs`` the sampled ones too: a hold tests the frozen chain and trains nothing)
+        testing = act_greedy if held_envs is None else tested_envs(greedy, greedy_targets, b.state.target)
+        may_continue = ~jnp.broadcast_to(jnp.asarray(testing, bool), (num_envs,))
         from_s0 = ~may_continue if s0_envs is None else ~may_continue | s0_envs
         action, logp, value, log_probs = learner.act_log_probs(params, b.obs, edge, k_act, greedy=act_greedy)
         obs, state, info = step_env(k_envs, b.state, action, ctx, may_continue, from_s0)

@@ -112,8 +112,9 @@ class LSTSConfig:
     # Under ``confirm_learned`` with the sampled test: a held edge's episodes act greedily in half of the
     # sampling envs only (the greedy share always does); the others keep sampling with the frozen
     # parameters, and the edge is learned only when a fresh sampled window of the held parameters passes
-    # too (a full failing one releases it). Why: the sampled window that let an edge be held was read while
-    # the policy trained, so the frozen chain's own sampled success is otherwise never tested. Under
+    # too (a full failing one releases it); like the greedy ones, these episodes end with the held edge (no
+    # LSTS^ct continuation: a hold tests the frozen chain). Why: the sampled window that let an edge be held
+    # was read while the policy trained, so the frozen chain's own sampled success is otherwise never tested. Under
     # ``reset_sampled_s0`` every env starts its episodes at S0 while the current edge is held (nothing trains
     # on it then), so both fresh windows read the chain from S0 and fill from half the batch, not from the
     # S0 share alone. False: every episode of a held edge is greedy (the behaviour before).
