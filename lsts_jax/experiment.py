@@ -628,7 +628,9 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
             "spec": spec.text,
             "settings": _jsonable({**dict(plan or {}), "budget": budget, "eval_budget": eval_budget}),
             "seeds": seeds,
-            "device": _device_name(),
+            # the rows' devices (a resumed row keeps its own), so a table re-rendered elsewhere names them
+            "device": "; ".join(dict.fromkeys(r.get("device") or _device_name() for r in ordered.values()))
+                      or _device_name(),
             "jax_version": jax.__version__,
             "wall_seconds": wall,
             "load_average_before": list(load_before),

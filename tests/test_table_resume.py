@@ -111,6 +111,13 @@ def test_table_stops_at_its_deadline_and_resumes_the_row(doorkey, staggered, tmp
     assert s["results"]["gsrs"]["resumed_chunks"] == 0  # stopped before its first chunk
     assert _outcome(s["results"]["gsrs"]) == _outcome(s["results"]["scratch"])
     assert not os.path.exists(os.path.join(out, "checkpoints", "gsrs"))
+    # a table re-rendered from rows that ran elsewhere names their devices, not the machine that resumed it
+    stored = json.loads((tmp_path / "t" / "results.json").read_text())
+    stored["results"]["gsrs"]["device"] = "gpu:Card A"
+    stored["results"]["scratch"]["device"] = "gpu:Card B"
+    (tmp_path / "t" / "results.json").write_text(json.dumps(stored))
+    s = experiment.run_table(env, params, "doorkey", spec, _configs(["gsrs", "scratch"]), SEEDS, resume=True, **kw)
+    assert s["device"] == "gpu:Card A; gpu:Card B" and "Rows ran on: gpu:Card A (GSRS)" in s["table_markdown"]
     with pytest.raises(ValueError, match="checkpoint-every"):
         experiment.run_table(env, params, "doorkey", spec, _configs(["gsrs"]), SEEDS, checkpoint_every=-1, **kw)
 
