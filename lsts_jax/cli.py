@@ -247,6 +247,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run N rows at a time on the same devices, each in its own thread; each row's results are "
                          "those it gives alone; the rows share the devices' memory and time, and the host's "
                          "cores, so each runs slower than alone")
+    tb.add_argument("--compile-processes", type=int, default=None, metavar="N",
+                    help="with --rows-at-once, N worker processes compile the rows ahead into the persistent "
+                         "caches, so the rows do not take turns tracing on one interpreter (default: one per row "
+                         "at once, at most one per core; 0: each row compiles in its own thread)")
     _add_compile_flags(tb, "row")
     _retired(tb, RETIRED_TABLE_FLAGS)
 
@@ -351,7 +355,8 @@ def cmd_table(args: argparse.Namespace) -> int:
                             compact_seeds=args.compact_seeds, checkpoint_every=args.checkpoint_every,
                             deadline=deadline, checkpoint_root=args.checkpoint_dir, plan=plan,
                             overwrite=args.overwrite, memory_check=_memory_check(args), env_options=env_options,
-                            background_compile=not args.serial_compile, rows_at_once=args.rows_at_once)
+                            background_compile=not args.serial_compile, rows_at_once=args.rows_at_once,
+                            compile_processes=args.compile_processes)
     except ValueError as e:
         raise CLIError(str(e)) from None
     budget = max(c.budget for c in configs.values())

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs_jax.registry import constructor_options
-from lsts_jax import stats
+from lsts_jax import prewarm, stats
 from lsts_jax.algorithms import ALGOS, LSTS_FAMILY, Algorithm, config_of, derive_config, entry, make_algo
 from lsts_jax.config import check_overrides, has_field, load_config, to_dict
 from lsts_jax.config import preset as preset_config
@@ -520,7 +520,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
               checkpoint_root: str | None = None, plan: Mapping[str, Any] | None = None,
               overwrite: bool = False, memory_check: bool = True,
               env_options: Mapping[str, Any] | None = None, background_compile: bool = True,
-              rows_at_once: int = 1) -> dict[str, Any]:
+              rows_at_once: int = 1, compile_processes: int | None = None) -> dict[str, Any]:
     """Every algorithm of ``configs`` (name -> config, :func:`table_configs`) x seeds; writes results.json,
     table.md and curves.png under ``out``. ``plan`` (e.g. the preset, sizes and overrides) is stored as the
     file's ``settings``; ``env_options`` (the constructor options ``env`` was built with, ``--env-set`` and
@@ -552,8 +552,17 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
     allocate). At a deadline or SIGTERM every running row saves and stops, rows not yet started stay missing
     (``--resume`` runs them), and ``interrupted_rows`` lists the stopped rows (``interrupted`` is the first of
     them, in ``configs`` order).
+
+    ``compile_processes``: with rows at once, that many worker processes compile the rows ahead into the
+    persistent caches (:mod:`lsts_jax.prewarm`), so the rows' threads do not take turns tracing on one
+    interpreter; each such row records ``compiled_ahead_seconds``. None: one per row at once, at most one per
+    core; 0: none (each row compiles in its own thread). It needs XLA's persistent cache (``lsts`` sets one).
     """
     require_positive_int("--rows-at-once", rows_at_once)
+    if compile_processes is not None and (isinstance(compile_processes, bool)
+                                          or not isinstance(compile_processes, (int, np.integer))
+                                          or compile_processes < 0):
+        raise ValueError(f"--compile-processes must be an integer >= 0, got {compile_processes!r}")
     if compact_seeds not in COMPACT_SEEDS:
         raise ValueError(f"--compact-seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
     if not checkpoint_every >= 0:
@@ -572,10 +581,11 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
             return _run_table(env, env_params, env_name, spec, configs, seeds, run_dir, eval_episodes, progress,
                               resume, compact_seeds, checkpoint_every, deadline, checkpoint_root, plan,
                               memory_check, algos, budget, eval_budget, with_paper, env_options,
-                              background_compile, rows_at_once)
+                              background_compile, rows_at_once, compile_processes)
     return _run_table(env, env_params, env_name, spec, configs, seeds, None, eval_episodes, progress, resume,
                       compact_seeds, checkpoint_every, deadline, checkpoint_root, plan, memory_check, algos,
-                      budget, eval_budget, with_paper, env_options, background_compile, rows_at_once)
+                      budget, eval_budget, with_paper, env_options, background_compile, rows_at_once,
+                      compile_processes)
 
 
 def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs: Mapping[str, Any],
@@ -584,7 +594,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                plan: Mapping[str, Any] | None, memory_check: bool, algos: list[str], budget: int,
                eval_budget: int | None, with_paper: bool,
                env_options: Mapping[str, Any] | None = None, background_compile: bool = True,
-               rows_at_once: int = 1) -> dict[str, Any]:
+               rows_at_once: int = 1, compile_processes: int | None = None) -> dict[str, Any]:
     """:func:`run_table` with its run directory (None: no ``out``) prepared and locked."""
     out = run_dir.path if run_dir is not None else None
     t0 = time.time()
@@ -713,14 +723,21 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
             lock = threading.Lock()
             failures: list[BaseException] = []
 
+            warm = _warm_pool(todo, configs, env_name, env_options, spec, seeds, eval_episodes, rows_at_once,
+                              compile_processes, progress)
+
             def worker(a: str) -> None:
+                ahead_s = warm.wait(a) if warm is not None else None  # its programs, compiled in a worker
                 with lock:
                     if stopped_rows or failures:  # the table is stopping: leave this row to --resume
                         return
                     if progress:
-                        print(f"== {a}", file=sys.stderr, flush=True)
+                        note = f" (compiled ahead in {ahead_s:.0f} s)" if ahead_s is not None else ""
+                        print(f"== {a}{note}", file=sys.stderr, flush=True)
                 try:
                     row = run_row(a)
+                    if ahead_s is not None:
+                        row["compiled_ahead_seconds"] = ahead_s
                 except RowInterrupted as e:
                     with lock:
                         stopped(a, e)
@@ -738,10 +755,14 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                 list(pool.map(worker, todo))
             except BaseException:  # Ctrl-C: every running row saves and stops after its chunk
                 stop.signalled = True
+                if warm is not None:
+                    warm.close(cancel=True)
                 pool.shutdown(wait=True, cancel_futures=True)
                 write(summarise(), plot=False)
                 raise
             pool.shutdown(wait=True)
+            if warm is not None:
+                warm.close()
             if failures:  # the other rows have saved: the table as it stands, then the error
                 write(summarise(), plot=False)
                 raise failures[0]
@@ -750,6 +771,28 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
     if run_dir is not None:
         run_dir.commit()
     return summary
+
+
+def _warm_pool(todo: Sequence[str], configs: Mapping[str, Any], env_name: str,
+               env_options: Mapping[str, Any] | None, spec: SpecGraph, seeds: list[int], eval_episodes: int,
+               rows_at_once: int, compile_processes: int | None, progress: bool) -> prewarm.WarmPool | None:
+    """Worker processes compiling ``todo``'s rows ahead (:mod:`lsts_jax.prewarm`), or None where that cannot
+    help: fewer than two rows, ``compile_processes`` 0, or no XLA persistent cache to hand programs over."""
+    n = compile_processes if compile_processes is not None else min(rows_at_once, len(todo), os.cpu_count() or 1)
+    settings = prewarm.cache_settings()
+    if len(todo) < 2 or n == 0 or settings is None:
+        return None
+    xla_dir, program_dir, min_seconds = settings
+    env_opts = _jsonable(dict(env_options or {}))
+    jobs = [prewarm.WarmJob(algo=a, config=configs[a], env_name=env_name, env_options=env_opts,
+                            spec_text=spec.text, seeds=tuple(int(s) for s in seeds), eval_episodes=eval_episodes,
+                            xla_cache_dir=xla_dir, program_cache_dir=program_dir, min_compile_seconds=min_seconds,
+                            environment=prewarm.worker_environment())
+            for a in todo]
+    if progress:
+        print(f"compiling {len(jobs)} rows ahead in {min(n, len(jobs))} worker processes", file=sys.stderr,
+              flush=True)
+    return prewarm.WarmPool(jobs, n)
 
 
 def format_ttests(summary: dict[str, Any]) -> str:

@@ -33,3 +33,4 @@ def staggered(monkeypatch):
 
     monkeypatch.setattr(experiment, "make_algo", fake_make)
     monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
+    monkeypatch.setattr(experiment, "_warm_pool", lambda *a, **k: None)  # workers would build the real algos

@@ -277,7 +277,7 @@ def test_rows_at_once_a_failing_row_stops_the_others(doorkey, tmp_path, monkeypa
     out = str(tmp_path / "t")
     with pytest.raises(RuntimeError, match="boom"):
         experiment.run_table(env, params, "doorkey", spec, _configs(["gsrs", "scratch"]), SEEDS, out=out,
-                             progress=False, rows_at_once=2)
+                             progress=False, rows_at_once=2, compile_processes=0)
     on_disk = json.loads((tmp_path / "t" / "results.json").read_text())
     assert [r["algo"] for r in on_disk["interrupted_rows"]] == ["scratch"] and not on_disk["complete"]
 
