@@ -457,8 +457,8 @@ def _jsonable(x: Any) -> Any:
 
 
 #: Config fields that choose how a result is computed, not what: a stored row that differs only in these is
-#: today's result (``ppo.network.edge_apply``: every mode computes the same forward pass, to float round-off
-#: and bit for bit for the MLP on the CPU, ``tests/test_edge_apply.py``; GPU runs are not bit-reproducible
+#: today's result (``ppo.network.edge_apply``: every mode computes the same forward pass, to float round-off,
+#: ``tests/test_edge_apply.py``; bit for bit for the MLP on some CPUs; GPU runs are not bit-reproducible
 #: anyway).
 RESULT_NEUTRAL_FIELDS = ("network.edge_apply",)
 

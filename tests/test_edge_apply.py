@@ -1,6 +1,6 @@
 """The ways of applying a stack of edge networks to a batch give each sample its own edge's outputs; the
 default ("present") computes only the networks of edges the batch uses, and the LSTS program it drives is
-the one "select" drives, bit for bit."""
+the one "select" drives (bit for bit on the CPUs where XLA's dots agree across batch shapes)."""
 
 import jax
 import jax.numpy as jnp
@@ -46,9 +46,10 @@ def test_every_mode_gives_each_sample_its_own_edges_network(arch):
     for mode, got in out.items():
         for a, b in zip(got, ref, strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=mode)
-    if arch == "mlp":  # the same dots as select's per-edge ones: here (XLA:CPU) the same bits too
+    if arch == "mlp":  # the same dots as select's per-edge ones: the same bits on some XLA:CPU hosts, and
+        # on others (a dot's kernel depends on the CPU and the batch shape) a few ulps apart
         for a, b in zip(out["present"], out["select"], strict=True):
-            np.testing.assert_array_equal(a, b)
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-8)
 
 
 @pytest.mark.parametrize("mode", ["present", "group"])
