@@ -517,6 +517,7 @@ def test_table_writes_after_each_algorithm_and_resumes(doorkey, tmp_path, monkey
 
     monkeypatch.setattr(experiment, "run_algorithm", fake_run)
     monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
+    monkeypatch.setattr(experiment, "precompile", lambda *a, **k: None)  # the fake rows run no programs
     out = str(tmp_path / "t")
     experiment.run_table(env, params, "doorkey", spec, _configs(["lsts", "scratch"]), [0, 1], out=out,
                          progress=False)
@@ -555,6 +556,7 @@ def _fake_table_runs(monkeypatch, drop: dict[str, tuple[str, ...]]) -> list[str]
 
     monkeypatch.setattr(experiment, "run_algorithm", fake_run)
     monkeypatch.setattr(experiment, "plot_curves", lambda *a, **k: None)
+    monkeypatch.setattr(experiment, "precompile", lambda *a, **k: None)  # the fake rows run no programs
     return ran
 
 

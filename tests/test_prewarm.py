@@ -40,6 +40,7 @@ def _stamps(directory: str) -> dict[str, int]:
     return {n: os.stat(os.path.join(directory, n)).st_mtime_ns for n in os.listdir(directory)}
 
 
+@pytest.mark.slow  # a worker process's start and compile: over 30 s on a 2-core CPU
 def test_a_worker_compiles_the_rows_own_programs(own_caches):
     """A worker process compiles a tiny DiRL^c row; the row's own compile in this process then finds its traced
     programs (no file added or rewritten) and XLA's compiled ones (no new entry)."""
