@@ -222,6 +222,7 @@ def test_dirl_expands_and_counts(doorkey):
     np.testing.assert_array_equal(np.asarray(ev), [0.0, 0.0])
 
 
+@pytest.mark.slow  # two DiRL programs compile: over 30 s on a 2-core CPU with a cold compilation cache
 def test_dirl_focus_updates_match_full_updates(doorkey):
     """Updating only the expanded node's out-edges (a K-stack, K = max out-degree = 2 on Door-Key) trains
     exactly what the all-edge masked update trains: same teacher path, same parameters to float tolerance."""

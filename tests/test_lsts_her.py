@@ -470,7 +470,8 @@ def test_avoid_reward_teaches_the_second_edge_to_spare_the_placed_point(tmp_path
     assert min(last[True].values()) >= 0.5, last
 
 
-def test_avoid_reward_toy_script_runs(tmp_path):  # ~17 s on the 2-core CPU: two small programs compile
+@pytest.mark.slow
+def test_avoid_reward_toy_script_runs(tmp_path):  # two small programs compile: about 40 s beside another test process
     """bench/avoid_reward_toy.py end to end at a tiny budget: one row per (setting, seed) with the second
     edge's outcome shares, and its JSON."""
     import json

@@ -149,6 +149,7 @@ def test_scripted_reach_succeeds_with_sparse_reward(reach):
     assert np.all(np.abs(s.obs[:, 3:6]) < 0.05 / 0.04 * 1.3)
 
 
+@pytest.mark.slow  # a vmapped MJX compile of its own: over 30 s on a 2-core CPU (vmap of a batch: test_panda_brax_wrap)
 def test_step_works_under_vmap():
     """vmap of the step equals the batched step (a property of the step, not of its physics step: at 8 ms,
     a quarter of the default's CPU time)."""
