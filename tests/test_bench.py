@@ -24,20 +24,37 @@ RATE = {"env": "steps_per_s", "train": "steps_per_s", "roofline": "steps_per_s",
         "panda": "env_steps_per_s", "nav": "steps_per_s"}
 
 
-def test_every_benchmark_runs_at_ci_size(tmp_path):
+#: the benchmarks whose CI size is over ~30 s on a 2-core CPU (MJX): ``test_the_slow_benchmarks_run_at_ci_size``
+SLOW_BENCHES = ("panda",)
+
+
+def _bench_all_ci(tmp_path, names) -> None:
     cache = os.environ.get("LSTS_TEST_JAX_CACHE", os.path.join(tempfile.gettempdir(), "lsts-jax-test-cache"))
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1", JAX_COMPILATION_CACHE_DIR=cache,
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
     env.pop("OUT", None)
-    proc = subprocess.run([sys.executable, "-m", "bench.run", "all", "--ci", "--out", str(tmp_path)], cwd=ROOT,
-                          env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run([sys.executable, "-m", "bench.run", "all", "--ci", "--out", str(tmp_path),
+                           "--only", ",".join(names)], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
-    for name, key in RATE.items():
+    for name in names:
+        key = RATE[name]
         data = json.loads((tmp_path / f"{name}.json").read_text())
         rows = data["rows"] if "rows" in data else data["ours"]
         timed = [r for r in rows if key in r]
         assert timed, f"{name}: no timed rows in {rows}"
         assert all(r[key] > 0 for r in timed), f"{name}: {[r[key] for r in timed]}"
+
+
+@pytest.mark.slow
+def test_the_slow_benchmarks_run_at_ci_size(tmp_path):
+    _bench_all_ci(tmp_path, SLOW_BENCHES)
+
+
+def test_every_benchmark_runs_at_ci_size(tmp_path):
+    """Every benchmark but SLOW_BENCHES (``-m slow``) at its CPU smoke size, through ``bench.run all``."""
+    names = [n for n in RATE if n not in SLOW_BENCHES]
+    _bench_all_ci(tmp_path, names)
     train = json.loads((tmp_path / "train.json").read_text())
     assert {r["learner"] for r in train["rows"]} == {"ours", "anchor"}
     assert all(r["ratio_vs_anchor"] > 0 for r in train["rows"])

@@ -30,13 +30,15 @@ def test_paper_network_impls_agree_on_an_edge_stack():
     params = init_stack(nets["matmul"], jax.random.PRNGKey(3), 3, obs[0])
     ref = init_stack(nets["xla"], jax.random.PRNGKey(3), 3, obs[0])
     assert jax.tree.structure(params) == jax.tree.structure(ref)
-    out = {impl: apply_stack(net, params, obs, edge) for impl, net in nets.items()}
+    # jitted: op by op, the edge stack's conditionals and convolutions take half a minute on a CPU
+    out = {impl: jax.jit(lambda p, net=net: apply_stack(net, p, obs, edge))(params) for impl, net in nets.items()}
     for a, b in zip(out["matmul"], out["xla"], strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
     # gradients agree too (what the update differentiates)
-    loss = lambda p, net: jnp.sum(apply_stack(net, p, obs, edge)[0] ** 2)
-    g_m = jax.grad(loss)(params, nets["matmul"])
-    g_x = jax.grad(loss)(params, nets["xla"])
+    def grad_of(net):
+        return jax.jit(jax.grad(lambda p: jnp.sum(apply_stack(net, p, obs, edge)[0] ** 2)))(params)
+
+    g_m, g_x = grad_of(nets["matmul"]), grad_of(nets["xla"])
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5), g_m, g_x)
 
 

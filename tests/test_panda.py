@@ -1,7 +1,11 @@
 """MJX Panda envs (model, IK control, semantics, labels, vmap) and the DDPG + HER learner (CPU smoke).
 
 MJX compiles are slow on CPU: each env class is compiled once per session (vmapped reset / step over a
-batch of 2), and every test reuses those functions.
+batch of 2), and every test reuses those functions. MJX also steps slowly on CPU (about 15 ms per physics
+step beside another test process), so Reach steps at 8 ms (5 substeps per 40 ms control step, the control
+step of the default's 20 x 2 ms): its tests are about the arm's control, limits, labels, rewards and resets,
+which the physics step does not change. Push keeps the default (at 8 ms a pushed cube tips), and the
+default itself is checked without a compile (``test_physics_options_set_the_model_and_reject_bad_values``).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from lsts_jax.agents import ddpg_her
 from lsts_jax.agents.replay import Episodes, add_episodes, init_buffer, sample_her
 
 B = 2
+TEST_SUBSTEPS = 5  # 8 ms physics steps for the Reach fixture (module docstring)
 
 
 class Compiled:
@@ -45,12 +50,12 @@ class Compiled:
 
 @pytest.fixture(scope="session")
 def reach():
-    return Compiled(PandaReach())
+    return Compiled(PandaReach(n_substeps=TEST_SUBSTEPS))
 
 
 @pytest.fixture(scope="session")
 def push():
-    return Compiled(PandaPush())
+    return Compiled(PandaPush())  # at 8 ms a pushed cube tips (test_scripted_push_gives_pushed_proposition)
 
 
 @pytest.fixture(scope="session")
@@ -199,7 +204,7 @@ def test_scripted_push_gives_pushed_proposition(push):
     s = push.reset_with(objects, goals)
     assert not np.any(push.labels(s))
     ever = np.zeros(B, bool)
-    for _ in range(50):
+    for _ in range(20):  # both cubes reach their targets within about 12 steps
         s = push.step(s, scripted_push_action(s.obs[:, :3], s.obs[:, 6:9], s.info["desired_goal"]))
         lab = np.asarray(push.labels(s))[:, 0]
         np.testing.assert_array_equal(lab, np.asarray(s.reward) == 0.0)
