@@ -105,6 +105,8 @@ def test_bad_train_flags_leave_the_run_alone(capsys, copy, extra, needle):
     (["table", "--quick", "--algos", "lsts", "--eval-episodes", "0"], "--eval-episodes must be"),
     (["table", "--quick", "--algos", "lsts", "--time-limit", "-5"], "--time-limit must be"),
     (["table", "--quick", "--algos", "lsts", "--rows-at-once", "0"], "--rows-at-once must be an integer >= 1"),
+    (["table", "--quick", "--algos", "lsts,dirl_c", "--rows-at-once", "2", "--compile-processes", "-1"],
+     "--compile-processes must be an integer >= 0"),
     (["table", "--quick", "--algos", "nope"], "--algos: unknown nope"),
     (["config", "show", "--set", "ppo.lr=nan"], "ppo.lr must be a finite number"),
     (["bench", "no_such_benchmark"], "unknown benchmark"),
