@@ -36,7 +36,7 @@ from lsts_jax.results import edge_tests, figure_png_bytes, route_fields
 from lsts_jax.rundir import atomic_write_bytes, prepare_run_dir
 from lsts_jax.spec import SpecGraph
 from lsts_jax.stopping import StopRequest, sigterm_sets
-from lsts_jax.validation import require_positive_int
+from lsts_jax.validation import require_int_at_least, require_positive_int
 
 __all__ = ["ALGOS", "COMPACT_SEEDS", "PAPER_ROWS", "TABLE_SIZES", "RowInterrupted", "format_ttest",
            "format_ttests", "markdown_table", "run_algorithm", "run_table", "sized_key_applies", "table_configs",
@@ -559,10 +559,8 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
     core; 0: none (each row compiles in its own thread). It needs XLA's persistent cache (``lsts`` sets one).
     """
     require_positive_int("--rows-at-once", rows_at_once)
-    if compile_processes is not None and (isinstance(compile_processes, bool)
-                                          or not isinstance(compile_processes, (int, np.integer))
-                                          or compile_processes < 0):
-        raise ValueError(f"--compile-processes must be an integer >= 0, got {compile_processes!r}")
+    if compile_processes is not None:
+        require_int_at_least("--compile-processes", compile_processes, 0)
     if compact_seeds not in COMPACT_SEEDS:
         raise ValueError(f"--compact-seeds must be one of {', '.join(COMPACT_SEEDS)}, got {compact_seeds!r}")
     if not checkpoint_every >= 0:
@@ -783,11 +781,11 @@ def _warm_pool(todo: Sequence[str], configs: Mapping[str, Any], env_name: str,
     if len(todo) < 2 or n == 0 or settings is None:
         return None
     xla_dir, program_dir, min_seconds = settings
-    env_opts = _jsonable(dict(env_options or {}))
+    env_opts, environment = _jsonable(dict(env_options or {})), prewarm.worker_environment()
     jobs = [prewarm.WarmJob(algo=a, config=configs[a], env_name=env_name, env_options=env_opts,
                             spec_text=spec.text, seeds=tuple(int(s) for s in seeds), eval_episodes=eval_episodes,
                             xla_cache_dir=xla_dir, program_cache_dir=program_dir, min_compile_seconds=min_seconds,
-                            environment=prewarm.worker_environment())
+                            environment=environment)
             for a in todo]
     if progress:
         print(f"compiling {len(jobs)} rows ahead in {min(n, len(jobs))} worker processes", file=sys.stderr,

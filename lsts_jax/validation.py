@@ -9,13 +9,18 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 
-def require_positive_int(name: str, v: Any, kinds: type | tuple[type, ...] = numbers.Integral) -> None:
-    """Raise ``ValueError`` naming ``name`` unless ``v`` is an integer >= 1 of ``kinds`` (bools rejected).
+def require_int_at_least(name: str, v: Any, low: int, kinds: type | tuple[type, ...] = numbers.Integral) -> None:
+    """Raise ``ValueError`` naming ``name`` unless ``v`` is an integer >= ``low`` of ``kinds`` (bools rejected).
 
     Arguments accept numpy integers too (``numbers.Integral``); config fields pass ``kinds=int``.
     """
-    if isinstance(v, bool) or not isinstance(v, kinds) or v < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, kinds) or v < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+
+
+def require_positive_int(name: str, v: Any, kinds: type | tuple[type, ...] = numbers.Integral) -> None:
+    """:func:`require_int_at_least` with ``low`` 1."""
+    require_int_at_least(name, v, 1, kinds)
 
 
 def require_positive_ints(obj: Any, names: Iterable[str], prefix: str = "") -> None:
