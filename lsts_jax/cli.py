@@ -247,10 +247,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run N rows at a time on the same devices, each in its own thread; each row's results are "
                          "those it gives alone; the rows share the devices' memory and time, and the host's "
                          "cores, so each runs slower than alone")
-    tb.add_argument("--compile-processes", type=int, default=None, metavar="N",
+    tb.add_argument("--compile-processes", type=int, default=0, metavar="N",
                     help="with --rows-at-once, N worker processes compile the rows ahead into the persistent "
-                         "caches, so the rows do not take turns tracing on one interpreter (default: one per row "
-                         "at once, at most one per core; 0: each row compiles in its own thread)")
+                         "caches, so the rows do not take turns tracing on one interpreter (default 0: each row "
+                         "compiles in its own thread; on one GPU the rows then all start running at once and "
+                         "the table was no faster, bench/RESULTS.md)")
     _add_compile_flags(tb, "row")
     _retired(tb, RETIRED_TABLE_FLAGS)
 

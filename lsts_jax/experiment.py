@@ -520,7 +520,7 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
               checkpoint_root: str | None = None, plan: Mapping[str, Any] | None = None,
               overwrite: bool = False, memory_check: bool = True,
               env_options: Mapping[str, Any] | None = None, background_compile: bool = True,
-              rows_at_once: int = 1, compile_processes: int | None = None) -> dict[str, Any]:
+              rows_at_once: int = 1, compile_processes: int | None = 0) -> dict[str, Any]:
     """Every algorithm of ``configs`` (name -> config, :func:`table_configs`) x seeds; writes results.json,
     table.md and curves.png under ``out``. ``plan`` (e.g. the preset, sizes and overrides) is stored as the
     file's ``settings``; ``env_options`` (the constructor options ``env`` was built with, ``--env-set`` and
@@ -555,8 +555,10 @@ def run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, configs
 
     ``compile_processes``: with rows at once, that many worker processes compile the rows ahead into the
     persistent caches (:mod:`lsts_jax.prewarm`), so the rows' threads do not take turns tracing on one
-    interpreter; each such row records ``compiled_ahead_seconds``. None: one per row at once, at most one per
-    core; 0: none (each row compiles in its own thread). It needs XLA's persistent cache (``lsts`` sets one).
+    interpreter; each such row records ``compiled_ahead_seconds``. 0 (the default): none, each row compiles in
+    its own thread; None: one per row at once, at most one per core. It needs XLA's persistent cache (``lsts``
+    sets one). Off by default: on one GPU it did not pay, because the rows compiled ahead all start running
+    together and slow each other down by about what the compiles saved (bench/RESULTS.md).
     """
     require_positive_int("--rows-at-once", rows_at_once)
     if compile_processes is not None:
@@ -592,7 +594,7 @@ def _run_table(env: Any, env_params: Any, env_name: str, spec: SpecGraph, config
                plan: Mapping[str, Any] | None, memory_check: bool, algos: list[str], budget: int,
                eval_budget: int | None, with_paper: bool,
                env_options: Mapping[str, Any] | None = None, background_compile: bool = True,
-               rows_at_once: int = 1, compile_processes: int | None = None) -> dict[str, Any]:
+               rows_at_once: int = 1, compile_processes: int | None = 0) -> dict[str, Any]:
     """:func:`run_table` with its run directory (None: no ``out``) prepared and locked."""
     out = run_dir.path if run_dir is not None else None
     t0 = time.time()

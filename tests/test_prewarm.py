@@ -106,3 +106,15 @@ def test_rows_compiled_ahead_give_the_results_of_rows_alone(own_caches, tmp_path
         assert [(e["interactions"], e["converged_at"], e["success_rate"]) for e in ahead["seeds"]] == \
                [(e["interactions"], e["converged_at"], e["success_rate"]) for e in alone["seeds"]]
         assert ahead["compiled_ahead_seconds"] > 0 and "compiled_ahead_seconds" not in alone
+
+
+def test_worker_compiles_are_off_unless_asked_for():
+    """On one GPU the rows compiled ahead all start running together and the table was no faster, so a table
+    compiles its rows in their own threads unless --compile-processes asks for workers."""
+    import inspect
+
+    from lsts_jax.cli import build_parser
+
+    assert build_parser().parse_args(["table", "--rows-at-once", "8"]).compile_processes == 0
+    assert inspect.signature(experiment.run_table).parameters["compile_processes"].default == 0
+    assert build_parser().parse_args(["table", "--compile-processes", "4"]).compile_processes == 4
