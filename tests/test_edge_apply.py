@@ -9,7 +9,15 @@ import pytest
 
 from envs_jax import make
 from lsts_jax import teacher as teacher_lib
-from lsts_jax.agents.networks import NetworkConfig, any_over_vmap, apply_stack, init_stack, make_network
+from lsts_jax.agents.networks import (
+    AUTO_SELECT_MAX_EDGES,
+    NetworkConfig,
+    any_over_vmap,
+    apply_stack,
+    init_stack,
+    make_network,
+    resolve_edge_apply,
+)
 from lsts_jax.config import apply_overrides
 from lsts_jax.curricula.lsts import make_run
 from lsts_jax.spec import parse_spec
@@ -42,7 +50,7 @@ def test_every_mode_gives_each_sample_its_own_edges_network(arch):
 
     ref = jax.vmap(one_seed)(params, obs, e)
     ref = (ref[0][:, :, 0], ref[1][:, :, 0])
-    out = {mode: _apply(net, mode)(params, obs, edge) for mode in ("present", "group", "select", "gather")}
+    out = {mode: _apply(net, mode)(params, obs, edge) for mode in ("auto", "present", "group", "select", "gather")}
     for mode, got in out.items():
         for a, b in zip(got, ref, strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=mode)
@@ -124,3 +132,26 @@ def test_a_one_edge_stack_is_the_plain_network(mode):
     hlo = jax.jit(lambda p, o: apply_stack(net, p, o, edge[0], mode)).lower(
         jax.tree.map(lambda x: x[0], one), obs[0]).as_text()
     assert "one_hot" not in hlo and "batch_dims" not in hlo.replace("lhs_batch_dims = []", "")
+
+
+def test_auto_runs_select_for_the_mlp_on_an_accelerator_and_present_elsewhere():
+    """"auto" (the default) avoids present's per-edge conditionals where each costs a device-host round trip
+    (GPU, MLP), and keeps present where a conditional is free (CPU) or select would multiply convolutions."""
+    assert NetworkConfig().edge_apply == "auto"
+    assert resolve_edge_apply("auto", "mlp", 5, backend="gpu") == "select"
+    assert resolve_edge_apply("auto", "mlp", 5, backend="cpu") == "present"
+    assert resolve_edge_apply("auto", "paper", 5, backend="gpu") == "present"
+    assert resolve_edge_apply("auto", "mlp", AUTO_SELECT_MAX_EDGES + 1, backend="gpu") == "present"
+    for mode in ("present", "group", "select", "gather"):  # an explicit mode is the user's
+        assert resolve_edge_apply(mode, "mlp", 5, backend="gpu") == mode
+    with pytest.raises(ValueError, match="auto"):
+        NetworkConfig(edge_apply="fastest")
+
+
+def test_the_default_learner_on_this_cpu_runs_present():
+    """On the CPU (CI, the README's main job) the default is the mode the published CPU numbers ran."""
+    from lsts_jax.agents.ppo import PPO, PPOConfig
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("checks the CPU's choice")
+    assert PPO(PPOConfig(), num_actions=6, num_edges=5).edge_apply == "present"

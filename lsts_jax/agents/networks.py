@@ -3,7 +3,9 @@
 Parameters carry a leading edge axis (``init_stack``). A batch in which every env runs its own edge is
 evaluated by ``apply_stack`` in one of four ways:
 
-* ``"present"`` (default): run one network per edge present in the batch, each on the whole batch, and
+* ``"auto"`` (default): ``"select"`` for the MLP on an accelerator, ``"present"`` otherwise
+  (:func:`resolve_edge_apply`, which says why).
+* ``"present"``: run one network per edge present in the batch, each on the whole batch, and
   pick each sample's edge (``apply_present``). A batch that runs one edge (a seed's first edge, a
   reset-start run) costs one network; k edges cost k networks, never more than E.
 * ``"group"``: sort the samples by edge and cut the sorted batch into tiles; each (tile, edge)
@@ -31,7 +33,9 @@ import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
 
 ARCHS = ("mlp", "paper", "reference")
-EDGE_APPLY = ("present", "group", "select", "gather")
+EDGE_APPLY = ("auto", "present", "group", "select", "gather")
+#: largest edge stack that ``"auto"`` runs through ``"select"`` (E networks on every sample)
+AUTO_SELECT_MAX_EDGES = 16
 #: tiles the edge-sorted batch is cut into by ``apply_grouped`` (wasted work <= (E - 1) / GROUP_TILES)
 GROUP_TILES = 16
 #: smallest tile of ``apply_grouped`` (tiny batches: fewer, fuller tiles)
@@ -49,7 +53,9 @@ class NetworkConfig:
     arch: str = "mlp"
     hidden: int = 64  # width of the dense layers (mlp, paper; the reference network's are 64, 36)
     conv_channels: tuple[int, ...] = (64, 64)  # channels of the paper / reference network's convs
-    edge_apply: str = "present"  # how the per-edge networks are applied to a batch (present, group, select, gather)
+    # how the per-edge networks are applied to a batch: auto, present, group, select or gather (the module
+    # docstring); every mode gives the same outputs to float round-off, so this is a speed setting
+    edge_apply: str = "auto"
     # "matmul": convs as patch einsums (batched matmuls under the edge/seed vmaps; fast on GPU and CPU);
     # "xla": flax's nn.Conv (grouped convolutions under those vmaps). Same parameters and outputs.
     conv_impl: str = "matmul"
@@ -282,6 +288,23 @@ def where_edges(mask: jax.Array, new: Any, old: Any) -> Any:
     return jax.tree.map(sel, new, old)
 
 
+def resolve_edge_apply(mode: str, arch: str, num_edges: int, backend: str | None = None) -> str:
+    """The mode ``apply_stack`` runs for ``network.edge_apply = mode``; "auto" picks one for the device.
+
+    Why "auto" is "select" for the MLP on an accelerator: "present" guards every edge's network with a
+    ``lax.cond``, whose predicate the GPU must hand to the host before each branch, so a rollout step waits on
+    E round trips; "select" runs the E small MLPs as batched matmuls with no conditional. One H100, our
+    learner against the single-task anchor (bench/RESULTS.md): 0.517 -> 0.683 of the anchor's rate at 128
+    envs x 10 seeds, 0.771 -> 0.803 at 4,096 x 4. On a CPU a conditional costs nothing and "present" is the
+    faster one; for the conv networks "select" would multiply the rollout's convolutions by E. Stacks of
+    more than ``AUTO_SELECT_MAX_EDGES`` edges stay on "present" (select's work grows with E).
+    """
+    if mode != "auto":
+        return mode
+    accelerator = (backend or jax.default_backend()) != "cpu"
+    return "select" if accelerator and arch == "mlp" and num_edges <= AUTO_SELECT_MAX_EDGES else "present"
+
+
 def apply_stack(
     module: nn.Module, params: Any, obs: jax.Array, edge: jax.Array, mode: str = "group"
 ) -> tuple[jax.Array, jax.Array]:
@@ -292,6 +315,8 @@ def apply_stack(
     num_edges = jax.tree.leaves(params)[0].shape[0]
     if mode not in EDGE_APPLY:
         raise ValueError(f"edge_apply must be one of {EDGE_APPLY}, got {mode!r}")
+    if mode == "auto":  # callers that know the network's arch resolve it first (resolve_edge_apply)
+        mode = "present"
     if num_edges == 1:  # a one-edge stack (the focus update): one network without the edge axis, as a
         # single-task PPO applies it (a vmap over an axis of 1 makes XLA:CPU batch every matmul)
         return module.apply(jax.tree.map(lambda p: p[0], params), obs)
@@ -312,9 +337,9 @@ def apply_stack(
 
 
 def loss_edge_apply(mode: str) -> str:
-    """The mode a loss differentiates through: "select" for "present" (same forward values; the learner's
-    gradients stay those of the full stack, bit for bit), else ``mode`` itself."""
-    return "select" if mode == "present" else mode
+    """The mode a loss differentiates through: "select" for "present" (and "auto"; same forward values; the
+    learner's gradients stay those of the full stack, bit for bit), else ``mode`` itself."""
+    return "select" if mode in ("present", "auto") else mode
 
 
 def apply_grouped(

@@ -33,6 +33,7 @@ from lsts_jax.agents.networks import (
     init_stack,
     loss_edge_apply,
     make_network,
+    resolve_edge_apply,
     where_edges,
 )
 from lsts_jax.distributed import constrain_envs
@@ -204,6 +205,9 @@ class PPO:
         self.num_actions = num_actions
         self.num_edges = num_edges
         self.network: nn.Module = make_network(config.network, num_actions)
+        #: the mode the rollout's forward passes run (``network.edge_apply`` with "auto" resolved for the
+        #: default backend, read when the learner is built, before tracing)
+        self.edge_apply = resolve_edge_apply(config.network.edge_apply, config.network.arch, num_edges)
         adam = optax.adam(config.lr, eps=config.adam_eps)
         if config.critic_lr is not None:  # the reference run's two learning rates (actor, critic)
             critic = optax.adam(config.critic_lr, eps=config.adam_eps)
@@ -219,7 +223,7 @@ class PPO:
 
     def apply(self, params: Any, obs: jax.Array, edge: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(logits [B, A], value [B]) for a batch whose samples use their own edge's policy."""
-        return apply_stack(self.network, params, obs, edge, self.config.network.edge_apply)
+        return apply_stack(self.network, params, obs, edge, self.edge_apply)
 
     def act(
         self, params: Any, obs: jax.Array, edge: jax.Array, key: jax.Array, greedy: bool | jax.Array = False
@@ -251,7 +255,7 @@ class PPO:
         edge count is read from it.
         """
         cfg, E = self.config, jax.tree.leaves(params)[0].shape[0]
-        logits, value = apply_stack(self.network, params, mb.obs, mb.edge, loss_edge_apply(cfg.network.edge_apply))
+        logits, value = apply_stack(self.network, params, mb.obs, mb.edge, loss_edge_apply(self.edge_apply))
         logp_all = jax.nn.log_softmax(logits)
         logp = jnp.take_along_axis(logp_all, mb.action[:, None], -1)[:, 0]
         w = mb.learn
