@@ -8,8 +8,11 @@ random actions; skipped with a message where panda-gym / pybullet are not instal
 ``--push2-algos``, LSTS / DiRL^c / DiRL with DDPG + HER edges, on PandaPush2 through the training driver until
 every seed converged or ``--push2-cap`` seconds of running: interactions to converge, roll-ins included,
 composed success, compile and run seconds; ``--push2-dir`` keeps run directories that the same command
-continues). ``--env-set n_substeps=N`` sets the physics step of every stage (20: 2 ms, panda-gym's and the
-default; 5: 8 ms); each row records it. Compile time is
+continues), ``updates`` (the gradient steps alone: ``learn`` of the push config on a full replay of random
+episodes with PandaPush's shapes, no physics, ``--push-seeds`` vmapped; ms per gradient step for the push
+config and each ``--push-variant``, and with ``--profile-calls N`` the GPU's kernels per step from a
+``jax.profiler`` trace: what a cycle's 640 steps cost, and why). ``--env-set n_substeps=N`` sets the
+physics step of every stage (20: 2 ms, panda-gym's and the default; 5: 8 ms); each row records it. Compile time is
 measured separately from run time everywhere; throughputs are medians of ``--runs`` (>= 3) timed calls. A
 global ``--deadline`` (seconds) skips stages that would not fit. Prints a table; writes JSON after every
 stage to ``--json`` (default ``$OUT/panda_bench.json`` when ``OUT`` is set).
@@ -65,7 +68,7 @@ PUSH2_TINY = {"ddpg.num_envs": "2", "ddpg.n_batches": "2", "ddpg.batch_size": "1
               "task.edge_budget": "3", "teacher.window": "2", "teacher.episodes_per_step": "2",
               "edge_interactions": "12", "budget": "60", "chunk_iterations": "2"}
 
-STAGES = ("reach", "push", "physics", "learner", "pybullet", "push2")
+STAGES = ("reach", "push", "physics", "learner", "pybullet", "push2", "updates")
 JSON_PATH: str | None = None
 
 
@@ -350,6 +353,75 @@ def learner(sizes: list[int], cycles: int, deadline: float, runs: int = 3, tiny:
     return out
 
 
+def full_replay(env, cfg: DDPGHERConfig, key: jax.Array):
+    """A one-edge replay ring filled with random episodes of ``env``'s shapes (``cfg.buffer_episodes`` of them)."""
+    import jax.numpy as jnp
+
+    from lsts_jax.agents.replay import init_buffer
+
+    n, T = cfg.buffer_episodes, int(env.episode_length)
+    buf = init_buffer(1, n, T, env.obs_dim, env.goal_size, env.action_size)
+    k = jax.random.split(key, 4)
+    return buf.replace(obs=jax.random.normal(k[0], buf.obs.shape), ag=jax.random.uniform(k[1], buf.ag.shape),
+                       goal=jax.random.uniform(k[2], buf.goal.shape),
+                       act=jax.random.uniform(k[3], buf.act.shape, minval=-1.0, maxval=1.0),
+                       ptr=jnp.zeros(1, jnp.int32), size=jnp.full(1, n, jnp.int32))
+
+
+def updates(variants: dict[str, DDPGHERConfig], env, seeds: int, runs: int, profile_calls: int,
+            deadline: float) -> dict:
+    """ms per gradient step of ``ddpg_her.learn`` (one cycle's ``n_batches`` steps and target syncs) for each
+    config, ``seeds`` runs vmapped as the push stage runs them; the replay is full of random episodes (the
+    step's cost does not depend on the data). With ``profile_calls``: kernels per step from a trace."""
+    from bench.profile_train import read_trace, summarise
+    from lsts_jax.agents.ddpg_her import init, learn
+
+    out = {}
+    for name, cfg in variants.items():
+        if left(deadline) < 30:
+            out[name] = "skipped (deadline)"
+            continue
+        keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+        state = jax.vmap(lambda k, c=cfg: init(k, env.obs_dim, env.goal_size, env.action_size, 1, c))(keys)
+        buf = block(jax.vmap(lambda k, c=cfg: full_replay(env, c, k))(keys))
+        step = jax.jit(jax.vmap(lambda s, b, k: learn(s, b, k, env.compute_reward)))
+        t = time.time()
+        state, m = step(state, buf, keys)
+        block(m)
+        compile_s = time.time() - t
+        ts = []
+        for i in range(runs):
+            t = time.time()
+            state, m = step(state, buf, jax.random.split(jax.random.PRNGKey(i + 1), seeds))
+            block(m)
+            ts.append(time.time() - t)
+        r = {"seeds": seeds, "n_batches": cfg.n_batches, "batch_size": cfg.batch_size, "hidden": list(cfg.hidden),
+             "target_every": cfg.target_every, "compile_s": round(compile_s, 1), "runs_s": ts,
+             "ms_per_step": 1e3 * median(ts) / cfg.n_batches}
+        if profile_calls:
+            import tempfile
+
+            log_dir = tempfile.mkdtemp(prefix="lsts-ddpg-profile-")
+            jax.profiler.start_trace(log_dir, create_perfetto_trace=True)
+            for i in range(profile_calls):
+                state, m = step(state, buf, jax.random.split(jax.random.PRNGKey(100 + i), seeds))
+                block(m)
+            jax.profiler.stop_trace()
+            prof = summarise(read_trace(log_dir), profile_calls * cfg.n_batches, 15)
+            r |= {"kernels_per_step": prof["kernels_per_call"], "kernel_ms_per_step": prof["kernel_ms_per_call"],
+                  "top_kernels_per_step": prof["top_kernels"]}
+        out[name] = r
+        kern = (f", {r['kernels_per_step']:.0f} kernels / {r['kernel_ms_per_step']:.3f} ms of kernels per step"
+                if profile_calls else "")
+        print(f"  updates {name}: {r['ms_per_step']:.3f} ms per gradient step ({cfg.n_batches} steps of "
+              f"{cfg.batch_size} x {seeds} seeds; compile {compile_s:.1f}s){kern}", flush=True)
+        for k in r.get("top_kernels_per_step", [])[:8]:
+            print(f"     {k['ms_per_call']:.4f} ms {k['count_per_call']:5.1f}x  {k['name']}", flush=True)
+        RESULTS["updates"] = out
+        save()
+    return out
+
+
 def pybullet_anchor(steps: int, runs: int) -> dict:
     """panda-gym's PandaPush-v3 (PyBullet), one env, random actions, reset at episode end, Python loop."""
     try:
@@ -434,7 +506,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
                    help="push stage: one more Push run after the first, with these overrides on top of "
                         "--push-set (repeatable; each runs to the threshold or --push-cap in turn, and gets its "
                         "own row), e.g. --push-variant num_envs=1216,n_batches=1280")
-    p.add_argument("--push-seeds", type=int, default=1, help="independent Push seeds vmapped in one program")
+    p.add_argument("--push-seeds", type=int, default=1, help="independent Push seeds vmapped in one program "
+                   "(push and updates stages)")
+    p.add_argument("--profile-calls", type=int, default=0, metavar="N",
+                   help="updates stage: trace N more calls per config and report its kernels per gradient step")
     p.add_argument("--push-ckpt", default=None, metavar="DIR",
                    help="checkpoint the push run in DIR (every --push-ckpt-every s and at its end) and continue "
                         "it from there: the same command in the next call on a warm machine goes on")
@@ -461,6 +536,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         p.error("--runs must be >= 3")
     if a.push_seeds < 1:
         p.error("--push-seeds must be >= 1")
+    if a.profile_calls < 0:
+        p.error("--profile-calls must be >= 0")
     if a.ci:
         a.stages = a.stages or "physics,pybullet"
         a.sizes, a.physics_steps, a.pybullet_steps, a.tiny = "2", 3, 200, True
@@ -536,6 +613,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if "pybullet" in stages:
         RESULTS["pybullet"] = pybullet_anchor(a.pybullet_steps, a.runs)
         save()
+    if "updates" in stages:
+        updates({"push": PUSH, **variants}, PandaPush(**env_options), a.push_seeds, a.runs, a.profile_calls,
+                a.deadline)
     if "push2" in stages:
         push2(push2_algos, list(range(a.push2_seeds)), a.push2_cap, env_options, push2_set, a.push2_dir,
               push2_preset, eval_episodes=4 if a.tiny else 100)
@@ -559,6 +639,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
         print("|---|---|---|---|---|---|")
     for r in learning:
         print(learning_row(r))
+    if isinstance(RESULTS.get("updates"), dict):
+        print("\n| updates of | seeds | batch | ms per gradient step | kernels per step | compile s |")
+        print("|---|---|---|---|---|---|")
+        for name, r in RESULTS["updates"].items():
+            if isinstance(r, dict):
+                kern = f"{r['kernels_per_step']:.0f}" if "kernels_per_step" in r else "-"
+                print(f"| {name} | {r['seeds']} | {r['batch_size']} | {r['ms_per_step']:.3f} | {kern} | "
+                      f"{r['compile_s']} |")
     if RESULTS.get("push2"):
         print("\n| PandaPush2 | physics ms | converged | interactions to converge (median) | composed success "
               "(mean) | run s | compile s |")

@@ -304,3 +304,21 @@ def test_panda_bench_push_variants_run_after_the_push_run_with_their_own_rows(mo
     with pytest.raises(SystemExit):
         pb.main(["--stages", "push", "--push-variant", "num_env=8"])
     assert ran == [] and "unknown config field 'num_env'" in capsys.readouterr().err
+
+
+def test_panda_bench_updates_stage_times_the_gradient_steps_of_each_config(tmp_path, capsys):
+    """The updates stage at the CPU smoke size: the push config and a variant, each compiled and timed on its
+    own over a full replay of random episodes (no physics), two seeds vmapped; one markdown row each."""
+    sys.path.insert(0, str(ROOT))
+    from bench import panda_bench as pb
+
+    out = tmp_path / "panda.json"
+    pb.main(["--tiny", "--stages", "updates", "--push-variant", "n_batches=3", "--push-seeds", "2",
+             "--json", str(out)])
+    got = json.loads(out.read_text())["updates"]
+    assert list(got) == ["push", "push[n_batches=3]"]
+    assert [got[k]["n_batches"] for k in got] == [2, 3]
+    assert all(r["seeds"] == 2 and r["ms_per_step"] > 0 and len(r["runs_s"]) == 3 for r in got.values())
+    assert "| push[n_batches=3] | 2 | 32 |" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        pb.main(["--tiny", "--stages", "updates", "--profile-calls", "-1"])
