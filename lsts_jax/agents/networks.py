@@ -1,7 +1,7 @@
 """Actor-critic networks stacked over DAG edges: E independent policies evaluated in one call.
 
 Parameters carry a leading edge axis (``init_stack``). A batch in which every env runs its own edge is
-evaluated by ``apply_stack`` in one of four ways:
+evaluated by ``apply_stack`` in one of these ways:
 
 * ``"auto"`` (default): ``"select"`` for the MLP on an accelerator, ``"present"`` otherwise
   (:func:`resolve_edge_apply`, which says why).
