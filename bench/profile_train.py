@@ -59,6 +59,69 @@ def read_trace(log_dir: str) -> list[dict[str, Any]]:
     return out
 
 
+#: HLO instructions that launch nothing (no kernel on a GPU, no thunk on a CPU)
+_FREE_OPS = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}
+_HLO_INSTR = re.compile(r"\s*(?:ROOT )?%\S+ = .*? ([a-z][a-z\-]*)\((.*)")
+
+
+def executed_ops(hlo: str) -> dict[str, Any]:
+    """XLA ops one call of a compiled program executes, read from its optimised HLO text (``compiled.as_text()``).
+
+    Every instruction that launches work counts 1 (a fusion is one kernel on a GPU, one thunk on a CPU); a
+    ``while`` counts its body and condition once per iteration where XLA knows the trip count (once where
+    it does not: the chunk's outer loop, so the total is per outer iteration); a ``conditional`` counts its
+    larger branch. Why: at small batches both learners are bound by a fixed cost per executed op, so the
+    ratio of the counts predicts the ratio of the speeds without the timing noise of a shared CPU. Returns
+    the total and the loops (trip count, ops per iteration, ops in all), largest first.
+    """
+    comps: dict[str, str] = {}
+    entry = None
+    for block in re.split(r"\n(?=%|ENTRY )", hlo):
+        m = re.match(r"(ENTRY )?(%[^\s(]+)", block.split("\n", 1)[0])
+        if m:
+            comps[m.group(2)] = block
+            entry = m.group(2) if m.group(1) else entry
+    loops: dict[str, tuple[int, float]] = {}
+    memo: dict[str, float] = {}
+
+    def count(name: str) -> float:
+        if name in memo:
+            return memo[name]
+        total = 0.0
+        for line in comps[name].split("\n")[1:]:
+            m = _HLO_INSTR.match(line)
+            if not m or m.group(1) in _FREE_OPS:
+                continue
+            op, rest = m.groups()
+            if op == "while":
+                body = re.search(r"body=(%[^\s,]+)", rest).group(1)
+                cond = re.search(r"condition=(%[^\s,]+)", rest).group(1)
+                trip = re.search(r'known_trip_count":\{"n":"(\d+)"', rest)
+                n = int(trip.group(1)) if trip else 1
+                per = count(body) + count(cond)
+                loops[body] = (n, per)
+                total += 1 + n * per
+            elif op == "conditional":
+                branches = re.search(r"branch_computations=\{(.*?)\}", rest)
+                names = (re.findall(r"%[^\s,}]+", branches.group(1)) if branches else
+                         [re.search(r"(?:true|false)_computation=(%[^\s,]+)", x).group(1)
+                          for x in re.findall(r"(?:true|false)_computation=%[^\s,]+", rest)])
+                total += 1 + max((count(b) for b in names), default=0.0)
+            elif op == "call":
+                total += count(re.search(r"to_apply=(%[^\s,]+)", rest).group(1))
+            else:
+                total += 1
+        memo[name] = total
+        return total
+
+    if entry is None:
+        raise ValueError("no ENTRY computation in this HLO text")
+    total = count(entry)
+    ranked = sorted(loops.values(), key=lambda v: -v[0] * v[1])
+    return {"ops_per_call": total,
+            "loops": [{"trip_count": n, "ops_per_iteration": per, "ops": n * per} for n, per in ranked]}
+
+
 def is_device(proc: str) -> bool:
     """A trace process of an accelerator (``/device:GPU:0``, TPU), not the host."""
     return bool(re.search(r"/device:(GPU|TPU)", proc)) or "GPU" in proc
@@ -110,6 +173,7 @@ def profile(p: dict[str, Any], calls: int, top: int, log_dir: str) -> dict[str, 
     row = {"learner": learner, "net": net, "num_envs": num_envs, "seeds": seeds, "num_steps": num_steps,
            "iters_per_call": iters, "wall_ms_per_call": wall * 1e3, "compile_s": round(p["compile_s"], 2)}
     row |= summarise(read_trace(log_dir), calls, top)
+    row["executed_ops"] = executed_ops(p["step"].as_text())
     row["kernel_share_of_wall"] = row["kernel_ms_per_call"] / row["wall_ms_per_call"] if wall else None
     env_steps = seeds * num_envs * num_steps * iters
     row["kernels_per_env_step"] = row["kernels_per_call"] / (num_steps * iters)
@@ -162,6 +226,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
                         print(f"   {k['ms_per_call']:8.2f} ms {k['count_per_call']:8.0f}x  {k['name']}")
                     for line, v in r["lines"].items():
                         print(f"   line {line}: {v['events_per_call']:.0f} events, {v['busy_ms_per_call']:.1f} ms")
+                    ops = r["executed_ops"]
+                    print(f"   executed XLA ops per call (the chunk's outer loop once): {ops['ops_per_call']:.0f}; "
+                          "loops: " + ", ".join(f"{x['trip_count']} x {x['ops_per_iteration']:.0f}"
+                                                for x in ops["loops"][:4]))
     print()
     print_table(rows, [("learner", "learner"), ("net", "net"), ("num_envs", "num_envs"), ("seeds", "seeds"),
                        ("wall_ms_per_call", "wall ms/call"), ("kernel_ms_per_call", "kernel ms/call"),

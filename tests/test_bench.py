@@ -322,3 +322,31 @@ def test_panda_bench_updates_stage_times_the_gradient_steps_of_each_config(tmp_p
     assert "| push[n_batches=3] | 2 | 32 |" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         pb.main(["--tiny", "--stages", "updates", "--profile-calls", "-1"])
+
+
+def test_executed_ops_counts_loop_bodies_per_iteration_and_the_larger_branch():
+    """The profile's op count: a scan of 7 steps counts its body 7 times, a conditional its larger branch,
+    so a program with one more op per step counts 7 more."""
+    import jax
+    import jax.numpy as jnp
+
+    sys.path.insert(0, str(ROOT))
+    from bench.profile_train import executed_ops
+
+    def program(extra: bool):
+        def body(c, _):
+            c = jnp.sin(c) * 2 + 1
+            c = jnp.cos(jnp.sort(c)) if extra else c  # a sort is never fused: one more op per step
+            return c, None
+        return jax.jit(lambda x: jax.lax.scan(body, x, None, length=7)[0]).lower(jnp.ones(3)).compile().as_text()
+
+    base, more = executed_ops(program(False)), executed_ops(program(True))
+    assert base["loops"][0]["trip_count"] == 7
+    assert more["ops_per_call"] - base["ops_per_call"] >= 7
+    small = lambda x: x + 1  # noqa: E731
+    big = lambda x: jnp.cos(jnp.sort(jnp.sin(jnp.sort(x))))  # noqa: E731
+    cond = jax.jit(lambda p, x: jax.lax.cond(p, big, small, x)).lower(True, jnp.ones(3)).compile().as_text()
+    both_small = jax.jit(lambda p, x: jax.lax.cond(p, small, small, x)).lower(True, jnp.ones(3)).compile().as_text()
+    assert executed_ops(cond)["ops_per_call"] > executed_ops(both_small)["ops_per_call"]
+    with pytest.raises(ValueError, match="ENTRY"):
+        executed_ops("HloModule m\n")
