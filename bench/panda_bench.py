@@ -373,7 +373,7 @@ def updates(variants: dict[str, DDPGHERConfig], env, seeds: int, runs: int, prof
     """ms per gradient step of ``ddpg_her.learn`` (one cycle's ``n_batches`` steps and target syncs) for each
     config, ``seeds`` runs vmapped as the push stage runs them; the replay is full of random episodes (the
     step's cost does not depend on the data). With ``profile_calls``: kernels per step from a trace."""
-    from bench.profile_train import read_trace, summarise
+    from bench.profile_train import summarise, trace_calls
     from lsts_jax.agents.ddpg_her import init, learn
 
     out = {}
@@ -401,13 +401,10 @@ def updates(variants: dict[str, DDPGHERConfig], env, seeds: int, runs: int, prof
         if profile_calls:
             import tempfile
 
-            log_dir = tempfile.mkdtemp(prefix="lsts-ddpg-profile-")
-            jax.profiler.start_trace(log_dir, create_perfetto_trace=True)
-            for i in range(profile_calls):
-                state, m = step(state, buf, jax.random.split(jax.random.PRNGKey(100 + i), seeds))
-                block(m)
-            jax.profiler.stop_trace()
-            prof = summarise(read_trace(log_dir), profile_calls * cfg.n_batches, 15)
+            k_prof = jax.random.split(jax.random.PRNGKey(100), seeds)  # a step's cost does not depend on its keys
+            state, _, events = trace_calls(lambda s, f=step, b=buf, k=k_prof: f(s, b, k)[0], state, profile_calls,
+                                           tempfile.mkdtemp(prefix="lsts-ddpg-profile-"))
+            prof = summarise(events, profile_calls * cfg.n_batches, 15)
             r |= {"kernels_per_step": prof["kernels_per_call"], "kernel_ms_per_step": prof["kernel_ms_per_call"],
                   "top_kernels_per_step": prof["top_kernels"]}
         out[name] = r

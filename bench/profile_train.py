@@ -23,6 +23,7 @@ import re
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from typing import Any
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -159,20 +160,28 @@ def summarise(events: list[dict[str, Any]], calls: int, top: int) -> dict[str, A
     }
 
 
+def trace_calls(step: Callable[[Any], Any], state: Any, calls: int,
+                log_dir: str) -> tuple[Any, float, list[dict[str, Any]]]:
+    """``calls`` calls of ``state = step(state)``, each waited for, under ``jax.profiler``; returns the last
+    state, the wall seconds per call and the trace's events (:func:`read_trace`). Warm the program up first."""
+    jax.profiler.start_trace(log_dir, create_perfetto_trace=True)
+    t = time.perf_counter()
+    for _ in range(calls):
+        state = jax.block_until_ready(step(state))
+    wall = (time.perf_counter() - t) / calls
+    jax.profiler.stop_trace()
+    return state, wall, read_trace(log_dir)
+
+
 def profile(p: dict[str, Any], calls: int, top: int, log_dir: str) -> dict[str, Any]:
     """Warm up the compiled program of ``prepare``, trace ``calls`` calls, summarise the trace."""
     state = jax.block_until_ready(p["init"](p["keys"]))
     state = jax.block_until_ready(p["step"](state))
-    jax.profiler.start_trace(log_dir, create_perfetto_trace=True)
-    t = time.perf_counter()
-    for _ in range(calls):
-        state = jax.block_until_ready(p["step"](state))
-    wall = (time.perf_counter() - t) / calls
-    jax.profiler.stop_trace()
+    _, wall, events = trace_calls(p["step"], state, calls, log_dir)
     learner, net, num_envs, seeds, num_steps, iters, _ = p["args"]
     row = {"learner": learner, "net": net, "num_envs": num_envs, "seeds": seeds, "num_steps": num_steps,
            "iters_per_call": iters, "wall_ms_per_call": wall * 1e3, "compile_s": round(p["compile_s"], 2)}
-    row |= summarise(read_trace(log_dir), calls, top)
+    row |= summarise(events, calls, top)
     row["executed_ops"] = executed_ops(p["step"].as_text())
     row["kernel_share_of_wall"] = row["kernel_ms_per_call"] / row["wall_ms_per_call"] if wall else None
     env_steps = seeds * num_envs * num_steps * iters
