@@ -28,3 +28,21 @@ def test_map_batching_gives_the_vmap_rollouts():
 def test_env_batch_is_validated():
     with pytest.raises(ValueError, match="ddpg.env_batch"):
         ddpg_her.DDPGHERConfig(env_batch="pmap")
+
+
+def test_seed_vmapped_driver_evaluates_only_on_evaluation_cycles():
+    """With seeds vmapped, the evaluation stays a conditional (a batched predicate would run its episodes in
+    every cycle) and the metrics are those of the seeds run one by one."""
+    cfg = replace(SMALL, hidden=(16,), num_envs=2, n_batches=2, batch_size=16, eval_envs=4, eval_every=2,
+                  buffer_episodes=16)
+    trainer = ddpg_her.make_trainer(PointGoal(), cfg, seeds=2)
+    carry = trainer.init(jax.random.PRNGKey(0))
+    assert " conditional(" in trainer.run.lower(carry, 4).compile().as_text()
+    _, m = trainer.run(carry, 4)
+    ev = np.asarray(m["eval_success"])  # [seeds, cycles]
+    assert np.isnan(ev[:, 0::2]).all() and not np.isnan(ev[:, 1::2]).any()
+    one = ddpg_her.make_trainer(PointGoal(), cfg)
+    for i, k in enumerate(jax.random.split(jax.random.PRNGKey(0), 2)):
+        _, mi = one.run(one.init(k), 4)
+        np.testing.assert_allclose(np.asarray(mi["eval_success"]), ev[i], rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(mi["critic_loss"]), np.asarray(m["critic_loss"])[i], rtol=1e-4)

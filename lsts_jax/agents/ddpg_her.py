@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from lsts_jax.agents.networks import where_edges
+from lsts_jax.agents.networks import any_over_vmap, where_edges
 from lsts_jax.agents.replay import EpisodeBuffer, Episodes, HERBatch, add_episodes, init_buffer, sample_her
 from lsts_jax.distributed import constrain_envs
 from lsts_jax.validation import require_positive_ints, require_unit_interval
@@ -494,12 +494,16 @@ def _build(env: Any, config: DDPGHERConfig):
         steps = c.env_steps + cfg.num_envs * T
         if cfg.eval_envs > 0:
             do_eval = (c.cycle + 1) % cfg.eval_every == 0
+            # under make_trainer's seed vmap ``c.cycle`` is batched, and a cond with a batched predicate
+            # runs both branches: the evaluation's episodes in every cycle, not every eval_every-th. Every
+            # seed counts the same cycles, so the predicate made unbatched (any seed) keeps it a cond.
             eval_success = jax.lax.cond(
-                do_eval,
+                any_over_vmap(do_eval),
                 lambda k: rollout(agent, k, cfg.eval_envs, False)[1]["success"],
                 lambda k: jnp.float32(jnp.nan),
                 k_eval,
             )
+            eval_success = jnp.where(do_eval, eval_success, jnp.nan)
         else:
             eval_success = jnp.float32(jnp.nan)
         metrics = {
