@@ -38,6 +38,7 @@ from lsts_jax.agents.networks import (
 )
 from lsts_jax.distributed import constrain_envs
 from lsts_jax.edge_sums import edge_sum
+from lsts_jax.step_outputs import scan_packed
 from lsts_jax.validation import require_positive_ints, require_unit_interval
 
 ADVANTAGES = ("gae", "mc")
@@ -371,11 +372,13 @@ class PPO:
             # The global shuffle gathers from the whole rollout; each minibatch is then split over the
             # mesh's env axis (if any), so gradients are per-device partial sums that GSPMD all-reduces.
             mbs = constrain_envs(mbs, 1)
-            return jax.lax.scan(self._minibatch_step, carry, mbs)
+            # the per-edge metrics [E] of each minibatch stacked as one array per dtype (step_outputs)
+            return scan_packed(self._minibatch_step, carry, mbs, (num_edges,))
 
-        stopped = jnp.zeros(jax.tree.leaves(state.params)[0].shape[:1], bool)
-        (new_state, _), (loss, metrics) = jax.lax.scan(
-            epoch, (state, stopped), jax.random.split(key, cfg.update_epochs)
+        num_edges = jax.tree.leaves(state.params)[0].shape[0]
+        stopped = jnp.zeros((num_edges,), bool)
+        (new_state, _), (loss, metrics) = scan_packed(
+            epoch, (state, stopped), jax.random.split(key, cfg.update_epochs), (cfg.num_minibatches, num_edges)
         )
         # A rollout with no training data at all (pure roll-ins) leaves the learner untouched.
         new_state = jax.tree.map(lambda a, b: jnp.where(any_learn, a, b), new_state, state)

@@ -18,6 +18,7 @@ from lsts_jax.agents import chunk_metrics
 from lsts_jax.agents.ppo import PPO, PPOState, Transition
 from lsts_jax.edge_sums import edge_sum
 from lsts_jax.spec import SpecGraph
+from lsts_jax.step_outputs import scan_packed
 from lsts_jax.tasks import EdgeEnvState, EdgeTaskEnv, StepInfo, TaskContext
 
 S = TypeVar("S")
@@ -129,7 +130,7 @@ def rollout(
         # done: the same arrays) are taken from the stacked infos below, so the scan stacks each once
         return EnvBatch(obs=obs, state=state), ((b.obs, action, logp, value, log_probs), info)
 
-    batch, ((obs, action, logp, value, log_probs), infos) = jax.lax.scan(one, batch, (k_act, env_keys))
+    batch, ((obs, action, logp, value, log_probs), infos) = scan_packed(one, batch, (k_act, env_keys), (num_envs,))
     traj = Transition(obs=obs, edge=infos.edge, learn=infos.learn, action=action, logp=logp, value=value,
                       reward=infos.reward, done=infos.done, log_probs=log_probs)
     _, last_value = learner.apply(params, batch.obs, batch.state.exec_edge)

@@ -35,6 +35,7 @@ from lsts_jax.curricula.scratch import (
     outcomes_init,
 )
 from lsts_jax.spec import SpecArrays, SpecGraph
+from lsts_jax.step_outputs import scan_packed
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
 from lsts_jax.validation import require_choice, require_positive_ints, require_train_until, require_unit_interval
 
@@ -241,7 +242,7 @@ class QRMRun(ChunkedRun, SuccessEvaluation):
             out = (obs, action, info["obs"], info["labels"], fail, done, info["success"], info["t"])
             return (obs2, es2), out
 
-        return jax.lax.scan(one, (obs, es), jax.random.split(key, num_steps))
+        return scan_packed(one, (obs, es), jax.random.split(key, num_steps), (n,))
 
     def loss(self, params, target_params, batch):
         """Huber TD loss of every automaton node's Q-head on counterfactual targets, averaged over valid pairs."""

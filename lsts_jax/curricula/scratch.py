@@ -28,6 +28,7 @@ from lsts_jax.agents.ppo import PPO, PPOConfig, PPOState, Transition
 from lsts_jax.curricula.base import ChunkedRun, SuccessEvaluation
 from lsts_jax.curricula.common import run_iterations
 from lsts_jax.spec import SpecGraph
+from lsts_jax.step_outputs import scan_packed
 from lsts_jax.tasks import FullTaskEnv, FullTaskState
 from lsts_jax.validation import require_choice, require_positive_ints, require_train_until, require_unit_interval
 
@@ -265,7 +266,7 @@ class FullTaskRun(ChunkedRun, SuccessEvaluation):
             )
             return (obs2, es2), (tr, info["success"], info["t"])
 
-        return jax.lax.scan(one, (obs, env_state), jax.random.split(key, num_steps))
+        return scan_packed(one, (obs, env_state), jax.random.split(key, num_steps), (num_envs,))
 
     def running(self, s: FullTaskRunState) -> jax.Array:
         return ~s.nan & (s.interactions < self.config.budget) & (~s.done | (s.interactions < self.config.train_until))
