@@ -473,6 +473,8 @@ ADDED_FIELDS: dict[str, Any] = {
     "reset_sampled_s0": lambda have, k: have.get(_sibling(k, "task.start"), "rollin") != "reset",
     # inert without LSTS^ct continuations (its earlier behaviour, True, was to file them)
     "sampled_window_continuations": lambda have, k: bool(have.get(_sibling(k, "task.continue_tasks"), False)),
+    # a compute dtype (ddpg.dtype, ppo.network.dtype): float32 before the field existed
+    "dtype": "float32",
 }
 
 

@@ -46,3 +46,19 @@ def test_seed_vmapped_driver_evaluates_only_on_evaluation_cycles():
         _, mi = one.run(one.init(k), 4)
         np.testing.assert_allclose(np.asarray(mi["eval_success"]), ev[i], rtol=1e-6)
         np.testing.assert_allclose(np.asarray(mi["critic_loss"]), np.asarray(m["critic_loss"])[i], rtol=1e-4)
+
+
+def test_bfloat16_layers_keep_float32_parameters_and_outputs():
+    """``ddpg.dtype=bfloat16`` computes the dense layers in bfloat16 (a GPU speed setting); parameters,
+    actions, Q-values and the losses stay float32 and the learner still trains."""
+    cfg = replace(SMALL, hidden=(16,), num_envs=2, n_batches=2, batch_size=16, eval_envs=0, buffer_episodes=16,
+                  dtype="bfloat16")
+    trainer = ddpg_her.make_trainer(PointGoal(), cfg)
+    carry, m = trainer.run(trainer.init(jax.random.PRNGKey(0)), 3)
+    assert all(x.dtype == np.float32 for x in jax.tree.leaves(carry.agent.actor))
+    loss = np.asarray(m["critic_loss"])
+    assert loss.dtype == np.float32 and np.isfinite(loss).all()
+    acts = ddpg_her.policy(carry.agent, np.zeros((3, 4), np.float32), np.zeros(3, np.int32))
+    assert acts.dtype == np.float32
+    with pytest.raises(ValueError, match="ddpg.dtype must be one of"):
+        ddpg_her.DDPGHERConfig(dtype="float16")

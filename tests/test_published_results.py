@@ -94,6 +94,20 @@ def test_a_row_stored_before_a_field_existed_matches_only_that_fields_earlier_va
     assert stale_fields(row, dataclasses.replace(cfg, keep_tested_params=True)) == ["keep_tested_params"]
 
 
+def test_a_ddpg_row_stored_before_ddpg_dtype_is_current_at_float32():
+    import dataclasses
+
+    from lsts_jax.config import load_config, to_dict
+    from lsts_jax.experiment import stale_fields
+
+    cfg = load_config("lsts", "panda_push2", "paper")
+    row = {"config": json.loads(json.dumps(to_dict(cfg)))}
+    del row["config"]["ddpg"]["dtype"]
+    assert stale_fields(row, cfg) == []
+    bf16 = dataclasses.replace(cfg, ddpg=dataclasses.replace(cfg.ddpg, dtype="bfloat16"))
+    assert stale_fields(row, bf16) == ["ddpg.dtype"]
+
+
 def test_a_changed_env_default_makes_a_stored_run_stale():
     """The env's constructor options are checked too: a Panda run stored before ``env_config`` existed, with
     no ``n_substeps`` set, ran at the old 8 ms step and is stale; one that set it explicitly is not; a

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from lsts_jax.agents.networks import any_over_vmap, where_edges
+from lsts_jax.agents.networks import DTYPES, any_over_vmap, where_edges
 from lsts_jax.agents.replay import EpisodeBuffer, Episodes, HERBatch, add_episodes, init_buffer, sample_her
 from lsts_jax.distributed import constrain_envs
 from lsts_jax.validation import require_positive_ints, require_unit_interval
@@ -40,6 +40,9 @@ class DDPGHERConfig:
     """Hyper-parameters (baselines HER defaults) and the single-task driver's schedule."""
 
     hidden: tuple[int, ...] = (256, 256, 256)  # hidden layer widths of actor and critic
+    # compute dtype of the actor's and critic's dense layers (parameters, outputs, losses and Adam stay
+    # float32); bfloat16 runs the gradient step's GEMMs on a GPU's tensor cores (slower on a CPU)
+    dtype: str = "float32"
     actor_lr: float = 1e-3  # actor Adam learning rate
     critic_lr: float = 1e-3  # critic Adam learning rate
     batch_size: int = 256  # transitions per gradient step
@@ -80,6 +83,8 @@ class DDPGHERConfig:
             raise ValueError(
                 f"ddpg.target_every must be an integer >= 0 (0: one sync per cycle), got {self.target_every!r}"
             )
+        if self.dtype not in DTYPES:
+            raise ValueError(f"ddpg.dtype must be one of {DTYPES}, got {self.dtype!r}")
         if self.env_batch not in ("vmap", "map"):
             raise ValueError(f"ddpg.env_batch must be 'vmap' or 'map', got {self.env_batch!r}")
         if not isinstance(self.eval_envs, int) or self.eval_envs < 0:
@@ -105,23 +110,27 @@ class Actor(nn.Module):
     """Deterministic policy: MLP with ReLU hidden layers and tanh actions in [-1, 1]."""
     hidden: tuple[int, ...]
     act_size: int
+    dtype: str = "float32"  # compute dtype of the dense layers (DDPGHERConfig.dtype)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for h in self.hidden:
-            x = nn.relu(nn.Dense(h, kernel_init=nn.initializers.xavier_uniform())(x))
-        return jnp.tanh(nn.Dense(self.act_size, kernel_init=nn.initializers.xavier_uniform())(x))
+            x = nn.relu(nn.Dense(h, kernel_init=nn.initializers.xavier_uniform(), dtype=self.dtype)(x))
+        out = nn.Dense(self.act_size, kernel_init=nn.initializers.xavier_uniform(), dtype=self.dtype)(x)
+        return jnp.tanh(out.astype(jnp.float32))
 
 
 class Critic(nn.Module):
     """Q(s, g, a): MLP with ReLU hidden layers and a scalar output."""
     hidden: tuple[int, ...]
+    dtype: str = "float32"  # compute dtype of the dense layers (DDPGHERConfig.dtype)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for h in self.hidden:
-            x = nn.relu(nn.Dense(h, kernel_init=nn.initializers.xavier_uniform())(x))
-        return nn.Dense(1, kernel_init=nn.initializers.xavier_uniform())(x)[..., 0]
+            x = nn.relu(nn.Dense(h, kernel_init=nn.initializers.xavier_uniform(), dtype=self.dtype)(x))
+        q = nn.Dense(1, kernel_init=nn.initializers.xavier_uniform(), dtype=self.dtype)(x)[..., 0]
+        return q.astype(jnp.float32)
 
 
 # ---- running normalisation (per edge) ----------------------------------------------------------------
@@ -188,7 +197,7 @@ class DDPGState:
 
 
 def _modules(cfg: DDPGHERConfig, act_size: int) -> tuple[Actor, Critic]:
-    return Actor(cfg.hidden, act_size), Critic(cfg.hidden)
+    return Actor(cfg.hidden, act_size, cfg.dtype), Critic(cfg.hidden, cfg.dtype)
 
 
 def _optimizers(cfg: DDPGHERConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
