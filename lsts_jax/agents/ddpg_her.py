@@ -32,6 +32,7 @@ from flax import struct
 from lsts_jax.agents.networks import DTYPES, any_over_vmap, where_edges
 from lsts_jax.agents.replay import EpisodeBuffer, Episodes, HERBatch, add_episodes, init_buffer, sample_her
 from lsts_jax.distributed import constrain_envs
+from lsts_jax.step_outputs import scan_packed
 from lsts_jax.validation import require_positive_ints, require_unit_interval
 
 
@@ -391,7 +392,7 @@ def learn(
     has_data = buf.size > 0
 
     def block(s, keys):
-        s, m = jax.lax.scan(body, s, keys)
+        s, m = scan_packed(body, s, keys, (state.num_edges,))  # the step's [E] metrics as one buffer
         return sync_targets(s, has_data), jax.tree.map(lambda v: jnp.sum(v, 0), m)
 
     keys = jax.random.split(key, cfg.n_batches)
