@@ -73,7 +73,8 @@ def executed_ops(hlo: str) -> dict[str, Any]:
     it does not: the chunk's outer loop, so the total is per outer iteration); a ``conditional`` counts its
     larger branch. Why: at small batches both learners are bound by a fixed cost per executed op, so the
     ratio of the counts predicts the ratio of the speeds without the timing noise of a shared CPU. Returns
-    the total and the loops (trip count, ops per iteration, ops in all), largest first.
+    the total and the loops (trip count, ops per iteration, ops in all, and ``writes_per_iteration``: the
+    body's own ops that write a dynamic-update-slice, mostly a scan's stacked outputs), largest first.
     """
     comps: dict[str, str] = {}
     entry = None
@@ -82,8 +83,13 @@ def executed_ops(hlo: str) -> dict[str, Any]:
         if m:
             comps[m.group(2)] = block
             entry = m.group(2) if m.group(1) else entry
-    loops: dict[str, tuple[int, float]] = {}
+    loops: dict[str, tuple[int, float, int]] = {}
     memo: dict[str, float] = {}
+
+    def writes(name: str) -> int:
+        return sum(1 for line in comps[name].split("\n")[1:]
+                   if (m := _HLO_INSTR.match(line)) and m.group(1) not in _FREE_OPS
+                   and re.search(r"dynamic[-_]update[-_]slice", line.split("=", 1)[0] + " " + m.group(1)))
 
     def count(name: str) -> float:
         if name in memo:
@@ -100,7 +106,7 @@ def executed_ops(hlo: str) -> dict[str, Any]:
                 trip = re.search(r'known_trip_count":\{"n":"(\d+)"', rest)
                 n = int(trip.group(1)) if trip else 1
                 per = count(body) + count(cond)
-                loops[body] = (n, per)
+                loops[body] = (n, per, writes(body))
                 total += 1 + n * per
             elif op == "conditional":
                 branches = re.search(r"branch_computations=\{(.*?)\}", rest)
@@ -120,7 +126,8 @@ def executed_ops(hlo: str) -> dict[str, Any]:
     total = count(entry)
     ranked = sorted(loops.values(), key=lambda v: -v[0] * v[1])
     return {"ops_per_call": total,
-            "loops": [{"trip_count": n, "ops_per_iteration": per, "ops": n * per} for n, per in ranked]}
+            "loops": [{"trip_count": n, "ops_per_iteration": per, "ops": n * per, "writes_per_iteration": w}
+                      for n, per, w in ranked]}
 
 
 def is_device(proc: str) -> bool:
@@ -237,7 +244,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
                         print(f"   line {line}: {v['events_per_call']:.0f} events, {v['busy_ms_per_call']:.1f} ms")
                     ops = r["executed_ops"]
                     print(f"   executed XLA ops per call (the chunk's outer loop once): {ops['ops_per_call']:.0f}; "
-                          "loops: " + ", ".join(f"{x['trip_count']} x {x['ops_per_iteration']:.0f}"
+                          "loops: " + ", ".join(f"{x['trip_count']} x {x['ops_per_iteration']:.0f} "
+                                                f"({x['writes_per_iteration']} buffer writes)"
                                                 for x in ops["loops"][:4]))
     print()
     print_table(rows, [("learner", "learner"), ("net", "net"), ("num_envs", "num_envs"), ("seeds", "seeds"),

@@ -342,6 +342,13 @@ def test_executed_ops_counts_loop_bodies_per_iteration_and_the_larger_branch():
 
     base, more = executed_ops(program(False)), executed_ops(program(True))
     assert base["loops"][0]["trip_count"] == 7
+    assert base["loops"][0]["writes_per_iteration"] == 0  # the carry only: no stacked outputs
+
+    def stacking(n_out: int):
+        body = lambda c, _: (c + 1, tuple(jnp.sort(c * k) for k in range(n_out)))  # noqa: E731
+        return jax.jit(lambda x: jax.lax.scan(body, x, None, length=7)).lower(jnp.ones(3)).compile().as_text()
+
+    assert executed_ops(stacking(3))["loops"][0]["writes_per_iteration"] >= 1
     assert more["ops_per_call"] - base["ops_per_call"] >= 7
     small = lambda x: x + 1  # noqa: E731
     big = lambda x: jnp.cos(jnp.sort(jnp.sin(jnp.sort(x))))  # noqa: E731
