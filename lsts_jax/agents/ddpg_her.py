@@ -107,6 +107,11 @@ class DDPGHERConfig:
 
 
 # ---- networks ----------------------------------------------------------------------------------------
+def _dense(features: int, dtype: str) -> nn.Dense:
+    """A layer of actor and critic: Xavier-uniform kernel, computed in ``dtype`` (parameters float32)."""
+    return nn.Dense(features, kernel_init=nn.initializers.xavier_uniform(), dtype=dtype)
+
+
 class Actor(nn.Module):
     """Deterministic policy: MLP with ReLU hidden layers and tanh actions in [-1, 1]."""
     hidden: tuple[int, ...]
@@ -116,9 +121,8 @@ class Actor(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for h in self.hidden:
-            x = nn.relu(nn.Dense(h, kernel_init=nn.initializers.xavier_uniform(), dtype=self.dtype)(x))
-        out = nn.Dense(self.act_size, kernel_init=nn.initializers.xavier_uniform(), dtype=self.dtype)(x)
-        return jnp.tanh(out.astype(jnp.float32))
+            x = nn.relu(_dense(h, self.dtype)(x))
+        return jnp.tanh(_dense(self.act_size, self.dtype)(x).astype(jnp.float32))
 
 
 class Critic(nn.Module):
@@ -129,9 +133,8 @@ class Critic(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for h in self.hidden:
-            x = nn.relu(nn.Dense(h, kernel_init=nn.initializers.xavier_uniform(), dtype=self.dtype)(x))
-        q = nn.Dense(1, kernel_init=nn.initializers.xavier_uniform(), dtype=self.dtype)(x)[..., 0]
-        return q.astype(jnp.float32)
+            x = nn.relu(_dense(h, self.dtype)(x))
+        return _dense(1, self.dtype)(x)[..., 0].astype(jnp.float32)
 
 
 # ---- running normalisation (per edge) ----------------------------------------------------------------

@@ -352,9 +352,10 @@ class PPO:
         self, state: PPOState, traj: Transition, last_value: jax.Array, key: jax.Array
     ) -> tuple[PPOState, dict[str, jax.Array]]:
         cfg = self.config
+        num_edges = jax.tree.leaves(state.params)[0].shape[0]  # the stack's (the focus sub-stack's) edges
         if cfg.advantage == "mc":
-            E = jax.tree.leaves(state.params)[0].shape[0]
-            ret = normalise_per_edge(mc_returns(traj.reward, traj.done, cfg.gamma), traj.edge, traj.learn, E)
+            ret = normalise_per_edge(mc_returns(traj.reward, traj.done, cfg.gamma), traj.edge, traj.learn,
+                                     num_edges)
             adv = ret - traj.value
         else:
             adv, ret = gae(traj.reward, traj.value, traj.done, last_value, cfg.gamma, cfg.gae_lambda)
@@ -375,7 +376,6 @@ class PPO:
             # the per-edge metrics [E] of each minibatch stacked as one array per dtype (step_outputs)
             return scan_packed(self._minibatch_step, carry, mbs, (num_edges,))
 
-        num_edges = jax.tree.leaves(state.params)[0].shape[0]
         stopped = jnp.zeros((num_edges,), bool)
         (new_state, _), (loss, metrics) = scan_packed(
             epoch, (state, stopped), jax.random.split(key, cfg.update_epochs), (cfg.num_minibatches, num_edges)
