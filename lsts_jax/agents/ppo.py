@@ -128,6 +128,16 @@ class PPOState:
     updates: jax.Array  # int32: number of minibatch steps taken (any edge)
 
 
+def _discarded(discard: jax.Array | None, metrics: dict[str, jax.Array]) -> jax.Array | None:
+    """Whether an update is dropped (``PPO.update``'s ``discard``): asked to, or its loss is NaN."""
+    return None if discard is None else discard | jnp.isnan(metrics["loss"])
+
+
+def _unless(drop: jax.Array | None, old: PPOState, new: PPOState) -> PPOState:
+    """``old`` where ``drop`` (bool scalar) holds, else ``new``; ``new`` itself when there is nothing to drop."""
+    return new if drop is None else jax.tree.map(lambda o, n: jnp.where(drop, o, n), old, new)
+
+
 def gae(
     reward: jax.Array, value: jax.Array, done: jax.Array, last_value: jax.Array, gamma: float, lam: float
 ) -> tuple[jax.Array, jax.Array]:
@@ -315,6 +325,7 @@ class PPO:
         last_value: jax.Array,
         key: jax.Array,
         focus: jax.Array | None = None,
+        discard: jax.Array | None = None,
     ) -> tuple[PPOState, dict[str, jax.Array]]:
         """Epochs of shuffled minibatch steps on a [T, B] rollout; returns the new state and metrics.
 
@@ -323,15 +334,23 @@ class PPO:
         back; samples of other edges are not used. With K = 1 this costs one network's update, like a
         single-task PPO's (a one-edge stack is applied directly). LSTS uses it with the teacher's current edge:
         the only edge a teacher step trains in Algorithm 1.
+
+        ``discard`` (bool scalar, optional): where it holds, or where this update's loss is NaN, the update is
+        dropped and ``state`` comes back unchanged (a run whose loss went NaN earlier, a seed that stopped
+        inside a vmapped loop). Under ``focus`` the choice is made on the K-stack before it is scattered
+        back: a choice between the whole old and new stacks would keep the old stack alive past the
+        scatter, and XLA then copies every parameter and Adam moment of every edge in every iteration.
         """
         if focus is None:
-            return self._update(state, traj, last_value, key)
+            new, metrics = self._update(state, traj, last_value, key)
+            return _unless(_discarded(discard, metrics), state, new), metrics
         focus = focus.astype(jnp.int32)
         hit = traj.edge[..., None] == focus  # [T, B, K]
         sub_traj = traj.replace(edge=jnp.argmax(hit, -1).astype(jnp.int32), learn=traj.learn & jnp.any(hit, -1))
         take = partial(jax.tree.map, lambda x: x[focus])
-        sub = PPOState(params=take(state.params), opt_state=take(state.opt_state), updates=state.updates)
-        sub, metrics = self._update(sub, sub_traj, last_value, key)
+        old = PPOState(params=take(state.params), opt_state=take(state.opt_state), updates=state.updates)
+        sub, metrics = self._update(old, sub_traj, last_value, key)
+        sub = _unless(_discarded(discard, metrics), old, sub)
 
         def put(full, part):
             return full.at[focus].set(part)

@@ -15,6 +15,7 @@ from flax import struct
 
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents import chunk_metrics
+from lsts_jax.agents.networks import any_over_vmap
 from lsts_jax.agents.ppo import PPO, PPOState, Transition
 from lsts_jax.edge_sums import edge_sum
 from lsts_jax.spec import SpecGraph
@@ -38,17 +39,40 @@ class EdgeCurriculum:
         self.agent = PPO(config.ppo, self.task_env.num_actions, self.num_edges)
 
 
-def run_iterations(running: Callable[[S], jax.Array], iteration: Callable[[S], S], state: S, k: int) -> S:
+def run_iterations(running: Callable[[S], jax.Array], iteration: Callable[..., S], state: S, k: int,
+                   guarded: bool = False) -> S:
     """``iteration`` while ``running`` holds, at most ``k`` more times (``state.iteration`` counts them).
 
     Every curriculum's ``chunk`` is this loop: a bounded slice of its run, so the host can checkpoint and
     report progress between slices. A state with ``stats`` (``chunk_metrics.ChunkMetrics``) starts the slice
     with them zeroed, so after it they hold this chunk's learner metrics.
+
+    ``guarded``: ``iteration(state, active)`` keeps a state whose ``active`` (bool scalar) is False as it
+    was, and the loop runs while any seed of a vmapped batch is active (``any_over_vmap``). Why: under
+    ``vmap`` a loop whose condition differs per seed makes JAX choose between the old and the new value of
+    every carried array after each iteration, so XLA copies the whole edge stack's parameters and Adam
+    moments before the update scatters one edge into them. A guarded iteration makes that choice on the
+    updated edge alone (:func:`learn_iteration`'s ``active``, :func:`hold_inactive`). Same results.
     """
     if isinstance(getattr(state, "stats", None), chunk_metrics.ChunkMetrics):
         state = state.replace(stats=chunk_metrics.reset(state.stats))
     stop = state.iteration + k
-    return jax.lax.while_loop(lambda st: running(st) & (st.iteration < stop), iteration, state)
+
+    def go(st: S) -> jax.Array:
+        return running(st) & (st.iteration < stop)
+
+    if not guarded:
+        return jax.lax.while_loop(go, iteration, state)
+    return jax.lax.while_loop(lambda st: any_over_vmap(go(st)), lambda st: iteration(st, go(st)), state)
+
+
+def hold_inactive(active: jax.Array | None, new: S, old: S) -> S:
+    """A guarded iteration's result (:func:`run_iterations`): ``new`` where ``active`` holds, else ``old``,
+    except the learner, which :func:`learn_iteration` has already kept (``active=None``: ``new``)."""
+    if active is None:
+        return new
+    kept = jax.tree.map(lambda n, o: jnp.where(active, n, o), new.replace(learner=None), old.replace(learner=None))
+    return kept.replace(learner=new.learner)
 
 
 @struct.dataclass
@@ -223,6 +247,7 @@ def learn_iteration(
     greedy_targets: jax.Array | None = None,
     s0_envs: jax.Array | None = None,
     held_envs: jax.Array | None = None,
+    active: jax.Array | None = None,
 ) -> tuple[EnvBatch, teacher_lib.TeacherState, PPOState, StepInfo, jax.Array, chunk_metrics.ChunkMetrics | None]:
     """One edge-learning iteration shared by the edge curricula (LSTS, DiRL).
 
@@ -234,7 +259,10 @@ def learn_iteration(
     act with argmax actions; their steps are counted but are no training data, and only their outcomes go
     to the teacher's ring (the convergence test). ``frozen`` / ``greedy_targets`` / ``s0_envs`` / ``held_envs``: see
     :func:`rollout`; the episodes ``greedy_targets`` makes greedy feed the ring as the greedy share's do.
-    Returns (envs, teacher, learner_state, infos [T, B], nan, stats).
+    ``active`` (bool scalar, from :func:`run_iterations`' guarded loop): False drops the update as a NaN
+    does, so the learner comes back unchanged without a select over the whole stack (the caller keeps
+    the rest of its state with :func:`hold_inactive`). Returns (envs, teacher, learner_state, infos [T, B],
+    nan, stats).
     """
     if trainable is None:
         trainable = teacher.status == teacher_lib.ACTIVE
@@ -252,9 +280,9 @@ def learn_iteration(
         traj = traj.replace(learn=traj.learn & ~tested)
         valid = valid & tested
     teacher = teacher_lib.record(teacher, edge.reshape(-1), success.reshape(-1), valid.reshape(-1))
-    new_learner, metrics = learner.update(learner_state, traj, last_value, k_upd, focus=focus)
+    discard = nan if active is None else nan | ~active  # a NaN loss of this update discards it too
+    new_learner, metrics = learner.update(learner_state, traj, last_value, k_upd, focus=focus, discard=discard)
     nan = jnp.isnan(metrics["loss"]) | nan
-    new_learner = jax.tree.map(lambda new, old: jnp.where(nan, old, new), new_learner, learner_state)
     if stats is not None:
         stats = chunk_metrics.add(stats, metrics, metrics["trained"])
     return envs, teacher, new_learner, infos, nan, stats

@@ -52,6 +52,7 @@ from lsts_jax.curricula.common import (
     EdgeCurriculum,
     EnvBatch,
     count_iteration,
+    hold_inactive,
     learn_iteration,
     per_edge_outcomes,
     reset_batch,
@@ -295,7 +296,7 @@ class DijkstraPlanner:
 
     def chunk(self, s: PlanState) -> PlanState:
         """At most ``chunk_iterations`` more iterations, then one learning-curve row."""
-        s = run_iterations(self.running, self._iteration, s, self.config.chunk_iterations)
+        s = run_iterations(self.running, self._iteration, s, self.config.chunk_iterations, guarded=True)
         sr = teacher_lib.success_rate(s.teacher, self.config.teacher)
         est = chain_success(sr, self.arrays, self.edge_order, usable=s.teacher.hist_count > 0)
         return s.replace(curve=curve_append(s.curve, s.interactions, est))
@@ -358,14 +359,16 @@ class DiRLRun(DijkstraPlanner, ChunkedRun, SuccessEvaluation, EdgeCurriculum):
             return None
         return edge_window.passed("start", s.cohorts, s.teacher, self.config.teacher)
 
-    def _iteration(self, s: DiRLState) -> DiRLState:
+    def _iteration(self, s: DiRLState, active: jax.Array | None = None) -> DiRLState:
+        """One PPO iteration and schedule step; ``active`` False (a stopped seed): ``s`` unchanged."""
         cfg, E = self.config, self.num_edges
+        before = s
         key, k_roll, k_upd = jax.random.split(s.key, 3)
         ctx = make_context(s.teacher, self.arrays, target_edge(s.teacher, s.edge_interactions))
         trainable = s.teacher.status == teacher_lib.ACTIVE
         envs, teacher, learner, infos, nan, stats = learn_iteration(
             self.agent, self.task_env, s.learner, s.envs, s.teacher, ctx, k_roll, k_upd, cfg.ppo.num_steps, s.nan,
-            focus=self._focus(s.teacher), stats=s.stats,
+            focus=self._focus(s.teacher), stats=s.stats, active=active,
         )
         episodes, _ = per_edge_outcomes(infos, E)
         cohorts = s.cohorts
@@ -374,7 +377,7 @@ class DiRLRun(DijkstraPlanner, ChunkedRun, SuccessEvaluation, EdgeCurriculum):
         s = count_iteration(s, infos, episodes, cfg.steps_per_iteration, cohorts=cohorts, key=key,
                             teacher=teacher, learner=learner, envs=envs, nan=nan, stats=stats)
         # An edge is done training after K learning steps (DiRL^c: or once it passes the LSTS test).
-        return self._schedule(s, trainable)
+        return hold_inactive(active, self._schedule(s, trainable), before)
 
     # -- what the experiment driver needs ----------------------------------------------------------
     def make_evaluate(self, episodes: int = 100):

@@ -32,6 +32,7 @@ from lsts_jax.curricula.common import (
     EdgeCurriculum,
     EnvBatch,
     count_iteration,
+    hold_inactive,
     learn_iteration,
     per_edge_outcomes,
     reset_batch,
@@ -454,7 +455,9 @@ class LSTSRun(EdgeCurriculum):
     def running(self, s: RunState) -> jax.Array:
         return still_training(s, self.config.budget, self.config.train_until)
 
-    def _iteration(self, s: RunState) -> RunState:
+    def _iteration(self, s: RunState, active: jax.Array | None = None) -> RunState:
+        """One PPO iteration and teacher step; ``active`` False (a stopped seed): ``s`` unchanged
+        (``run_iterations``' guarded loop)."""
         cfg, tcfg, E = self.config, self.config.teacher, self.num_edges
         before = s
         key, k_roll, k_upd, k_sample = jax.random.split(s.key, 4)
@@ -487,6 +490,7 @@ class LSTSRun(EdgeCurriculum):
             greedy_targets=greedy_targets,
             s0_envs=self._s0_envs(s),
             held_envs=self.held_greedy_envs,
+            active=active,
         )
         tested = (None if greedy is None
                   else tested_envs(greedy[None, :], greedy_targets, infos.target, self.held_greedy_envs))
@@ -522,11 +526,11 @@ class LSTSRun(EdgeCurriculum):
             )
 
         if not cfg.train_until:  # Algorithm 1 (the program is the one it was before train_until existed)
-            return self._keep_tested(before, teacher_step(s))
-        return self._keep_tested(before, jax.lax.cond(
+            return hold_inactive(active, self._keep_tested(before, teacher_step(s)), before)
+        return hold_inactive(active, self._keep_tested(before, jax.lax.cond(
             s.teacher.done, lambda st: train_on_step(st, k_sample, self.arrays, tcfg, cfg.log_capacity),
             teacher_step, s,
-        ))
+        )), before)
 
     def _keep_tested(self, before: RunState, after: RunState) -> RunState:
         """With ``keep_tested_params``: the edges this iteration marked learned get back the parameters (and
@@ -585,7 +589,7 @@ class LSTSRun(EdgeCurriculum):
 
     def chunk(self, s: RunState) -> RunState:
         """At most ``chunk_iterations`` more iterations (the host checkpoints between chunks)."""
-        return run_iterations(self.running, self._iteration, s, self.config.chunk_iterations)
+        return run_iterations(self.running, self._iteration, s, self.config.chunk_iterations, guarded=True)
 
 
 def make_run(config: LSTSConfig, env: Any, env_params: Any, spec: SpecGraph) -> LSTSRun:
