@@ -1,6 +1,6 @@
 """The guarded iteration loop (``curricula.common.run_iterations(guarded=True)``): under ``vmap`` a seed that
-stopped keeps its state, the results are those of the plain loop, and the whole edge stack is no longer copied
-in every iteration."""
+stopped keeps its state, the results are those of the plain loop, and neither the whole edge stack (LSTS,
+DiRL) nor QRM's replay ring is copied in every iteration any more."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from envs_jax import make
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents.networks import NetworkConfig
 from lsts_jax.agents.ppo import PPOConfig
-from lsts_jax.curricula import dirl, lsts
+from lsts_jax.curricula import dirl, lsts, qrm, scratch
 from lsts_jax.curricula.common import run_iterations
 from lsts_jax.spec import parse_spec
 
@@ -93,12 +93,15 @@ def test_guarded_dirl_loop_gives_the_plain_loops_results(doorkey):
     _check_same_results(run, *_compiled(run, dirl))
 
 
+def _loop_text(hlo: str) -> str:
+    """The program's computations but its entry (whose copies of its inputs happen once per call)."""
+    return "\n".join(b for b in re.split(r"\n(?=%|ENTRY )", hlo) if not b.startswith("ENTRY "))
+
+
 def _stack_copies(hlo: str, shape: tuple[int, ...]) -> int:
-    """Copies of an f32 array of ``shape`` inside the program's loops (the entry's own copies of its inputs,
-    once per call, are not counted)."""
+    """Copies of an f32 array of ``shape`` inside the program's loops."""
     dims = ",".join(str(d) for d in shape)
-    body = "\n".join(b for b in re.split(r"\n(?=%|ENTRY )", hlo) if not b.startswith("ENTRY "))
-    return len(re.findall(r"= f32\[" + dims + r"\]\{[\d,]+\} copy\(", body))
+    return len(re.findall(r"= f32\[" + dims + r"\]\{[\d,]+\} copy\(", _loop_text(hlo)))
 
 
 def test_guarded_loop_does_not_copy_the_edge_stack(lsts_programs):
@@ -123,3 +126,36 @@ def test_a_nan_loss_still_discards_the_update(lsts_programs):
     changed = [not np.array_equal(np.asarray(a[1]), np.asarray(b[1]))
                for a, b in zip(jax.tree.leaves(out.learner.params), jax.tree.leaves(s.learner.params), strict=True)]
     assert any(changed)
+
+
+QRM_TINY = qrm.QRMConfig(num_envs=8, num_steps=4, batch_size=16, buffer_capacity=256, learning_starts=16,
+                         hidden=16, window=8, budget=8 * 4 * 40, chunk_iterations=4)
+
+
+@pytest.fixture(scope="module")
+def qrm_programs(doorkey):
+    env, params, spec = doorkey
+    run = qrm.make_run(QRM_TINY, env, params, spec)
+    return (run, *_compiled(run, scratch))
+
+
+def test_guarded_qrm_loop_gives_the_plain_loops_results(qrm_programs):
+    _check_same_results(*qrm_programs)
+
+
+def test_guarded_qrm_loop_does_not_copy_the_replay(qrm_programs):
+    """QRM's replay ring is written in place; with a per-seed loop condition it was copied whole in every
+    iteration (twice: observations and next observations)."""
+    _, s, guarded, plain = qrm_programs
+    shape = ",".join(str(d) for d in s.buffer.obs.shape)  # [seeds, capacity, ...]
+    copies = lambda hlo: len(re.findall(r"= u8\[" + shape + r"\]\{[\d,]+\} copy\(", _loop_text(hlo)))  # noqa: E731
+    assert copies(plain.as_text()) > 0
+    assert copies(guarded.as_text()) == 0
+
+
+def test_replay_add_keep_false_writes_nothing():
+    buf = qrm.replay_init(6, jnp.zeros((2,), jnp.float32), 1)
+    rows = (jnp.ones((4, 2)), jnp.arange(4), jnp.ones((4, 2)), jnp.ones((4, 1), bool), jnp.ones(4, bool))
+    kept = qrm.replay_add(buf, *rows, keep=jnp.bool_(False))
+    _assert_same(kept, buf)
+    _assert_same(qrm.replay_add(buf, *rows, keep=jnp.bool_(True)), qrm.replay_add(buf, *rows))

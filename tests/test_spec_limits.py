@@ -90,9 +90,10 @@ def test_generated_deep_specs_never_overflow(depth, inner, wrap):
     its ``X (...)``) parse up to MAX_DEPTH levels and are refused by name beyond it, never a RecursionError."""
     opener, closer, levels = wrap
     text = opener * depth + inner + closer * depth
+    nesting = depth * levels + ("(" in inner)  # the inner spec's own parentheses nest one level more
     try:
         g = parse_spec(text)
     except SpecError as e:
-        assert depth * levels > MAX_DEPTH and "MAX_DEPTH" in str(e)
+        assert nesting > MAX_DEPTH and "MAX_DEPTH" in str(e)
     else:
-        assert depth * levels <= MAX_DEPTH and g.num_edges >= 1
+        assert nesting <= MAX_DEPTH and g.num_edges >= 1

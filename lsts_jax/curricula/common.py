@@ -66,13 +66,15 @@ def run_iterations(running: Callable[[S], jax.Array], iteration: Callable[..., S
     return jax.lax.while_loop(lambda st: any_over_vmap(go(st)), lambda st: iteration(st, go(st)), state)
 
 
-def hold_inactive(active: jax.Array | None, new: S, old: S) -> S:
+def hold_inactive(active: jax.Array | None, new: S, old: S, own: tuple[str, ...] = ("learner",)) -> S:
     """A guarded iteration's result (:func:`run_iterations`): ``new`` where ``active`` holds, else ``old``,
-    except the learner, which :func:`learn_iteration` has already kept (``active=None``: ``new``)."""
+    except the fields in ``own``, which the iteration has already kept itself (the learner:
+    :func:`learn_iteration`'s ``active``; ``active=None``: ``new``)."""
     if active is None:
         return new
-    kept = jax.tree.map(lambda n, o: jnp.where(active, n, o), new.replace(learner=None), old.replace(learner=None))
-    return kept.replace(learner=new.learner)
+    none = dict.fromkeys(own)
+    kept = jax.tree.map(lambda n, o: jnp.where(active, n, o), new.replace(**none), old.replace(**none))
+    return kept.replace(**{f: getattr(new, f) for f in own})
 
 
 @struct.dataclass

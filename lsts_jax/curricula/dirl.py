@@ -242,6 +242,9 @@ class DijkstraPlanner:
     ``target_edge``'s edge(s) and ends with :meth:`_schedule`; its state extends ``PlanState``.
     """
 
+    #: ``_iteration(s, active)`` keeps a stopped seed's state itself (``run_iterations(guarded=True)``)
+    guarded_iteration = False
+
     def _plan_setup(self) -> None:
         self.edge_order = jnp.asarray(topological_edge_order(self.spec))
 
@@ -296,7 +299,8 @@ class DijkstraPlanner:
 
     def chunk(self, s: PlanState) -> PlanState:
         """At most ``chunk_iterations`` more iterations, then one learning-curve row."""
-        s = run_iterations(self.running, self._iteration, s, self.config.chunk_iterations, guarded=True)
+        s = run_iterations(self.running, self._iteration, s, self.config.chunk_iterations,
+                           guarded=self.guarded_iteration)
         sr = teacher_lib.success_rate(s.teacher, self.config.teacher)
         est = chain_success(sr, self.arrays, self.edge_order, usable=s.teacher.hist_count > 0)
         return s.replace(curve=curve_append(s.curve, s.interactions, est))
@@ -314,6 +318,7 @@ class DiRLRun(DijkstraPlanner, ChunkedRun, SuccessEvaluation, EdgeCurriculum):
 
     name = "dirl"
     learner = "ppo"
+    guarded_iteration = True
 
     def __init__(self, config: DiRLConfig, env: Any, env_params: Any, spec: SpecGraph):
         super().__init__(config, env, env_params, spec)

@@ -24,6 +24,7 @@ from lsts_jax import cohorts as cohorts_lib
 from lsts_jax import teacher as teacher_lib
 from lsts_jax.agents import chunk_metrics
 from lsts_jax.curricula.base import ChunkedRun, SuccessEvaluation
+from lsts_jax.curricula.common import hold_inactive
 from lsts_jax.curricula.scratch import (
     Outcomes,
     SuccessCurve,
@@ -133,13 +134,24 @@ def replay_init(capacity: int, obs_example: jax.Array, num_props: int) -> Replay
                   ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
 
-def replay_add(buf: Replay, obs, action, next_obs, labels, fail) -> Replay:
-    """Append a batch of M transitions (M <= capacity) at the ring pointer."""
+def replay_add(buf: Replay, obs, action, next_obs, labels, fail, keep: jax.Array | None = None) -> Replay:
+    """Append a batch of M transitions (M <= capacity) at the ring pointer.
+
+    ``keep`` (bool scalar) False adds nothing: the M rows at the pointer are written back as they were and
+    the pointer and size stay. Why not a choice between the old and the new buffer afterwards: that keeps
+    the old buffer alive past the in-place write, and XLA then copies the whole ring (GBs for a table row's
+    seeds) in every iteration.
+    """
     cap, m = buf.action.shape[0], action.shape[0]
     idx = (buf.ptr + jnp.arange(m)) % cap
-    return Replay(obs=buf.obs.at[idx].set(obs), action=buf.action.at[idx].set(action),
-                  next_obs=buf.next_obs.at[idx].set(next_obs), labels=buf.labels.at[idx].set(labels),
-                  fail=buf.fail.at[idx].set(fail), ptr=(buf.ptr + m) % cap, size=jnp.minimum(buf.size + m, cap))
+
+    def put(ring: jax.Array, rows: jax.Array) -> jax.Array:
+        return ring.at[idx].set(rows if keep is None else jnp.where(keep, rows, ring[idx]))
+
+    added = m if keep is None else jnp.where(keep, m, 0)
+    return Replay(obs=put(buf.obs, obs), action=put(buf.action, action), next_obs=put(buf.next_obs, next_obs),
+                  labels=put(buf.labels, labels), fail=put(buf.fail, fail), ptr=(buf.ptr + added) % cap,
+                  size=jnp.minimum(buf.size + added, cap))
 
 
 def counterfactual_targets(
@@ -260,7 +272,12 @@ class QRMRun(ChunkedRun, SuccessEvaluation):
         learning = ~s.done | (s.interactions < self.config.train_until)
         return learning & ~s.nan & (s.interactions < self.config.budget)
 
-    def _iteration(self, s: QRMState) -> QRMState:
+    #: ``_iteration(s, active)`` keeps a stopped seed's state itself (``run_iterations(guarded=True)``)
+    guarded_iteration = True
+
+    def _iteration(self, s: QRMState, active: jax.Array | None = None) -> QRMState:
+        """Roll out, add to the replay, take the gradient steps; ``active`` False (a seed that stopped inside
+        a vmapped loop): ``s`` unchanged, the replay kept in place (``replay_add``'s ``keep``)."""
         cfg = self.config
         key, k_roll, k_upd = jax.random.split(s.key, 3)
         frac = jnp.minimum(s.interactions / cfg.eps_decay, 1.0)
@@ -268,7 +285,7 @@ class QRMRun(ChunkedRun, SuccessEvaluation):
         (obs, es), (o, a, o2, lab, fail, done, succ, length) = self.rollout(s.params, s.obs, s.env, k_roll,
                                                                      cfg.num_steps, eps)
         flat = lambda x: x.reshape((-1,) + x.shape[2:])
-        buf = replay_add(s.buffer, flat(o), flat(a), flat(o2), flat(lab), flat(fail))
+        buf = replay_add(s.buffer, flat(o), flat(a), flat(o2), flat(lab), flat(fail), keep=active)
 
         def upd(carry, k):
             params, opt_state = carry
@@ -283,20 +300,24 @@ class QRMRun(ChunkedRun, SuccessEvaluation):
         learn = buf.size >= cfg.learning_starts
         nan = s.nan | (learn & jnp.any(jnp.isnan(losses)))
         keep = learn & ~nan
+        if active is not None:
+            keep = keep & active
         params = jax.tree.map(lambda n, o: jnp.where(keep, n, o), params, s.params)
         opt_state = jax.tree.map(lambda n, o: jnp.where(keep, n, o), opt_state, s.opt_state)
         it = s.iteration + 1
-        target_params = jax.tree.map(lambda p, t: jnp.where(it % cfg.target_every == 0, p, t),
-                                     params, s.target_params)
+        copy_target = it % cfg.target_every == 0
+        if active is not None:
+            copy_target = copy_target & active
+        target_params = jax.tree.map(lambda p, t: jnp.where(copy_target, p, t), params, s.target_params)
         outcomes, cohorts, conv, by_completion = full_task_observe(cfg, s, done, succ, length, es.t)
         interactions = s.interactions + cfg.steps_per_iteration
-        return s.replace(
+        return hold_inactive(active, s.replace(
             key=key, params=params, target_params=target_params, opt_state=opt_state, buffer=buf, obs=obs,
             env=es, outcomes=outcomes, cohorts=cohorts, interactions=interactions, iteration=it, done=s.done | conv,
             converged_at=jnp.where(conv & ~s.done, interactions, s.converged_at), nan=nan,
             completion_passed_at=first_pass(s.completion_passed_at, by_completion, interactions),
             stats=chunk_metrics.add(s.stats, {"td_loss": jnp.mean(losses)[None]}, keep[None]),
-        )
+        ), s, own=("buffer", "params", "opt_state", "target_params"))
 
     def chunk(self, s: QRMState) -> QRMState:
         return full_task_chunk(self, s)

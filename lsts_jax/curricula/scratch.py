@@ -123,7 +123,8 @@ def full_task_success(config: Any, s: Any) -> jax.Array:
 def full_task_chunk(run: Any, s: Any) -> Any:
     """``run.chunk`` of a full-task baseline (scratch, GSRS, QRM): at most ``chunk_iterations`` more
     iterations, then one learning-curve row with the full task's windowed success."""
-    s = run_iterations(run.running, run._iteration, s, run.config.chunk_iterations)
+    s = run_iterations(run.running, run._iteration, s, run.config.chunk_iterations,
+                       guarded=getattr(run, "guarded_iteration", False))
     return s.replace(curve=curve_append(s.curve, s.interactions, full_task_success(run.config, s)))
 
 

@@ -181,11 +181,16 @@ class TSCLRun(ChunkedRun, SuccessEvaluation, LSTSRun):
         learning = (s.converged_at < 0) | (s.interactions < self.tscl.train_until)
         return ~s.nan & learning & (s.interactions < self.config.budget)
 
-    def _iteration(self, s: TSCLState) -> TSCLState:
-        s = super()._iteration(s)
+    def _iteration(self, s: TSCLState, active: jax.Array | None = None) -> TSCLState:
+        """LSTS's iteration, then the Goal task's test; ``active`` False: ``s`` unchanged (guarded loop)."""
+        s = super()._iteration(s, active)  # a stopped seed's ``s`` comes back as it was
         _, conv, by_completion = self._goal_test(s)
-        return s.replace(converged_at=jnp.where(conv & (s.converged_at < 0), s.interactions, s.converged_at),
-                         completion_passed_at=first_pass(s.completion_passed_at, by_completion, s.interactions))
+        converged_at = jnp.where(conv & (s.converged_at < 0), s.interactions, s.converged_at)
+        passed_at = first_pass(s.completion_passed_at, by_completion, s.interactions)
+        if active is not None:
+            converged_at = jnp.where(active, converged_at, s.converged_at)
+            passed_at = jnp.where(active, passed_at, s.completion_passed_at)
+        return s.replace(converged_at=converged_at, completion_passed_at=passed_at)
 
     def _goal_test(self, s: TSCLState) -> tuple[jax.Array, jax.Array, jax.Array]:
         """(rate, passed, passed in completion order) of the Goal task's window (``cohorts.ordered_test``)."""
