@@ -139,8 +139,8 @@ def replay_add(buf: Replay, obs, action, next_obs, labels, fail, keep: jax.Array
 
     ``keep`` (bool scalar) False adds nothing: the M rows at the pointer are written back as they were and
     the pointer and size stay. Why not a choice between the old and the new buffer afterwards: that keeps
-    the old buffer alive past the in-place write, and XLA then copies the whole ring (GBs for a table row's
-    seeds) in every iteration.
+    the old buffer alive past the in-place write, and XLA then copies the whole ring (a GB for the seeds of
+    the table's QRM row) in every iteration.
     """
     cap, m = buf.action.shape[0], action.shape[0]
     idx = (buf.ptr + jnp.arange(m)) % cap
