@@ -400,7 +400,7 @@ class PPO:
             epoch, (state, stopped), jax.random.split(key, cfg.update_epochs), (cfg.num_minibatches, num_edges)
         )
         # A rollout with no training data at all (pure roll-ins) leaves the learner untouched.
-        new_state = jax.tree.map(lambda a, b: jnp.where(any_learn, a, b), new_state, state)
+        new_state = _unless(~any_learn, state, new_state)
         out = {k: v[-1, -1] for k, v in metrics.items()}
         out["loss"] = loss[-1, -1]
         out |= update_means(metrics, any_learn)

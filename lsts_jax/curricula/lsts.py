@@ -385,6 +385,8 @@ class LSTSRun(EdgeCurriculum):
 
     name = "lsts"
     learner = "ppo"
+    #: ``_iteration(s, active)`` keeps a stopped seed's state itself (``run_iterations(guarded=True)``)
+    guarded_iteration = True
 
     def __init__(self, config: LSTSConfig, env: Any, env_params: Any, spec: SpecGraph):
         super().__init__(config, env, env_params, spec)
@@ -589,7 +591,8 @@ class LSTSRun(EdgeCurriculum):
 
     def chunk(self, s: RunState) -> RunState:
         """At most ``chunk_iterations`` more iterations (the host checkpoints between chunks)."""
-        return run_iterations(self.running, self._iteration, s, self.config.chunk_iterations, guarded=True)
+        return run_iterations(self.running, self._iteration, s, self.config.chunk_iterations,
+                              guarded=self.guarded_iteration)
 
 
 def make_run(config: LSTSConfig, env: Any, env_params: Any, spec: SpecGraph) -> LSTSRun:

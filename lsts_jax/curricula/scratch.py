@@ -122,9 +122,10 @@ def full_task_success(config: Any, s: Any) -> jax.Array:
 
 def full_task_chunk(run: Any, s: Any) -> Any:
     """``run.chunk`` of a full-task baseline (scratch, GSRS, QRM): at most ``chunk_iterations`` more
-    iterations, then one learning-curve row with the full task's windowed success."""
+    iterations (guarded as ``run.guarded_iteration`` says), then one learning-curve row with the full
+    task's windowed success."""
     s = run_iterations(run.running, run._iteration, s, run.config.chunk_iterations,
-                       guarded=getattr(run, "guarded_iteration", False))
+                       guarded=run.guarded_iteration)
     return s.replace(curve=curve_append(s.curve, s.interactions, full_task_success(run.config, s)))
 
 
@@ -204,6 +205,9 @@ class FullTaskRunState:
 
 class FullTaskRun(ChunkedRun, SuccessEvaluation):
     """PPO (E = 1) on ``FullTaskEnv``; ``shaping`` adds a reward term per automaton transition (0 here)."""
+
+    #: ``_iteration(s)`` does not take ``active``: ``full_task_chunk`` runs the plain loop
+    guarded_iteration = False
 
     name = "scratch"
     learner = "ppo"
