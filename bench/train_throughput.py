@@ -52,6 +52,7 @@ ABLATIONS: dict[str, dict[str, str]] = {
     "completion": {"window_order": "completion", "confirm_learned": "false"},  # the ring only, no cohorts
     "no_avoid": {"task.avoid_other_edges": "false"},  # the edge test without the other out-edges
     "select": {"ppo.network.edge_apply": "select"},  # every edge's network on the batch, then select
+    "fused": {"ppo.network.edge_apply": "fused"},  # select with one first-layer matmul (auto's GPU MLP mode)
     "present": {"ppo.network.edge_apply": "present"},  # one network per edge present (auto's choice on a CPU)
 }
 ABLATIONS["lean"] = {k: v for name in ("no_rollback", "no_greedy", "completion", "no_avoid")

@@ -107,11 +107,12 @@ def chain_episode(
     ctx = make_context(teacher, arrays, target)
     k_reset, k_run = jax.random.split(key)
     obs, state = task_env.reset(k_reset, ctx)
+    acting = learner.rollout_params(params)
 
     def one(carry, k):
         obs, state = carry
         k_act, k_step = jax.random.split(k)
-        action, _, _ = learner.act(params, obs[None], state.exec_edge[None], k_act, greedy=greedy)
+        action, _, _ = learner.act(acting, obs[None], state.exec_edge[None], k_act, greedy=greedy)
         # The env state right after the step, before EdgeTaskEnv's auto-reset at an episode end (same key
         # split as EdgeTaskEnv.step, so it is the state that step judged).
         k_env = jax.random.split(k_step, 3)[0]

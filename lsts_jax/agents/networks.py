@@ -3,7 +3,7 @@
 Parameters carry a leading edge axis (``init_stack``). A batch in which every env runs its own edge is
 evaluated by ``apply_stack`` in one of these ways:
 
-* ``"auto"`` (default): ``"select"`` for the MLP on an accelerator, ``"present"`` otherwise
+* ``"auto"`` (default): ``"fused"`` for the MLP on an accelerator, ``"present"`` otherwise
   (:func:`resolve_edge_apply`, which says why).
 * ``"present"``: run one network per edge present in the batch, each on the whole batch, and
   pick each sample's edge (``apply_present``). A batch that runs one edge (a seed's first edge, a
@@ -14,6 +14,10 @@ evaluated by ``apply_stack`` in one of these ways:
   on the batch, whatever the edges; the work stays in batched matmuls.
 * ``"select"``: run all E networks on the whole batch (dense matmuls, E x the FLOPs) and pick each
   sample's edge. The gradient of an unselected edge is exactly zero here too.
+* ``"fused"``: "select"'s work for the MLP written as one matmul: the first layers of every edge and both
+  towers are laid side by side as one [features, E x 2 x hidden] matrix (an explicit transpose of the stack,
+  which XLA hoists out of a rollout's loop), and the later layers run on each sample's own first-layer
+  output. Other networks: "select".
 * ``"gather"``: gather each sample's parameters and vmap over samples (per-sample mat-vecs). Fewer FLOPs,
   but it reads one weight copy per sample.
 
@@ -30,10 +34,11 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from flax import struct
 from jax.custom_batching import custom_vmap
 
 ARCHS = ("mlp", "paper", "reference")
-EDGE_APPLY = ("auto", "present", "group", "select", "gather")
+EDGE_APPLY = ("auto", "present", "group", "select", "fused", "gather")
 #: largest edge stack that ``"auto"`` runs through ``"select"`` (E networks on every sample)
 AUTO_SELECT_MAX_EDGES = 16
 #: tiles the edge-sorted batch is cut into by ``apply_grouped`` (wasted work <= (E - 1) / GROUP_TILES)
@@ -291,18 +296,20 @@ def where_edges(mask: jax.Array, new: Any, old: Any) -> Any:
 def resolve_edge_apply(mode: str, arch: str, num_edges: int, backend: str | None = None) -> str:
     """The mode ``apply_stack`` runs for ``network.edge_apply = mode``; "auto" picks one for the device.
 
-    Why "auto" is "select" for the MLP on an accelerator: "present" guards every edge's network with a
+    Why "auto" is "fused" for the MLP on an accelerator: "present" guards every edge's network with a
     ``lax.cond``, whose predicate the GPU must hand to the host before each branch, so a rollout step waits on
     E round trips; "select" runs the E small MLPs as batched matmuls with no conditional. One H100, our
     learner against the single-task anchor (bench/RESULTS.md): 0.517 -> 0.683 of the anchor's rate at 128
-    envs x 10 seeds, 0.771 -> 0.803 at 4,096 x 4. On a CPU a conditional costs nothing and "present" is the
-    faster one; for the conv networks "select" would multiply the rollout's convolutions by E. Stacks of
-    more than ``AUTO_SELECT_MAX_EDGES`` edges stay on "present" (select's work grows with E).
+    envs x 10 seeds, 0.771 -> 0.803 at 4,096 x 4. "fused" is "select" with one first-layer matmul laid out
+    before the rollout's loop (``apply_fused_mlp``): 0.755 -> 0.780 at 128 x 10 and 0.822 -> 0.836 at
+    4,096 x 4 (one H100, side by side). On a CPU a conditional costs nothing and "present" is the faster
+    one; for the conv networks "select" would multiply the rollout's convolutions by E. Stacks of more than
+    ``AUTO_SELECT_MAX_EDGES`` edges stay on "present" (select's work grows with E).
     """
     if mode != "auto":
         return mode
     accelerator = (backend or jax.default_backend()) != "cpu"
-    return "select" if accelerator and arch == "mlp" and num_edges <= AUTO_SELECT_MAX_EDGES else "present"
+    return "fused" if accelerator and arch == "mlp" and num_edges <= AUTO_SELECT_MAX_EDGES else "present"
 
 
 def apply_stack(
@@ -310,8 +317,12 @@ def apply_stack(
 ) -> tuple[jax.Array, jax.Array]:
     """(logits [B, A], value [B]) where sample b uses the network of edge ``edge[b]``.
 
-    Negative edge indices (no edge) are clipped to 0; callers mask such samples out.
+    Negative edge indices (no edge) are clipped to 0; callers mask such samples out. ``params`` may be a
+    ``FusedMLPStack`` (``fuse_stack``), which runs the "fused" mode.
     """
+    if isinstance(params, FusedMLPStack):
+        num_edges = params.params["params"][_MLP_TOWERS[0][0]]["kernel"].shape[0]
+        return apply_fused_mlp(params.params, obs, jnp.clip(edge, 0, num_edges - 1), params.first)
     num_edges = jax.tree.leaves(params)[0].shape[0]
     if mode not in EDGE_APPLY:
         raise ValueError(f"edge_apply must be one of {EDGE_APPLY}, got {mode!r}")
@@ -325,7 +336,9 @@ def apply_stack(
         return apply_present(module, params, obs, edge)
     if mode == "group":
         return apply_grouped(module, params, obs, edge)
-    if mode == "select":
+    if mode == "fused" and isinstance(module, MLPActorCritic):
+        return apply_fused_mlp(params, obs, edge)
+    if mode in ("select", "fused"):
         logits_all, values_all = jax.vmap(lambda p: module.apply(p, obs))(params)  # [E, B, A], [E, B]
         onehot = jax.nn.one_hot(edge, logits_all.shape[0], dtype=logits_all.dtype)  # [B, E]
         logits = jnp.einsum("eba,be->ba", logits_all, onehot)
@@ -334,6 +347,69 @@ def apply_stack(
     per_sample = jax.tree.map(lambda p: p[edge], params)
     logits, value = jax.vmap(lambda p, o: module.apply(p, o[None]))(per_sample, obs)
     return logits[:, 0], value[:, 0]
+
+
+#: The parameter names of ``MLPActorCritic``'s layers: (first, second, head) of the actor, then of the critic.
+_MLP_TOWERS = (("Dense_0", "Dense_1", "Dense_2"), ("Dense_3", "Dense_4", "Dense_5"))
+
+
+@struct.dataclass
+class FusedMLPStack:
+    """An ``MLPActorCritic`` stack with its first layers already laid out for ``apply_fused_mlp``.
+
+    Why: a rollout applies the same parameters at every step; laying the first layers out once before
+    its loop (``fuse_stack``) keeps that copy out of the loop whatever XLA's loop passes decide.
+    ``apply_stack`` accepts it wherever it accepts the stack itself.
+    """
+
+    params: Any  # the stack, as ``init_stack`` makes it
+    first: jax.Array  # [features, E x 2 x hidden]: both towers' first-layer kernels of every edge, side by side
+
+
+def _fused_first(params: Any) -> jax.Array:
+    p = params["params"]
+    (a0, _, _), (c0, _, _) = _MLP_TOWERS
+    w = jnp.concatenate([p[a0]["kernel"], p[c0]["kernel"]], -1)  # [E, F, 2H]
+    return jnp.transpose(w, (1, 0, 2)).reshape(w.shape[1], -1)
+
+
+def fuse_stack(module: nn.Module, params: Any, mode: str) -> Any:
+    """``params`` as the rollout of mode ``mode`` applies them: a ``FusedMLPStack`` for "fused" on an MLP
+    stack of several edges, else ``params`` unchanged."""
+    if mode != "fused" or not isinstance(module, MLPActorCritic) or jax.tree.leaves(params)[0].shape[0] == 1:
+        return params
+    return FusedMLPStack(params=params, first=_fused_first(params))
+
+
+def apply_fused_mlp(
+    params: Any, obs: jax.Array, edge: jax.Array, first: jax.Array | None = None
+) -> tuple[jax.Array, jax.Array]:
+    """``apply_stack``'s "fused" mode for an ``MLPActorCritic`` stack (``edge`` in [0, E)).
+
+    Why: "select" runs the E networks as a dot batched over the edge axis; the GPU programs then hold
+    layout transposes of the stacked [E, features, hidden] first-layer kernels inside their loops, and the
+    first layer is most of the network's work. Here both towers' first layers of all edges form one
+    [features, E x 2H] matrix (``first``, laid out by ``fuse_stack`` before a rollout's loop; computed
+    here if not given), one matmul gives every edge's first layer, each sample keeps its own edge's, and
+    the later (hidden x hidden) layers run for every edge on that one input and are picked again. A
+    sample's result is its edge's network on its observation, as in "select", to float round-off.
+    """
+    p = params["params"]
+    (a0, a1, a2), (c0, c1, c2) = _MLP_TOWERS
+    num_edges, _, hidden = p[a0]["kernel"].shape
+    w = _fused_first(params) if first is None else first
+    x = _preprocess(obs).reshape(obs.shape[0], -1)
+    onehot = jax.nn.one_hot(edge, num_edges, dtype=x.dtype)  # [B, E]
+    h = jnp.einsum("bej,be->bj", (x @ w).reshape(x.shape[0], num_edges, 2 * hidden), onehot)
+    h = jnp.tanh(h + onehot @ jnp.concatenate([p[a0]["bias"], p[c0]["bias"]], -1))  # [B, 2H]
+
+    def dense(name: str, z: jax.Array) -> jax.Array:  # every edge's layer on z [B, in], each sample's kept
+        out = jnp.einsum("bj,ejk->bek", z, p[name]["kernel"]) + p[name]["bias"][None]
+        return jnp.einsum("bek,be->bk", out, onehot)
+
+    logits = dense(a2, jnp.tanh(dense(a1, h[:, :hidden])))
+    value = dense(c2, jnp.tanh(dense(c1, h[:, hidden:])))
+    return logits, value[:, 0]
 
 
 def loss_edge_apply(mode: str) -> str:

@@ -30,6 +30,7 @@ from lsts_jax.agents.networks import (
     NetworkConfig,
     apply_stack,
     critic_labels,
+    fuse_stack,
     init_stack,
     loss_edge_apply,
     make_network,
@@ -232,8 +233,14 @@ class PPO:
         opt_state = jax.vmap(self.tx.init)(params)
         return PPOState(params=params, opt_state=opt_state, updates=jnp.zeros((), jnp.int32))
 
+    def rollout_params(self, params: Any) -> Any:
+        """``params`` as a rollout's steps apply them (``apply``, ``act``): laid out once before the rollout's
+        loop where the mode has a layout of its own (``networks.fuse_stack``), else unchanged."""
+        return fuse_stack(self.network, params, self.edge_apply)
+
     def apply(self, params: Any, obs: jax.Array, edge: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """(logits [B, A], value [B]) for a batch whose samples use their own edge's policy."""
+        """(logits [B, A], value [B]) for a batch whose samples use their own edge's policy (``params``: the
+        stack, or ``rollout_params`` of it)."""
         return apply_stack(self.network, params, obs, edge, self.edge_apply)
 
     def act(

@@ -127,6 +127,7 @@ def rollout(
     """
     num_envs = batch.obs.shape[0]
     step_env = jax.vmap(task_env.step_split, in_axes=(0, 0, 0, None, 0, 0))
+    acting = learner.rollout_params(params)  # laid out for the steps once, outside the scan
     # every step's keys, split before the scan in batched calls (the same keys as splitting inside it)
     k_act, k_env = jnp.moveaxis(jax.vmap(jax.random.split)(jax.random.split(key, num_steps)), 1, 0)
     env_keys = jax.vmap(lambda k: jax.vmap(lambda e: jax.random.split(e, 3))(jax.random.split(k, num_envs)))(k_env)
@@ -142,7 +143,7 @@ def rollout(
         testing = act_greedy if held_envs is None else tested_envs(greedy, greedy_targets, b.state.target)
         may_continue = ~jnp.broadcast_to(jnp.asarray(testing, bool), (num_envs,))
         from_s0 = ~may_continue if s0_envs is None else ~may_continue | s0_envs
-        action, logp, value, log_probs = learner.act_log_probs(params, b.obs, edge, k_act, greedy=act_greedy)
+        action, logp, value, log_probs = learner.act_log_probs(acting, b.obs, edge, k_act, greedy=act_greedy)
         obs, state, info = step_env(k_envs, b.state, action, ctx, may_continue, from_s0)
         if trainable is not None:
             ok = trainable[edge]
@@ -159,7 +160,7 @@ def rollout(
     batch, ((obs, action, logp, value, log_probs), infos) = scan_packed(one, batch, (k_act, env_keys), (num_envs,))
     traj = Transition(obs=obs, edge=infos.edge, learn=infos.learn, action=action, logp=logp, value=value,
                       reward=infos.reward, done=infos.done, log_probs=log_probs)
-    _, last_value = learner.apply(params, batch.obs, batch.state.exec_edge)
+    _, last_value = learner.apply(acting, batch.obs, batch.state.exec_edge)
     return batch, traj, infos, last_value
 
 
