@@ -229,16 +229,36 @@ class Background:
         return self._value
 
 
-def run_chunk(program: Callable[[Any], Any], state: Any, num_seeds: int) -> Any:
-    """``program(state)`` for a batch of ``num_seeds`` seeds, waited for; an allocator failure inside it is
-    one :class:`TrainingError` line (the seeds in the batch and XLA's first line) instead of XLA's traceback."""
+@contextlib.contextmanager
+def _allocator_errors(num_seeds: int) -> Any:
+    """An allocator failure inside the block is one :class:`TrainingError` line (the seeds in the batch and
+    XLA's first line) instead of XLA's traceback."""
     try:
-        return jax.block_until_ready(program(state))
+        yield
     except jax.errors.JaxRuntimeError as e:
         if "RESOURCE_EXHAUSTED" not in str(e):
             raise
         raise TrainingError(f"out of device memory in a chunk of {num_seeds} seed(s) "
                             f"({str(e).splitlines()[0]}): use fewer seeds or envs") from None
+
+
+def launch_chunk(program: Callable[[Any], Any], state: Any, num_seeds: int) -> Any:
+    """``program(state)`` dispatched, not waited for (JAX returns before the device is done), so that the
+    host's work on the chunk before it overlaps this one; :func:`finish_chunk` waits."""
+    with _allocator_errors(num_seeds):
+        return program(state)
+
+
+def finish_chunk(result: Any, num_seeds: int) -> Any:
+    """A :func:`launch_chunk` result, waited for."""
+    with _allocator_errors(num_seeds):
+        return jax.block_until_ready(result)
+
+
+def run_chunk(program: Callable[[Any], Any], state: Any, num_seeds: int) -> Any:
+    """``program(state)`` for a batch of ``num_seeds`` seeds, waited for; an allocator failure inside it is
+    one :class:`TrainingError` line (the seeds in the batch and XLA's first line) instead of XLA's traceback."""
+    return finish_chunk(launch_chunk(program, state, num_seeds), num_seeds)
 
 
 def _evaluation_fn(run: Any, episodes: int) -> Any:
@@ -616,17 +636,31 @@ def train(
             "wall_seconds_total": before["wall_seconds"] + time.time() - t_start,
         }
 
-    def save() -> None:
+    def save(st: Any, step: int, in_batch: np.ndarray) -> None:
         nonlocal saved, last_save
-        ckpt.save(chunks, state, meta_expected | {"chunks": chunks, "batch": [int(b) for b in batch],
-                                                  "batch_sizes": sorted(sizes_used)} | totals())
-        saved, last_save = chunks, time.time()
+        ckpt.save(step, st, meta_expected | {"chunks": step, "batch": [int(b) for b in in_batch],
+                                             "batch_sizes": sorted(sizes_used)} | totals())
+        saved, last_save = step, time.time()
+
+    def record(st: Any, step: int, in_batch: np.ndarray) -> None:
+        """The host's work on a finished chunk (its metrics, a checkpoint when due, the progress line); the
+        loop does it while the next chunk runs on the device."""
+        metrics_log.log_chunk(step, seeds, st, in_batch)
+        if ckpt is not None and dist.agree(time.time() - last_save >= checkpoint_every):
+            save(st, step, in_batch)
+        if table_row and progress:
+            bar.line(seeds, dist.host_view(st), config.budget, conv_fn(st), len(in_batch), label=name)
+        else:
+            bar.update(seeds, dist.host_view(st), config.budget)
 
     def stopping() -> bool:
         return (max_chunks is not None and chunks >= max_chunks) or (
             chunks > first_chunk and dist.agree(stop_request()))
 
     stopped = False
+    # the last finished chunk whose host work (``record``) is still to do: it is done after the next chunk
+    # is dispatched, so the device does not wait for the host's metrics, checkpoint and progress line
+    pending: tuple[Any, int, np.ndarray] | None = None
     with on_sigterm:
         try:
             while (act := active(state)).any():
@@ -638,10 +672,14 @@ def train(
                     compile_for(len(batch), state)
                     sizes_used.add(len(batch))
                 program = compiled[len(batch)]
-                if len(batch) == len(seeds):
-                    new_state = run_chunk(program, state, len(batch))
-                else:
-                    new_state = _put(state, batch, run_chunk(program, _take(state, batch), len(batch)))
+                whole = len(batch) == len(seeds)
+                launched = launch_chunk(program, state if whole else _take(state, batch), len(batch))
+                if pending is not None:
+                    record(*pending)
+                    pending = None
+                new_state = finish_chunk(launched, len(batch))
+                if not whole:
+                    new_state = _put(state, batch, new_state)
                 if not table_row and bool(np.any(nan := dist.to_host(new_state.nan))):
                     bad = [s for s, n in zip(seeds, nan, strict=True) if n]
                     good = ckpt.verified_step if ckpt is not None else None
@@ -649,19 +687,16 @@ def train(
                     raise TrainingError(f"NaN in the losses for seed(s) {bad}: run stopped{where}")
                 state = new_state
                 chunks += 1
-                metrics_log.log_chunk(chunks, seeds, state, batch)
-                if ckpt is not None and dist.agree(time.time() - last_save >= checkpoint_every):
-                    save()
-                if table_row and progress:
-                    bar.line(seeds, dist.host_view(state), config.budget, conv_fn(state), len(batch), label=name)
-                else:
-                    bar.update(seeds, dist.host_view(state), config.budget)
+                pending = (state, chunks, batch)
+            if pending is not None:
+                record(*pending)
         finally:
             bar.close()
             metrics_log.close()
     finished = not active(state).any()
     if ckpt is not None and saved != chunks and not (table_row and finished):
-        save()  # the last chunk, whatever ended the loop (done, limit, SIGTERM); a finished row keeps none
+        save(state, chunks, batch)  # the last chunk, whatever ended the loop (done, limit, SIGTERM); a
+        # finished row keeps none
     run_seconds = run_so_far()
     if ckpt is not None:
         ckpt.close()

@@ -303,6 +303,27 @@ def full_tiny_run(doorkey, tmp_path_factory):
     return _train(env, params, spec, out=str(tmp_path_factory.mktemp("full")), **RESUME_KW)
 
 
+def test_the_host_records_a_chunk_while_the_next_one_runs(doorkey, tmp_path, monkeypatch):
+    """The driver dispatches chunk k + 1 before its host work on chunk k (metrics, checkpoint, progress), so
+    the device does not wait for the host between chunks; every chunk is still recorded and checkpointed
+    (a per-chunk checkpoint holds that chunk's state), the last one after the loop."""
+    import lsts_jax.driver as driver
+    from lsts_jax.metrics import ChunkLogger
+
+    env, params, spec = doorkey
+    events, launch, finish, log = [], driver.launch_chunk, driver.finish_chunk, ChunkLogger.log_chunk
+    monkeypatch.setattr(driver, "launch_chunk", lambda *a: events.append("launch") or launch(*a))
+    monkeypatch.setattr(driver, "finish_chunk", lambda *a: events.append("finish") or finish(*a))
+    monkeypatch.setattr(ChunkLogger, "log_chunk",
+                        lambda self, step, *a: events.append(f"record {step}") or log(self, step, *a))
+    out = _train(env, params, spec, out=str(tmp_path / "run"), max_chunks=3, **RESUME_KW)
+    assert out["chunks"] == 3
+    assert events == ["launch", "finish", "launch", "record 1", "finish", "launch", "record 2", "finish",
+                      "record 3"]
+    steps = sorted(int(d) for d in os.listdir(tmp_path / "run" / "checkpoints") if d.isdigit())
+    assert steps and steps[-1] == 3
+
+
 def test_resume_reproduces_uninterrupted_run(doorkey, full_tiny_run, tmp_path, capsys):
     env, params, spec = doorkey
     kw = RESUME_KW
