@@ -644,7 +644,9 @@ def train(
 
     def record(st: Any, step: int, in_batch: np.ndarray) -> None:
         """The host's work on a finished chunk (its metrics, a checkpoint when due, the progress line); the
-        loop does it while the next chunk runs on the device."""
+        loop does it while the next chunk runs on the device. The metrics and the checkpoint only copy from
+        the device; the progress line's few device computations queue behind the running chunk, so they
+        come last."""
         metrics_log.log_chunk(step, seeds, st, in_batch)
         if ckpt is not None and dist.agree(time.time() - last_save >= checkpoint_every):
             save(st, step, in_batch)
