@@ -243,8 +243,9 @@ def _allocator_errors(num_seeds: int) -> Any:
 
 
 def launch_chunk(program: Callable[[Any], Any], state: Any, num_seeds: int) -> Any:
-    """``program(state)`` dispatched, not waited for (JAX returns before the device is done), so that the
-    host's work on the chunk before it overlaps this one; :func:`finish_chunk` waits."""
+    """``program(state)`` for a batch of ``num_seeds`` seeds, dispatched, not waited for (JAX returns before
+    the device is done), so that the host's work on the chunk before it overlaps this one;
+    :func:`finish_chunk` waits. In both, an allocator failure is one :class:`TrainingError` line."""
     with _allocator_errors(num_seeds):
         return program(state)
 
@@ -254,11 +255,6 @@ def finish_chunk(result: Any, num_seeds: int) -> Any:
     with _allocator_errors(num_seeds):
         return jax.block_until_ready(result)
 
-
-def run_chunk(program: Callable[[Any], Any], state: Any, num_seeds: int) -> Any:
-    """``program(state)`` for a batch of ``num_seeds`` seeds, waited for; an allocator failure inside it is
-    one :class:`TrainingError` line (the seeds in the batch and XLA's first line) instead of XLA's traceback."""
-    return finish_chunk(launch_chunk(program, state, num_seeds), num_seeds)
 
 
 def _evaluation_fn(run: Any, episodes: int) -> Any:

@@ -27,6 +27,7 @@ from lsts_jax.curricula import common
 from lsts_jax.curricula.lsts import make_run
 from lsts_jax.spec import parse_spec
 from lsts_jax.tasks import make_context
+from tests.test_guarded_loop import _loop_text
 from tests.test_lsts import TINY
 
 E = 4
@@ -168,9 +169,8 @@ def _laid_out_first_layers(hlo: str, shape: tuple[int, ...]) -> tuple[int, int]:
     (the loops' computations and the fusions they call)."""
     dims = ",".join(str(d) for d in shape)
     pattern = r"= f32\[" + dims + r"\]\{[\d,]+\} (?:fusion|copy|transpose|concatenate)\("
-    blocks = re.split(r"\n(?=%|ENTRY )", hlo)
-    entry = sum(len(re.findall(pattern, b)) for b in blocks if b.startswith("ENTRY "))
-    return entry, sum(len(re.findall(pattern, b)) for b in blocks if not b.startswith("ENTRY "))
+    outside_entry = len(re.findall(pattern, _loop_text(hlo)))
+    return len(re.findall(pattern, hlo)) - outside_entry, outside_entry
 
 
 def test_a_fused_rollout_lays_the_first_layers_out_once_outside_its_loop(doorkey):

@@ -127,7 +127,10 @@ def test_the_driver_refuses_a_chunk_that_does_not_fit_and_an_allocator_failure_i
     def exhausted(state):
         raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 26479004440 bytes.")
 
-    from lsts_jax.driver import run_chunk
+    from lsts_jax.driver import finish_chunk, launch_chunk
+
+    def run_chunk(program, state, n):  # as the training loop runs a chunk: dispatched, then waited for
+        return finish_chunk(launch_chunk(program, state, n), n)
 
     with pytest.raises(TrainingError, match="out of device memory in a chunk of 3 seed.*26479004440"):
         run_chunk(exhausted, {"x": jnp.zeros((3, 2))}, 3)

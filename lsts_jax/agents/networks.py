@@ -15,9 +15,9 @@ evaluated by ``apply_stack`` in one of these ways:
 * ``"select"``: run all E networks on the whole batch (dense matmuls, E x the FLOPs) and pick each
   sample's edge. The gradient of an unselected edge is exactly zero here too.
 * ``"fused"``: "select"'s work for the MLP written as one matmul: the first layers of every edge and both
-  towers are laid side by side as one [features, E x 2 x hidden] matrix (an explicit transpose of the stack,
-  which XLA hoists out of a rollout's loop), and the later layers run on each sample's own first-layer
-  output. Other networks: "select".
+  towers are laid side by side as one [features, E x 2 x hidden] matrix (a transpose of the stack, made once
+  per rollout before its loop: ``fuse_stack``, ``PPO.rollout_params``), and the later layers run on each
+  sample's own first-layer output. Other networks: "select".
 * ``"gather"``: gather each sample's parameters and vmap over samples (per-sample mat-vecs). Fewer FLOPs,
   but it reads one weight copy per sample.
 
@@ -320,9 +320,9 @@ def apply_stack(
     Negative edge indices (no edge) are clipped to 0; callers mask such samples out. ``params`` may be a
     ``FusedMLPStack`` (``fuse_stack``), which runs the "fused" mode.
     """
-    if isinstance(params, FusedMLPStack):
-        num_edges = params.params["params"][_MLP_TOWERS[0][0]]["kernel"].shape[0]
-        return apply_fused_mlp(params.params, obs, jnp.clip(edge, 0, num_edges - 1), params.first)
+    first = None
+    if isinstance(params, FusedMLPStack):  # laid out by ``fuse_stack`` for "fused"
+        params, first, mode = params.params, params.first, "fused"
     num_edges = jax.tree.leaves(params)[0].shape[0]
     if mode not in EDGE_APPLY:
         raise ValueError(f"edge_apply must be one of {EDGE_APPLY}, got {mode!r}")
@@ -337,7 +337,7 @@ def apply_stack(
     if mode == "group":
         return apply_grouped(module, params, obs, edge)
     if mode == "fused" and isinstance(module, MLPActorCritic):
-        return apply_fused_mlp(params, obs, edge)
+        return apply_fused_mlp(params, obs, edge, first)
     if mode in ("select", "fused"):
         logits_all, values_all = jax.vmap(lambda p: module.apply(p, obs))(params)  # [E, B, A], [E, B]
         onehot = jax.nn.one_hot(edge, logits_all.shape[0], dtype=logits_all.dtype)  # [B, E]
