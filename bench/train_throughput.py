@@ -54,6 +54,7 @@ ABLATIONS: dict[str, dict[str, str]] = {
     "select": {"ppo.network.edge_apply": "select"},  # every edge's network on the batch, then select
     "fused": {"ppo.network.edge_apply": "fused"},  # select with one first-layer matmul (auto's GPU MLP mode)
     "present": {"ppo.network.edge_apply": "present"},  # one network per edge present (auto's choice on a CPU)
+    "flat_adam": {"ppo.flat_adam": "true"},  # Adam's moments as one flat vector per edge (round-off only)
 }
 ABLATIONS["lean"] = {k: v for name in ("no_rollback", "no_greedy", "completion", "no_avoid")
                      for k, v in ABLATIONS[name].items()}
@@ -292,7 +293,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="LSTS config override for ours (and the PPO shape of both), e.g. train_edges=current")
     ap.add_argument("--ablate", default="", help=f"comma list of extra ours rows: {', '.join(ABLATIONS)} "
-                    "(each switches one piece off; 'lean' all four of no_rollback, no_greedy, completion, no_avoid)")
+                    "(each switches one piece off or another implementation on; 'lean': all four of no_rollback, "
+                    "no_greedy, completion, no_avoid)")
     ap.add_argument("--compile-workers", type=int, default=1,
                     help="> 1: compile every configuration first, in this many threads, then time them one by one")
     ap.add_argument("--ci", action="store_true", help="CPU smoke size: mlp, 16 envs, 1 seed, 2 iterations")

@@ -459,8 +459,9 @@ def _jsonable(x: Any) -> Any:
 #: Config fields that choose how a result is computed, not what: a stored row that differs only in these is
 #: today's result (``ppo.network.edge_apply``: every mode computes the same forward pass, to float round-off,
 #: ``tests/test_edge_apply.py``; bit for bit for the MLP on some CPUs; GPU runs are not bit-reproducible
-#: anyway).
-RESULT_NEUTRAL_FIELDS = ("network.edge_apply",)
+#: anyway; ``ppo.flat_adam``: the same Adam update on one flat vector per edge, to float round-off,
+#: ``tests/test_ppo.py``).
+RESULT_NEUTRAL_FIELDS = ("network.edge_apply", "ppo.flat_adam")
 
 #: Fields added after results were stored, with the value that reproduces the behaviour from before they
 #: existed: a stored row that lacks one matches today's config when today's holds that value.

@@ -78,6 +78,11 @@ class PPOConfig:
     # (10 of 10 Door-Key seeds identical) and turns DiRL's dead ends from 8 of 10 seeds into 1 of 10
     # (bench/RESULTS.md, Findings).
     rollback_kl: float | None = 0.3
+    # Adam's moments as one flat vector per edge (``optax.flatten``) instead of one array per parameter leaf:
+    # the same update up to float rounding, with two moment arrays per edge for the update, the edge
+    # selections and the focus gather/scatter to touch instead of two per leaf (fewer small kernels per
+    # iteration; bench/RESULTS.md, PPO training throughput). Off: the per-leaf moments of PureJaxRL.
+    flat_adam: bool = False
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def __post_init__(self) -> None:
@@ -220,9 +225,10 @@ class PPO:
         #: the mode the rollout's forward passes run (``network.edge_apply`` with "auto" resolved for the
         #: default backend, read when the learner is built, before tracing)
         self.edge_apply = resolve_edge_apply(config.network.edge_apply, config.network.arch, num_edges)
-        adam = optax.adam(config.lr, eps=config.adam_eps)
+        flat = optax.flatten if config.flat_adam else (lambda tx: tx)
+        adam = flat(optax.adam(config.lr, eps=config.adam_eps))
         if config.critic_lr is not None:  # the reference run's two learning rates (actor, critic)
-            critic = optax.adam(config.critic_lr, eps=config.adam_eps)
+            critic = flat(optax.adam(config.critic_lr, eps=config.adam_eps))
             adam = optax.multi_transform({"actor": adam, "critic": critic}, critic_labels)
         clip = [] if config.max_grad_norm is None else [optax.clip_by_global_norm(config.max_grad_norm)]
         self.tx = optax.chain(*clip, adam)
@@ -312,7 +318,8 @@ class PPO:
         state, stopped = carry
         traj, adv, ret = mb
         (loss, metrics), grads = jax.value_and_grad(self.loss, has_aux=True)(state.params, traj, adv, ret)
-        updates, new_opt = jax.vmap(self.tx.update)(grads, state.opt_state, state.params)
+        # Adam and the norm clip read no parameters (a flat Adam would otherwise ravel them every step)
+        updates, new_opt = jax.vmap(self.tx.update)(grads, state.opt_state)
         new_params = optax.apply_updates(state.params, updates)
         if self.config.target_kl is not None:
             stopped = stopped | (metrics["approx_kl"] > 1.5 * self.config.target_kl)
