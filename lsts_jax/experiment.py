@@ -460,7 +460,7 @@ def _jsonable(x: Any) -> Any:
 #: today's result (``ppo.network.edge_apply``: every mode computes the same forward pass, to float round-off,
 #: ``tests/test_edge_apply.py``; bit for bit for the MLP on some CPUs; GPU runs are not bit-reproducible
 #: anyway; ``ppo.flat_adam``: the same Adam update on one flat vector per edge, to float round-off,
-#: ``tests/test_ppo.py``).
+#: ``tests/test_flat_adam.py``).
 RESULT_NEUTRAL_FIELDS = ("network.edge_apply", "ppo.flat_adam")
 
 #: Fields added after results were stored, with the value that reproduces the behaviour from before they
