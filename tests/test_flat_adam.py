@@ -69,13 +69,9 @@ def test_flat_adam_updates_as_the_per_leaf_adam_does(focus):
 
 
 def test_flat_adam_keeps_two_moment_vectors_per_edge():
-    learners = _learners()
-    leaves = {}
-    for flat, learner in learners.items():
-        state = learner.init(jax.random.PRNGKey(0), jnp.zeros((OBS,)))
-        leaves[flat] = [x for x in jax.tree.leaves(state.opt_state) if x.ndim > 1]
-    n_params = len(jax.tree.leaves(learners[False].init(jax.random.PRNGKey(0), jnp.zeros((OBS,))).params))
-    assert len(leaves[False]) == 2 * n_params
+    states = {flat: learner.init(jax.random.PRNGKey(0), jnp.zeros((OBS,))) for flat, learner in _learners().items()}
+    leaves = {flat: [x for x in jax.tree.leaves(st.opt_state) if x.ndim > 1] for flat, st in states.items()}
+    assert len(leaves[False]) == 2 * len(jax.tree.leaves(states[False].params))
     assert [x.shape[0] for x in leaves[True]] == [E, E] and all(x.ndim == 2 for x in leaves[True])
 
 
