@@ -164,10 +164,13 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
         run_s, call_s, chunks, this_call = run_s + dt, call_s + dt, chunks + 1, this_call + 1
         ev = [float(v) for v in m["eval_success"][:, -1]]
         shown = ev[0] if seeds == 1 else ev  # a number for one seed (the older JSON form), else a list
-        steps = int(m["env_steps"][0, -1])
+        # the interactions the evaluated policy learned from (the cycle's own batch is collected beside
+        # its evaluation episodes and learned from in the next cycle)
+        steps = int(m["eval_env_steps"][0, -1])
         curve.append(
             {
                 "env_steps": steps,
+                "collected_env_steps": int(m["env_steps"][0, -1]),
                 "eval_success": shown,
                 "train_success": float(m["train_success"].mean()),
                 "wall_s": round(run_s, 2),

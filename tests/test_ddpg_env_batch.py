@@ -57,8 +57,52 @@ def test_bfloat16_layers_keep_float32_parameters_and_outputs():
     carry, m = trainer.run(trainer.init(jax.random.PRNGKey(0)), 3)
     assert all(x.dtype == np.float32 for x in jax.tree.leaves(carry.agent.actor))
     loss = np.asarray(m["critic_loss"])
-    assert loss.dtype == np.float32 and np.isfinite(loss).all()
+    assert loss.dtype == np.float32 and np.isnan(loss[0]) and np.isfinite(loss[1:]).all()  # cycle 0 collects only
     acts = ddpg_her.policy(carry.agent, np.zeros((3, 4), np.float32), np.zeros(3, np.int32))
     assert acts.dtype == np.float32
     with pytest.raises(ValueError, match="ddpg.dtype must be one of"):
         ddpg_her.DDPGHERConfig(dtype="float16")
+
+
+def _driver(n: int = 2, n_eval: int = 4, eval_every: int = 1):
+    cfg = replace(SMALL, hidden=(16,), num_envs=n, n_batches=2, batch_size=16, eval_envs=n_eval,
+                  eval_every=eval_every, buffer_episodes=16)
+    return cfg, ddpg_her.make_trainer(PointGoal(), cfg)
+
+
+def test_cycle_zero_only_collects_and_evaluation_episodes_stay_out_of_the_ring():
+    """A cycle learns on what is stored, then collects: cycle 0 leaves the policy as initialised. The
+    evaluation episodes share the cycle's rollout but never reach the ring, the normalisers or env_steps."""
+    cfg, trainer = _driver()
+    T = PointGoal.episode_length
+    carry = trainer.init(jax.random.PRNGKey(0))
+    one, m1 = trainer.run(carry, 1)
+    for a, b in zip(jax.tree.leaves(carry.agent.actor), jax.tree.leaves(one.agent.actor), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert int(one.buffer.size[0]) == cfg.num_envs
+    assert float(one.agent.obs_norm.count[0]) == cfg.num_envs * (T + 1)
+    assert int(m1["env_steps"][0]) == cfg.num_envs * T and int(m1["eval_env_steps"][0]) == 0
+    assert np.isnan(np.asarray(m1["critic_loss"][0])) and np.isfinite(np.asarray(m1["eval_success"][0]))
+    two, m2 = trainer.run(one, 1)
+    changed = [not np.array_equal(np.asarray(a), np.asarray(b))
+               for a, b in zip(jax.tree.leaves(one.agent.actor), jax.tree.leaves(two.agent.actor), strict=True)]
+    assert any(changed) and int(two.buffer.size[0]) == 2 * cfg.num_envs
+    assert int(m2["eval_env_steps"][0]) == cfg.num_envs * T and np.isfinite(np.asarray(m2["critic_loss"][0]))
+
+
+def test_evaluation_runs_the_deterministic_policy_beside_the_exploring_episodes():
+    """On an evaluation cycle one rollout of num_envs + eval_envs episodes runs: the first num_envs explore
+    (and are stored), the rest act deterministically; the evaluation's success is theirs."""
+    cfg, trainer = _driver(n_eval=16)
+    n, n_eval = cfg.num_envs, cfg.eval_envs
+    carry = trainer.init(jax.random.PRNGKey(1))
+    _, k_roll, _ = jax.random.split(carry.key, 3)  # the cycle's own split
+    noisy, _ = trainer.rollout(carry.agent, k_roll, n + n_eval, True)
+    greedy, _ = trainer.rollout(carry.agent, k_roll, n + n_eval, False)
+    after, m = trainer.run(carry, 1)
+    np.testing.assert_allclose(np.asarray(after.buffer.act[0, :n]), np.asarray(noisy.act[:n]), rtol=1e-6)
+    env = PointGoal()
+    reached = np.asarray(env.compute_reward(greedy.ag[:, 1:], greedy.goal[:, None]) == 0.0).any(1)
+    assert 0.0 < reached[n:].mean() < 1.0  # an evaluation that some episodes pass and some fail
+    np.testing.assert_allclose(float(m["eval_success"][0]), reached[n:].mean(), rtol=1e-6)
+    assert not np.allclose(np.asarray(noisy.act[n:]), np.asarray(greedy.act[n:]))  # the noise is real

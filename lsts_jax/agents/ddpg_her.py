@@ -456,6 +456,16 @@ def _build(env: Any, config: DDPGHERConfig):
     Episodes run for ``env.episode_length`` steps without resetting on success (HER needs whole episodes);
     ``success`` is panda-gym's: the goal was reached at some step (the episode would have ended there).
     Evaluation episodes (deterministic policy) are not counted in ``env_steps``.
+
+    A cycle learns first and collects after: ``learn`` on the episodes collected so far (skipped in cycle
+    0, whose ring is empty), then one batched rollout, then the new episodes go into the ring and the
+    normalisers. Over a run this is the same sequence as collect-then-learn (collect, learn, collect, learn,
+    ...); what it buys is the evaluation: on an evaluation cycle the ``eval_envs`` deterministic episodes of
+    the just-updated policy run in the same env batch as the cycle's ``num_envs`` exploring ones, so they
+    share its 50 control steps instead of running 50 more after them (the GPU is latency-bound at these
+    batches: the extra episodes cost a few percent of the rollout, not a second rollout). Evaluation
+    episodes never enter the ring, the normalisers or ``env_steps``; ``eval_env_steps`` is the number of
+    training interactions the evaluated policy learned from.
     """
     sl = env.goal_slices
     obs_size, goal_size, act_size = env.obs_dim, env.goal_size, env.action_size
@@ -468,14 +478,16 @@ def _build(env: Any, config: DDPGHERConfig):
     def batched(f):
         return env_batched(f, cfg.env_batch)
 
-    def rollout(agent: DDPGState, key: jax.Array, n: int, explore: bool) -> tuple[Episodes, dict]:
+    def episodes(agent: DDPGState, key: jax.Array, n: int, explore: bool | jax.Array) -> tuple[Episodes, jax.Array]:
+        """n episodes (``explore``: one bool, or bool[n] per episode) and bool[T, n]: the goal holds at step t."""
         k_reset, k_steps = jax.random.split(key)
         states = batched(env.reset)(jax.random.split(k_reset, n))
         edge = jnp.zeros(n, jnp.int32)
+        mode = explore if isinstance(explore, bool) else jnp.asarray(explore)[:, None]
 
         def body(s, k):
             o, ag, g = split(s.obs)
-            a = act(agent, jnp.concatenate([o, g], -1), edge, k, explore)
+            a = act(agent, jnp.concatenate([o, g], -1), edge, k, mode)
             s2 = batched(env.step)(s, a)
             return s2, (o, ag, a, s2.info["is_success"])
 
@@ -488,8 +500,11 @@ def _build(env: Any, config: DDPGHERConfig):
             goal=g0,
             act=a.swapaxes(0, 1),
         )
-        stats = {"success": jnp.mean(jnp.any(succ > 0, axis=0)), "success_final": jnp.mean(succ[-1])}
-        return eps, stats
+        return eps, succ > 0
+
+    def rollout(agent: DDPGState, key: jax.Array, n: int, explore: bool) -> tuple[Episodes, dict]:
+        eps, succ = episodes(agent, key, n, explore)
+        return eps, {"success": jnp.mean(jnp.any(succ, axis=0)), "success_final": jnp.mean(succ[-1])}
 
     def init_carry(key: jax.Array) -> TrainCarry:
         k_agent, k_run = jax.random.split(key)
@@ -498,30 +513,43 @@ def _build(env: Any, config: DDPGHERConfig):
         return TrainCarry(agent, buf, k_run, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
     def cycle(c: TrainCarry, _):
-        key, k_roll, k_learn, k_eval = jax.random.split(c.key, 4)
-        eps, stats = rollout(c.agent, k_roll, cfg.num_envs, True)
-        edge = jnp.zeros(cfg.num_envs, jnp.int32)
-        buf = add_episodes(c.buffer, eps, edge)
-        agent = update_normalizers(c.agent, eps, edge)
-        agent, m = learn(agent, buf, k_learn, env.compute_reward)
-        steps = c.env_steps + cfg.num_envs * T
-        if cfg.eval_envs > 0:
+        key, k_roll, k_learn = jax.random.split(c.key, 3)
+
+        def learned(agent: DDPGState) -> tuple[DDPGState, dict]:
+            return learn(agent, c.buffer, k_learn, env.compute_reward)
+
+        def skipped(agent: DDPGState) -> tuple[DDPGState, dict]:  # cycle 0: nothing stored yet
+            shapes = jax.eval_shape(learned, agent)[1]
+            return agent, jax.tree.map(lambda sd: jnp.full(sd.shape, jnp.nan, sd.dtype), shapes)
+
+        # every seed of make_trainer's seed vmap counts the same cycles: an unbatched predicate keeps a cond
+        agent, m = jax.lax.cond(any_over_vmap(c.cycle > 0), learned, skipped, c.agent)
+        n, n_eval = cfg.num_envs, cfg.eval_envs
+
+        def explore_only(k: jax.Array) -> tuple[Episodes, jax.Array, jax.Array]:
+            eps, succ = episodes(agent, k, n, True)
+            return eps, succ, jnp.float32(jnp.nan)
+
+        if n_eval > 0:
             do_eval = (c.cycle + 1) % cfg.eval_every == 0
-            # under make_trainer's seed vmap ``c.cycle`` is batched, and a cond with a batched predicate
-            # runs both branches: the evaluation's episodes in every cycle, not every eval_every-th. Every
-            # seed counts the same cycles, so the predicate made unbatched (any seed) keeps it a cond.
-            eval_success = jax.lax.cond(
-                any_over_vmap(do_eval),
-                lambda k: rollout(agent, k, cfg.eval_envs, False)[1]["success"],
-                lambda k: jnp.float32(jnp.nan),
-                k_eval,
-            )
+
+            def with_eval(k: jax.Array) -> tuple[Episodes, jax.Array, jax.Array]:
+                both, succ = episodes(agent, k, n + n_eval, jnp.arange(n + n_eval) < n)
+                eps = jax.tree.map(lambda x: x[:n], both)
+                return eps, succ[:, :n], jnp.mean(jnp.any(succ[:, n:], axis=0)).astype(jnp.float32)
+
+            eps, succ, eval_success = jax.lax.cond(any_over_vmap(do_eval), with_eval, explore_only, k_roll)
             eval_success = jnp.where(do_eval, eval_success, jnp.nan)
         else:
-            eval_success = jnp.float32(jnp.nan)
+            eps, succ, eval_success = explore_only(k_roll)
+        edge = jnp.zeros(n, jnp.int32)
+        buf = add_episodes(c.buffer, eps, edge)
+        agent = update_normalizers(agent, eps, edge)
+        steps = c.env_steps + n * T
         metrics = {
             "env_steps": steps,
-            "train_success": stats["success"],
+            "eval_env_steps": c.env_steps,
+            "train_success": jnp.mean(jnp.any(succ, axis=0)),
             "eval_success": eval_success,
             "critic_loss": m["critic_loss"][0],
             "actor_loss": m["actor_loss"][0],
@@ -560,10 +588,12 @@ def make_trainer(env: Any, config: DDPGHERConfig, seeds: int = 0) -> Trainer:
 
 
 def train(env: Any, config: DDPGHERConfig, key: jax.Array) -> tuple[DDPGState, dict]:
-    """The whole single-task run as one jitted function: ``num_cycles`` cycles of collect / store / learn.
+    """The whole single-task run as one jitted function: ``num_cycles`` cycles of learn / collect / store
+    (cycle 0 only collects: see ``_build``).
 
     Returns the final learner state and per-cycle metrics (``env_steps``, ``train_success``,
-    ``eval_success`` (NaN between evaluations), losses).
+    ``eval_success`` (NaN between evaluations) with ``eval_env_steps``, the interactions the evaluated
+    policy learned from, and the losses (NaN in cycle 0)).
     """
 
     init_carry, run, _ = _build(env, config)
