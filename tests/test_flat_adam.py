@@ -83,3 +83,18 @@ def test_the_lsts_program_runs_with_flat_adam():
     state = jax.jit(run.chunk)(run.init(jax.random.PRNGKey(0)))
     assert all(np.isfinite(x).all() for x in jax.tree.leaves(state.learner.params))
     assert int(state.learner.updates) > 0
+
+
+def test_flat_adam_minibatch_steps_execute_fewer_ops():
+    """With ``flat_adam`` the epochs carry one flat parameter vector per edge, so a minibatch step's update,
+    moments and edge selections are one array each: the compiled update executes fewer XLA ops (what a
+    launch-bound GPU pays for; ``bench.profile_train.executed_ops`` counts them)."""
+    from bench.profile_train import executed_ops
+
+    batch = _batch(jax.random.PRNGKey(1), [0, 1, 2, 0, 1, 2, 0, 1])
+    ops = {}
+    for flat, learner in _learners().items():
+        state = learner.init(jax.random.PRNGKey(0), jnp.zeros((OBS,)))
+        hlo = jax.jit(learner.update).lower(state, batch, jnp.zeros(B), jax.random.PRNGKey(3)).compile().as_text()
+        ops[flat] = executed_ops(hlo)["ops_per_call"]
+    assert ops[True] < 0.9 * ops[False], ops

@@ -214,6 +214,21 @@ def update_means(metrics: dict[str, jax.Array], any_learn: jax.Array) -> dict[st
     return out
 
 
+def _flatten(params: Any) -> jax.Array:
+    """One edge's parameters as one vector, in ``optax.flatten``'s order (the leaves', each raveled)."""
+    return jnp.concatenate([jnp.reshape(x, -1) for x in jax.tree.leaves(params)])
+
+
+def _unflatten(like: Any, flat: jax.Array) -> Any:
+    """``_flatten``'s inverse for a tree shaped like ``like``."""
+    leaves, treedef = jax.tree.flatten(like)
+    out, start = [], 0
+    for x in leaves:
+        out.append(jnp.reshape(flat[start:start + x.size], x.shape))
+        start += x.size
+    return jax.tree.unflatten(treedef, out)
+
+
 class PPO:
     """The learner: ``init``, ``act`` and ``update`` over a stack of E edge policies."""
 
@@ -232,6 +247,12 @@ class PPO:
             adam = optax.multi_transform({"actor": adam, "critic": critic}, critic_labels)
         clip = [] if config.max_grad_norm is None else [optax.clip_by_global_norm(config.max_grad_norm)]
         self.tx = optax.chain(*clip, adam)
+        #: with ``flat_adam`` (one learning rate): ``tx`` on one flat parameter vector per edge, whose state
+        #: is ``tx``'s own (``optax.flatten`` keeps its inner state on the flat vector). ``_update`` then runs
+        #: its minibatch steps on flat parameters, so a step's update, its Adam moments and its edge
+        #: selections are one array each instead of one per parameter leaf.
+        self.flat_tx = (optax.chain(*clip, optax.adam(config.lr, eps=config.adam_eps))
+                        if config.flat_adam and config.critic_lr is None else None)
 
     def init(self, key: jax.Array, obs_example: jax.Array) -> PPOState:
         """Initial parameters for all E edges (independent draws) and their optimiser states."""
@@ -313,13 +334,20 @@ class PPO:
         }
         return jnp.sum(per_edge), metrics
 
-    def _minibatch_step(self, carry: tuple[PPOState, jax.Array], mb: tuple[Transition, jax.Array, jax.Array]):
-        """One minibatch step for every edge with data that has not hit its KL stop (``carry[1]``, bool[E])."""
+    def _minibatch_step(self, carry: tuple[PPOState, jax.Array], mb: tuple[Transition, jax.Array, jax.Array],
+                        tree_of: Any = None):
+        """One minibatch step for every edge with data that has not hit its KL stop (``carry[1]``, bool[E]).
+
+        ``tree_of``: the parameters are flat [E, P] vectors (``flat_tx``) and this gives their tree."""
         state, stopped = carry
         traj, adv, ret = mb
-        (loss, metrics), grads = jax.value_and_grad(self.loss, has_aux=True)(state.params, traj, adv, ret)
+        if tree_of is None:
+            loss_fn, tx = self.loss, self.tx
+        else:
+            loss_fn, tx = (lambda flat, *a: self.loss(tree_of(flat), *a)), self.flat_tx
+        (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, traj, adv, ret)
         # Adam and the norm clip read no parameters (a flat Adam would otherwise ravel them every step)
-        updates, new_opt = jax.vmap(self.tx.update)(grads, state.opt_state)
+        updates, new_opt = jax.vmap(tx.update)(grads, state.opt_state)
         new_params = optax.apply_updates(state.params, updates)
         if self.config.target_kl is not None:
             stopped = stopped | (metrics["approx_kl"] > 1.5 * self.config.target_kl)
@@ -397,6 +425,12 @@ class PPO:
         flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (traj.replace(log_probs=None), adv, ret))
         n = adv.size
         any_learn = jnp.any(traj.learn)
+        tree_of = None
+        if self.flat_tx is not None:  # the epochs run on one flat vector per edge
+            tree_of = jax.vmap(partial(_unflatten, jax.tree.map(lambda x: x[0], state.params)))
+            tree_state = state
+            state = state.replace(params=jax.vmap(_flatten)(state.params))
+        step = partial(self._minibatch_step, tree_of=tree_of)
 
         def epoch(carry, k):
             perm = jax.random.permutation(k, n)
@@ -407,7 +441,7 @@ class PPO:
             # mesh's env axis (if any), so gradients are per-device partial sums that GSPMD all-reduces.
             mbs = constrain_envs(mbs, 1)
             # the per-edge metrics [E] of each minibatch stacked as one array per dtype (step_outputs)
-            return scan_packed(self._minibatch_step, carry, mbs, (num_edges,))
+            return scan_packed(step, carry, mbs, (num_edges,))
 
         stopped = jnp.zeros((num_edges,), bool)
         (new_state, _), (loss, metrics) = scan_packed(
@@ -419,14 +453,17 @@ class PPO:
         out["loss"] = loss[-1, -1]
         out |= update_means(metrics, any_learn)
         if cfg.rollback_kl is not None:  # one more forward pass over the batch (two without stored log-probs)
-            out["update_kl"] = self._update_kl(state.params, new_state.params, constrain_envs(flat[0], 0),
-                                               old_log_probs)
+            old_tree = state.params if tree_of is None else tree_state.params
+            new_tree = new_state.params if tree_of is None else tree_of(new_state.params)
+            out["update_kl"] = self._update_kl(old_tree, new_tree, constrain_envs(flat[0], 0), old_log_probs)
             back = out["rolled_back"] = out["update_kl"] > cfg.rollback_kl
             new_state = PPOState(
                 params=where_edges(back, state.params, new_state.params),
                 opt_state=where_edges(back, state.opt_state, new_state.opt_state),
                 updates=new_state.updates,
             )
+        if tree_of is not None:
+            new_state = new_state.replace(params=tree_of(new_state.params))
         return new_state, out
 
     def _update_kl(self, old_params: Any, new_params: Any, flat: Transition,
