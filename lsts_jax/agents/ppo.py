@@ -78,10 +78,10 @@ class PPOConfig:
     # (10 of 10 Door-Key seeds identical) and turns DiRL's dead ends from 8 of 10 seeds into 1 of 10
     # (bench/RESULTS.md, Findings).
     rollback_kl: float | None = 0.3
-    # Adam's moments as one flat vector per edge (``optax.flatten``) instead of one array per parameter leaf:
-    # the same update up to float rounding, with two moment arrays per edge for the update, the edge
-    # selections and the focus gather/scatter to touch instead of two per leaf (fewer small kernels per
-    # iteration; bench/RESULTS.md, PPO training throughput). Off: the per-leaf moments of PureJaxRL.
+    # Adam's moments as one flat vector per edge (``optax.flatten``) instead of one array per parameter leaf,
+    # and (with one learning rate) the update's epochs on one flat parameter vector per edge: the same update
+    # up to float rounding, with fewer small kernels per iteration, but no faster on an H200 side by side
+    # (bench/RESULTS.md, PPO training throughput). Off: the per-leaf moments of PureJaxRL.
     flat_adam: bool = False
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
