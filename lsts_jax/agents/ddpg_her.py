@@ -462,8 +462,8 @@ def _build(env: Any, config: DDPGHERConfig):
     normalisers. Over a run this is the same sequence as collect-then-learn (collect, learn, collect, learn,
     ...); what it buys is the evaluation: on an evaluation cycle the ``eval_envs`` deterministic episodes of
     the just-updated policy run in the same env batch as the cycle's ``num_envs`` exploring ones, so they
-    share its 50 control steps instead of running 50 more after them (the GPU is latency-bound at these
-    batches: the extra episodes cost a few percent of the rollout, not a second rollout). Evaluation
+    share its 50 control steps instead of running 50 more after them (at these batches the GPU is bound by
+    the steps' latency more than by their width). Evaluation
     episodes never enter the ring, the normalisers or ``env_steps``; ``eval_env_steps`` is the number of
     training interactions the evaluated policy learned from.
     """
