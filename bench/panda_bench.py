@@ -96,6 +96,12 @@ def block(x):
     return jax.block_until_ready(x)
 
 
+def _finite_or_none(x) -> float | None:
+    """``float(x)``, or None for NaN (a loss of a cycle that did not learn), which JSON cannot hold."""
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
 def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float, seed: int = 0,
              seeds: int = 1, ckpt_dir: str | None = None, ckpt_every: float = 60.0,
              max_chunks: int | None = None) -> dict:
@@ -136,7 +142,8 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
             carry, meta = ckpt.restore(carry)
             curve.extend(meta["curve"])
             run_s, per_seed, chunks = float(meta["run_s"]), list(meta["per_seed"]), int(meta["chunks"])
-            res["resumed_at_env_steps"] = curve[-1]["env_steps"] if curve else 0
+            last = curve[-1] if curve else {}
+            res["resumed_at_env_steps"] = last.get("collected_env_steps", last.get("env_steps", 0))
             print(f"  {name}: resumed from {ckpt_dir} at {res['resumed_at_env_steps']} env steps, "
                   f"{run_s:.1f}s of earlier run time", flush=True)
 
@@ -174,7 +181,7 @@ def train_to(name: str, env, cfg: DDPGHERConfig, threshold: float, cap_s: float,
                 "eval_success": shown,
                 "train_success": float(m["train_success"].mean()),
                 "wall_s": round(run_s, 2),
-                "q_mean": float(m["q_mean"][:, -1].mean()),
+                "q_mean": _finite_or_none(m["q_mean"][:, -1].mean()),  # None: no learning yet (cycle 0)
             }
         )
         evs = " ".join(f"{v:.3f}" for v in ev)

@@ -108,7 +108,8 @@ def test_push_run_continues_from_its_checkpoint(tmp_path):
     first = pb.train_to("push", Toy(), cfg, 2.0, 1e9, ckpt_dir=ckpt, max_chunks=2)
     assert len(first["curve"]) == 2 and "resumed_at_env_steps" not in first
     second = pb.train_to("push", Toy(), cfg, 2.0, 1e9, ckpt_dir=ckpt, max_chunks=2)
-    assert second["resumed_at_env_steps"] == first["curve"][-1]["env_steps"] == 40
+    assert second["resumed_at_env_steps"] == first["curve"][-1]["collected_env_steps"] == 40
+    assert first["curve"][-1]["env_steps"] == 20  # the evaluated policy learned from the first chunk's episodes
     drop = lambda curve: [{k: v for k, v in row.items() if k != "wall_s"} for row in curve]
     assert drop(second["curve"]) == drop(full["curve"]) and len(full["curve"]) == 4
     assert second["curve"][-1]["wall_s"] >= first["curve"][-1]["wall_s"]  # run time adds up over calls
