@@ -215,7 +215,10 @@ def update_means(metrics: dict[str, jax.Array], any_learn: jax.Array) -> dict[st
 
 
 def _flatten(params: Any) -> jax.Array:
-    """One edge's parameters as one vector, in ``optax.flatten``'s order (the leaves', each raveled)."""
+    """One edge's parameters as one vector, in ``optax.flatten``'s order (the leaves', each raveled).
+
+    Why not ``jax.flatten_util.ravel_pytree``: its unravel compiles to more ops per minibatch step (95 against
+    90 on XLA:CPU at 128 envs x 10 seeds, ``bench.profile_train.executed_ops``)."""
     return jnp.concatenate([jnp.reshape(x, -1) for x in jax.tree.leaves(params)])
 
 
