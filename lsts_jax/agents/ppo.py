@@ -244,7 +244,8 @@ class PPO:
         #: default backend, read when the learner is built, before tracing)
         self.edge_apply = resolve_edge_apply(config.network.edge_apply, config.network.arch, num_edges)
         flat = optax.flatten if config.flat_adam else (lambda tx: tx)
-        adam = flat(optax.adam(config.lr, eps=config.adam_eps))
+        inner = optax.adam(config.lr, eps=config.adam_eps)
+        adam = flat(inner)
         if config.critic_lr is not None:  # the reference run's two learning rates (actor, critic)
             critic = flat(optax.adam(config.critic_lr, eps=config.adam_eps))
             adam = optax.multi_transform({"actor": adam, "critic": critic}, critic_labels)
@@ -254,8 +255,7 @@ class PPO:
         #: is ``tx``'s own (``optax.flatten`` keeps its inner state on the flat vector). ``_update`` then runs
         #: its minibatch steps on flat parameters, so a step's update, its Adam moments and its edge
         #: selections are one array each instead of one per parameter leaf.
-        self.flat_tx = (optax.chain(*clip, optax.adam(config.lr, eps=config.adam_eps))
-                        if config.flat_adam and config.critic_lr is None else None)
+        self.flat_tx = optax.chain(*clip, inner) if config.flat_adam and config.critic_lr is None else None
 
     def init(self, key: jax.Array, obs_example: jax.Array) -> PPOState:
         """Initial parameters for all E edges (independent draws) and their optimiser states."""
@@ -428,11 +428,11 @@ class PPO:
         flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (traj.replace(log_probs=None), adv, ret))
         n = adv.size
         any_learn = jnp.any(traj.learn)
-        tree_of = None
+        tree_of, start = None, state  # ``start``: the state the epochs carry (flat parameters with flat_tx)
         if self.flat_tx is not None:  # the epochs run on one flat vector per edge
             tree_of = jax.vmap(partial(_unflatten, jax.tree.map(lambda x: x[0], state.params)))
-            tree_state = state
-            state = state.replace(params=jax.vmap(_flatten)(state.params))
+            start = state.replace(params=jax.vmap(_flatten)(state.params))
+        as_tree = tree_of or (lambda params: params)
         step = partial(self._minibatch_step, tree_of=tree_of)
 
         def epoch(carry, k):
@@ -448,26 +448,23 @@ class PPO:
 
         stopped = jnp.zeros((num_edges,), bool)
         (new_state, _), (loss, metrics) = scan_packed(
-            epoch, (state, stopped), jax.random.split(key, cfg.update_epochs), (cfg.num_minibatches, num_edges)
+            epoch, (start, stopped), jax.random.split(key, cfg.update_epochs), (cfg.num_minibatches, num_edges)
         )
         # A rollout with no training data at all (pure roll-ins) leaves the learner untouched.
-        new_state = _unless(~any_learn, state, new_state)
+        new_state = _unless(~any_learn, start, new_state)
         out = {k: v[-1, -1] for k, v in metrics.items()}
         out["loss"] = loss[-1, -1]
         out |= update_means(metrics, any_learn)
         if cfg.rollback_kl is not None:  # one more forward pass over the batch (two without stored log-probs)
-            old_tree = state.params if tree_of is None else tree_state.params
-            new_tree = new_state.params if tree_of is None else tree_of(new_state.params)
-            out["update_kl"] = self._update_kl(old_tree, new_tree, constrain_envs(flat[0], 0), old_log_probs)
+            out["update_kl"] = self._update_kl(state.params, as_tree(new_state.params), constrain_envs(flat[0], 0),
+                                               old_log_probs)
             back = out["rolled_back"] = out["update_kl"] > cfg.rollback_kl
             new_state = PPOState(
-                params=where_edges(back, state.params, new_state.params),
-                opt_state=where_edges(back, state.opt_state, new_state.opt_state),
+                params=where_edges(back, start.params, new_state.params),
+                opt_state=where_edges(back, start.opt_state, new_state.opt_state),
                 updates=new_state.updates,
             )
-        if tree_of is not None:
-            new_state = new_state.replace(params=tree_of(new_state.params))
-        return new_state, out
+        return new_state.replace(params=as_tree(new_state.params)), out
 
     def _update_kl(self, old_params: Any, new_params: Any, flat: Transition,
                    old_log_probs: jax.Array | None = None) -> jax.Array:
