@@ -502,9 +502,13 @@ def _build(env: Any, config: DDPGHERConfig):
         )
         return eps, succ > 0
 
+    def success_rate(succ: jax.Array) -> jax.Array:
+        """The share of episodes (bool[T, n]) that reached the goal at some step, float32."""
+        return jnp.mean(jnp.any(succ, axis=0)).astype(jnp.float32)
+
     def rollout(agent: DDPGState, key: jax.Array, n: int, explore: bool) -> tuple[Episodes, dict]:
         eps, succ = episodes(agent, key, n, explore)
-        return eps, {"success": jnp.mean(jnp.any(succ, axis=0)), "success_final": jnp.mean(succ[-1])}
+        return eps, {"success": success_rate(succ), "success_final": jnp.mean(succ[-1])}
 
     def init_carry(key: jax.Array) -> TrainCarry:
         k_agent, k_run = jax.random.split(key)
@@ -536,7 +540,7 @@ def _build(env: Any, config: DDPGHERConfig):
             def with_eval(k: jax.Array) -> tuple[Episodes, jax.Array, jax.Array]:
                 both, succ = episodes(agent, k, n + n_eval, jnp.arange(n + n_eval) < n)
                 eps = jax.tree.map(lambda x: x[:n], both)
-                return eps, succ[:, :n], jnp.mean(jnp.any(succ[:, n:], axis=0)).astype(jnp.float32)
+                return eps, succ[:, :n], success_rate(succ[:, n:])
 
             eps, succ, eval_success = jax.lax.cond(any_over_vmap(do_eval), with_eval, explore_only, k_roll)
             eval_success = jnp.where(do_eval, eval_success, jnp.nan)
@@ -549,7 +553,7 @@ def _build(env: Any, config: DDPGHERConfig):
         metrics = {
             "env_steps": steps,
             "eval_env_steps": c.env_steps,
-            "train_success": jnp.mean(jnp.any(succ, axis=0)),
+            "train_success": success_rate(succ),
             "eval_success": eval_success,
             "critic_loss": m["critic_loss"][0],
             "actor_loss": m["actor_loss"][0],
